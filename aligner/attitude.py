@@ -1,0 +1,99 @@
+"""Rotation helpers: DCM, Euler (aerospace ZYX), quaternion, rotation vector.
+
+Built on :mod:`scipy.spatial.transform` where that is as fast; small hot helpers
+(skew, exponential map of many small rotation vectors) are written out in numpy
+because they sit on the per-sample path.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def skew(v):
+    """``[v x]`` for a 3-vector or a stack (..., 3) -> (..., 3, 3)."""
+    v = np.asarray(v)
+    z = np.zeros_like(v[..., 0])
+    return np.stack(
+        [
+            np.stack([z, -v[..., 2], v[..., 1]], axis=-1),
+            np.stack([v[..., 2], z, -v[..., 0]], axis=-1),
+            np.stack([-v[..., 1], v[..., 0], z], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
+def euler_to_dcm(roll, pitch, yaw):
+    """``C_b_n = Rz(yaw) Ry(pitch) Rx(roll)`` (rad). Scalars -> (3, 3); arrays -> (N, 3, 3)."""
+    angles = np.stack(np.broadcast_arrays(yaw, pitch, roll), axis=-1)
+    return Rotation.from_euler("ZYX", angles).as_matrix()
+
+
+def dcm_to_euler(C_b_n):
+    """Roll, pitch, yaw (rad) from ``C_b_n``; yaw in (-pi, pi]. Works on stacks."""
+    C = np.asarray(C_b_n)
+    roll = np.arctan2(C[..., 2, 1], C[..., 2, 2])
+    pitch = -np.arcsin(np.clip(C[..., 2, 0], -1.0, 1.0))
+    yaw = np.arctan2(C[..., 1, 0], C[..., 0, 0])
+    return roll, pitch, yaw
+
+
+def rotvec_to_dcm(phi):
+    """Exponential map ``exp([phi x])`` for (3,) or (N, 3) rotation vectors (Rodrigues)."""
+    phi = np.asarray(phi, dtype=float)
+    a2 = np.sum(phi * phi, axis=-1)[..., None, None]
+    a = np.sqrt(a2)
+    small = a2 < 1e-12
+    safe_a = np.where(small, 1.0, a)
+    s = np.where(small, 1.0 - a2 / 6.0, np.sin(safe_a) / safe_a)
+    c = np.where(small, 0.5 - a2 / 24.0, (1.0 - np.cos(safe_a)) / np.where(small, 1.0, a2))
+    K = skew(phi)
+    eye = np.broadcast_to(np.eye(3), K.shape)
+    return eye + s * K + c * (K @ K)
+
+
+def dcm_to_rotvec(C):
+    """Logarithm map of a rotation matrix (3, 3) or stack -> rotation vector."""
+    return Rotation.from_matrix(C).as_rotvec()
+
+
+def dcm_to_quat(C_b_n):
+    """Quaternion ``[w, x, y, z]`` (scalar first, MAVLink order) of ``C_b_n``."""
+    q = Rotation.from_matrix(C_b_n).as_quat()  # x, y, z, w
+    q = np.roll(q, 1, axis=-1)
+    return np.where(q[..., :1] < 0, -q, q)
+
+
+def quat_to_dcm(q_wxyz):
+    """``C_b_n`` from a quaternion ``[w, x, y, z]``."""
+    q = np.asarray(q_wxyz, dtype=float)
+    return Rotation.from_quat(np.roll(q, -1, axis=-1)).as_matrix()
+
+
+def orthonormalize(C):
+    """Nearest rotation matrix (SVD). Only for removing round-off, never for coarse
+    alignment (see :func:`aligner.coarse.analytic`)."""
+    U, _, Vt = np.linalg.svd(C)
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Vt
+    return R
+
+
+def wrap_360(deg):
+    """Angle in degrees into [0, 360)."""
+    return np.mod(deg, 360.0)
+
+
+def wrap_pi(a):
+    """Angle in radians into (-pi, pi]."""
+    return -np.mod(-a + np.pi, 2 * np.pi) + np.pi
+
+
+def attitude_error(C_est_b_n, C_true_b_n):
+    """Small-angle error ``eps_n`` such that ``C_est = (I - [eps x]) C_true`` (exactly:
+    ``C_est C_true^T = exp(-[eps x])``). Returns rad, (3,)."""
+    return -dcm_to_rotvec(C_est_b_n @ C_true_b_n.T)

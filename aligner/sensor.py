@@ -1,0 +1,84 @@
+"""Sensor grade: the noise and prior that the estimators need, in SI units.
+
+The profile files under ``config/sensors/`` carry the same numbers in datasheet
+units (micro-g, deg/h, deg/sqrt(h), micro-g/sqrt(Hz)); :mod:`aligner.service.config`
+converts them into a :class:`SensorModel`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from . import units as u
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """Noise and prior of one IMU grade (SI).
+
+    Attributes
+    ----------
+    name : profile name
+    accel_bias_sigma : m/s^2, turn-on bias prior (1 sigma, each axis)
+    gyro_bias_sigma : rad/s, turn-on bias prior (1 sigma, each axis)
+    vrw : m/s/sqrt(s), velocity random walk (white accelerometer noise density)
+    arw : rad/sqrt(s), angle random walk (white gyro noise density)
+    accel_bias_instability, gyro_bias_instability : m/s^2, rad/s, 1-sigma of a
+        first-order Gauss-Markov bias (0: a pure constant)
+    accel_bias_tau, gyro_bias_tau : s, its correlation time
+    accel_lsb, gyro_lsb : quantization steps (m/s^2, rad/s); 0 for float outputs
+    mag_noise : tesla, white magnetometer noise per sample (1 sigma, each axis)
+    rest_window : s, the window of the stationarity detector
+    rest_max_rotation : rad, largest net rotation over a window still called rest
+    rest_max_accel_change : m/s^2, largest change of the window-mean specific force
+    """
+
+    name: str
+    accel_bias_sigma: float
+    gyro_bias_sigma: float
+    vrw: float
+    arw: float
+    accel_bias_instability: float = 0.0
+    accel_bias_tau: float = 3600.0
+    gyro_bias_instability: float = 0.0
+    gyro_bias_tau: float = 3600.0
+    accel_lsb: float = 0.0
+    gyro_lsb: float = 0.0
+    mag_noise: float = 2.0 * u.MGAUSS_T
+    rest_window: float = 0.5
+    rest_max_rotation: float = 0.2 * u.DEG
+    rest_max_accel_change: float = 0.05
+
+    def with_quantization(self, accel_lsb: float, gyro_lsb: float) -> "SensorModel":
+        return replace(self, accel_lsb=float(accel_lsb), gyro_lsb=float(gyro_lsb))
+
+    def accel_sample_sigma(self, rate_hz: float) -> float:
+        """1-sigma white noise of one accelerometer sample at ``rate_hz`` (m/s^2),
+        quantization included (``LSB^2/12``)."""
+        return float(np.sqrt(self.vrw**2 * rate_hz + self.accel_lsb**2 / 12.0))
+
+    def gyro_sample_sigma(self, rate_hz: float) -> float:
+        """1-sigma white noise of one gyro sample at ``rate_hz`` (rad/s), quantization included."""
+        return float(np.sqrt(self.arw**2 * rate_hz + self.gyro_lsb**2 / 12.0))
+
+    def effective_vrw(self, rate_hz: float) -> float:
+        """VRW with quantization folded in, m/s/sqrt(s)."""
+        return self.accel_sample_sigma(rate_hz) / np.sqrt(rate_hz)
+
+    def effective_arw(self, rate_hz: float) -> float:
+        """ARW with quantization folded in, rad/sqrt(s)."""
+        return self.gyro_sample_sigma(rate_hz) / np.sqrt(rate_hz)
+
+    def as_dict(self) -> dict:
+        """Datasheet units, for the result file and the user to see the priors."""
+        return {
+            "name": self.name,
+            "accel_bias_sigma_ug": self.accel_bias_sigma / u.UG,
+            "gyro_bias_sigma_dph": self.gyro_bias_sigma / u.DPH,
+            "vrw_ug_rthz": self.vrw / u.VRW_UG_RTHZ,
+            "arw_deg_rth": self.arw / u.ARW_DEG_RTH,
+            "accel_lsb_mg": self.accel_lsb / u.MG,
+            "gyro_lsb_mrad_s": self.gyro_lsb / u.MRAD_S,
+        }
