@@ -1,0 +1,243 @@
+"""Coarse alignment (paper section 4.1, eqs. 17-22), levelling, inertial-frame
+alignment, and magnetic heading.
+
+Every function takes plain arrays: ``f_b`` the specific force (m/s^2, FRD body; a
+level resting IMU reads ~[0, 0, -g]) and ``w_b`` the body rate (rad/s).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import earth
+from .attitude import dcm_to_euler, euler_to_dcm, rotvec_to_dcm
+from .errors import BadInputError, HeadingUnavailableWarning
+
+
+def eq22_inverse_transpose(lat, g):
+    """``[g_n  w_ie_n  g_n x w_ie_n]^(-T)`` in closed form (eq. 22)."""
+    Wn = earth.OMEGA_E * np.cos(lat)
+    return np.array(
+        [
+            [np.tan(lat) / g, 1.0 / Wn, 0.0],
+            [0.0, 0.0, 1.0 / (g * Wn)],
+            [1.0 / g, 0.0, 0.0],
+        ]
+    )
+
+
+def analytic_raw(f_mean_b, w_mean_b, lat, g):
+    """Eq. 21 as printed: ``C_b_n = [g_n w_ie g_n x w_ie]^-T [g_b w_b g_b x w_b]^T``,
+    with ``g_b = -mean(f~_b)``. Not orthonormal: see :func:`analytic`."""
+    g_b = -np.asarray(f_mean_b, dtype=float)
+    w_b = np.asarray(w_mean_b, dtype=float)
+    B = np.column_stack([g_b, w_b, np.cross(g_b, w_b)])
+    return eq22_inverse_transpose(lat, g) @ B.T
+
+
+def analytic(f_mean_b, w_mean_b, lat, g=None):
+    """Analytic coarse alignment (eq. 21) projected onto SO(3) keeping the gravity row.
+
+    The third row of eq. 21 is gravity alone (``g_b^T / g``) and far more accurate than
+    the rows that use Earth rate; a plain SVD would smear the gyro error into the tilt
+    (method.md section 4). So: down from gravity, east = down x Earth rate, north =
+    east x down (Gram-Schmidt in that order). Returns ``C_b_n`` (3, 3).
+    """
+    g_b = -np.asarray(f_mean_b, dtype=float)
+    w_b = np.asarray(w_mean_b, dtype=float)
+    nd = np.linalg.norm(g_b)
+    if not np.isfinite(nd) or nd < 1e-6:
+        raise BadInputError("coarse alignment needs a specific force; the accelerometer mean is zero or not finite")
+    d = g_b / nd
+    e = np.cross(d, w_b)
+    ne = np.linalg.norm(e)
+    if ne < 1e-15:
+        raise BadInputError("coarse alignment: the gyro mean is parallel to gravity (at a pole heading is undefined)")
+    e /= ne
+    n = np.cross(e, d)
+    return np.vstack([n, e, d])
+
+
+def level(f_mean_b):
+    """Roll and pitch (rad) from the accelerometers alone (method.md section 4)."""
+    fx, fy, fz = np.asarray(f_mean_b, dtype=float)
+    return np.arctan2(-fy, -fz), np.arctan2(fx, np.hypot(fy, fz))
+
+
+@dataclass(frozen=True)
+class HeadingCheck:
+    """Whether the gyros resolve the horizontal Earth rate ``W cos L``.
+
+    ``available`` False means: no gyrocompass heading. ``sigma`` is the expected heading
+    sigma (rad) of a gyrocompass over the window, ``ratio`` the gyro uncertainty over
+    ``W cos L``.
+    """
+
+    available: bool
+    sigma: float
+    ratio: float
+    reason: str
+
+
+def heading_check(lat, T, gyro_bias_sigma, arw, *, max_sigma=np.deg2rad(20.0), w_h_measured=None) -> HeadingCheck:
+    """Can a gyrocompass find heading over a window of ``T`` s?
+
+    The horizontal gyro uncertainty is the bias prior and the noise over the window,
+    ``s = sqrt(sigma_bg^2 + ARW^2 / T)``; the heading sigma is ``s / (W cos L)``. Above
+    ``max_sigma`` (or within 1 deg of a pole) heading is not available. A measured
+    horizontal rate far above ``W cos L`` (more than 3 s) also says the gyro bias
+    swamps Earth rate.
+    """
+    Wn = earth.OMEGA_E * abs(np.cos(lat))
+    s = float(np.hypot(gyro_bias_sigma, arw / np.sqrt(max(T, 1e-9))))
+    if abs(np.rad2deg(lat)) > 89.0:
+        return HeadingCheck(False, np.inf, np.inf, f"latitude {np.rad2deg(lat):.2f} deg: the horizontal Earth rate vanishes near a pole")
+    ratio = s / Wn
+    sigma = float(np.arctan(ratio))
+    if sigma > max_sigma:
+        return HeadingCheck(
+            False,
+            sigma,
+            ratio,
+            f"gyros cannot see Earth rate: their uncertainty {s / (np.pi / 180 / 3600):.3g} deg/h is {ratio:.2g} times "
+            f"the horizontal Earth rate {Wn / (np.pi / 180 / 3600):.3g} deg/h",
+        )
+    if w_h_measured is not None and w_h_measured > Wn + 3 * s:
+        return HeadingCheck(
+            False,
+            sigma,
+            ratio,
+            f"measured horizontal rate {w_h_measured / (np.pi / 180 / 3600):.3g} deg/h exceeds Earth rate: gyro bias or motion",
+        )
+    return HeadingCheck(True, sigma, ratio, "")
+
+
+def magnetic_heading(mag_b, roll, pitch, declination):
+    """True heading (rad) from a body-frame magnetic field (hard iron removed).
+
+    The field is levelled with roll and pitch; its horizontal direction gives magnetic
+    north, and the declination turns that into true north: ``psi = D - atan2(m_y, m_x)``
+    where ``m`` is the levelled field.
+    """
+    m = np.asarray(mag_b, dtype=float)
+    C_lev = euler_to_dcm(roll, pitch, 0.0)
+    m_h = C_lev @ m
+    return float(declination - np.arctan2(m_h[1], m_h[0]))
+
+
+def inertial_frame(t, gyro, accel, lat, g, n_vectors: int = 16):
+    """Inertial-frame coarse alignment (the family of PSINS ``aligni0``).
+
+    Integrates the specific force in the body frame frozen at the first sample (b0,
+    through the gyros) and gravity in the navigation frame frozen at t0 (n0, through
+    Earth rate), and solves the rotation b0 -> n0 from the integrated vectors at
+    ``n_vectors`` times (Wahba, SVD). Sway and vibration average out of the integrals.
+    Returns ``C_b_n`` at the last sample. ``gyro``/``accel`` are interval means, (N, 3).
+    """
+    t = np.asarray(t, dtype=float)
+    dt = np.concatenate([[np.median(np.diff(t))], np.diff(t)])
+    dth = gyro * dt[:, None]
+    # body attitude relative to b0: compose per-sample rotations (vectorized in chunks
+    # would be faster; this is run once per alignment over <= a few 10^4 samples)
+    N = len(t)
+    R = rotvec_to_dcm(dth)
+    C_b_b0 = np.empty((N, 3, 3))
+    C = np.eye(3)
+    for k in range(N):
+        C = C @ R[k]
+        C_b_b0[k] = C
+    # velocity increments rotated into b0 (mid-interval attitude ~ end attitude here)
+    f_b0 = np.einsum("nij,nj->ni", C_b_b0, accel * dt[:, None])
+    V_b0 = np.cumsum(f_b0, axis=0)
+    w_ie = earth.omega_ie_n(lat)
+    tt = t - t[0] + dt[0]
+    C_n_n0 = rotvec_to_dcm(w_ie[None, :] * tt[:, None])
+    minus_g = np.array([0.0, 0.0, -g])
+    V_n0 = np.cumsum(np.einsum("nij,j->ni", C_n_n0, minus_g) * dt[:, None], axis=0)
+    idx = np.linspace(N // n_vectors, N - 1, n_vectors).astype(int)
+    B = V_n0[idx].T @ V_b0[idx]  # sum of n0 * b0^T: attitude profile matrix
+    U, _, Vt = np.linalg.svd(B)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U) * np.linalg.det(Vt))])
+    C_b0_n0 = U @ D @ Vt
+    return C_n_n0[-1].T @ C_b0_n0 @ C_b_b0[-1]
+
+
+@dataclass(frozen=True)
+class CoarseResult:
+    """Outcome of the coarse phase.
+
+    Attributes
+    ----------
+    C_b_n : (3, 3) attitude at the end of the window (heading arbitrary when
+        ``heading_source`` is ``"none"``)
+    heading_source : "gyrocompass", "magnetometer", "reference" or "none"
+    sigma : (3,) rad, roll/pitch/yaw sigma (yaw inf when unavailable)
+    method : "analytic", "inertial", "reference"
+    heading : HeadingCheck
+    """
+
+    C_b_n: np.ndarray
+    heading_source: str
+    sigma: np.ndarray
+    method: str
+    heading: HeadingCheck
+
+    @property
+    def euler(self):
+        return dcm_to_euler(self.C_b_n)
+
+
+def coarse_align(
+    t,
+    gyro,
+    accel,
+    lat,
+    g,
+    *,
+    gyro_bias_sigma,
+    arw,
+    vrw,
+    accel_bias_sigma,
+    mag_b=None,
+    declination=None,
+    mag_heading_sigma=np.deg2rad(1.0),
+    method="auto",
+    disturbed=False,
+) -> CoarseResult:
+    """Coarse alignment over a resting window, with the heading test of method.md.
+
+    ``method``: "analytic" (eq. 21 projected), "inertial" (sway tolerant), or "auto"
+    (inertial when ``disturbed`` says the window held sway or vibration). When the
+    gyros cannot resolve Earth rate a :class:`HeadingUnavailableWarning` is raised
+    and heading comes from the magnetometer (``mag_b`` mean, ``declination``) or is
+    reported unavailable.
+    """
+    f = np.mean(accel, axis=0)
+    w = np.mean(gyro, axis=0)
+    T = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    d = -f / np.linalg.norm(f)
+    w_h = float(np.linalg.norm(w - d * (w @ d)))
+    hc = heading_check(lat, T, gyro_bias_sigma, arw, w_h_measured=w_h)
+    roll, pitch = level(f)
+    tilt_sigma = float(np.hypot(accel_bias_sigma, vrw / np.sqrt(max(T, 1e-9))) / g)
+    if hc.available:
+        use_inertial = method == "inertial" or (method == "auto" and disturbed)
+        if use_inertial:
+            C = inertial_frame(t, gyro, accel, lat, g)
+            # keep the accelerometer tilt of the window's end attitude (gravity row)
+            C = analytic(C.T @ np.array([0.0, 0.0, -g]), C.T @ earth.omega_ie_n(lat), lat, g)
+            used = "inertial"
+        else:
+            C = analytic(f, w, lat, g)
+            used = "analytic"
+        return CoarseResult(C, "gyrocompass", np.array([tilt_sigma, tilt_sigma, hc.sigma]), used, hc)
+    warnings.warn(hc.reason, HeadingUnavailableWarning, stacklevel=2)
+    if mag_b is not None and declination is not None and np.all(np.isfinite(mag_b)):
+        yaw = magnetic_heading(mag_b, roll, pitch, declination)
+        return CoarseResult(
+            euler_to_dcm(roll, pitch, yaw), "magnetometer", np.array([tilt_sigma, tilt_sigma, mag_heading_sigma]), "analytic", hc
+        )
+    return CoarseResult(euler_to_dcm(roll, pitch, 0.0), "none", np.array([tilt_sigma, tilt_sigma, np.inf]), "analytic", hc)

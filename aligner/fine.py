@@ -1,0 +1,754 @@
+"""Fine alignment: the conventional 15-state EKF and the paper's two-stage method.
+
+Both are closed-loop error-state filters over the strapdown mechanization of
+:mod:`aligner.strapdown`, run at a filter rate (10 Hz by default) on preintegrated
+IMU intervals, so the attitude follows every sample (turns included) while the
+covariance runs slowly.
+
+- ``conventional`` (method.md section 5): the 15-state model of eq. 16,
+  ``x = [dr, dv, eps, db_a, db_g]``, with zero-velocity, known-position,
+  reference-attitude and magnetic-heading updates.
+- ``proposed`` (section 6, Table 1): biases as the running means of eq. 23-24 (with
+  ``C_n^b`` from the reference attitude when one is given, else from the current
+  estimate carried through the recorded motion), then the 6-state EKF of eq. 25 on
+  ``[dv, eps]`` with those means as its input ``U``. The 6-state filter's own
+  covariance ignores the error of the means, so the uncertainty reported for this
+  method comes from the 15-state covariance of the same data and aiding (the same
+  recursion the conventional filter runs), mapped through the same observability
+  analysis.
+
+Both report through :func:`aligner.observability.report`: unobservable bias
+combinations are set to zero and reported as such (section 8), never as numbers.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import earth
+from . import errormodel as em
+from . import kalman
+from . import units as u
+from .attitude import attitude_error, euler_to_dcm, rotvec_to_dcm, skew, wrap_pi
+from .coarse import CoarseResult, coarse_align
+from .errors import BadInputError, HeadingUnavailableWarning, NoDataError
+from .imu import ImuBatch, validate
+from .motion import RestDetector
+from .observability import Estimate, report
+from .sensor import SensorModel
+from .strapdown import Intervals, NavState, carry_back, compensate, interval_starts, nav_step, preintegrate
+
+METHODS = ("proposed", "conventional")
+
+
+@dataclass(frozen=True)
+class Aiding:
+    """What the situation allows (all SI / radians).
+
+    Attributes
+    ----------
+    zupt : zero-velocity updates while at rest
+    position : known-position updates
+    reference_rpy : (3,) rad, a reference attitude (roll, pitch, yaw) valid while the
+        vehicle rests in its first orientation; None for self-alignment
+    reference_sigma : (3,) rad, its sigma per Euler angle
+    magnetometer : use magnetic heading
+    declination : rad, magnetic declination at the site (needed with magnetometer)
+    mag_hard_iron : (3,) tesla, compass calibration subtracted from the field
+    mag_heading_sigma : rad, systematic heading sigma of the compass (declination model
+        and calibration residual); white noise comes from the sensor profile
+    """
+
+    zupt: bool = True
+    position: bool = True
+    reference_rpy: tuple | None = None
+    reference_sigma: tuple = (np.deg2rad(1e-5),) * 3
+    magnetometer: bool = False
+    declination: float | None = None
+    mag_hard_iron: tuple = (0.0, 0.0, 0.0)
+    mag_heading_sigma: float = np.deg2rad(0.5)
+
+    def __post_init__(self):
+        if self.reference_rpy is not None:
+            ref = np.asarray(self.reference_rpy, dtype=float)
+            if ref.shape != (3,) or not np.all(np.isfinite(ref)):
+                raise BadInputError(f"reference_rpy must be three finite angles (roll, pitch, yaw), got shape {ref.shape}")
+            sig = np.asarray(self.reference_sigma, dtype=float)
+            if sig.shape != (3,) or not np.all(sig > 0):
+                raise BadInputError("reference_sigma must be three positive angles")
+        if self.declination is not None and not np.isfinite(self.declination):
+            raise BadInputError("declination must be finite")
+
+    def names(self) -> list[str]:
+        out = []
+        if self.zupt:
+            out.append("zupt")
+        if self.position:
+            out.append("position")
+        if self.reference_rpy is not None:
+            out.append("reference")
+        if self.magnetometer:
+            out.append("magnetometer")
+        return out
+
+
+@dataclass(frozen=True)
+class AlignConfig:
+    """Tuning that is not a property of the sensor.
+
+    Attributes
+    ----------
+    method : "proposed" or "conventional"
+    filter_rate_hz : covariance and update rate (the mechanization follows every sample)
+    coarse_s : s of rest for the coarse phase
+    position_sigma_m : how well the site is known
+    gravity_sigma : m/s^2, uncertainty of the gravity value (None: 30 micro-g for the
+        normal-gravity model, 0.1 micro-g for a measured value)
+    zupt_sigma : m/s, floor of the zero-velocity measurement noise (vibration adds to it)
+    second_pass : re-run the fine filter from the start after an orientation change
+        (method.md section 10: large initial heading errors break the linearization)
+    coarse_method : "auto", "analytic" or "inertial"
+    """
+
+    method: str = "proposed"
+    filter_rate_hz: float = 10.0
+    coarse_s: float = 30.0
+    position_sigma_m: float = 1.0
+    gravity_sigma: float | None = None
+    zupt_sigma: float = 1e-5
+    second_pass: bool = True
+    coarse_method: str = "auto"
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise BadInputError(f"method must be one of {METHODS}, got {self.method!r}")
+        if not 0.5 <= self.filter_rate_hz <= 200.0:
+            raise BadInputError(f"filter_rate_hz must be within [0.5, 200], got {self.filter_rate_hz}")
+        if not self.coarse_s > 0:
+            raise BadInputError(f"coarse_s must be positive, got {self.coarse_s}")
+
+
+@dataclass
+class _Pass:
+    """State of one pass of the fine filter over the stored intervals."""
+
+    nav: NavState
+    b_a: np.ndarray
+    b_g: np.ndarray
+    P: np.ndarray  # 15x15 covariance (both methods: the filter's, or the audit track)
+    P0: np.ndarray  # 15x15 covariance with the same process noise and no measurement
+    P6: np.ndarray | None = None  # proposed: the 6-state filter covariance
+    # proposed: running sums of eq. 24
+    sum_f: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    sum_w: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    sum_T: float = 0.0
+    A: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # sum T_j C_j^T C_now (estimate-carried)
+    T_ref: float = 0.0  # rest time spent while the reference attitude held
+    ref_valid: bool = True
+    C_lin: np.ndarray | None = None  # linearization attitude: first estimate of the rest segment
+    C_ref: np.ndarray | None = None  # reference attitude, corrected by its estimated error
+    was_moving: bool = False
+    k: int = 0  # next interval index
+    nis_sum: float = 0.0
+    nis_n: int = 0
+    rejected: int = 0
+    last_mag_t: float = -np.inf
+    cache_key: tuple | None = None
+    cache_val: tuple | None = None
+
+
+class Aligner:
+    """Streaming coarse + fine alignment of one IMU at rest.
+
+    Feed batches with :meth:`feed`; read the current :class:`Estimate` at any time with
+    :meth:`estimate`; call :meth:`finalize` at the end (it runs the second pass when the
+    vehicle changed orientation). :func:`align` wraps it for whole arrays.
+
+    Parameters
+    ----------
+    site : :class:`aligner.earth.Site`
+    sensor : :class:`aligner.sensor.SensorModel`
+    config : :class:`AlignConfig`
+    aiding : :class:`Aiding`
+    """
+
+    def __init__(self, site, sensor: SensorModel, config: AlignConfig | None = None, aiding: Aiding | None = None):
+        self.site = site
+        self.sensor = sensor
+        self.config = config or AlignConfig()
+        self.aiding = aiding or Aiding()
+        if self.aiding.magnetometer and self.aiding.declination is None:
+            raise BadInputError("magnetometer aiding needs a declination (from config or the World Magnetic Model)")
+        self.warnings: list[str] = []
+        self.phase = "coarse"
+        self._coarse_buf: list[ImuBatch] = []
+        self._pending: list[ImuBatch] = []  # samples awaiting a rest verdict / interval end
+        self._intervals: list[Intervals] = []
+        self._rest: list[np.ndarray] = []
+        self._t_last: float | None = None
+        self._t0_filter: float | None = None
+        self._dt_nominal: float | None = None
+        self.coarse: CoarseResult | None = None
+        self._pass: _Pass | None = None
+        self._detector: RestDetector | None = None
+        self.n_samples = 0
+        self.t_first: float | None = None
+        self._orientation_changes = 0
+        self._motion_seen = False
+        self._lsb_set = False
+        self._disturbance = 0.0  # m/s^2 of accelerometer scatter beyond the sensor noise
+        self._final: Estimate | None = None
+
+    # ------------------------------------------------------------------ input
+    def _setup(self, batch: ImuBatch):
+        rate = batch.rate_hz
+        if rate <= 0:
+            raise NoDataError("need at least two samples to know the IMU rate")
+        if rate < 2.0 * self.config.filter_rate_hz:
+            raise BadInputError(
+                f"IMU rate {rate:.3g} Hz is too low for the method: it needs at least "
+                f"{2 * self.config.filter_rate_hz:.0f} Hz (twice the {self.config.filter_rate_hz:g} Hz filter rate), "
+                f"and 50 Hz or more for a useful alignment"
+            )
+        if not self._lsb_set and (batch.accel_lsb or batch.gyro_lsb):
+            self.sensor = self.sensor.with_quantization(batch.accel_lsb, batch.gyro_lsb)
+            self._lsb_set = True
+        self.rate = rate
+        self._dt_nominal = 1.0 / rate
+        s = self.sensor
+        self._detector = RestDetector(
+            window=s.rest_window,
+            max_rotation=s.rest_max_rotation,
+            max_accel_change=s.rest_max_accel_change,
+            gyro_sigma=s.gyro_sample_sigma(rate),
+            accel_sigma=s.accel_sample_sigma(rate),
+        )
+
+    def feed(self, batch: ImuBatch) -> None:
+        """Add consecutive samples (any batch size)."""
+        if len(batch) == 0:
+            return
+        validate(batch, g=self.site.g)
+        if self._t_last is not None and batch.t[0] <= self._t_last:
+            raise BadInputError(
+                f"sample time {batch.t[0]:.6f} s is not after the previous {self._t_last:.6f} s: the clock went back (reboot?)"
+            )
+        if self._detector is None:
+            self._setup(batch)
+            self.t_first = float(batch.t[0])
+        self._t_last = float(batch.t[-1])
+        self.n_samples += len(batch)
+        self._final = None
+        verdicts = self._detector.feed(batch.t, batch.gyro, batch.accel)
+        self._pending.append(batch)
+        if any(not r for _, r in verdicts):
+            self._motion_seen = True
+        if self.phase == "coarse":
+            self._coarse_step()
+        if self.phase == "fine":
+            self._fine_step()
+
+    def _judged_until(self) -> float:
+        h = self._detector.history_t
+        return h[-1] if h else -np.inf
+
+    def _coarse_step(self):
+        """Collect rest until ``coarse_s``; restart on motion."""
+        judged = self._judged_until()
+        allb = ImuBatch.concat(self._pending)
+        ready = allb.t <= judged + 1e-9
+        done = allb[ready]
+        self._pending = [allb[~ready]]
+        if len(done) == 0:
+            return
+        rest = self._detector.rest_at(done.t)
+        if not rest.all():
+            last_moving = done.t[~rest][-1]
+            if self._coarse_buf:
+                self.warnings.append(
+                    f"motion at t = {last_moving:.2f} s during coarse alignment: coarse window restarted"
+                )
+            self._coarse_buf = []
+            done = done[done.t > last_moving]
+        self._coarse_buf.append(done)
+        buf = ImuBatch.concat(self._coarse_buf)
+        if len(buf) > 1 and buf.t[-1] - buf.t[0] + self._dt_nominal >= self.config.coarse_s - 1e-9:
+            self._do_coarse(buf)
+
+    def _do_coarse(self, buf: ImuBatch):
+        s = self.sensor
+        a = self.aiding
+        g = self.site.g
+        # vibration and sway beyond the sensor noise (inflates the zero-velocity noise)
+        resid = buf.accel - buf.accel.mean(axis=0)
+        excess = max(0.0, float(np.mean(np.var(resid, axis=0))) - s.accel_sample_sigma(self.rate) ** 2)
+        self._disturbance = float(np.sqrt(excess))
+        disturbed = self._disturbance > 5.0 * s.accel_sample_sigma(self.rate) or self._disturbance > 1e-3
+        mag_b = None
+        if a.magnetometer and buf.mag is not None:
+            mag_b = np.nanmean(buf.mag, axis=0) - np.asarray(a.mag_hard_iron)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", HeadingUnavailableWarning)
+            cr = coarse_align(
+                buf.t,
+                buf.gyro,
+                buf.accel,
+                self.site.lat,
+                g,
+                gyro_bias_sigma=s.gyro_bias_sigma,
+                arw=s.effective_arw(self.rate),
+                vrw=s.effective_vrw(self.rate),
+                accel_bias_sigma=s.accel_bias_sigma,
+                mag_b=mag_b,
+                declination=a.declination,
+                mag_heading_sigma=self._mag_sigma(),
+                method=self.config.coarse_method,
+                disturbed=disturbed,
+            )
+        for w in caught:
+            if issubclass(w.category, HeadingUnavailableWarning):
+                msg = str(w.message)
+                src = {"magnetometer": "heading from magnetometer", "none": "heading unavailable"}.get(cr.heading_source, "")
+                self.warnings.append(f"{msg}: {src}" if src else msg)
+        if a.reference_rpy is not None:
+            C = euler_to_dcm(*a.reference_rpy)
+            cr = CoarseResult(C, "reference", np.asarray(a.reference_sigma, float), "reference", cr.heading)
+        self.coarse = cr
+        self._start_fine(buf)
+
+    def _mag_sigma(self) -> float:
+        return float(self.aiding.mag_heading_sigma)
+
+    # ------------------------------------------------------------------ fine
+    @property
+    def _n_states(self) -> int:
+        """15, plus 3 for the reference attitude's own (constant) error when one is given."""
+        return 18 if self.aiding.reference_rpy is not None else 15
+
+    def _prior_cov(self) -> np.ndarray:
+        sig = self._prior()
+        P = np.diag(sig**2)
+        if self._n_states == 18:
+            C_ref = euler_to_dcm(*self.aiding.reference_rpy)
+            P[15:18, 15:18] = _euler_cov_to_eps(C_ref, np.asarray(self.aiding.reference_sigma, float))
+        return P
+
+    def _prior(self) -> np.ndarray:
+        """Prior sigmas of the states (also the normalization for observability)."""
+        s, site, cr = self.sensor, self.site, self.coarse
+        M, N = earth.radii(site.lat)
+        ps = self.config.position_sigma_m
+        att = np.array(cr.sigma, dtype=float)
+        att = np.where(np.isfinite(att), att, np.pi / np.sqrt(3.0))
+        # tilt sigma in n is the tilt of the coarse window; heading sigma as checked
+        out = np.concatenate(
+            [
+                [ps / ((N + site.alt) * np.cos(site.lat)), ps / (M + site.alt), ps],
+                [0.01, 0.01, 0.01],
+                [max(att[0], att[1]), max(att[0], att[1]), min(att[2], 1.0)],
+                [s.accel_bias_sigma] * 3,
+                [s.gyro_bias_sigma] * 3,
+            ]
+        )
+        if self._n_states == 18:
+            C_ref = euler_to_dcm(*self.aiding.reference_rpy)
+            cov = _euler_cov_to_eps(C_ref, np.asarray(self.aiding.reference_sigma, float))
+            out = np.concatenate([out, np.sqrt(np.diag(cov))])
+        return out
+
+    def _start_fine(self, buf: ImuBatch):
+        self.phase = "fine"
+        cr = self.coarse
+        self._t0_filter = float(buf.t[0]) - self._dt_nominal
+        # the fine filter runs over the coarse window too, from its start
+        self._pending = [buf] + self._pending
+        self._pass = self._new_pass(cr.C_b_n, np.zeros(3), np.zeros(3))
+        self._fine_step()
+
+    def _new_pass(self, C0, b_a0, b_g0) -> _Pass:
+        P = self._prior_cov()
+        nav = NavState(C0.copy(), np.zeros(3), self.site.r.copy())
+        p = _Pass(nav, b_a0.copy(), b_g0.copy(), P, P.copy())
+        p.C_lin = C0.copy()
+        if self.aiding.reference_rpy is not None:
+            p.C_ref = euler_to_dcm(*self.aiding.reference_rpy)
+        if self.config.method == "proposed":
+            p.P6 = P[3:9, 3:9].copy()
+        p.ref_valid = self.aiding.reference_rpy is not None
+        return p
+
+    def _fine_step(self):
+        judged = self._judged_until()
+        allb = ImuBatch.concat(self._pending)
+        if len(allb) == 0:
+            return
+        period = 1.0 / self.config.filter_rate_hz
+        # complete intervals whose samples are all judged by the rest detector
+        kidx = np.ceil((allb.t - self._t0_filter) / period - 1e-9).astype(np.int64) - 1
+        last_complete = int(np.floor((min(judged, allb.t[-1]) - self._t0_filter) / period + 1e-9))
+        sel = kidx < last_complete
+        if not sel.any():
+            self._pending = [allb]
+            return
+        use = allb[sel]
+        self._pending = [allb[~sel]]
+        dt = np.diff(np.concatenate([[use.t[0] - self._dt_nominal if self._t_prev_end() is None else self._t_prev_end()], use.t]))
+        dt = np.minimum(dt, 5 * self._dt_nominal)
+        starts = np.flatnonzero(np.concatenate([[True], np.diff(kidx[sel]) != 0]))
+        iv = preintegrate(use.t, use.gyro, use.accel, dt, starts, use.mag)
+        rest = self._detector.rest_at(iv.t_end) & self._detector.rest_at(iv.t_end - iv.T + 1e-6)
+        self._intervals.append(iv)
+        self._rest.append(rest)
+        self._run(self._pass, iv, rest)
+
+    def _t_prev_end(self):
+        for iv in reversed(self._intervals):
+            if len(iv):
+                return float(iv.t_end[-1])
+        return None
+
+    # one pass over intervals ------------------------------------------------
+    def _run(self, p: _Pass, iv: Intervals, rest: np.ndarray):
+        s, site, a = self.sensor, self.site, self.aiding
+        conv = self.config.method == "conventional"
+        rate = self.rate
+        g = None if not site.g_measured else site.g  # None: the normal-gravity model and its gradients
+        sig = self._prior()
+        vrw, arw = s.effective_vrw(rate), s.effective_arw(rate)
+        qba = 2 * s.accel_bias_instability**2 / s.accel_bias_tau if s.accel_bias_instability else 0.0
+        qbg = 2 * s.gyro_bias_instability**2 / s.gyro_bias_tau if s.gyro_bias_instability else 0.0
+        Qc = np.diag([vrw**2] * 3 + [arw**2] * 3 + [qba] * 3 + [qbg] * 3)
+        tau_a = s.accel_bias_tau if s.accel_bias_instability else None
+        tau_g = s.gyro_bias_tau if s.gyro_bias_instability else None
+        M, N = earth.radii(site.lat)
+        ps = self.config.position_sigma_m
+        R_pos = np.diag([(ps / ((N + site.alt) * np.cos(site.lat))) ** 2, (ps / (M + site.alt)) ** 2, ps**2])
+        zs = max(self.config.zupt_sigma, self._disturbance * float(np.mean(iv.T)) if len(iv) else 0.0)
+        R_v = np.eye(3) * zs**2
+        n = self._n_states
+        H_v = np.zeros((3, n))
+        H_v[:, 3:6] = np.eye(3)
+        H_r = np.zeros((3, n))
+        H_r[:, 0:3] = np.eye(3)
+        # the reference attitude's error is one constant, not fresh noise at each update:
+        # it is a state of its own (C_ref = exp(-[delta x]) C_true), so repeated updates
+        # learn the gyro drift between them but never beat the reference's own sigma
+        H_e = np.zeros((3, n))
+        H_e[:, 6:9] = np.eye(3)
+        if n == 18:
+            H_e[:, 15:18] = -np.eye(3)
+        R_e = np.eye(3) * (1e-9) ** 2  # numerical floor only
+        R_ref6 = _euler_cov_to_eps(euler_to_dcm(*a.reference_rpy), np.asarray(a.reference_sigma, float)) if a.reference_rpy is not None else None
+        C_ref = euler_to_dcm(*a.reference_rpy) if a.reference_rpy is not None else None
+        w_ie = earth.omega_ie_n(site.lat)
+        g_n = np.array([0.0, 0.0, site.g])
+        gate3 = kalman.chi2_gate(3, 0.999999)
+        for k in range(len(iv)):
+            T = float(iv.T[k])
+            if conv:
+                b_a, b_g = p.b_a, p.b_g
+            else:
+                b_a, b_g = self._proposed_means(p, g_n, w_ie, C_ref)
+                p.b_a, p.b_g = b_a, b_g
+            phi, dvb = compensate(iv, k, b_a, b_g)
+            C_prev = p.nav.C_b_n
+            f_b = dvb / T
+            moving = not rest[k]
+            if p.was_moving and not moving:
+                # a new rest segment: linearize at its first estimate from here on
+                p.C_lin = C_prev.copy()
+            p.was_moving = moving
+            # First-estimate Jacobians: within a rest segment F is evaluated at a fixed
+            # attitude (carried only by the measured motion), never at the corrected one.
+            # Re-linearizing at each correction would rotate the bias columns of F and
+            # invent information about unobservable biases (the EKF inconsistency).
+            C_lin = p.C_lin
+            key = None if moving else (round(T, 9),)
+            if key is not None and p.cache_key == key and np.max(np.abs(p.cache_val[2] - C_lin)) < 1e-6:
+                Phi, Qd = p.cache_val[0], p.cache_val[1]
+            else:
+                f_lin = f_b if moving else C_lin.T @ np.array([0.0, 0.0, -site.g])
+                F = em.F_matrix(p.nav.r, p.nav.v_n, C_lin, f_lin, g=g, accel_tau=tau_a, gyro_tau=tau_g)
+                G = em.G_matrix(C_lin)
+                Phi, Qd = em.discretize(F, G @ Qc @ G.T, T)
+                if n == 18:
+                    Phi, Qd = _augment(Phi, Qd, 3)
+                p.cache_key, p.cache_val = key, (Phi, Qd, C_lin.copy())
+            p.nav = nav_step(p.nav, phi, dvb, T, g=g)
+            if moving:
+                # in motion the linearization point follows the measured rotation;
+                # at rest the true attitude is constant, so it stays frozen
+                Z = p.nav.C_b_n @ rotvec_to_dcm(phi).T @ C_prev.T  # rotation of n over the step
+                p.C_lin = Z @ C_lin @ rotvec_to_dcm(phi)
+            if not conv:
+                # C_j^T C_now for past intervals j: carried by the nominal's own change
+                # over the step (body rotation and the Earth's, not the corrections)
+                p.A = p.A @ (C_prev.T @ p.nav.C_b_n)
+            p.P = kalman.predict_cov(p.P, Phi, Qd)
+            # what the prior alone would know now: the reference for observability
+            p.P0 = kalman.predict_cov(p.P0, Phi, Qd)
+            if not conv:
+                F6 = em.F6_matrix(p.nav.r, p.nav.v_n, C_lin, f_b, g=g)
+                B6 = em.B6_matrix(C_lin)
+                Phi6, Q6 = em.discretize(F6, B6 @ Qc[:6, :6] @ B6.T, T)
+                p.P6 = kalman.predict_cov(p.P6, Phi6, Q6)
+            if moving:
+                p.ref_valid = False
+                continue
+            if not conv:
+                # eq. 24: this interval joins the running means (eq. 23 per sample,
+                # summed over the interval)
+                p.sum_f += iv.dv_sum[k]
+                p.sum_w += iv.alpha[k]
+                p.sum_T += T
+                if C_ref is not None and p.ref_valid:
+                    p.T_ref += T
+                else:
+                    p.A += T * np.eye(3)
+            # -------- measurements at rest
+            Hs, ys, Rs, Rs6 = [], [], [], []  # Rs6: the 6-state filter's noise (no reference-error state)
+            if a.zupt:
+                Hs.append(H_v)
+                ys.append(p.nav.v_n.copy())
+                Rs.append(R_v)
+                Rs6.append(R_v)
+            if a.position and conv:
+                Hs.append(H_r)
+                ys.append(p.nav.r - site.r)
+                Rs.append(R_pos)
+                Rs6.append(R_pos)
+            if C_ref is not None and p.ref_valid:
+                Hs.append(H_e)
+                ys.append(attitude_error(p.nav.C_b_n, p.C_ref))
+                Rs.append(R_e)
+                Rs6.append(R_ref6)
+            if a.magnetometer and np.all(np.isfinite(iv.mag[k])) and iv.t_end[k] - p.last_mag_t >= 1.0 - 1e-9:
+                p.last_mag_t = float(iv.t_end[k])
+                yh, Hh, Rh = self._mag_measurement(p.nav.C_b_n, iv.mag[k], int(iv.n[k]))
+                Hs.append(Hh)
+                ys.append(yh)
+                Rs.append(Rh)
+                Rs6.append(Rh)
+            if not Hs:
+                continue
+            H = np.vstack(Hs)
+            y = np.concatenate(ys)
+            R = _blockdiag(Rs)
+            # the 15-state filter (conventional) or its audit covariance (proposed):
+            # both positions are known, so the position rows apply to the audit too
+            if not conv and a.position:
+                H = np.vstack([H, H_r])
+                y = np.concatenate([y, p.nav.r - site.r])
+                R = _blockdiag([R, R_pos])
+            x, P, corr = kalman.correct(np.zeros(n), p.P, y, H, R, gate=None)
+            p.nis_sum += corr.nis
+            p.nis_n += corr.dof
+            if conv:
+                p.P = P
+                self._feedback(p, x)
+            else:
+                p.P = P
+                # the 6-state filter of eq. 25: the dv and eps rows
+                m6 = sum(r_.shape[0] for r_ in Rs6)
+                H6 = H[:m6, 3:9]
+                R6 = _blockdiag(Rs6)
+                keep = np.any(H6 != 0, axis=1)
+                if keep.any():
+                    x6, P6, _ = kalman.correct(np.zeros(6), p.P6, y[:m6][keep], H6[keep], R6[np.ix_(keep, keep)], gate=None)
+                    p.P6 = P6
+                    p.nav.v_n = p.nav.v_n - x6[0:3]
+                    p.nav.C_b_n = rotvec_to_dcm(x6[3:6]) @ p.nav.C_b_n
+                p.nav.r = site.r.copy()
+        p.k += len(iv)
+        if not conv:
+            p.b_a, p.b_g = self._proposed_means(p, g_n, w_ie, C_ref)
+
+    def _proposed_means(self, p: _Pass, g_n, w_ie, C_ref):
+        """Eq. 23-24: bias means over the rest intervals, with ``C_n^b`` from the
+        reference (while valid) or from the current estimate through the recorded motion."""
+        if p.sum_T <= 0:
+            return p.b_a, p.b_g
+        C_now = p.nav.C_b_n
+        Cn_b = p.A @ C_now.T  # sum_j T_j C_j^T  (C_j carried to now)
+        if p.T_ref > 0:
+            Cn_b = Cn_b + p.T_ref * C_ref.T
+        b_a = (p.sum_f + Cn_b @ g_n) / p.sum_T
+        b_g = (p.sum_w - Cn_b @ w_ie) / p.sum_T
+        return b_a, b_g
+
+    def _mag_measurement(self, C, mag_b, n):
+        """Magnetic heading update: innovation, H (1x15), R (1x1)."""
+        from .attitude import dcm_to_euler
+        from .coarse import magnetic_heading
+
+        a = self.aiding
+        roll, pitch, yaw = dcm_to_euler(C)
+        m = np.asarray(mag_b) - np.asarray(a.mag_hard_iron)
+        psi_m = magnetic_heading(m, roll, pitch, a.declination)
+        y = np.array([float(wrap_pi(yaw - psi_m))])
+        d = C[0, 0] ** 2 + C[1, 0] ** 2
+        H = np.zeros((1, self._n_states))
+        H[0, 6:9] = [C[2, 0] * C[0, 0] / d, C[2, 0] * C[1, 0] / d, -1.0]
+        bh = np.linalg.norm((euler_to_dcm(roll, pitch, 0.0) @ m)[:2])
+        white = self.sensor.mag_noise / np.sqrt(max(n, 1)) / max(bh, 1e-9)
+        # one update a second with the white noise of that interval's mean; the
+        # systematic part (declination model, calibration) does not average away and is
+        # added to the reported heading variance instead
+        return y, H, np.array([[white**2]])
+
+    def _feedback(self, p: _Pass, x):
+        p.nav.r = p.nav.r - x[0:3]
+        p.nav.v_n = p.nav.v_n - x[3:6]
+        p.nav.C_b_n = rotvec_to_dcm(x[6:9]) @ p.nav.C_b_n
+        p.b_a = p.b_a + x[9:12]
+        p.b_g = p.b_g + x[12:15]
+        if len(x) == 18:
+            p.C_ref = rotvec_to_dcm(x[15:18]) @ p.C_ref
+
+    # ------------------------------------------------------------------ output
+    def _all_intervals(self):
+        iv = Intervals.concat(self._intervals)
+        rest = np.concatenate(self._rest) if self._rest else np.zeros(0, bool)
+        self._intervals = [iv]
+        self._rest = [rest]
+        return iv, rest
+
+    def estimate(self) -> Estimate:
+        """The current estimate (coarse until the fine filter has run)."""
+        if self._final is not None:
+            return self._final
+        if self.coarse is None or self._pass is None:
+            return Estimate.empty(self._status_phase(), self.warnings, self._detector)
+        return self._report(self._pass)
+
+    def _status_phase(self):
+        if self._detector is None:
+            return "waiting"
+        return self.phase
+
+    def _report(self, p: _Pass, final=False) -> Estimate:
+        iv, rest = self._all_intervals()
+        t_fine = float(np.sum(iv.T[rest])) if len(iv) else 0.0
+        est = report(
+            C_b_n=p.nav.C_b_n,
+            b_a=p.b_a,
+            b_g=p.b_g,
+            P=p.P,
+            P0=p.P0,
+            prior=self._prior(),
+            site=self.site,
+            sensor=self.sensor,
+            coarse=self.coarse,
+            aiding=self.aiding,
+            gravity_sigma=self._gravity_sigma(),
+            mag_sigma=self._mag_sigma() if self.aiding.magnetometer else None,
+            method=self.config.method,
+            phase="done" if final else self.phase,
+            t=self._t_last,
+            n_samples=self.n_samples,
+            duration=(self._t_last - self.t_first) if self.t_first is not None else 0.0,
+            fine_rest_s=t_fine,
+            warnings=list(self.warnings),
+            detector=self._detector,
+            nis=(p.nis_sum / p.nis_n) if p.nis_n else float("nan"),
+        )
+        return est
+
+    def _gravity_sigma(self) -> float:
+        if self.config.gravity_sigma is not None:
+            return self.config.gravity_sigma
+        return 0.1 * u.UG if self.site.g_measured else 30.0 * u.UG
+
+    def finalize(self) -> Estimate:
+        """Finish: process what is pending, run the second pass when the vehicle changed
+        orientation, and return the final estimate."""
+        if self._final is not None:
+            return self._final
+        if self.coarse is None:
+            n = self.n_samples
+            have = 0.0 if not self._coarse_buf else ImuBatch.concat(self._coarse_buf).duration
+            raise NoDataError(
+                f"not enough rest for coarse alignment: {have:.1f} s of the {self.config.coarse_s:g} s needed"
+                f" ({n} samples received)"
+            )
+        if self.phase == "fine":
+            # flush: the last partial window is judged by its predecessors
+            self._fine_step()
+        iv, rest = self._all_intervals()
+        p = self._pass
+        ev = self._detector.events if self._detector else []
+        turned = any(e.max_rotation_deg > 2.0 for e in ev)
+        if turned:
+            self.warnings.append(
+                "; ".join(
+                    f"motion detected at t = {e.t_start:.2f} s"
+                    + (f" until {e.t_end:.2f} s" if e.t_end is not None else " (still moving at the end)")
+                    for e in ev
+                )
+                + ": carried through by the mechanization (the gyros saw the motion), zero-velocity updates paused"
+            )
+        if turned and self.config.second_pass and len(iv):
+            C0 = carry_back(p.nav.C_b_n, iv, p.b_g, self.site.lat)
+            p2 = self._new_pass(C0, p.b_a, p.b_g)
+            self._run(p2, iv, rest)
+            self._pass = p2
+            self.warnings.append("second pass over the stored rest data from the first pass's biases and attitude")
+        self.phase = "done"
+        self._final = self._report(self._pass, final=True)
+        return self._final
+
+
+def _augment(Phi, Qd, k):
+    """Append k constant states (identity transition, no process noise)."""
+    n = Phi.shape[0]
+    P2 = np.eye(n + k)
+    P2[:n, :n] = Phi
+    Q2 = np.zeros((n + k, n + k))
+    Q2[:n, :n] = Qd
+    return P2, Q2
+
+
+def _blockdiag(mats):
+    n = sum(m.shape[0] for m in mats)
+    out = np.zeros((n, n))
+    i = 0
+    for m in mats:
+        j = i + m.shape[0]
+        out[i:j, i:j] = m
+        i = j
+    return out
+
+
+def _euler_cov_to_eps(C, sigma_rpy):
+    """Covariance of ``eps_n`` for independent Euler-angle errors ``sigma_rpy`` at C."""
+    from .attitude import dcm_to_euler
+
+    r, pch, y = dcm_to_euler(C)
+    J = np.zeros((3, 3))
+    h = 1e-7
+    base = np.array([r, pch, y])
+    for i in range(3):
+        d = base.copy()
+        d[i] += h
+        J[:, i] = attitude_error(euler_to_dcm(*base), euler_to_dcm(*d)) / h * -1.0
+    return J @ np.diag(np.asarray(sigma_rpy) ** 2) @ J.T
+
+
+def align(batch: ImuBatch, site, sensor: SensorModel, config: AlignConfig | None = None, aiding: Aiding | None = None,
+          chunk_s: float | None = None) -> Estimate:
+    """Whole-array alignment: feed ``batch`` (in chunks of ``chunk_s`` s, or at once)
+    and return the final :class:`Estimate`."""
+    al = Aligner(site, sensor, config, aiding)
+    if chunk_s is None:
+        al.feed(batch)
+    else:
+        t0 = batch.t[0]
+        edges = np.arange(t0, batch.t[-1] + chunk_s, chunk_s)
+        idx = np.searchsorted(batch.t, edges)
+        for i0, i1 in zip(idx[:-1], idx[1:]):
+            if i1 > i0:
+                al.feed(batch[i0:i1])
+    return al.finalize()

@@ -1,0 +1,78 @@
+"""Kalman filter steps as plain functions (textbook names x, P, F, Q, H, R, K, S).
+
+The correction uses the Joseph form and Cholesky solves (never ``inv(S)``), and
+returns the normalized innovation squared so callers can gate and audit consistency.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+from scipy.stats import chi2
+
+from .errors import BadInputError
+
+
+def predict(x, P, Phi, Qd):
+    """Time update. x (n,), P (n, n), Phi (n, n), Qd (n, n) -> x, P."""
+    x = Phi @ x
+    P = Phi @ P @ Phi.T + Qd
+    return x, 0.5 * (P + P.T)
+
+
+def predict_cov(P, Phi, Qd):
+    """Covariance-only time update (closed-loop error-state filters keep x = 0)."""
+    P = Phi @ P @ Phi.T + Qd
+    return 0.5 * (P + P.T)
+
+
+@dataclass(frozen=True)
+class Correction:
+    """Outcome of one measurement update."""
+
+    accepted: bool
+    nis: float  # normalized innovation squared  y^T S^-1 y
+    dof: int
+
+
+def chi2_gate(dof: int, prob: float = 0.9999) -> float:
+    """The chi-square threshold that a consistent innovation exceeds with ``1 - prob``."""
+    return float(chi2.ppf(prob, dof))
+
+
+def correct(x, P, y, H, R, gate: float | None = None):
+    """Measurement update in Joseph form.
+
+    Parameters
+    ----------
+    x : (n,) prior state
+    P : (n, n) prior covariance
+    y : (m,) innovation ``z - H x`` (computed by the caller, who knows the model)
+    H : (m, n) measurement matrix
+    R : (m, m) measurement noise covariance
+    gate : reject the update when the NIS exceeds this (None: always accept)
+
+    Returns
+    -------
+    x, P, Correction
+    """
+    y = np.atleast_1d(np.asarray(y, dtype=float))
+    if not np.all(np.isfinite(y)):
+        raise BadInputError("non-finite innovation: a measurement holds NaN or Inf")
+    PHt = P @ H.T
+    S = H @ PHt + R
+    try:
+        cf = cho_factor(S, lower=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        return x, P, Correction(False, float("inf"), len(y))
+    Sy = cho_solve(cf, y, check_finite=False)
+    nis = float(y @ Sy)
+    if gate is not None and nis > gate:
+        return x, P, Correction(False, nis, len(y))
+    K = cho_solve(cf, PHt.T, check_finite=False).T  # K = P H^T S^-1
+    x = x + K @ y
+    IKH = np.eye(P.shape[0]) - K @ H
+    P = IKH @ P @ IKH.T + K @ R @ K.T
+    return x, 0.5 * (P + P.T), Correction(True, nis, len(y))

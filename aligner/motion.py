@@ -1,0 +1,146 @@
+"""Is the vehicle at rest? A windowed stationarity detector.
+
+Each window (``SensorModel.rest_window``, 0.5 s by default) is compared with a
+reference learnt from the rest windows before it:
+- rotation: the net angle of ``gyro - reference rate`` over the window; a push of a few
+  degrees per second trips it within a window, while sway of a few hundredths of a
+  degree (scenario ``gusty``) does not;
+- specific force: the change of the window mean against the reference mean.
+Thresholds are the profile's limits or six sigma of the sensor noise over the window,
+whichever is larger. Works on batches (vectorized over windows) and streams.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class MotionEvent:
+    t_start: float
+    t_end: float | None
+    max_rotation_deg: float
+    max_accel_change_m_s2: float
+
+
+@dataclass
+class RestDetector:
+    """Streaming detector. Feed ``(t, gyro, accel)`` arrays; read ``windows`` flags.
+
+    Parameters
+    ----------
+    window : s
+    max_rotation : rad per window
+    max_accel_change : m/s^2
+    gyro_sigma, accel_sigma : per-sample white noise sigmas (rad/s, m/s^2)
+    """
+
+    window: float
+    max_rotation: float
+    max_accel_change: float
+    gyro_sigma: float
+    accel_sigma: float
+    settle_windows: int = 2
+    _buf_t: list = field(default_factory=list)
+    _buf_g: list = field(default_factory=list)
+    _buf_a: list = field(default_factory=list)
+    _ref_w: np.ndarray | None = None
+    _ref_f: np.ndarray | None = None
+    _n_ref: int = 0
+    _quiet_run: int = 0
+    moving: bool = False
+    t_window_start: float | None = None
+    events: list = field(default_factory=list)
+    # per-window history: (t_end, at_rest, rotation_rad, accel_change)
+    history_t: list = field(default_factory=list)
+    history_rest: list = field(default_factory=list)
+
+    def feed(self, t, gyro, accel):
+        """Add samples; return a list of ``(t_end, at_rest)`` for each window completed."""
+        out = []
+        if len(t) == 0:
+            return out
+        if self.t_window_start is None:
+            self.t_window_start = float(t[0]) - (float(t[1] - t[0]) if len(t) > 1 else 0.0)
+        self._buf_t.append(np.asarray(t))
+        self._buf_g.append(np.asarray(gyro))
+        self._buf_a.append(np.asarray(accel))
+        tt = np.concatenate(self._buf_t)
+        gg = np.concatenate(self._buf_g)
+        aa = np.concatenate(self._buf_a)
+        # window j holds the samples with t in (start + j w, start + (j+1) w]
+        k = np.ceil((tt - self.t_window_start) / self.window - 1e-9).astype(np.int64) - 1
+        nwin = int(np.floor((tt[-1] - self.t_window_start) / self.window + 1e-9))
+        sel = k < nwin
+        if nwin <= 0 or not sel.any():
+            return out
+        starts = np.flatnonzero(np.concatenate([[True], np.diff(k[sel]) != 0]))
+        dt = np.diff(np.concatenate([[tt[0] - (tt[1] - tt[0] if len(tt) > 1 else 0.0)], tt[sel]]))
+        sum_w = np.add.reduceat(gg[sel] * dt[:, None], starts, axis=0)
+        sum_t = np.add.reduceat(dt, starts)
+        n = np.diff(np.append(starts, sel.sum()))
+        mean_f = np.add.reduceat(aa[sel], starts, axis=0) / n[:, None]
+        t_end = tt[sel][np.append(starts[1:], sel.sum()) - 1]
+        for i in range(len(starts)):
+            out.append(self._judge(float(t_end[i]), sum_w[i], float(sum_t[i]), mean_f[i], int(n[i])))
+        self.t_window_start += nwin * self.window
+        rest = ~sel
+        self._buf_t = [tt[rest]]
+        self._buf_g = [gg[rest]]
+        self._buf_a = [aa[rest]]
+        return out
+
+    def _judge(self, t_end, sum_w, T, mean_f, n):
+        if self._ref_w is None:
+            self._ref_w = sum_w / T
+            self._ref_f = mean_f
+            self._n_ref = 1
+            self.history_t.append(t_end)
+            self.history_rest.append(True)
+            return (t_end, True)
+        rot = float(np.linalg.norm(sum_w - self._ref_w * T))
+        dfa = float(np.linalg.norm(mean_f - self._ref_f))
+        rot_thr = max(self.max_rotation, 6.0 * self.gyro_sigma * np.sqrt(n) * T / n)
+        acc_thr = max(self.max_accel_change, 6.0 * self.accel_sigma / np.sqrt(n))
+        quiet = rot < rot_thr and dfa < acc_thr
+        if quiet:
+            self._quiet_run += 1
+        else:
+            self._quiet_run = 0
+        if not self.moving and not quiet:
+            self.moving = True
+            self.events.append(MotionEvent(t_end - T, None, np.rad2deg(rot), dfa))
+        elif self.moving:
+            ev = self.events[-1]
+            ev.max_rotation_deg = max(ev.max_rotation_deg, np.rad2deg(rot))
+            ev.max_accel_change_m_s2 = max(ev.max_accel_change_m_s2, dfa)
+            if self._quiet_run >= self.settle_windows:
+                self.moving = False
+                ev.t_end = t_end
+                # new orientation: learn the reference afresh
+                self._ref_w = sum_w / T
+                self._ref_f = mean_f
+                self._n_ref = 1
+        at_rest = quiet and not self.moving
+        if at_rest:
+            a = 1.0 / min(self._n_ref + 1, 20)
+            self._ref_w = (1 - a) * self._ref_w + a * sum_w / T
+            self._ref_f = (1 - a) * self._ref_f + a * mean_f
+            self._n_ref += 1
+        self.history_t.append(t_end)
+        self.history_rest.append(at_rest)
+        return (t_end, at_rest)
+
+    def rest_at(self, t_query) -> np.ndarray:
+        """Rest flag of the window containing each query time (False where unknown)."""
+        if not self.history_t:
+            return np.zeros(np.shape(t_query), bool)
+        ht = np.asarray(self.history_t)
+        hr = np.asarray(self.history_rest)
+        i = np.searchsorted(ht, t_query - 1e-9)
+        ok = i < len(ht)
+        out = np.zeros(np.shape(t_query), bool)
+        out[ok] = hr[i[ok]]
+        return out

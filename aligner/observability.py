@@ -1,0 +1,222 @@
+"""What the data could see, and the honest report of an alignment (method.md section 8).
+
+A stationary alignment leaves combinations of attitude and bias that no measurement
+distinguishes (three in one orientation with zero-velocity updates). A Kalman filter
+splits each such combination between attitude and bias in proportion to its priors,
+so its raw output depends on a prior the data never tested. The report instead:
+
+1. finds the unobservable directions from the posterior covariance in prior-normalized
+   coordinates (where the prior is the identity): eigen-directions whose variance the
+   data reduced by less than ``UNOBSERVABLE_INFO`` of the prior's information. The
+   filter is linearized at first estimates (:mod:`aligner.fine`), so these directions
+   keep their prior exactly instead of leaking spurious information;
+2. moves the estimate along those directions (which changes no measurement
+   prediction) until the bias components along them are zero in the prior's metric:
+   in one orientation that is exactly ``Da_N = Da_E = Dg_E = 0``, the attitude a
+   navigator started from it will best hold, and the single-position prediction;
+3. gives that attitude the covariance of the observable part plus the priors mapped
+   through the same directions (tilt sigma about ``sigma_ba / g``, heading sigma about
+   ``sigma_bg / (W cos L)``);
+4. flags each body-axis bias observable only when its sigma is below
+   ``OBSERVABLE_RATIO`` of its prior and it does not lie along the unobservable
+   directions; an unobservable bias is reported as ``None`` (``null``), not a number.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import units as u
+from .attitude import attitude_error, dcm_to_euler, rotvec_to_dcm
+
+UNOBSERVABLE_INFO = 0.05  # data information below 5% of the prior's: unobservable
+OBSERVABLE_RATIO = 0.3  # posterior sigma below 0.3 of the prior: observable (method.md section 10)
+ALONG_UNOBSERVABLE = 0.5  # share of a bias axis in the unobservable span above which it is not observable
+
+
+def euler_jacobian(C_b_n):
+    """d(roll, pitch, yaw) / d eps at ``C_b_n`` (3x3), for ``C^ = (I - [eps x]) C``."""
+    base = np.array(dcm_to_euler(C_b_n))
+    J = np.zeros((3, 3))
+    h = 1e-7
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = h
+        Cp = rotvec_to_dcm(-e) @ C_b_n
+        d = np.array(dcm_to_euler(Cp)) - base
+        d[2] = (d[2] + np.pi) % (2 * np.pi) - np.pi
+        J[:, i] = d / h
+    return J
+
+
+def unobservable_basis(P, prior):
+    """Unobservable directions of ``[eps, b_a, b_g]`` (9 states).
+
+    In prior-normalized coordinates the filter starts with the identity covariance for
+    these states, so ``J = P~^-1 - I`` is the information the data added (the marginal
+    of the posterior less the prior's; process noise on these states is small over an
+    alignment). Eigen-directions of ``J`` below ``UNOBSERVABLE_INFO`` are unobservable.
+
+    Returns
+    -------
+    V : (9, k) orthonormal columns, prior-normalized coordinates
+    lam : (9,) eigenvalues of J, ascending
+    """
+    D = prior[6:15]
+    Pt = P[6:15, 6:15] / np.outer(D, D)
+    Pt = 0.5 * (Pt + Pt.T)
+    J = np.linalg.inv(Pt) - np.eye(9)  # information the data added (the prior is I)
+    lam, W = np.linalg.eigh(0.5 * (J + J.T))
+    return W[:, lam < UNOBSERVABLE_INFO], lam
+
+
+@dataclass(frozen=True)
+class AxisReport:
+    value: float | None  # SI, None where unobservable or unavailable
+    sigma: float  # SI
+    observable: bool
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """An alignment result in SI units (the service turns it into ``aligner.result/1``).
+
+    Attributes
+    ----------
+    phase : "waiting", "coarse", "fine" or "done"
+    C_b_n : (3, 3) reported attitude at the end of the data, or None
+    euler : (3,) rad roll, pitch, yaw (yaw None when heading is unavailable)
+    euler_sigma : (3,) rad
+    attitude_observable : (3,) bool, data-determined (not limited by a bias prior)
+    heading_source : "gyrocompass", "magnetometer", "reference" or "none"
+    accel_bias, gyro_bias : (3,) body-axis :class:`AxisReport` each, SI
+    P : (9, 9) covariance of [eps_n, b_a, b_g] as reported
+    unobservable_dims : how many attitude/bias combinations the data could not see
+    coarse_euler : (3,) rad coarse attitude (yaw None when unavailable)
+    """
+
+    phase: str
+    C_b_n: np.ndarray | None = None
+    euler: tuple = (None, None, None)
+    euler_sigma: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
+    attitude_observable: tuple = (False, False, False)
+    heading_source: str = "none"
+    accel_bias: tuple = ()
+    gyro_bias: tuple = ()
+    P: np.ndarray | None = None
+    unobservable_dims: int = 0
+    coarse_euler: tuple = (None, None, None)
+    coarse_method: str | None = None
+    method: str | None = None
+    t: float | None = None
+    n_samples: int = 0
+    duration: float = 0.0
+    fine_rest_s: float = 0.0
+    warnings: tuple = ()
+    motion_events: tuple = ()
+    moving: bool = False
+    nis: float = float("nan")
+    raw: dict = field(default_factory=dict)
+
+    @staticmethod
+    def empty(phase, warnings=(), detector=None) -> "Estimate":
+        return Estimate(
+            phase=phase,
+            warnings=tuple(warnings),
+            motion_events=tuple(detector.events) if detector else (),
+            moving=bool(detector.moving) if detector else False,
+        )
+
+    # convenience accessors in display units
+    def accel_bias_ug(self):
+        return [None if a.value is None else a.value / u.UG for a in self.accel_bias]
+
+    def gyro_bias_dph(self):
+        return [None if a.value is None else a.value / u.DPH for a in self.gyro_bias]
+
+
+def report(*, C_b_n, b_a, b_g, P, P0, prior, site, sensor, coarse, aiding, gravity_sigma, mag_sigma, method, phase, t,
+           n_samples, duration, fine_rest_s, warnings, detector, nis) -> Estimate:
+    """Turn a filter's state into the honest report described in the module docstring."""
+    D = prior[6:15]
+    V, lam = unobservable_basis(P, prior)
+    # directions that trade attitude against bias: projected; pure-attitude ones stay
+    beta = np.sum(V[3:, :] ** 2, axis=0)
+    Vp = V[:, beta > 0.2]
+    b = np.concatenate([b_a, b_g])
+    P9 = P[6:15, 6:15]
+    Pt = P9 / np.outer(D, D)
+    C_rep = C_b_n
+    b_rep = b.copy()
+    Pn = np.zeros((9, 9))
+    proj_b = np.zeros((6, 6))
+    if Vp.shape[1]:
+        Vb = Vp[3:, :]
+        Minv = np.linalg.inv(Vb.T @ Vb)
+        alpha = -Minv @ Vb.T @ (b / D[3:])
+        delta = D * (Vp @ alpha)
+        C_rep = rotvec_to_dcm(delta[0:3]) @ C_b_n
+        b_rep = b + delta[3:]
+        E = np.zeros((6, 9))
+        E[:, 3:] = np.eye(6)
+        Tt = np.eye(9) - Vp @ Minv @ Vb.T @ E
+        Pn = Vp @ Minv @ Vp.T
+        Pt = Tt @ Pt @ Tt.T + Pn
+        proj_b = Vb @ Minv @ Vb.T
+    Prep = Pt * np.outer(D, D)
+    Pn = Pn * np.outer(D, D)
+    # gravity uncertainty is indistinguishable from a vertical accelerometer bias
+    C_n_b = C_rep.T
+    Prep[3:6, 3:6] += C_n_b @ np.diag([0.0, 0.0, gravity_sigma**2]) @ C_n_b.T
+    Prep = 0.5 * (Prep + Prep.T)
+
+    J = euler_jacobian(C_rep)
+    Pe = J @ Prep[0:3, 0:3] @ J.T
+    Pen = J @ Pn[0:3, 0:3] @ J.T
+    if mag_sigma is not None and coarse.heading_source == "magnetometer":
+        Pe[2, 2] += mag_sigma**2
+    esig = np.sqrt(np.maximum(np.diag(Pe), 0.0))
+    frac = np.diag(Pen) / np.maximum(np.diag(Pe), 1e-300)
+    att_obs = [bool(frac[i] < 0.5) for i in range(3)]
+    roll, pitch, yaw = (float(x) for x in dcm_to_euler(C_rep))
+    heading_source = coarse.heading_source
+    if heading_source == "none":
+        yaw_out = None
+        esig[2] = np.inf
+        att_obs[2] = False
+    else:
+        yaw_out = yaw
+    bsig = np.sqrt(np.maximum(np.diag(Prep)[3:], 0.0))
+    bprior = prior[9:15]
+    along = np.diag(proj_b)
+    axes = []
+    for i in range(6):
+        obs = bool(bsig[i] < OBSERVABLE_RATIO * bprior[i] and along[i] < ALONG_UNOBSERVABLE)
+        axes.append(AxisReport(float(b_rep[i]) if obs else None, float(bsig[i]), obs))
+    cr, cp, cy = (float(x) for x in dcm_to_euler(coarse.C_b_n))
+    return Estimate(
+        phase=phase,
+        C_b_n=C_rep,
+        euler=(roll, pitch, yaw_out),
+        euler_sigma=esig,
+        attitude_observable=tuple(att_obs),
+        heading_source=heading_source,
+        accel_bias=tuple(axes[:3]),
+        gyro_bias=tuple(axes[3:]),
+        P=Prep,
+        unobservable_dims=int(Vp.shape[1]),
+        coarse_euler=(cr, cp, cy if coarse.heading_source != "none" else None),
+        coarse_method=coarse.method,
+        method=method,
+        t=t,
+        n_samples=n_samples,
+        duration=duration,
+        fine_rest_s=fine_rest_s,
+        warnings=tuple(warnings),
+        motion_events=tuple(detector.events) if detector else (),
+        moving=bool(detector.moving) if detector else False,
+        nis=nis,
+        raw={"C_b_n": C_b_n, "b_a": np.asarray(b_a), "b_g": np.asarray(b_g), "info_eigs": lam, "b_report": b_rep},
+    )

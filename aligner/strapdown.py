@@ -1,0 +1,198 @@
+"""Strapdown mechanization for the alignment filters (paper eqs. 3-5).
+
+The per-sample work is vectorized: :func:`preintegrate` turns raw samples into one
+record per filter interval (angle and velocity increments with coning and sculling
+terms, and first-order bias Jacobians), so the filter loop runs at the filter rate
+while the attitude follows every sample, turns included. :func:`nav_step` then
+advances attitude, velocity and position over one interval.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import earth
+from .attitude import rotvec_to_dcm
+
+_FIELDS = ("t_end", "T", "alpha", "beta", "dv_sum", "dv_rot", "s_tdv", "s_thdt", "c_con", "mag", "n")
+
+
+@dataclass
+class Intervals:
+    """Preintegrated IMU, one row per filter interval (raw: no bias removed).
+
+    Attributes
+    ----------
+    t_end : (K,) s, time of the interval's last sample
+    T : (K,) s, interval length (sum of sample intervals)
+    alpha : (K, 3) rad, sum of angle increments
+    beta : (K, 3) rad, coning term ``1/2 sum_j theta_{<j} x dtheta_j``
+    dv_sum : (K, 3) m/s, sum of velocity increments
+    dv_rot : (K, 3) m/s, rotation and sculling terms (to second order)
+    s_tdv, s_thdt, c_con : (K, 3) first-order bias Jacobian sums (see :func:`compensate`)
+    mag : (K, 3) tesla, mean magnetometer (NaN where none)
+    n : (K,) samples in the interval
+    """
+
+    t_end: np.ndarray
+    T: np.ndarray
+    alpha: np.ndarray
+    beta: np.ndarray
+    dv_sum: np.ndarray
+    dv_rot: np.ndarray
+    s_tdv: np.ndarray
+    s_thdt: np.ndarray
+    c_con: np.ndarray
+    mag: np.ndarray
+    n: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t_end)
+
+    @property
+    def mean_f(self) -> np.ndarray:
+        """(K, 3) mean specific force, m/s^2 (raw)."""
+        return self.dv_sum / self.T[:, None]
+
+    @property
+    def mean_w(self) -> np.ndarray:
+        """(K, 3) mean rate, rad/s (raw)."""
+        return self.alpha / self.T[:, None]
+
+    def take(self, sl) -> "Intervals":
+        return Intervals(*(getattr(self, f)[sl] for f in _FIELDS))
+
+    @staticmethod
+    def concat(parts: list["Intervals"]) -> "Intervals":
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            return empty_intervals()
+        return Intervals(*(np.concatenate([getattr(p, f) for p in parts]) for f in _FIELDS))
+
+
+def empty_intervals() -> Intervals:
+    z3 = np.empty((0, 3))
+    return Intervals(np.empty(0), np.empty(0), z3, z3, z3, z3, z3, z3, z3, z3, np.empty(0, dtype=int))
+
+
+def _cross(a, b):
+    return np.stack(
+        [a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2], a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]],
+        axis=1,
+    )
+
+
+def preintegrate(t, gyro, accel, dt, starts, mag=None) -> Intervals:
+    """Group samples into intervals and preintegrate them (vectorized).
+
+    Parameters
+    ----------
+    t : (N,) s, sample times (interval ends)
+    gyro, accel : (N, 3) rad/s, m/s^2 mean rates over each sample interval (raw)
+    dt : (N,) s, each sample's interval
+    starts : (K,) int, index of the first sample of each filter interval (ascending, starts[0] = 0)
+    mag : (N, 3) tesla or None
+    """
+    N = len(t)
+    starts = np.asarray(starts, dtype=np.intp)
+    dth = gyro * dt[:, None]
+    dv = accel * dt[:, None]
+    # exclusive, group-relative running sums of angle and time
+    cth = np.cumsum(dth, axis=0)
+    cth_excl = np.vstack([np.zeros((1, 3)), cth[:-1]])
+    ct = np.concatenate([[0.0], np.cumsum(dt)[:-1]])
+    grp = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, N)))
+    th_prev = cth_excl - cth_excl[starts][grp]
+    tau_prev = ct - ct[starts][grp]
+    thm = th_prev + 0.5 * dth
+    tau_mid = tau_prev + 0.5 * dt
+    c1 = _cross(thm, dv)
+    red = lambda a: np.add.reduceat(a, starts, axis=0)  # noqa: E731
+    if mag is None:
+        magm = np.full((len(starts), 3), np.nan)
+    else:
+        ok = np.all(np.isfinite(mag), axis=1)
+        cnt = red(ok.astype(float))
+        s = red(np.where(ok[:, None], mag, 0.0))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            magm = np.where(cnt[:, None] > 0, s / cnt[:, None], np.nan)
+    ends = np.append(starts[1:], N) - 1
+    return Intervals(
+        t_end=t[ends],
+        T=red(dt),
+        alpha=red(dth),
+        beta=0.5 * red(_cross(th_prev, dth)),
+        dv_sum=red(dv),
+        dv_rot=red(c1 + 0.5 * _cross(thm, c1)),
+        s_tdv=red(tau_mid[:, None] * dv),
+        s_thdt=red(thm * dt[:, None]),
+        c_con=red(tau_prev[:, None] * dth - th_prev * dt[:, None]),
+        mag=magm,
+        n=np.diff(np.append(starts, N)),
+    )
+
+
+def interval_starts(t, t0, period) -> np.ndarray:
+    """Indices where a new filter interval of length ``period`` begins (t in s)."""
+    k = np.floor((np.asarray(t) - t0) / period + 1e-9).astype(np.int64)
+    return np.flatnonzero(np.concatenate([[True], np.diff(k) != 0]))
+
+
+def compensate(iv: Intervals, k: int, b_a, b_g):
+    """Bias-compensated rotation vector ``phi`` and body velocity increment of interval k.
+
+    First order in the bias (the dropped terms are ``(b T)^2``: 2.5e-7 rad for a MEMS
+    gyro bias of 0.3 deg/s over 0.1 s).
+    """
+    T = iv.T[k]
+    phi = iv.alpha[k] - b_g * T + iv.beta[k] - 0.5 * np.cross(b_g, iv.c_con[k])
+    dvb = iv.dv_sum[k] - b_a * T + iv.dv_rot[k] - np.cross(b_g, iv.s_tdv[k]) - np.cross(iv.s_thdt[k], b_a)
+    return phi, dvb
+
+
+@dataclass
+class NavState:
+    """Navigation solution: ``C_b_n`` (3, 3), ``v_n`` (3,) m/s, ``r`` = [l, L, h]."""
+
+    C_b_n: np.ndarray
+    v_n: np.ndarray
+    r: np.ndarray
+
+    def copy(self) -> "NavState":
+        return NavState(self.C_b_n.copy(), self.v_n.copy(), self.r.copy())
+
+
+def nav_step(nav: NavState, phi, dv_b, T, g=None) -> NavState:
+    """Advance the navigation solution over one interval (eqs. 3-4, discrete).
+
+    ``C(k+1) = exp(-[zeta x]) C(k) exp([phi x])`` with ``zeta = omega_in_n T``;
+    ``v(k+1) = v + (I - [zeta x]/2) C(k) dv_b + (g_n - (2 w_ie + w_en) x v) T``.
+    """
+    lon, lat, h = nav.r
+    v = nav.v_n
+    w_ie = earth.omega_ie_n(lat)
+    w_en = earth.omega_en_n(lat, h, v)
+    zeta = (w_ie + w_en) * T
+    C = nav.C_b_n
+    dvn = C @ dv_b
+    dvn = dvn - 0.5 * np.cross(zeta, dvn)
+    gv = earth.gravity(lat, h) if g is None else g
+    v_new = v + dvn + (np.array([0.0, 0.0, gv]) - np.cross(2 * w_ie + w_en, v)) * T
+    C_new = rotvec_to_dcm(-zeta) @ C @ rotvec_to_dcm(phi)
+    M, N = earth.radii(lat)
+    vm = 0.5 * (v + v_new)
+    r_new = nav.r + np.array([vm[1] / ((N + h) * np.cos(lat)), vm[0] / (M + h), -vm[2]]) * T
+    return NavState(C_new, v_new, r_new)
+
+
+def carry_back(C_end, iv: Intervals, b_g, lat) -> np.ndarray:
+    """Carry an attitude at the end of ``iv`` back to its start through the recorded gyros
+    (bias ``b_g`` removed), at rest (transport rate zero). Returns ``C_b_n`` at the start."""
+    w_ie = earth.omega_ie_n(lat)
+    C = C_end
+    for k in range(len(iv) - 1, -1, -1):
+        phi = iv.alpha[k] - b_g * iv.T[k] + iv.beta[k] - 0.5 * np.cross(b_g, iv.c_con[k])
+        C = rotvec_to_dcm(w_ie * iv.T[k]) @ C @ rotvec_to_dcm(phi).T
+    return C

@@ -1,0 +1,21 @@
+"""IMU simulator (offline half): exact motion, sensor error model, scenarios, tlog writer.
+
+Conventions are those of :mod:`aligner` (``shared/method.md`` section 1): NED navigation
+frame, FRD body, ``C_b_n = Rz(yaw) Ry(pitch) Rx(roll)``, measured = true + bias + noise,
+a level resting accelerometer reads about ``[0, 0, -9.8]`` m/s^2.
+
+Modules
+-------
+:mod:`sim.motion`
+    Motion profiles (rest, yaw turn, sway, vibration, push) with analytic kinematics.
+:mod:`sim.imu_model`
+    True body rate and specific force (interval means), sensor errors, magnetometer.
+:mod:`sim.scenario`
+    ``config/scenarios/*.toml`` -> :class:`~sim.scenario.Scenario`; :func:`~sim.scenario.simulate`.
+:mod:`sim.tlog`
+    MAVLink telemetry-log writer (HIGHRES_IMU, SCALED_IMU, RAW_IMU, HEARTBEAT).
+"""
+
+from .scenario import Scenario, SimResult, Truth, load_scenario, scenario_names, simulate
+
+__all__ = ["Scenario", "SimResult", "Truth", "load_scenario", "scenario_names", "simulate"]
