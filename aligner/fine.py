@@ -145,11 +145,13 @@ class _Pass:
     sum_f: np.ndarray = field(default_factory=lambda: np.zeros(3))
     sum_w: np.ndarray = field(default_factory=lambda: np.zeros(3))
     sum_T: float = 0.0
-    A: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # sum T_j C_j^T C_now (estimate-carried)
+    A: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # sum T_j C_j^T over rest intervals
     T_ref: float = 0.0  # rest time spent while the reference attitude held
     ref_valid: bool = True
     C_lin: np.ndarray | None = None  # linearization attitude: first estimate of the rest segment
     C_ref: np.ndarray | None = None  # reference attitude, corrected by its estimated error
+    fixed_U: tuple | None = None  # proposed, second pass: bias means over all the rest data
+    t_preloaded: float = -np.inf  # proposed: the coarse window is already in the sums up to here
     was_moving: bool = False
     k: int = 0  # next interval index
     nis_sum: float = 0.0
@@ -256,27 +258,38 @@ class Aligner:
         return h[-1] if h else -np.inf
 
     def _coarse_step(self):
-        """Collect rest until ``coarse_s``; restart on motion."""
+        """Collect the first ``coarse_s`` of uninterrupted rest; restart on motion. What
+        follows the window stays pending for the fine filter."""
         judged = self._judged_until()
         allb = ImuBatch.concat(self._pending)
         ready = allb.t <= judged + 1e-9
-        done = allb[ready]
-        self._pending = [allb[~ready]]
-        if len(done) == 0:
+        later = allb[~ready]
+        cand = ImuBatch.concat(self._coarse_buf + [allb[ready]])
+        self._coarse_buf = []
+        self._pending = [later]
+        if len(cand) == 0:
             return
-        rest = self._detector.rest_at(done.t)
-        if not rest.all():
-            last_moving = done.t[~rest][-1]
-            if self._coarse_buf:
+        rest = self._detector.rest_at(cand.t)
+        start = 0
+        while start < len(cand):
+            moving = np.flatnonzero(~rest[start:]) + start
+            end = int(moving[0]) if len(moving) else len(cand)
+            if end > start and cand.t[end - 1] - cand.t[start] + self._dt_nominal >= self.config.coarse_s - 1e-9:
+                i_end = start + int(np.searchsorted(cand.t[start:end], cand.t[start] + self.config.coarse_s - self._dt_nominal - 1e-9)) + 1
+                self._pending = [cand[i_end:], later]
+                self._do_coarse(cand[start:i_end])
+                return
+            if not len(moving):
+                self._coarse_buf = [cand[start:]]
+                return
+            if end > start:
                 self.warnings.append(
-                    f"motion at t = {last_moving:.2f} s during coarse alignment: coarse window restarted"
+                    f"motion at t = {cand.t[end]:.2f} s during coarse alignment: coarse window restarted"
                 )
-            self._coarse_buf = []
-            done = done[done.t > last_moving]
-        self._coarse_buf.append(done)
-        buf = ImuBatch.concat(self._coarse_buf)
-        if len(buf) > 1 and buf.t[-1] - buf.t[0] + self._dt_nominal >= self.config.coarse_s - 1e-9:
-            self._do_coarse(buf)
+            after = np.flatnonzero(rest[end:])
+            if not len(after):
+                return
+            start = end + int(after[0])
 
     def _do_coarse(self, buf: ImuBatch):
         s = self.sensor
@@ -366,6 +379,23 @@ class Aligner:
         # the fine filter runs over the coarse window too, from its start
         self._pending = [buf] + self._pending
         self._pass = self._new_pass(cr.C_b_n, np.zeros(3), np.zeros(3))
+        if self.config.method == "proposed":
+            # eq. 24 "from the first sample to the current one": the coarse window has
+            # been seen, so the means start from it (a mean over a few intervals would be
+            # dominated by sway, and the 6-state filter takes U as exact)
+            p = self._pass
+            dt = buf.dt(self._dt_nominal)
+            p.sum_f = (buf.accel * dt[:, None]).sum(axis=0)
+            p.sum_w = (buf.gyro * dt[:, None]).sum(axis=0)
+            p.sum_T = float(dt.sum())
+            if self.aiding.reference_rpy is not None:
+                p.T_ref = p.sum_T
+            else:
+                p.A = p.sum_T * p.C_lin.T
+            p.t_preloaded = float(buf.t[-1])
+            g_n = np.array([0.0, 0.0, self.site.g])
+            p.b_a, p.b_g = self._proposed_means(p, g_n, earth.omega_ie_n(self.site.lat),
+                                                euler_to_dcm(*self.aiding.reference_rpy) if self.aiding.reference_rpy is not None else None)
         self._fine_step()
 
     def _new_pass(self, C0, b_a0, b_g0) -> _Pass:
@@ -451,7 +481,7 @@ class Aligner:
             if conv:
                 b_a, b_g = p.b_a, p.b_g
             else:
-                b_a, b_g = self._proposed_means(p, g_n, w_ie, C_ref)
+                b_a, b_g = p.fixed_U if p.fixed_U is not None else self._proposed_means(p, g_n, w_ie, C_ref)
                 p.b_a, p.b_g = b_a, b_g
             phi, dvb = compensate(iv, k, b_a, b_g)
             C_prev = p.nav.C_b_n
@@ -483,10 +513,6 @@ class Aligner:
                 # at rest the true attitude is constant, so it stays frozen
                 Z = p.nav.C_b_n @ rotvec_to_dcm(phi).T @ C_prev.T  # rotation of n over the step
                 p.C_lin = Z @ C_lin @ rotvec_to_dcm(phi)
-            if not conv:
-                # C_j^T C_now for past intervals j: carried by the nominal's own change
-                # over the step (body rotation and the Earth's, not the corrections)
-                p.A = p.A @ (C_prev.T @ p.nav.C_b_n)
             p.P = kalman.predict_cov(p.P, Phi, Qd)
             # what the prior alone would know now: the reference for observability
             p.P0 = kalman.predict_cov(p.P0, Phi, Qd)
@@ -498,7 +524,7 @@ class Aligner:
             if moving:
                 p.ref_valid = False
                 continue
-            if not conv:
+            if not conv and iv.t_end[k] > p.t_preloaded + 1e-9:
                 # eq. 24: this interval joins the running means (eq. 23 per sample,
                 # summed over the interval)
                 p.sum_f += iv.dv_sum[k]
@@ -507,7 +533,11 @@ class Aligner:
                 if C_ref is not None and p.ref_valid:
                     p.T_ref += T
                 else:
-                    p.A += T * np.eye(3)
+                    # C_n^b "from the current estimate": the rest segment's first
+                    # estimate (the linearization attitude). Using the attitude as the
+                    # 6-state filter corrects it would make the loop neutral: means and
+                    # attitude would agree at any tilt, and the tilt would wander.
+                    p.A += T * p.C_lin.T
             # -------- measurements at rest
             Hs, ys, Rs, Rs6 = [], [], [], []  # Rs6: the 6-state filter's noise (no reference-error state)
             if a.zupt:
@@ -564,20 +594,57 @@ class Aligner:
                 p.nav.r = site.r.copy()
         p.k += len(iv)
         if not conv:
-            p.b_a, p.b_g = self._proposed_means(p, g_n, w_ie, C_ref)
+            p.b_a, p.b_g = p.fixed_U if p.fixed_U is not None else self._proposed_means(p, g_n, w_ie, C_ref)
 
     def _proposed_means(self, p: _Pass, g_n, w_ie, C_ref):
         """Eq. 23-24: bias means over the rest intervals, with ``C_n^b`` from the
         reference (while valid) or from the current estimate through the recorded motion."""
         if p.sum_T <= 0:
             return p.b_a, p.b_g
-        C_now = p.nav.C_b_n
-        Cn_b = p.A @ C_now.T  # sum_j T_j C_j^T  (C_j carried to now)
+        Cn_b = p.A.copy()  # sum_j T_j C_j^T
         if p.T_ref > 0:
             Cn_b = Cn_b + p.T_ref * C_ref.T
         b_a = (p.sum_f + Cn_b @ g_n) / p.sum_T
         b_g = (p.sum_w - Cn_b @ w_ie) / p.sum_T
         return b_a, b_g
+
+    def _multiposition_means(self, C0, iv: Intervals, rest, b_g):
+        """Eq. 23 at every rest interval k along the trajectory ``C_k`` that starts at
+        ``C0`` and follows the recorded gyros, with the true attitude
+        ``exp([e x]) C_k``: ``b_a - C_k^T [g_n x] e = f~_k + C_k^T g_n`` and
+        ``b_g + C_k^T [w_ie x] e = w~_k - C_k^T w_ie``. Weighted least squares over all
+        intervals (weights T_k / noise density^2) for ``(b_a, b_g, e)``: in two or more
+        orientations the means of eq. 24 and the attitude agree only at the truth."""
+        w_ie = earth.omega_ie_n(self.site.lat)
+        g_n = np.array([0.0, 0.0, self.site.g])
+        idx = np.flatnonzero(rest)
+        Cs = np.empty((len(iv), 3, 3))
+        C = C0
+        for k in range(len(iv)):
+            phi = iv.alpha[k] - b_g * iv.T[k] + iv.beta[k] - 0.5 * np.cross(b_g, iv.c_con[k])
+            C = rotvec_to_dcm(-w_ie * iv.T[k]) @ C @ rotvec_to_dcm(phi)
+            Cs[k] = C
+        Ct = np.transpose(Cs[idx], (0, 2, 1))  # C_k^T
+        T = iv.T[idx]
+        ya = iv.dv_sum[idx] / T[:, None] + Ct @ g_n
+        yg = iv.alpha[idx] / T[:, None] - Ct @ w_ie
+        Ja = -Ct @ skew(g_n)  # d(b_a eq.)/de
+        Jg = Ct @ skew(w_ie)
+        s = self.sensor
+        wa = T / s.effective_vrw(self.rate) ** 2
+        wg = T / s.effective_arw(self.rate) ** 2
+        n = len(idx)
+        A = np.zeros((n, 6, 9))
+        A[:, 0:3, 0:3] = np.eye(3)
+        A[:, 3:6, 3:6] = np.eye(3)
+        A[:, 0:3, 6:9] = Ja
+        A[:, 3:6, 6:9] = Jg
+        y = np.concatenate([ya, yg], axis=1)
+        Wt = np.concatenate([np.repeat(wa[:, None], 3, 1), np.repeat(wg[:, None], 3, 1)], axis=1)
+        N = np.einsum("kij,ki,kil->jl", A, Wt, A)
+        r = np.einsum("kij,ki,ki->j", A, Wt, y)
+        x = np.linalg.lstsq(N, r, rcond=1e-12)[0]
+        return x[0:3], x[3:6], x[6:9]
 
     def _mag_measurement(self, C, mag_b, n):
         """Magnetic heading update: innovation, H (1x15), R (1x1)."""
@@ -691,9 +758,22 @@ class Aligner:
                 + ": carried through by the mechanization (the gyros saw the motion), zero-velocity updates paused"
             )
         if turned and self.config.second_pass and len(iv):
-            C0 = carry_back(p.nav.C_b_n, iv, p.b_g, self.site.lat)
-            p2 = self._new_pass(C0, p.b_a, p.b_g)
-            self._run(p2, iv, rest)
+            if self.config.method == "conventional":
+                C0 = carry_back(p.nav.C_b_n, iv, p.b_g, self.site.lat)
+                p2 = self._new_pass(C0, p.b_a, p.b_g)
+                self._run(p2, iv, rest)
+            else:
+                # eq. 23 over every rest interval of every orientation, solved jointly
+                # for the biases and one attitude correction of the carried-back
+                # trajectory; then the 6-state filter once with those means fixed
+                C0 = carry_back(p.nav.C_b_n, iv, p.b_g, self.site.lat)
+                b_g = p.b_g
+                for _ in range(3):
+                    b_a, b_g, e = self._multiposition_means(C0, iv, rest, b_g)
+                    C0 = rotvec_to_dcm(e) @ C0
+                p2 = self._new_pass(C0, b_a, b_g)
+                p2.fixed_U = (b_a, b_g)
+                self._run(p2, iv, rest)
             self._pass = p2
             self.warnings.append("second pass over the stored rest data from the first pass's biases and attitude")
         self.phase = "done"
