@@ -7,6 +7,8 @@ because they sit on the per-sample path.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -52,6 +54,31 @@ def rotvec_to_dcm(phi):
     K = skew(phi)
     eye = np.broadcast_to(np.eye(3), K.shape)
     return eye + s * K + c * (K @ K)
+
+
+def rot3(phi):
+    """``exp([phi x])`` for one rotation vector (3,): the per-interval fast path."""
+    x, y, z = float(phi[0]), float(phi[1]), float(phi[2])
+    a2 = x * x + y * y + z * z
+    if a2 < 1e-12:
+        s = 1.0 - a2 / 6.0
+        c = 0.5 - a2 / 24.0
+    else:
+        a = math.sqrt(a2)
+        s = math.sin(a) / a
+        c = (1.0 - math.cos(a)) / a2
+    return np.array(
+        [
+            [1.0 - c * (y * y + z * z), -s * z + c * x * y, s * y + c * x * z],
+            [s * z + c * x * y, 1.0 - c * (x * x + z * z), -s * x + c * y * z],
+            [-s * y + c * x * z, s * x + c * y * z, 1.0 - c * (x * x + y * y)],
+        ]
+    )
+
+
+def cross3(a, b):
+    """Cross product of two 3-vectors without numpy's general-axis overhead."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def dcm_to_rotvec(C):

@@ -32,14 +32,14 @@ from . import earth
 from . import errormodel as em
 from . import kalman
 from . import units as u
-from .attitude import attitude_error, euler_to_dcm, rotvec_to_dcm, skew, wrap_pi
+from .attitude import attitude_error, euler_to_dcm, rot3, skew, wrap_pi
 from .coarse import CoarseResult, coarse_align
 from .errors import BadInputError, HeadingUnavailableWarning, NoDataError
 from .imu import ImuBatch, validate
 from .motion import RestDetector
 from .observability import Estimate, report
 from .sensor import SensorModel
-from .strapdown import Intervals, NavState, carry_back, compensate, interval_starts, nav_step, preintegrate
+from .strapdown import Intervals, NavState, body_rotations, carry_back, compensate, nav_step, preintegrate
 
 METHODS = ("proposed", "conventional")
 
@@ -121,6 +121,7 @@ class AlignConfig:
     zupt_sigma: float = 1e-5
     second_pass: bool = True
     coarse_method: str = "auto"
+    max_passes: int = 3
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -139,7 +140,6 @@ class _Pass:
     b_a: np.ndarray
     b_g: np.ndarray
     P: np.ndarray  # 15x15 covariance (both methods: the filter's, or the audit track)
-    P0: np.ndarray  # 15x15 covariance with the same process noise and no measurement
     P6: np.ndarray | None = None  # proposed: the 6-state filter covariance
     # proposed: running sums of eq. 24
     sum_f: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -152,6 +152,7 @@ class _Pass:
     C_ref: np.ndarray | None = None  # reference attitude, corrected by its estimated error
     fixed_U: tuple | None = None  # proposed, second pass: bias means over all the rest data
     t_preloaded: float = -np.inf  # proposed: the coarse window is already in the sums up to here
+    x_b: np.ndarray | None = None  # iterated pass: bias error state kept open loop (nominal fixed)
     was_moving: bool = False
     k: int = 0  # next interval index
     nis_sum: float = 0.0
@@ -160,6 +161,7 @@ class _Pass:
     last_mag_t: float = -np.inf
     cache_key: tuple | None = None
     cache_val: tuple | None = None
+    cache6: tuple | None = None
 
 
 class Aligner:
@@ -401,7 +403,7 @@ class Aligner:
     def _new_pass(self, C0, b_a0, b_g0) -> _Pass:
         P = self._prior_cov()
         nav = NavState(C0.copy(), np.zeros(3), self.site.r.copy())
-        p = _Pass(nav, b_a0.copy(), b_g0.copy(), P, P.copy())
+        p = _Pass(nav, b_a0.copy(), b_g0.copy(), P)
         p.C_lin = C0.copy()
         if self.aiding.reference_rpy is not None:
             p.C_ref = euler_to_dcm(*self.aiding.reference_rpy)
@@ -511,15 +513,24 @@ class Aligner:
             if moving:
                 # in motion the linearization point follows the measured rotation;
                 # at rest the true attitude is constant, so it stays frozen
-                Z = p.nav.C_b_n @ rotvec_to_dcm(phi).T @ C_prev.T  # rotation of n over the step
-                p.C_lin = Z @ C_lin @ rotvec_to_dcm(phi)
+                Z = p.nav.C_b_n @ rot3(phi).T @ C_prev.T  # rotation of n over the step
+                p.C_lin = Z @ C_lin @ rot3(phi)
             p.P = kalman.predict_cov(p.P, Phi, Qd)
-            # what the prior alone would know now: the reference for observability
-            p.P0 = kalman.predict_cov(p.P0, Phi, Qd)
+            if p.x_b is not None:
+                # the open-loop bias error moves the other error states over the step;
+                # fold that into the nominal at once (closed loop for r, v, eps)
+                dx = Phi[:, 9:15] @ p.x_b
+                p.x_b = dx[9:15].copy()
+                dx[9:15] = 0.0
+                self._feedback_nav(p, dx)
             if not conv:
-                F6 = em.F6_matrix(p.nav.r, p.nav.v_n, C_lin, f_b, g=g)
-                B6 = em.B6_matrix(C_lin)
-                Phi6, Q6 = em.discretize(F6, B6 @ Qc[:6, :6] @ B6.T, T)
+                if key is not None and p.cache6 is not None and p.cache6[0] == key and p.cache6[3] is p.cache_val:
+                    Phi6, Q6 = p.cache6[1], p.cache6[2]
+                else:
+                    F6 = em.F6_matrix(p.nav.r, p.nav.v_n, C_lin, f_b, g=g)
+                    B6 = em.B6_matrix(C_lin)
+                    Phi6, Q6 = em.discretize(F6, B6 @ Qc[:6, :6] @ B6.T, T)
+                    p.cache6 = (key, Phi6, Q6, p.cache_val)
                 p.P6 = kalman.predict_cov(p.P6, Phi6, Q6)
             if moving:
                 p.ref_valid = False
@@ -573,7 +584,11 @@ class Aligner:
                 H = np.vstack([H, H_r])
                 y = np.concatenate([y, p.nav.r - site.r])
                 R = _blockdiag([R, R_pos])
-            x, P, corr = kalman.correct(np.zeros(n), p.P, y, H, R, gate=None)
+            x0 = np.zeros(n)
+            if p.x_b is not None:
+                x0[9:15] = p.x_b
+                y = y - H[:, 9:15] @ p.x_b
+            x, P, corr = kalman.correct(x0, p.P, y, H, R, gate=None)
             p.nis_sum += corr.nis
             p.nis_n += corr.dof
             if conv:
@@ -590,7 +605,7 @@ class Aligner:
                     x6, P6, _ = kalman.correct(np.zeros(6), p.P6, y[:m6][keep], H6[keep], R6[np.ix_(keep, keep)], gate=None)
                     p.P6 = P6
                     p.nav.v_n = p.nav.v_n - x6[0:3]
-                    p.nav.C_b_n = rotvec_to_dcm(x6[3:6]) @ p.nav.C_b_n
+                    p.nav.C_b_n = rot3(x6[3:6]) @ p.nav.C_b_n
                 p.nav.r = site.r.copy()
         p.k += len(iv)
         if not conv:
@@ -620,9 +635,9 @@ class Aligner:
         idx = np.flatnonzero(rest)
         Cs = np.empty((len(iv), 3, 3))
         C = C0
+        phis = body_rotations(iv, b_g)
         for k in range(len(iv)):
-            phi = iv.alpha[k] - b_g * iv.T[k] + iv.beta[k] - 0.5 * np.cross(b_g, iv.c_con[k])
-            C = rotvec_to_dcm(-w_ie * iv.T[k]) @ C @ rotvec_to_dcm(phi)
+            C = rot3(-w_ie * iv.T[k]) @ C @ rot3(phis[k])
             Cs[k] = C
         Ct = np.transpose(Cs[idx], (0, 2, 1))  # C_k^T
         T = iv.T[idx]
@@ -643,6 +658,10 @@ class Aligner:
         Wt = np.concatenate([np.repeat(wa[:, None], 3, 1), np.repeat(wg[:, None], 3, 1)], axis=1)
         N = np.einsum("kij,ki,kil->jl", A, Wt, A)
         r = np.einsum("kij,ki,ki->j", A, Wt, y)
+        # the prior, as in the filter: zero-mean biases, and the attitude correction of the
+        # carried-back trajectory as uncertain as the coarse attitude
+        prior = self._prior()
+        N += np.diag(1.0 / np.concatenate([prior[9:15], prior[6:9]]) ** 2)
         x = np.linalg.lstsq(N, r, rcond=1e-12)[0]
         return x[0:3], x[3:6], x[6:9]
 
@@ -666,14 +685,22 @@ class Aligner:
         # added to the reported heading variance instead
         return y, H, np.array([[white**2]])
 
+    def _feedback_nav(self, p: _Pass, x):
+        p.nav.r = p.nav.r - x[0:3]
+        p.nav.v_n = p.nav.v_n - x[3:6]
+        p.nav.C_b_n = rot3(x[6:9]) @ p.nav.C_b_n
+
     def _feedback(self, p: _Pass, x):
         p.nav.r = p.nav.r - x[0:3]
         p.nav.v_n = p.nav.v_n - x[3:6]
-        p.nav.C_b_n = rotvec_to_dcm(x[6:9]) @ p.nav.C_b_n
-        p.b_a = p.b_a + x[9:12]
-        p.b_g = p.b_g + x[12:15]
+        p.nav.C_b_n = rot3(x[6:9]) @ p.nav.C_b_n
+        if p.x_b is None:
+            p.b_a = p.b_a + x[9:12]
+            p.b_g = p.b_g + x[12:15]
+        else:
+            p.x_b = x[9:15].copy()
         if len(x) == 18:
-            p.C_ref = rotvec_to_dcm(x[15:18]) @ p.C_ref
+            p.C_ref = rot3(x[15:18]) @ p.C_ref
 
     # ------------------------------------------------------------------ output
     def _all_intervals(self):
@@ -699,12 +726,14 @@ class Aligner:
     def _report(self, p: _Pass, final=False) -> Estimate:
         iv, rest = self._all_intervals()
         t_fine = float(np.sum(iv.T[rest])) if len(iv) else 0.0
+        b_a, b_g = p.b_a, p.b_g
+        if p.x_b is not None:
+            b_a, b_g = b_a + p.x_b[0:3], b_g + p.x_b[3:6]
         est = report(
             C_b_n=p.nav.C_b_n,
-            b_a=p.b_a,
-            b_g=p.b_g,
+            b_a=b_a,
+            b_g=b_g,
             P=p.P,
-            P0=p.P0,
             prior=self._prior(),
             site=self.site,
             sensor=self.sensor,
@@ -759,9 +788,26 @@ class Aligner:
             )
         if turned and self.config.second_pass and len(iv):
             if self.config.method == "conventional":
-                C0 = carry_back(p.nav.C_b_n, iv, p.b_g, self.site.lat)
-                p2 = self._new_pass(C0, p.b_a, p.b_g)
-                self._run(p2, iv, rest)
+                # re-run from the carried-back attitude until the linearization point
+                # settles (the first pass may start tens of degrees off in heading)
+                C_start = None
+                for _ in range(self.config.max_passes):
+                    b_a_tot, b_g_tot = p.b_a, p.b_g
+                    if p.x_b is not None:
+                        b_a_tot, b_g_tot = p.b_a + p.x_b[0:3], p.b_g + p.x_b[3:6]
+                    C0 = carry_back(p.nav.C_b_n, iv, b_g_tot, self.site.lat)
+                    # iterated EKF: the previous pass gives the linearization point (attitude
+                    # and nominal biases), while the prior stays where it was (zero-mean
+                    # biases: the bias error starts at -b_nominal, open loop). Re-centring
+                    # the prior on the first pass's estimates would count the data twice
+                    # and shrink the weakly observable vertical gyro bias below its sigma.
+                    p2 = self._new_pass(C0, b_a_tot, b_g_tot)
+                    p2.x_b = -np.concatenate([b_a_tot, b_g_tot])  # prior mean of b - b_nominal
+                    self._run(p2, iv, rest)
+                    moved = np.inf if C_start is None else np.linalg.norm(attitude_error(C0, C_start))
+                    C_start, p = C0, p2
+                    if moved < np.deg2rad(0.001):
+                        break
             else:
                 # eq. 23 over every rest interval of every orientation, solved jointly
                 # for the biases and one attitude correction of the carried-back
@@ -770,7 +816,7 @@ class Aligner:
                 b_g = p.b_g
                 for _ in range(3):
                     b_a, b_g, e = self._multiposition_means(C0, iv, rest, b_g)
-                    C0 = rotvec_to_dcm(e) @ C0
+                    C0 = rot3(e) @ C0
                 p2 = self._new_pass(C0, b_a, b_g)
                 p2.fixed_U = (b_a, b_g)
                 self._run(p2, iv, rest)

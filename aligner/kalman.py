@@ -9,7 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
 from scipy.stats import chi2
 
 from .errors import BadInputError
@@ -64,14 +63,16 @@ def correct(x, P, y, H, R, gate: float | None = None):
     PHt = P @ H.T
     S = H @ PHt + R
     try:
-        cf = cho_factor(S, lower=True, check_finite=False)
+        L = np.linalg.cholesky(S)
     except np.linalg.LinAlgError:
         return x, P, Correction(False, float("inf"), len(y))
-    Sy = cho_solve(cf, y, check_finite=False)
+    # S^-1 [y, H P] by two triangular solves on the Cholesky factor
+    Z = np.linalg.solve(L.T, np.linalg.solve(L, np.column_stack([y, PHt.T])))
+    Sy = Z[:, 0]
     nis = float(y @ Sy)
     if gate is not None and nis > gate:
         return x, P, Correction(False, nis, len(y))
-    K = cho_solve(cf, PHt.T, check_finite=False).T  # K = P H^T S^-1
+    K = Z[:, 1:].T  # K = P H^T S^-1
     x = x + K @ y
     IKH = np.eye(P.shape[0]) - K @ H
     P = IKH @ P @ IKH.T + K @ R @ K.T

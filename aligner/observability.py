@@ -92,7 +92,8 @@ class Estimate:
     attitude_observable : (3,) bool, data-determined (not limited by a bias prior)
     heading_source : "gyrocompass", "magnetometer", "reference" or "none"
     accel_bias, gyro_bias : (3,) body-axis :class:`AxisReport` each, SI
-    P : (9, 9) covariance of [eps_n, b_a, b_g] as reported
+    P : (9, 9) covariance of the reported errors ``[eps_n, b^_a - b_a, b^_g - b_g]``
+        (estimate minus truth throughout; eps_n as in ``C^ = (I - [eps x]) C``)
     unobservable_dims : how many attitude/bias combinations the data could not see
     coarse_euler : (3,) rad coarse attitude (yaw None when unavailable)
     """
@@ -137,7 +138,7 @@ class Estimate:
         return [None if a.value is None else a.value / u.DPH for a in self.gyro_bias]
 
 
-def report(*, C_b_n, b_a, b_g, P, P0, prior, site, sensor, coarse, aiding, gravity_sigma, mag_sigma, method, phase, t,
+def report(*, C_b_n, b_a, b_g, P, prior, site, sensor, coarse, aiding, gravity_sigma, mag_sigma, method, phase, t,
            n_samples, duration, fine_rest_s, warnings, detector, nis) -> Estimate:
     """Turn a filter's state into the honest report described in the module docstring."""
     D = prior[6:15]
@@ -171,6 +172,10 @@ def report(*, C_b_n, b_a, b_g, P, P0, prior, site, sensor, coarse, aiding, gravi
     C_n_b = C_rep.T
     Prep[3:6, 3:6] += C_n_b @ np.diag([0.0, 0.0, gravity_sigma**2]) @ C_n_b.T
     Prep = 0.5 * (Prep + Prep.T)
+    # the filter's bias error is b - b^ (eq. 16); the report's is b^ - b like the
+    # attitude's (C^ = (I - [eps x]) C): every component "estimate minus truth"
+    S = np.concatenate([np.ones(3), -np.ones(6)])
+    Prep = Prep * np.outer(S, S)
 
     J = euler_jacobian(C_rep)
     Pe = J @ Prep[0:3, 0:3] @ J.T

@@ -11,10 +11,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 
 from . import earth
-from .attitude import rotvec_to_dcm
+from .attitude import cross3, rot3, rotvec_to_dcm
 
 _FIELDS = ("t_end", "T", "alpha", "beta", "dv_sum", "dv_rot", "s_tdv", "s_thdt", "c_con", "mag", "n")
 
@@ -147,8 +149,8 @@ def compensate(iv: Intervals, k: int, b_a, b_g):
     gyro bias of 0.3 deg/s over 0.1 s).
     """
     T = iv.T[k]
-    phi = iv.alpha[k] - b_g * T + iv.beta[k] - 0.5 * np.cross(b_g, iv.c_con[k])
-    dvb = iv.dv_sum[k] - b_a * T + iv.dv_rot[k] - np.cross(b_g, iv.s_tdv[k]) - np.cross(iv.s_thdt[k], b_a)
+    phi = iv.alpha[k] - b_g * T + iv.beta[k] - 0.5 * cross3(b_g, iv.c_con[k])
+    dvb = iv.dv_sum[k] - b_a * T + iv.dv_rot[k] - cross3(b_g, iv.s_tdv[k]) - cross3(iv.s_thdt[k], b_a)
     return phi, dvb
 
 
@@ -172,18 +174,22 @@ def nav_step(nav: NavState, phi, dv_b, T, g=None) -> NavState:
     """
     lon, lat, h = nav.r
     v = nav.v_n
-    w_ie = earth.omega_ie_n(lat)
-    w_en = earth.omega_en_n(lat, h, v)
+    sL, cL = math.sin(lat), math.cos(lat)
+    d = 1.0 - earth.E2 * sL * sL
+    N = earth.R_E / math.sqrt(d)
+    M = earth.R_E * (1.0 - earth.E2) / (d * math.sqrt(d))
+    W = earth.OMEGA_E
+    w_ie = np.array([W * cL, 0.0, -W * sL])
+    w_en = np.array([v[1] / (N + h), -v[0] / (M + h), -v[1] * sL / cL / (N + h)])
     zeta = (w_ie + w_en) * T
     C = nav.C_b_n
     dvn = C @ dv_b
-    dvn = dvn - 0.5 * np.cross(zeta, dvn)
-    gv = earth.gravity(lat, h) if g is None else g
-    v_new = v + dvn + (np.array([0.0, 0.0, gv]) - np.cross(2 * w_ie + w_en, v)) * T
-    C_new = rotvec_to_dcm(-zeta) @ C @ rotvec_to_dcm(phi)
-    M, N = earth.radii(lat)
+    dvn = dvn - 0.5 * cross3(zeta, dvn)
+    gv = float(earth.gravity(lat, h)) if g is None else g
+    v_new = v + dvn + (np.array([0.0, 0.0, gv]) - cross3(2 * w_ie + w_en, v)) * T
+    C_new = rot3(-zeta) @ C @ rot3(phi)
     vm = 0.5 * (v + v_new)
-    r_new = nav.r + np.array([vm[1] / ((N + h) * np.cos(lat)), vm[0] / (M + h), -vm[2]]) * T
+    r_new = nav.r + np.array([vm[1] / ((N + h) * cL), vm[0] / (M + h), -vm[2]]) * T
     return NavState(C_new, v_new, r_new)
 
 
@@ -191,8 +197,14 @@ def carry_back(C_end, iv: Intervals, b_g, lat) -> np.ndarray:
     """Carry an attitude at the end of ``iv`` back to its start through the recorded gyros
     (bias ``b_g`` removed), at rest (transport rate zero). Returns ``C_b_n`` at the start."""
     w_ie = earth.omega_ie_n(lat)
+    phis = body_rotations(iv, b_g)
     C = C_end
     for k in range(len(iv) - 1, -1, -1):
-        phi = iv.alpha[k] - b_g * iv.T[k] + iv.beta[k] - 0.5 * np.cross(b_g, iv.c_con[k])
-        C = rotvec_to_dcm(w_ie * iv.T[k]) @ C @ rotvec_to_dcm(phi).T
+        C = rot3(w_ie * iv.T[k]) @ C @ rot3(phis[k]).T
     return C
+
+
+def body_rotations(iv: Intervals, b_g) -> np.ndarray:
+    """(K, 3) bias-compensated rotation vectors of every interval (vectorized)."""
+    b = np.asarray(b_g, dtype=float)
+    return iv.alpha - b[None, :] * iv.T[:, None] + iv.beta - 0.5 * _cross(np.broadcast_to(b, iv.c_con.shape), iv.c_con)

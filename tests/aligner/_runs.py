@@ -1,0 +1,72 @@
+"""Shared, cached alignment runs of the reference scenarios for the accuracy tests."""
+
+from __future__ import annotations
+
+import functools
+import warnings
+
+import numpy as np
+
+from aligner.attitude import attitude_error
+from aligner.earth import Site
+from aligner.fine import AlignConfig, Aiding, align
+from sim.scenario import load_scenario, simulate
+
+SEEDS = range(5)
+
+
+def aiding_for(sc, truth, reference_sigma_deg=1e-5):
+    ref = tuple(np.atleast_2d(truth.reference_euler_rad)[0]) if sc.aiding.reference else None
+    mag = sc.aiding.magnetometer
+    return Aiding(
+        zupt=sc.aiding.zupt,
+        position=sc.aiding.position,
+        reference_rpy=ref,
+        reference_sigma=(np.deg2rad(reference_sigma_deg),) * 3,
+        magnetometer=mag,
+        declination=truth.declination_rad if mag else None,
+        mag_hard_iron=tuple(truth.hard_iron) if mag else (0.0, 0.0, 0.0),
+    )
+
+
+@functools.lru_cache(maxsize=None)
+def run(name: str, method: str, seed: int, randomize: bool = False, measured_gravity: bool = False):
+    """Simulate and align; return (estimate, truth, scenario)."""
+    sc = load_scenario(name)
+    r = simulate(sc, seed, randomize_biases=randomize)
+    site = r.truth.site
+    if measured_gravity:
+        s = site.as_dict()
+        site = Site(s["lat_deg"], s["lon_deg"], s["alt_m"], gravity_m_s2=s["gravity_m_s2"])
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        est = align(r.imu, site, sc.sensor_model(), AlignConfig(method=method), aiding_for(sc, r.truth))
+    return est, r.truth, sc
+
+
+def errors(est, truth):
+    """Attitude error eps_n (rad) at the end, bias errors (SI), with NaN where unreported."""
+    eps = attitude_error(est.C_b_n, truth.C_b_n[-1])
+    ba = np.array([np.nan if a.value is None else a.value for a in est.accel_bias]) - truth.accel_bias[-1]
+    bg = np.array([np.nan if a.value is None else a.value for a in est.gyro_bias]) - truth.gyro_bias[-1]
+    return eps, ba, bg
+
+
+def euler_error(est, truth):
+    e = np.array([np.nan if x is None else x for x in est.euler]) - truth.euler_rad[-1]
+    e[2] = (e[2] + np.pi) % (2 * np.pi) - np.pi
+    return e
+
+
+def single_position_prediction(truth):
+    """method.md section 8: eps_N = Da_E/g, eps_E = -Da_N/g, eps_D = Dg_E/(W cos L) - tan L Da_E/g,
+    and the exact gyrocompass heading error atan2(Dg_E, W cos L + Dg_N) - tan L Da_E / g."""
+    C = truth.C_b_n[-1]
+    Da = C @ truth.accel_bias[-1]
+    Dg = C @ truth.gyro_bias[-1]
+    g = truth.site.g
+    L = truth.site.lat
+    Wn = 7.292115e-5 * np.cos(L)
+    lin = np.array([Da[1] / g, -Da[0] / g, Dg[1] / Wn - np.tan(L) * Da[1] / g])
+    exact_heading = np.arctan2(Dg[1], Wn + Dg[0]) - np.tan(L) * Da[1] / g
+    return lin, exact_heading

@@ -1,0 +1,41 @@
+"""NEES: every printed sigma is the error actually made.
+
+A NEES test needs the truth drawn from the distribution the estimator assumes, so the
+biases are drawn from the sensor profile's prior for each seed (fixed scenario biases
+would test the prior, not the filter), and the site's gravity is given as measured (the
+simulator has no gravity anomaly to match the normal-gravity model's 30 micro-g sigma).
+The states are those the report flags observable (method.md section 10).
+"""
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from _runs import SEEDS, errors, run
+
+
+def nees(est, truth):
+    eps, ba, bg = errors(est, truth)
+    e = np.concatenate([eps, np.nan_to_num(ba), np.nan_to_num(bg)])
+    # the observable states: attitude where all three angles are data-determined (in one
+    # orientation the attitude is prior-limited and is checked against the
+    # single-position prediction instead), and the biases flagged observable
+    keep = [0, 1, 2] if all(est.attitude_observable) else []
+    keep += [3 + i for i in range(3) if est.accel_bias[i].observable]
+    keep += [6 + i for i in range(3) if est.gyro_bias[i].observable]
+    P = est.P[np.ix_(keep, keep)]
+    x = e[keep]
+    return float(x @ np.linalg.solve(P, x)), len(keep)
+
+
+@pytest.mark.parametrize("name", ["paper", "self-tactical", "two-position"])
+@pytest.mark.parametrize("method", ["conventional", "proposed"])
+def test_nees_inside_the_95_percent_interval(name, method):
+    total, dof = 0.0, 0
+    for seed in SEEDS:
+        est, tr, _ = run(name, method, seed, randomize=True, measured_gravity=True)
+        v, k = nees(est, tr)
+        total += v
+        dof += k
+    lo, hi = chi2.ppf([0.025, 0.975], dof)
+    assert lo <= total <= hi, (total / dof, lo / dof, hi / dof)

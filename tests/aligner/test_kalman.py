@@ -1,0 +1,52 @@
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from aligner import kalman
+
+
+def _random_spd(rng, n, scale=1.0):
+    A = rng.normal(size=(n, n))
+    return scale * (A @ A.T + n * np.eye(n))
+
+
+def test_joseph_update_matches_textbook():
+    rng = np.random.default_rng(1)
+    n, m = 6, 3
+    P = _random_spd(rng, n)
+    H = rng.normal(size=(m, n))
+    R = _random_spd(rng, m, 0.1)
+    x = rng.normal(size=n)
+    y = rng.normal(size=m)
+    x1, P1, c = kalman.correct(x, P, y, H, R)
+    S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    assert np.allclose(x1, x + K @ y, atol=1e-12)
+    assert np.allclose(P1, (np.eye(n) - K @ H) @ P, atol=1e-10)
+    assert c.accepted and np.isclose(c.nis, y @ np.linalg.solve(S, y))
+
+
+def test_gate_rejects_outlier_and_keeps_state():
+    P = np.eye(2)
+    H = np.eye(2)
+    R = 0.01 * np.eye(2)
+    x, P1, c = kalman.correct(np.zeros(2), P, np.array([50.0, 0.0]), H, R, gate=kalman.chi2_gate(2))
+    assert not c.accepted and np.all(x == 0) and P1 is P
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 10_000))
+def test_covariance_stays_symmetric_positive_definite(seed):
+    rng = np.random.default_rng(seed)
+    n = 15
+    P = _random_spd(rng, n, 1e-2)
+    for _ in range(30):
+        Phi = np.eye(n) + 0.05 * rng.normal(size=(n, n))
+        Q = _random_spd(rng, n, 1e-6)
+        P = kalman.predict_cov(P, Phi, Q)
+        m = rng.integers(1, 7)
+        H = rng.normal(size=(m, n))
+        R = _random_spd(rng, m, 10.0 ** rng.uniform(-12, 0))
+        _, P, _ = kalman.correct(np.zeros(n), P, rng.normal(size=m), H, R)
+        assert np.allclose(P, P.T, atol=0)
+        assert np.linalg.eigvalsh(P).min() > 0
