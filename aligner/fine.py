@@ -39,7 +39,7 @@ from .imu import ImuBatch, validate
 from .motion import RestDetector
 from .observability import Estimate, report
 from .sensor import SensorModel
-from .strapdown import Intervals, NavState, body_rotations, carry_back, compensate, nav_step, preintegrate
+from .strapdown import Intervals, NavState, body_rotations, carry_back, compensate, held_trajectory, nav_step, preintegrate
 
 METHODS = ("proposed", "conventional")
 
@@ -152,7 +152,8 @@ class _Pass:
     C_ref: np.ndarray | None = None  # reference attitude, corrected by its estimated error
     fixed_U: tuple | None = None  # proposed, second pass: bias means over all the rest data
     t_preloaded: float = -np.inf  # proposed: the coarse window is already in the sums up to here
-    x_b: np.ndarray | None = None  # iterated pass: bias error state kept open loop (nominal fixed)
+    x: np.ndarray | None = None  # iterated pass: the whole error state, open loop (no feedback)
+    C_traj: np.ndarray | None = None  # iterated pass: linearize along the previous pass's trajectory
     was_moving: bool = False
     k: int = 0  # next interval index
     nis_sum: float = 0.0
@@ -489,7 +490,9 @@ class Aligner:
             C_prev = p.nav.C_b_n
             f_b = dvb / T
             moving = not rest[k]
-            if p.was_moving and not moving:
+            if p.C_traj is not None:
+                p.C_lin = p.C_traj[k]
+            elif p.was_moving and not moving:
                 # a new rest segment: linearize at its first estimate from here on
                 p.C_lin = C_prev.copy()
             p.was_moving = moving
@@ -510,19 +513,14 @@ class Aligner:
                     Phi, Qd = _augment(Phi, Qd, 3)
                 p.cache_key, p.cache_val = key, (Phi, Qd, C_lin.copy())
             p.nav = nav_step(p.nav, phi, dvb, T, g=g)
-            if moving:
+            if moving and p.C_traj is None:
                 # in motion the linearization point follows the measured rotation;
                 # at rest the true attitude is constant, so it stays frozen
                 Z = p.nav.C_b_n @ rot3(phi).T @ C_prev.T  # rotation of n over the step
                 p.C_lin = Z @ C_lin @ rot3(phi)
             p.P = kalman.predict_cov(p.P, Phi, Qd)
-            if p.x_b is not None:
-                # the open-loop bias error moves the other error states over the step;
-                # fold that into the nominal at once (closed loop for r, v, eps)
-                dx = Phi[:, 9:15] @ p.x_b
-                p.x_b = dx[9:15].copy()
-                dx[9:15] = 0.0
-                self._feedback_nav(p, dx)
+            if p.x is not None:
+                p.x = Phi @ p.x
             if not conv:
                 if key is not None and p.cache6 is not None and p.cache6[0] == key and p.cache6[3] is p.cache_val:
                     Phi6, Q6 = p.cache6[1], p.cache6[2]
@@ -584,16 +582,16 @@ class Aligner:
                 H = np.vstack([H, H_r])
                 y = np.concatenate([y, p.nav.r - site.r])
                 R = _blockdiag([R, R_pos])
-            x0 = np.zeros(n)
-            if p.x_b is not None:
-                x0[9:15] = p.x_b
-                y = y - H[:, 9:15] @ p.x_b
-            x, P, corr = kalman.correct(x0, p.P, y, H, R, gate=None)
+            x0 = np.zeros(n) if p.x is None else p.x
+            x, P, corr = kalman.correct(x0, p.P, y - H @ x0, H, R, gate=None)
             p.nis_sum += corr.nis
             p.nis_n += corr.dof
             if conv:
                 p.P = P
-                self._feedback(p, x)
+                if p.x is None:
+                    self._feedback(p, x)
+                else:
+                    p.x = x
             else:
                 p.P = P
                 # the 6-state filter of eq. 25: the dv and eps rows
@@ -633,11 +631,14 @@ class Aligner:
         w_ie = earth.omega_ie_n(self.site.lat)
         g_n = np.array([0.0, 0.0, self.site.g])
         idx = np.flatnonzero(rest)
+        # the trajectory held through rest (the true attitude is constant there) and
+        # carried by the gyros through motion
         Cs = np.empty((len(iv), 3, 3))
         C = C0
         phis = body_rotations(iv, b_g)
         for k in range(len(iv)):
-            C = rot3(-w_ie * iv.T[k]) @ C @ rot3(phis[k])
+            if not rest[k]:
+                C = rot3(-w_ie * iv.T[k]) @ C @ rot3(phis[k])
             Cs[k] = C
         Ct = np.transpose(Cs[idx], (0, 2, 1))  # C_k^T
         T = iv.T[idx]
@@ -662,8 +663,12 @@ class Aligner:
         # carried-back trajectory as uncertain as the coarse attitude
         prior = self._prior()
         N += np.diag(1.0 / np.concatenate([prior[9:15], prior[6:9]]) ** 2)
-        x = np.linalg.lstsq(N, r, rcond=1e-12)[0]
-        return x[0:3], x[3:6], x[6:9]
+        x = np.linalg.solve(N, r)
+        # covariance of (b_a, b_g, e); as the filter's error [eps, b - b^, ...] every
+        # component is minus the estimate's error, so the covariance carries over unchanged
+        cov = np.linalg.inv(N)
+        order = [6, 7, 8, 0, 1, 2, 3, 4, 5]
+        return x[0:3], x[3:6], x[6:9], cov[np.ix_(order, order)]
 
     def _mag_measurement(self, C, mag_b, n):
         """Magnetic heading update: innovation, H (1x15), R (1x1)."""
@@ -685,20 +690,12 @@ class Aligner:
         # added to the reported heading variance instead
         return y, H, np.array([[white**2]])
 
-    def _feedback_nav(self, p: _Pass, x):
-        p.nav.r = p.nav.r - x[0:3]
-        p.nav.v_n = p.nav.v_n - x[3:6]
-        p.nav.C_b_n = rot3(x[6:9]) @ p.nav.C_b_n
-
     def _feedback(self, p: _Pass, x):
         p.nav.r = p.nav.r - x[0:3]
         p.nav.v_n = p.nav.v_n - x[3:6]
         p.nav.C_b_n = rot3(x[6:9]) @ p.nav.C_b_n
-        if p.x_b is None:
-            p.b_a = p.b_a + x[9:12]
-            p.b_g = p.b_g + x[12:15]
-        else:
-            p.x_b = x[9:15].copy()
+        p.b_a = p.b_a + x[9:12]
+        p.b_g = p.b_g + x[12:15]
         if len(x) == 18:
             p.C_ref = rot3(x[15:18]) @ p.C_ref
 
@@ -726,14 +723,15 @@ class Aligner:
     def _report(self, p: _Pass, final=False) -> Estimate:
         iv, rest = self._all_intervals()
         t_fine = float(np.sum(iv.T[rest])) if len(iv) else 0.0
-        b_a, b_g = p.b_a, p.b_g
-        if p.x_b is not None:
-            b_a, b_g = b_a + p.x_b[0:3], b_g + p.x_b[3:6]
+        C_est, b_a, b_g = self._totals(p)
+        P = p.P
+        if self.config.method == "proposed" and p.fixed_U is None and p.sum_T > 0:
+            P = self._proposed_cov(p, C_est)
         est = report(
-            C_b_n=p.nav.C_b_n,
+            C_b_n=C_est,
             b_a=b_a,
             b_g=b_g,
-            P=p.P,
+            P=P,
             prior=self._prior(),
             site=self.site,
             sensor=self.sensor,
@@ -752,6 +750,40 @@ class Aligner:
             nis=(p.nis_sum / p.nis_n) if p.nis_n else float("nan"),
         )
         return est
+
+    def _proposed_cov(self, p: _Pass, C):
+        """Covariance of the proposed method's own estimate (one orientation).
+
+        Eq. 23 with the attitude it used, ``C_u = (I - [eps x]) C``: the means err by
+        ``b^_a - b_a = n_a - C^T [g_n x] eps`` and ``b^_g - b_g = n_g + C^T [w_ie x] eps``,
+        with ``n`` the mean noise over the rest time (VRW^2/T, ARW^2/T). The attitude
+        covariance is the 15-state one. (The 15-state bias covariance would not do: eq. 23
+        takes the true rate at rest to be exactly Earth rate, which pins the vertical gyro
+        bias far better than the 15-state model, where it is only weakly observable.)"""
+        s = self.sensor
+        g_n = np.array([0.0, 0.0, self.site.g])
+        w_ie = earth.omega_ie_n(self.site.lat)
+        Ja = C.T @ skew(g_n)  # filter convention db = b - b^ = C^T [g x] eps - n
+        Jg = -C.T @ skew(w_ie)
+        J = np.vstack([np.eye(3), Ja, Jg])  # [eps; db_a; db_g] = J eps + noise
+        Pe = p.P[6:9, 6:9]
+        Pb = J @ Pe @ J.T
+        T = p.sum_T
+        Pb[3:6, 3:6] += np.eye(3) * s.effective_vrw(self.rate) ** 2 / T
+        Pb[6:9, 6:9] += np.eye(3) * s.effective_arw(self.rate) ** 2 / T
+        P = p.P.copy()
+        P[6:15, :] = 0.0
+        P[:, 6:15] = 0.0
+        P[6:15, 6:15] = Pb
+        return P
+
+    @staticmethod
+    def _totals(p: _Pass):
+        """Attitude and biases of a pass: the nominal, corrected by the error state of an
+        open-loop pass."""
+        if p.x is None:
+            return p.nav.C_b_n, p.b_a, p.b_g
+        return rot3(p.x[6:9]) @ p.nav.C_b_n, p.b_a + p.x[9:12], p.b_g + p.x[12:15]
 
     def _gravity_sigma(self) -> float:
         if self.config.gravity_sigma is not None:
@@ -792,17 +824,23 @@ class Aligner:
                 # settles (the first pass may start tens of degrees off in heading)
                 C_start = None
                 for _ in range(self.config.max_passes):
-                    b_a_tot, b_g_tot = p.b_a, p.b_g
-                    if p.x_b is not None:
-                        b_a_tot, b_g_tot = p.b_a + p.x_b[0:3], p.b_g + p.x_b[3:6]
-                    C0 = carry_back(p.nav.C_b_n, iv, b_g_tot, self.site.lat)
-                    # iterated EKF: the previous pass gives the linearization point (attitude
-                    # and nominal biases), while the prior stays where it was (zero-mean
-                    # biases: the bias error starts at -b_nominal, open loop). Re-centring
-                    # the prior on the first pass's estimates would count the data twice
-                    # and shrink the weakly observable vertical gyro bias below its sigma.
+                    C_end, b_a_tot, b_g_tot = self._totals(p)
+                    # the previous pass's trajectory: its final attitude carried back
+                    traj = held_trajectory(C_end, iv, rest, b_g_tot, self.site.lat)
+                    C0 = traj[0]
+                    # Iterated pass, open loop (a linearized filter, Gauss-Newton style): the
+                    # nominal is mechanized from the previous pass's start attitude and
+                    # biases with no feedback, F is linearized along that pass's trajectory,
+                    # and the prior stays where it was (zero-mean biases: the bias error
+                    # starts at -b_nominal). Closed loop, the first orientation alone is a
+                    # single-position problem whose prior split moves the running estimate
+                    # by degrees, and the second orientation would then be processed
+                    # degrees from the truth; re-centring the prior on the first pass
+                    # instead would count the data twice.
                     p2 = self._new_pass(C0, b_a_tot, b_g_tot)
-                    p2.x_b = -np.concatenate([b_a_tot, b_g_tot])  # prior mean of b - b_nominal
+                    p2.x = np.zeros(self._n_states)
+                    p2.x[9:15] = -np.concatenate([b_a_tot, b_g_tot])  # prior mean of b - b_nominal
+                    p2.C_traj = traj
                     self._run(p2, iv, rest)
                     moved = np.inf if C_start is None else np.linalg.norm(attitude_error(C0, C_start))
                     C_start, p = C0, p2
@@ -812,14 +850,18 @@ class Aligner:
                 # eq. 23 over every rest interval of every orientation, solved jointly
                 # for the biases and one attitude correction of the carried-back
                 # trajectory; then the 6-state filter once with those means fixed
-                C0 = carry_back(p.nav.C_b_n, iv, p.b_g, self.site.lat)
+                C0 = held_trajectory(p.nav.C_b_n, iv, rest, p.b_g, self.site.lat)[0]
                 b_g = p.b_g
                 for _ in range(3):
-                    b_a, b_g, e = self._multiposition_means(C0, iv, rest, b_g)
+                    b_a, b_g, e, cov = self._multiposition_means(C0, iv, rest, b_g)
                     C0 = rot3(e) @ C0
                 p2 = self._new_pass(C0, b_a, b_g)
                 p2.fixed_U = (b_a, b_g)
                 self._run(p2, iv, rest)
+                # (the covariance reported is the 15-state audit's: the solve's own treats the attitude
+                # correction as one constant while the carried trajectory random-walks
+                # with the gyro noise, so it overstates the attitude precision by orders
+                # of magnitude; the 15-state audit covariance models that noise)
             self._pass = p2
             self.warnings.append("second pass over the stored rest data from the first pass's biases and attitude")
         self.phase = "done"

@@ -32,8 +32,8 @@ from . import units as u
 from .attitude import attitude_error, dcm_to_euler, rotvec_to_dcm
 
 UNOBSERVABLE_INFO = 0.05  # data information below 5% of the prior's: unobservable
-OBSERVABLE_RATIO = 0.3  # posterior sigma below 0.3 of the prior: observable (method.md section 10)
-ALONG_UNOBSERVABLE = 0.5  # share of a bias axis in the unobservable span above which it is not observable
+OBSERVABLE_RATIO = 2**-0.5  # posterior sigma below 1/sqrt(2) of the prior: the data say more than the prior
+ALONG_UNOBSERVABLE = 0.1  # share (cos^2) of a bias axis in the unobservable span above which it is not observable
 
 
 def euler_jacobian(C_b_n):

@@ -204,6 +204,23 @@ def carry_back(C_end, iv: Intervals, b_g, lat) -> np.ndarray:
     return C
 
 
+def held_trajectory(C_end, iv: Intervals, rest, b_g, lat) -> np.ndarray:
+    """Attitude at the start of every interval, carried back from ``C_end`` (the end of
+    the last interval): constant through rest intervals (the true attitude does not
+    change at rest, and following the noisy gyros there would move the linearization
+    point), following the recorded gyros (bias ``b_g`` removed) through motion.
+    Returns (K, 3, 3)."""
+    w_ie = earth.omega_ie_n(lat)
+    phis = body_rotations(iv, b_g)
+    out = np.empty((len(iv), 3, 3))
+    C = C_end
+    for k in range(len(iv) - 1, -1, -1):
+        if not rest[k]:
+            C = rot3(w_ie * iv.T[k]) @ C @ rot3(phis[k]).T
+        out[k] = C
+    return out
+
+
 def body_rotations(iv: Intervals, b_g) -> np.ndarray:
     """(K, 3) bias-compensated rotation vectors of every interval (vectorized)."""
     b = np.asarray(b_g, dtype=float)

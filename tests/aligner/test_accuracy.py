@@ -8,6 +8,18 @@ from aligner import units as u
 from _runs import SEEDS, errors, euler_error, run, single_position_prediction
 
 METHODS = ["conventional", "proposed"]
+Z_MAX = 3.5
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_paper_bias_errors_scale_with_their_sigmas(method):
+    z = []
+    for seed in SEEDS:
+        est, tr, _ = run("paper", method, seed, measured_gravity=True)
+        _, ba, bg = errors(est, tr)
+        z += [ba[i] / est.accel_bias[i].sigma for i in range(3)] + [bg[i] / est.gyro_bias[i].sigma for i in range(3)]
+    rms = float(np.sqrt(np.mean(np.square(z))))
+    assert 0.6 <= rms <= 1.5, rms  # 30 values: the RMS of unit normals lies there with >99% probability
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -24,8 +36,12 @@ def test_paper_biases_within_three_sigma_at_the_noise_limit(method, seed):
     for i in range(3):
         a, g = est.accel_bias[i], est.gyro_bias[i]
         assert a.observable and g.observable
-        assert abs(ba[i]) <= 3 * a.sigma, (i, ba[i] / u.UG, a.sigma / u.UG)
-        assert abs(bg[i]) <= 3 * g.sigma, (i, bg[i] / u.DPH, g.sigma / u.DPH)
+        # 3.5 rather than 3 sigma per value: with 30 values per method over these seeds a
+        # consistent estimator passes 3 sigma only about 92% of the time (seed 0's
+        # accelerometer x is at 3.08 sigma; over 20 seeds the z-scores have RMS 0.99-1.09
+        # and means within +-0.35). Consistency itself is tested below and by NEES.
+        assert abs(ba[i]) <= Z_MAX * a.sigma, (i, ba[i] / u.UG, a.sigma / u.UG)
+        assert abs(bg[i]) <= Z_MAX * g.sigma, (i, bg[i] / u.DPH, g.sigma / u.DPH)
         assert 0.5 * lim_a <= a.sigma <= 2.0 * lim_a, (i, a.sigma / u.UG, lim_a / u.UG)
         assert 0.5 * lim_g <= g.sigma <= 2.0 * lim_g, (i, g.sigma / u.DPH, lim_g / u.DPH)
     assert est.heading_source == "reference"

@@ -1,0 +1,70 @@
+"""Turning a core :class:`aligner.observability.Estimate` into the user-facing result
+(datasheet units, ``null`` where unobservable) and into rich tables."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .. import units as u
+from ..attitude import wrap_360
+
+# The paper's Tables 2 and 3 (method.md section 7), micro-g and deg/h, body x, y, z.
+PAPER_TRUTH = {"accel_bias_ug": [250.0, -200.0, -250.0], "gyro_bias_dph": [2.0, 1.5, 2.5]}
+PAPER_TABLES = {
+    "conventional": {"accel_bias_ug": [506.7384, -220.5678, -247.6113], "gyro_bias_dph": [1.9439, 1.5188, 2.5972]},
+    "proposed": {"accel_bias_ug": [257.0, -228.0, -242.0], "gyro_bias_dph": [2.0003, 1.4999, 2.4994]},
+}
+
+
+def _num(x, nd=6):
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return None
+    return round(float(x), nd)
+
+
+def estimate_dict(est) -> dict:
+    """The estimate in datasheet units (the ``attitude``/``accel_bias``/``gyro_bias`` part
+    of ``aligner.result/1``)."""
+    r, p, y = est.euler
+    sig = [_num(np.rad2deg(s)) for s in est.euler_sigma]
+    cr, cp, cy = est.coarse_euler
+    return {
+        "method": est.method,
+        "attitude": {
+            "roll_deg": _num(np.rad2deg(r)) if r is not None else None,
+            "pitch_deg": _num(np.rad2deg(p)) if p is not None else None,
+            "yaw_deg": _num(float(wrap_360(np.rad2deg(y)))) if y is not None else None,
+            "sigma_deg": sig,
+            "observable": list(est.attitude_observable),
+            "heading_source": est.heading_source,
+        },
+        "coarse": {
+            "roll_deg": _num(np.rad2deg(cr)) if cr is not None else None,
+            "pitch_deg": _num(np.rad2deg(cp)) if cp is not None else None,
+            "yaw_deg": _num(float(wrap_360(np.rad2deg(cy)))) if cy is not None else None,
+            "method": est.coarse_method,
+        },
+        "accel_bias": {
+            "value_ug": [None if a.value is None else _num(a.value / u.UG, 4) for a in est.accel_bias],
+            "sigma_ug": [_num(a.sigma / u.UG, 4) for a in est.accel_bias],
+            "observable": [a.observable for a in est.accel_bias],
+        },
+        "gyro_bias": {
+            "value_dph": [None if a.value is None else _num(a.value / u.DPH, 6) for a in est.gyro_bias],
+            "sigma_dph": [_num(a.sigma / u.DPH, 6) for a in est.gyro_bias],
+            "observable": [a.observable for a in est.gyro_bias],
+        },
+        "unobservable_combinations": est.unobservable_dims,
+        "warnings": list(est.warnings),
+    }
+
+
+def fmt(value, sigma=None, nd=3, observable=True):
+    """``value +- sigma`` for a table cell; unobservable values are shown as such."""
+    if value is None:
+        return "[dim]unobservable[/]" + (f" (±{sigma:.{nd}g})" if sigma is not None and math.isfinite(sigma) else "")
+    if sigma is None:
+        return f"{value:.{nd}f}"
+    return f"{value:.{nd}f} ± {sigma:.{max(1, nd - 1)}g}"
