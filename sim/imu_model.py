@@ -171,26 +171,10 @@ class MagModel:
 
 @functools.lru_cache(maxsize=64)
 def earth_field(lat_deg: float, lon_deg: float, alt_m: float, year: float = DEFAULT_MAG_YEAR):
-    """Earth magnetic field at a site from the World Magnetic Model (``pygeomag``).
+    """The WMM field at a site (see :func:`aligner.magnetic.earth_field`)."""
+    from aligner.magnetic import earth_field as _ef
 
-    Parameters
-    ----------
-    lat_deg, lon_deg : deg (geodetic; longitude wrapped into [-180, 180))
-    alt_m : m above the WGS-84 ellipsoid
-    year : decimal year (WMM-2025 is valid 2025.0-2030.0)
-
-    Returns
-    -------
-    field_n : (3,) tesla, ``[north, east, down]``
-    declination : rad, east of true north positive
-    """
-    from pygeomag import GeoMag
-
-    lon = ((float(lon_deg) + 180.0) % 360.0) - 180.0
-    r = GeoMag().calculate(glat=float(lat_deg), glon=lon, alt=float(alt_m) / 1000.0, time=float(year))
-    field = np.array([r.x, r.y, r.z]) * u.NT_T
-    field.setflags(write=False)
-    return field, float(np.deg2rad(r.d))
+    return _ef(lat_deg, lon_deg, alt_m, year)
 
 
 def gauss_legendre(order: int = 4) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,38 @@
+import json
+import subprocess
+import sys
+
+from aligner.service.cli import main
+
+
+def test_paper_json_schema_and_numbers(tmp_path):
+    out = tmp_path / "paper.json"
+    assert main(["paper", "--seed", "1", "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["schema"] == "aligner.paper/1"
+    assert doc["truth"]["accel_bias_ug"] == [250.0, -200.0, -250.0]
+    assert doc["truth"]["gyro_bias_dph"] == [2.0, 1.5, 2.5]
+    assert doc["paper"]["conventional"]["accel_bias_ug"][0] == 506.7384
+    assert doc["paper"]["proposed"]["gyro_bias_dph"][2] == 2.4994
+    for m in ("conventional", "proposed"):
+        R = doc["ours"][m]
+        assert set(R["accel_bias"]) >= {"value_ug", "sigma_ug", "observable"}
+        assert set(R["gyro_bias"]) >= {"value_dph", "sigma_dph", "observable"}
+        for i in range(3):
+            assert R["accel_bias"]["observable"][i] and R["gyro_bias"]["observable"][i]
+            assert abs(R["accel_bias"]["value_ug"][i] - doc["truth"]["accel_bias_ug"][i]) < 3.5 * R["accel_bias"]["sigma_ug"][i]
+            assert abs(R["gyro_bias"]["value_dph"][i] - doc["truth"]["gyro_bias_dph"][i]) < 3.5 * R["gyro_bias"]["sigma_dph"][i]
+
+
+def test_demo_runs_offline(capsys):
+    assert main(["demo", "--scenario", "mems", "--seed", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "magnetometer" in out and "unobservable" in out
+
+
+def test_user_mistakes_give_one_sentence_and_an_exit_code():
+    p = subprocess.run([sys.executable, "-m", "aligner", "demo", "--scenario", "no-such"], capture_output=True, text=True)
+    assert p.returncode == 4
+    assert "unknown scenario 'no-such'" in p.stderr and "Traceback" not in p.stderr
+    p = subprocess.run([sys.executable, "-m", "aligner", "paper", "--json", "/proc/forbidden/x.json"], capture_output=True, text=True)
+    assert p.returncode == 4 and "cannot write" in p.stderr and "Traceback" not in p.stderr
