@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test demo bench clean
+.PHONY: setup test demo clean
 
 setup: $(STAMP)
 
@@ -19,9 +19,6 @@ test: setup
 
 demo: setup
 	$(BIN)/aligner demo
-
-bench: setup
-	$(BIN)/aligner bench
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
