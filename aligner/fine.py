@@ -39,7 +39,7 @@ from .imu import ImuBatch, validate
 from .motion import RestDetector
 from .observability import Estimate, report
 from .sensor import SensorModel
-from .strapdown import Intervals, NavState, body_rotations, carry_back, compensate, held_trajectory, nav_step, preintegrate
+from .strapdown import Intervals, NavState, body_rotations, compensate, held_trajectory, nav_step, preintegrate
 
 METHODS = ("proposed", "conventional")
 
@@ -111,6 +111,8 @@ class AlignConfig:
     second_pass : re-run the fine filter from the start after an orientation change
         (method.md section 10: large initial heading errors break the linearization)
     coarse_method : "auto", "analytic" or "inertial"
+    max_passes : at most this many re-runs of the conventional filter (it stops when the
+        start attitude moves less than 0.001 deg between passes)
     """
 
     method: str = "proposed"
@@ -449,7 +451,6 @@ class Aligner:
         conv = self.config.method == "conventional"
         rate = self.rate
         g = None if not site.g_measured else site.g  # None: the normal-gravity model and its gradients
-        sig = self._prior()
         vrw, arw = s.effective_vrw(rate), s.effective_arw(rate)
         qba = 2 * s.accel_bias_instability**2 / s.accel_bias_tau if s.accel_bias_instability else 0.0
         qbg = 2 * s.gyro_bias_instability**2 / s.gyro_bias_tau if s.gyro_bias_instability else 0.0
@@ -478,7 +479,6 @@ class Aligner:
         C_ref = euler_to_dcm(*a.reference_rpy) if a.reference_rpy is not None else None
         w_ie = earth.omega_ie_n(site.lat)
         g_n = np.array([0.0, 0.0, site.g])
-        gate3 = kalman.chi2_gate(3, 0.999999)
         for k in range(len(iv)):
             T = float(iv.T[k])
             if conv:
@@ -809,7 +809,7 @@ class Aligner:
         p = self._pass
         ev = self._detector.events if self._detector else []
         turned = any(e.max_rotation_deg > 2.0 for e in ev)
-        if turned:
+        if ev:
             self.warnings.append(
                 "; ".join(
                     f"motion detected at t = {e.t_start:.2f} s"
@@ -863,7 +863,10 @@ class Aligner:
                 # with the gyro noise, so it overstates the attitude precision by orders
                 # of magnitude; the 15-state audit covariance models that noise)
             self._pass = p2
-            self.warnings.append("second pass over the stored rest data from the first pass's biases and attitude")
+            self.warnings.append(
+                "the vehicle changed orientation: fine filter re-run over the stored rest data along the first "
+                "pass's trajectory"
+            )
         self.phase = "done"
         self._final = self._report(self._pass, final=True)
         return self._final

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import units as u
-from .attitude import attitude_error, dcm_to_euler, rotvec_to_dcm
+from .attitude import dcm_to_euler, rotvec_to_dcm
 
 UNOBSERVABLE_INFO = 0.05  # data information below 5% of the prior's: unobservable
 OBSERVABLE_RATIO = 2**-0.5  # posterior sigma below 1/sqrt(2) of the prior: the data say more than the prior

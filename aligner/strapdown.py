@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from . import earth
-from .attitude import cross3, rot3, rotvec_to_dcm
+from .attitude import cross3, rot3
 
 _FIELDS = ("t_end", "T", "alpha", "beta", "dv_sum", "dv_rot", "s_tdv", "s_thdt", "c_con", "mag", "n")
 

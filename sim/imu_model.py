@@ -35,7 +35,6 @@ import numpy as np
 from scipy.signal import lfilter
 
 from aligner import earth
-from aligner import units as u
 from aligner.attitude import skew
 
 from .motion import Kinematics, Motion

@@ -166,8 +166,18 @@ def _interval_mask(t0, t1, a, b):
     return (np.asarray(t1) > a) & (np.asarray(t0) < b)
 
 
+class _Transient(Profile):
+    """A profile that moves between ``start_s`` and ``end_s`` and rests otherwise."""
+
+    def intervals(self):
+        return [(float(self.start_s), float(self.end_s))]
+
+    def varying(self, t0, t1):
+        return _interval_mask(t0, t1, self.start_s, self.end_s)
+
+
 @dataclass(frozen=True)
-class YawTurn(Profile):
+class YawTurn(_Transient):
     """A turn about the vertical: yaw grows by ``angle_deg`` starting at ``start_s``.
 
     The yaw rate rises from zero to ``rate_deg_s`` along a raised-cosine ramp of
@@ -241,19 +251,13 @@ class YawTurn(Profile):
         z = np.zeros_like(s)
         return np.stack([z, z, yaw], axis=-1), np.stack([z, z.copy(), rate], axis=-1)
 
-    def intervals(self):
-        return [(float(self.start_s), float(self.end_s))]
-
-    def varying(self, t0, t1):
-        return _interval_mask(t0, t1, self.start_s, self.end_s)
-
     @property
     def is_rotating(self):
         return self.angle_deg != 0
 
 
 @dataclass(frozen=True)
-class Push(Profile):
+class Push(_Transient):
     """A push: the yaw changes by ``yaw_deg`` within ``duration_s`` from ``start_s``.
 
     The yaw rate is a full raised cosine (Hann window),
@@ -291,12 +295,6 @@ class Push(Profile):
         rate = np.where(inside, (A / D) * (1.0 - np.cos(w * s)), 0.0)
         z = np.zeros_like(t)
         return np.stack([z, z, yaw], axis=-1), np.stack([z, z.copy(), rate], axis=-1)
-
-    def intervals(self):
-        return [(float(self.start_s), float(self.end_s))]
-
-    def varying(self, t0, t1):
-        return _interval_mask(t0, t1, self.start_s, self.end_s)
 
     @property
     def is_rotating(self):

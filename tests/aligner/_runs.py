@@ -38,7 +38,7 @@ def run(name: str, method: str, seed: int, randomize: bool = False, measured_gra
     if measured_gravity:
         s = site.as_dict()
         site = Site(s["lat_deg"], s["lon_deg"], s["alt_m"], gravity_m_s2=s["gravity_m_s2"])
-    with warnings.catch_warnings(record=True) as w:
+    with warnings.catch_warnings(record=True):
         warnings.simplefilter("always")
         est = align(r.imu, site, sc.sensor_model(), AlignConfig(method=method), aiding_for(sc, r.truth))
     return est, r.truth, sc
