@@ -57,6 +57,20 @@ class ImuBatch:
     def __len__(self) -> int:
         return len(self.t)
 
+    @classmethod
+    def from_increments(cls, t, dtheta, dvel, dt=None, **kw) -> "ImuBatch":
+        """From angle increments (rad) and velocity increments (m/s) over each sample
+        interval ending at ``t`` (``dt`` defaults to the time differences, the first
+        one the median)."""
+        t = np.asarray(t, dtype=float).reshape(-1)
+        if dt is None:
+            d = np.diff(t)
+            dt = np.concatenate([[np.median(d) if len(d) else 0.0], d])
+        dt = np.asarray(dt, dtype=float).reshape(-1, 1)
+        if np.any(dt <= 0):
+            raise BadInputError("increment intervals must be positive: timestamps repeat or go back")
+        return cls(t, np.asarray(dtheta, float).reshape(-1, 3) / dt, np.asarray(dvel, float).reshape(-1, 3) / dt, **kw)
+
     @property
     def duration(self) -> float:
         return float(self.t[-1] - self.t[0]) if len(self.t) > 1 else 0.0

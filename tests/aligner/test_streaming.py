@@ -81,3 +81,14 @@ def test_declination_from_the_world_magnetic_model():
     assert 3.0 < d < 5.5  # Mashhad, about 4.1 deg east in WMM-2025
     B, _ = magnetic.earth_field(34.35, 58.68, 1100.0)
     assert 40e-6 < np.linalg.norm(B) < 55e-6 and B[2] > 0  # down component in the north
+
+
+def test_increments_and_rates_are_the_same_input():
+    from aligner.imu import ImuBatch
+
+    sc, r, aid = _setup("self-tactical", duration_s=60.0)
+    dt = r.imu.dt()
+    inc = ImuBatch.from_increments(r.imu.t, r.imu.gyro * dt[:, None], r.imu.accel * dt[:, None])
+    assert np.allclose(inc.gyro, r.imu.gyro, rtol=1e-12) and np.allclose(inc.accel, r.imu.accel, rtol=1e-12)
+    with pytest.raises(BadInputError, match="positive"):
+        ImuBatch.from_increments([1.0, 1.0], np.zeros((2, 3)), np.zeros((2, 3)))
