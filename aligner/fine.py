@@ -207,6 +207,7 @@ class Aligner:
         self._motion_seen = False
         self._lsb_set = False
         self._disturbance = 0.0  # m/s^2 of accelerometer scatter beyond the sensor noise
+        self._mag_update_sigma = 0.0  # rad: scatter of 1-s magnetic headings seen at rest
         self._final: Estimate | None = None
 
     # ------------------------------------------------------------------ input
@@ -308,6 +309,7 @@ class Aligner:
         mag_b = None
         if a.magnetometer and buf.mag is not None:
             mag_b = np.nanmean(buf.mag, axis=0) - np.asarray(a.mag_hard_iron)
+            self._mag_update_sigma = self._mag_scatter(buf)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", HeadingUnavailableWarning)
             cr = coarse_align(
@@ -336,6 +338,28 @@ class Aligner:
             cr = CoarseResult(C, "reference", np.asarray(a.reference_sigma, float), "reference", cr.heading)
         self.coarse = cr
         self._start_fine(buf)
+
+    def _mag_scatter(self, buf: ImuBatch) -> float:
+        """Scatter (rad) of the magnetic heading of 1-s means over a resting window: real
+        magnetometers carry disturbances and noise far above a datasheet's white noise,
+        and an update that trusts them too much drags heading and gyro biases along."""
+        from .attitude import dcm_to_euler
+        from .coarse import level, magnetic_heading
+
+        roll, pitch = level(buf.accel.mean(axis=0))
+        edges = np.arange(buf.t[0], buf.t[-1], 1.0)
+        if len(edges) < 5:
+            return 0.0
+        idx = np.searchsorted(buf.t, edges)
+        hs = []
+        for i0, i1 in zip(idx[:-1], idx[1:]):
+            m = np.nanmean(buf.mag[i0:i1], axis=0) - np.asarray(self.aiding.mag_hard_iron)
+            if np.all(np.isfinite(m)):
+                hs.append(magnetic_heading(m, roll, pitch, 0.0))
+        if len(hs) < 5:
+            return 0.0
+        hs = np.unwrap(np.asarray(hs))
+        return float(np.std(hs - np.mean(hs), ddof=1))
 
     def _mag_sigma(self) -> float:
         return float(self.aiding.mag_heading_sigma)
@@ -688,7 +712,7 @@ class Aligner:
         # one update a second with the white noise of that interval's mean; the
         # systematic part (declination model, calibration) does not average away and is
         # added to the reported heading variance instead
-        return y, H, np.array([[white**2]])
+        return y, H, np.array([[max(white, self._mag_update_sigma) ** 2]])
 
     def _feedback(self, p: _Pass, x):
         p.nav.r = p.nav.r - x[0:3]
@@ -808,6 +832,11 @@ class Aligner:
         iv, rest = self._all_intervals()
         p = self._pass
         ev = self._detector.events if self._detector else []
+        # only motion inside the fine filter's data changes what it saw (motion before
+        # the coarse window, such as handling at power-up, is simply not part of it)
+        t_fine0 = float(iv.t_end[0] - iv.T[0]) if len(iv) else np.inf
+        margin = self.sensor.rest_window
+        ev = [e for e in ev if e.t_end is None or e.t_end > t_fine0 + margin]
         turned = any(e.max_rotation_deg > 2.0 for e in ev)
         if ev:
             self.warnings.append(

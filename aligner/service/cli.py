@@ -158,6 +158,64 @@ def cmd_demo(args) -> int:
     return EXIT_OK
 
 
+def cmd_replay(args) -> int:
+    """Align a recorded log (tlog, ULog)."""
+    from ..earth import Site
+    from .config import load_sensor_profile
+    from .replay import ReplayOptions, replay
+    from .result import STATUS_EXIT
+
+    if args.lat is None:
+        raise _UserError("give the site: --lat DEG [--lon DEG] [--alt M] (heading and gravity depend on it)", EXIT_BAD_INPUT)
+    site = Site(args.lat, args.lon, args.alt, gravity_m_s2=args.gravity)
+    sensor = load_sensor_profile(args.sensor)
+    rpy = None
+    if args.reference_rpy:
+        try:
+            rpy = tuple(float(x) for x in args.reference_rpy.split(","))
+            assert len(rpy) == 3
+        except (ValueError, AssertionError):
+            raise _UserError(f"--reference-rpy takes three comma-separated angles in degrees, got {args.reference_rpy!r}",
+                             EXIT_BAD_INPUT) from None
+    opts = ReplayOptions(method=args.method, aiding=args.aiding, reference_rpy_deg=rpy,
+                         reference_sigma_deg=args.reference_sigma_deg, message=args.message, sysid=args.sysid,
+                         coarse_s=args.coarse_s, fine_s=args.fine_s)
+    doc = replay(args.path, site, sensor, opts)
+    if args.json:
+        _write_json(args.json, doc)
+    if args.headless:
+        print(json.dumps(doc))
+    else:
+        _print_result(doc)
+    return STATUS_EXIT[doc["status"]]
+
+
+def _print_result(doc):
+    from rich.table import Table
+
+    from .result import fmt
+
+    con = _console()
+    colour = "green" if doc["status"] == "aligned" else "red"
+    con.print(f"[{colour}]{doc['status']}[/]: {doc['message']}")
+    if doc["attitude"]:
+        t = Table(show_header=True)
+        t.add_column("")
+        t.add_column("value", justify="right")
+        a = doc["attitude"]
+        for i, n in enumerate(("roll", "pitch", "yaw")):
+            v = a[f"{n}_deg"]
+            t.add_row(f"{n} (deg)", fmt(v, a["sigma_deg"][i], 4) if v is not None else "[yellow]unavailable[/]")
+        for key, unit, label in (("accel_bias", "ug", "accel {} (µg)"), ("gyro_bias", "dph", "gyro {} (deg/h)")):
+            b = doc[key]
+            for i, ax in enumerate("xyz"):
+                t.add_row(label.format(ax), fmt(b[f"value_{unit}"][i], b[f"sigma_{unit}"][i], 3))
+        t.add_row("heading source", a["heading_source"])
+        con.print(t)
+    for w in doc["warnings"]:
+        con.print(f"[yellow]warning:[/] {w}")
+
+
 def _write_json(path, doc):
     p = Path(path)
     try:
@@ -182,6 +240,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="OUT", help="write the comparison as JSON (schema aligner.paper/1)")
     p.add_argument("--normal-gravity", action="store_true", help="use the WGS-84 normal gravity model, not the measured value")
     p.set_defaults(func=cmd_paper)
+    r = sub.add_parser("replay", help="align a recorded log (MAVLink .tlog or PX4 .ulg)")
+    r.add_argument("path")
+    r.add_argument("--lat", type=float)
+    r.add_argument("--lon", type=float, default=0.0)
+    r.add_argument("--alt", type=float, default=0.0)
+    r.add_argument("--gravity", type=float, default=None, help="measured local gravity, m/s^2")
+    r.add_argument("--method", choices=("proposed", "conventional"), default="proposed")
+    r.add_argument("--aiding", choices=("auto", "zupt", "reference"), default="auto")
+    r.add_argument("--reference-rpy", metavar="R,P,Y")
+    r.add_argument("--reference-sigma-deg", type=float, default=1e-5)
+    r.add_argument("--message", choices=("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU", "sensor_combined"))
+    r.add_argument("--sysid", type=int)
+    r.add_argument("--sensor", default="industrial-mems", help="sensor profile name or .toml path")
+    r.add_argument("--coarse-s", type=float, default=30.0)
+    r.add_argument("--fine-s", type=float, default=None)
+    r.add_argument("--json", metavar="OUT")
+    r.add_argument("--headless", action="store_true", help="print the result as JSON only")
+    r.set_defaults(func=cmd_replay)
     d = sub.add_parser("demo", help="simulate a scenario and align it (offline for now)")
     d.add_argument("--scenario", default="two-position")
     d.add_argument("--seed", type=int, default=0)

@@ -68,3 +68,35 @@ def fmt(value, sigma=None, nd=3, observable=True):
     if sigma is None:
         return f"{value:.{nd}f}"
     return f"{value:.{nd}f} ± {sigma:.{max(1, nd - 1)}g}"
+
+
+STATUS_EXIT = {"aligned": 0, "not_converged": 2, "no_data": 3, "bad_input": 4, "motion": 5, "link_lost": 6}
+
+
+def result_dict(*, status, message, method, aiding, site, input_info, est=None, warnings=()) -> dict:
+    """The ``aligner.result/1`` document (README: "The result")."""
+    doc = {
+        "schema": "aligner.result/1",
+        "status": status,
+        "message": message,
+        "method": method,
+        "aiding": list(aiding),
+        "site": site.as_dict() if site is not None else None,
+        "input": input_info,
+        "attitude": None,
+        "coarse": None,
+        "accel_bias": None,
+        "gyro_bias": None,
+        "observability": None,
+        "warnings": list(warnings),
+    }
+    if est is not None and est.C_b_n is not None:
+        d = estimate_dict(est)
+        att = d["attitude"]
+        doc["attitude"] = {k: att[k] for k in ("roll_deg", "pitch_deg", "yaw_deg", "sigma_deg", "heading_source")}
+        doc["coarse"] = {k: d["coarse"][k] for k in ("roll_deg", "pitch_deg", "yaw_deg")}
+        doc["accel_bias"] = d["accel_bias"]
+        doc["gyro_bias"] = d["gyro_bias"]
+        doc["observability"] = {"attitude": att["observable"], "unobservable_combinations": d["unobservable_combinations"]}
+        doc["warnings"] = list(dict.fromkeys(list(warnings) + d["warnings"]))
+    return doc

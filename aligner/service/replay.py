@@ -1,0 +1,158 @@
+"""``aligner replay``: align a recorded log through the same core the live service uses.
+
+Log timestamps drive everything. Motion that does not end within ``max_motion_s`` (a
+takeoff, a drive) ends the alignment: the result comes from the rest before it and is
+never blended with what follows.
+"""
+
+from __future__ import annotations
+
+import warnings as _warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import units as u
+from ..errors import AlignerError, BadInputError, NoDataError
+from ..fine import AlignConfig, Aiding, Aligner
+from ..imu import ImuBatch
+from ..motion import RestDetector
+from .result import result_dict
+
+MIN_RATE_HZ = 50.0
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    method: str = "proposed"
+    aiding: str = "auto"  # auto | zupt | reference
+    reference_rpy_deg: tuple | None = None
+    reference_sigma_deg: float = 1e-5
+    message: str | None = None
+    sysid: int | None = None
+    coarse_s: float = 30.0
+    fine_s: float | None = None
+    max_motion_s: float = 20.0
+    chunk_s: float = 1.0
+
+
+def _motion_cut(batch: ImuBatch, sensor, opts: ReplayOptions):
+    """Where lasting motion starts (vehicle time), or None; and every motion event."""
+    rate = batch.rate_hz
+    d = RestDetector(sensor.rest_window, sensor.rest_max_rotation, sensor.rest_max_accel_change,
+                     sensor.gyro_sample_sigma(rate), sensor.accel_sample_sigma(rate))
+    d.feed(batch.t, batch.gyro, batch.accel)
+    t_end = float(batch.t[-1])
+    rest_run_start = None
+    for i, ev in enumerate(d.events):
+        ends = ev.t_end if ev.t_end is not None else np.inf
+        prev_end = d.events[i - 1].t_end if i else float(batch.t[0])
+        if rest_run_start is None and ev.t_start - prev_end >= opts.coarse_s:
+            rest_run_start = prev_end
+        lasting = (ends - ev.t_start) > opts.max_motion_s or (ev.t_end is None and t_end - ev.t_start > 2 * sensor.rest_window)
+        if lasting and rest_run_start is not None:
+            return ev.t_start, d.events
+    return None, d.events
+
+
+def replay(path, site, sensor, opts: ReplayOptions | None = None) -> dict:
+    """Align a log; returns the ``aligner.result/1`` document (never raises for a bad
+    file or bad data: the status and message say what was wrong)."""
+    from drivers.logs import read_log
+
+    opts = opts or ReplayOptions()
+    notes: list[str] = []
+    info = {"source": str(path), "message": None, "samples": 0, "rate_hz": None, "duration_s": None,
+            "dropped": 0, "corrupt": 0}
+    aid_names: list[str] = []
+
+    def fail(status, msg, est=None):
+        return result_dict(status=status, message=msg, method=opts.method, aiding=aid_names, site=site,
+                           input_info=info, est=est, warnings=notes)
+
+    try:
+        log = read_log(path)
+        notes += log.warnings
+        info["corrupt"] = log.corrupt
+        key, batch = log.pick(opts.message, opts.sysid)
+    except BadInputError as exc:
+        return fail("bad_input", str(exc))
+    except NoDataError as exc:
+        return fail("no_data", str(exc))
+    info.update(message=key.message, samples=len(batch), rate_hz=round(batch.rate_hz, 3),
+                duration_s=round(batch.duration, 3), stream=str(key))
+    if log.autopilot:
+        info["autopilot"] = log.autopilot
+        notes.append(
+            f"{log.autopilot} already calibrates its IMU: the biases are the residuals on top of the autopilot's own"
+        )
+    if len(batch) < 2:
+        return fail("no_data", f"{key}: {len(batch)} sample(s), nothing to align")
+    if batch.rate_hz < MIN_RATE_HZ:
+        why = f"{key.message} arrives at {batch.rate_hz:.3g} Hz, too low for the method (it needs {MIN_RATE_HZ:g} Hz or more"
+        why += "; ask the autopilot for a faster stream)"
+        if log.armed_at:
+            why += "; and the vehicle is armed, so it is not at rest"
+        return fail("bad_input", why)
+
+    # aiding
+    ref = None
+    if opts.aiding == "reference":
+        if opts.reference_rpy_deg is None:
+            return fail("bad_input", "--aiding reference needs --reference-rpy R,P,Y (degrees)")
+        ref = tuple(np.deg2rad(opts.reference_rpy_deg))
+    has_mag = batch.mag is not None and np.isfinite(batch.mag).all(axis=1).mean() > 0.5
+    decl = None
+    if has_mag and opts.aiding == "auto":
+        from ..magnetic import declination
+
+        s = site.as_dict()
+        decl = declination(s["lat_deg"], s["lon_deg"], s["alt_m"])
+    aid = Aiding(zupt=True, position=True, reference_rpy=ref,
+                 reference_sigma=(np.deg2rad(opts.reference_sigma_deg),) * 3,
+                 magnetometer=decl is not None, declination=decl)
+    aid_names = aid.names()
+
+    # arming ends the rest: spinning propellers, and a steady hover looks like rest to an IMU
+    data = batch
+    if log.armed_at:
+        t_arm = float(min(log.armed_at))
+        if t_arm <= batch.t[0] + opts.coarse_s:
+            return fail("motion", f"the vehicle is armed from t = {t_arm - batch.t[0]:.1f} s into the log, "
+                                  "before a coarse window of rest: align it disarmed and at rest")
+        data = batch.window(batch.t[0], t_arm)
+        notes.append(f"armed at {t_arm - batch.t[0]:.2f} s into the log: the result is from the rest before arming")
+        _, after = _motion_cut(batch.window(t_arm, batch.t[-1] + 1.0), sensor, opts)
+        if after:
+            notes.append(f"motion at {after[0].t_start - batch.t[0]:.2f} s into the log (after arming: takeoff?) "
+                         "is not blended in")
+    # lasting motion ends the alignment
+    cut, events = _motion_cut(data, sensor, opts)
+    if cut is not None:
+        data = batch.window(batch.t[0], cut)
+        notes.append(f"motion from t = {cut:.2f} s did not stop within {opts.max_motion_s:g} s (takeoff or drive?): "
+                     "the result is from the rest before it")
+    if opts.fine_s is not None:
+        data = data.window(data.t[0], data.t[0] + opts.coarse_s + opts.fine_s + 1e-9)
+
+    al = Aligner(site, sensor, AlignConfig(method=opts.method, coarse_s=opts.coarse_s), aid)
+    try:
+        with _warnings.catch_warnings():
+            _warnings.simplefilter("ignore")
+            t0 = data.t[0]
+            edges = np.arange(t0, data.t[-1] + opts.chunk_s, opts.chunk_s)
+            idx = np.searchsorted(data.t, edges)
+            for i0, i1 in zip(idx[:-1], idx[1:]):
+                if i1 > i0:
+                    al.feed(data[i0:i1])
+            est = al.finalize()
+    except NoDataError as exc:
+        status = "motion" if events else "no_data"
+        msg = str(exc) + ("; the vehicle moved" if events else "")
+        return fail(status, msg, al.estimate())
+    except AlignerError as exc:
+        return fail("bad_input", str(exc), al.estimate())
+    yaw = est.euler[2]
+    msg = (f"aligned ({opts.method}): roll {np.rad2deg(est.euler[0]):.3f}, pitch {np.rad2deg(est.euler[1]):.3f} deg, "
+           + (f"heading {np.rad2deg(yaw) % 360:.2f} deg ({est.heading_source})" if yaw is not None else "heading unavailable"))
+    return fail("aligned", msg, est)

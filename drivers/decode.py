@@ -1,0 +1,78 @@
+"""IMU messages -> SI samples in the body FRD frame.
+
+What autopilots really send (and what the estimate means on a vehicle):
+- ArduPilot's ``RAW_IMU`` carries the same milli-g and milli-rad/s as ``SCALED_IMU`` and is
+  already offset-corrected (the MAVLink spec calls it raw; ArduPilot fills it scaled);
+  ``HIGHRES_IMU`` only on request.
+- PX4's ``HIGHRES_IMU`` (float SI) has its EKF's bias estimate subtracted.
+So the biases we estimate on a vehicle are the residual biases on top of the autopilot's
+own calibration.
+
+The int16 messages quantize to 1 milli-g (9.8e-3 m/s^2) and 1 milli-rad/s (206 deg/h,
+17 times Earth rate): the step is attached to the batch so the noise model accounts for
+it (``LSB^2 / 12`` per sample).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from aligner import units as u
+
+IMU_MESSAGES = ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU")
+#: the default pick: float SI first, then the int16 messages
+PREFERENCE = {name: i for i, name in enumerate(IMU_MESSAGES)}
+INT16_ACCEL_LSB = u.MG  # m/s^2
+INT16_GYRO_LSB = u.MRAD_S  # rad/s
+INT16_MAG_LSB = u.MGAUSS_T  # tesla
+_HR_ACC = 0b000000111
+_HR_GYRO = 0b000111000
+_HR_MAG = 0b111000000
+
+
+@dataclass(frozen=True)
+class StreamKey:
+    """One IMU stream: (system, component, message, IMU instance)."""
+
+    sysid: int
+    compid: int
+    message: str
+    instance: int
+
+    def __str__(self) -> str:
+        return f"{self.message}[{self.instance}] from {self.sysid}/{self.compid}"
+
+
+def decode(msg):
+    """Decode one pymavlink IMU message.
+
+    Returns ``(StreamKey, t_s, gyro (3,), accel (3,), mag (3,))`` in SI (rad/s, m/s^2,
+    tesla; mag NaN where absent), with the vehicle's own timestamp in seconds, or None
+    for other messages and for HIGHRES_IMU without accelerometer and gyro fields.
+    """
+    name = msg.get_type()
+    if name not in PREFERENCE:
+        return None
+    sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+    if name == "HIGHRES_IMU":
+        upd = getattr(msg, "fields_updated", 0xFFFF)
+        if not (upd & _HR_ACC) or not (upd & _HR_GYRO):
+            return None
+        mag = np.array([msg.xmag, msg.ymag, msg.zmag]) * 1e-4 if upd & _HR_MAG else np.full(3, np.nan)
+        key = StreamKey(sysid, compid, name, int(getattr(msg, "id", 0) or 0))
+        return (key, msg.time_usec * 1e-6, np.array([msg.xgyro, msg.ygyro, msg.zgyro], float),
+                np.array([msg.xacc, msg.yacc, msg.zacc], float), mag)
+    t = msg.time_usec * 1e-6 if name == "RAW_IMU" else msg.time_boot_ms * 1e-3
+    inst = int(getattr(msg, "id", 0) or 0) if name == "RAW_IMU" else {"SCALED_IMU": 0, "SCALED_IMU2": 1, "SCALED_IMU3": 2}[name]
+    key = StreamKey(sysid, compid, name, inst)
+    return (key, t,
+            np.array([msg.xgyro, msg.ygyro, msg.zgyro], float) * INT16_GYRO_LSB,
+            np.array([msg.xacc, msg.yacc, msg.zacc], float) * INT16_ACCEL_LSB,
+            np.array([msg.xmag, msg.ymag, msg.zmag], float) * INT16_MAG_LSB)
+
+
+def quantization(message: str) -> tuple[float, float]:
+    """(accel LSB m/s^2, gyro LSB rad/s) of a message type (0 for floats)."""
+    return (0.0, 0.0) if message == "HIGHRES_IMU" else (INT16_ACCEL_LSB, INT16_GYRO_LSB)
