@@ -343,7 +343,6 @@ class Aligner:
         """Scatter (rad) of the magnetic heading of 1-s means over a resting window: real
         magnetometers carry disturbances and noise far above a datasheet's white noise,
         and an update that trusts them too much drags heading and gyro biases along."""
-        from .attitude import dcm_to_euler
         from .coarse import level, magnetic_heading
 
         roll, pitch = level(buf.accel.mean(axis=0))

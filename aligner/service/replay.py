@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import units as u
 from ..errors import AlignerError, BadInputError, NoDataError
 from ..fine import AlignConfig, Aiding, Aligner
 from ..imu import ImuBatch

@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-from aligner.attitude import attitude_error
 from aligner.earth import Site
 from aligner.service.replay import ReplayOptions, replay
 from sim.scenario import load_scenario, simulate
