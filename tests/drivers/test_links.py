@@ -1,0 +1,194 @@
+"""Links over real loopback sockets and a pseudo-terminal, with real pymavlink encoding."""
+
+import asyncio
+import os
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from aligner import units as u
+from aligner.errors import ConfigError
+from drivers.decode import decode
+from drivers.links import MavLink, load_key, mavlink2, parse_url
+
+KEY = bytes(range(32))
+
+
+def _free_port(kind=socket.SOCK_DGRAM):
+    s = socket.socket(socket.AF_INET, kind)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def _imu_messages():
+    """One of each IMU message with known values (a level vehicle, small rates)."""
+    return [
+        mavlink2.MAVLink_highres_imu_message(1_000_000, 0.01, -0.02, -9.80, 1e-3, -2e-3, 3e-3, 0.2, 0.01, 0.4,
+                                             1013.0, 0.0, 0.0, 25.0, 0b111111111, 0),
+        mavlink2.MAVLink_scaled_imu_message(1000, 10, -20, -1000, 1, -2, 3, 200, 10, 400, 2500),
+        mavlink2.MAVLink_scaled_imu2_message(1000, 10, -20, -1000, 1, -2, 3, 200, 10, 400, 2500),
+        mavlink2.MAVLink_scaled_imu3_message(1000, 10, -20, -1000, 1, -2, 3, 200, 10, 400, 2500),
+        mavlink2.MAVLink_raw_imu_message(1_000_000, 10, -20, -1000, 1, -2, 3, 200, 10, 400, 0, 2500),
+    ]
+
+
+def _encoder(key=None, sysid=1, compid=1, age_s=0.0):
+    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+        mav.signing.timestamp = int((time.time() - 1420070400 - age_s) * 1e5)  # 10 us since 2015
+    return mav
+
+
+async def _collect(link, n, timeout=5.0):
+    out = []
+
+    async def run():
+        async for t, m in link.messages():
+            out.append((t, m))
+            if len(out) >= n:
+                return
+
+    try:
+        await asyncio.wait_for(run(), timeout)
+    except asyncio.TimeoutError:
+        pass
+    return out
+
+
+def _check_scaling(msgs):
+    got = {m.get_type(): decode(m) for _, m in msgs}
+    assert set(got) == {"HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU"}
+    for name, (key, t, w, a, mag) in got.items():
+        if name == "HIGHRES_IMU":
+            assert np.allclose(a, [0.01, -0.02, -9.80], atol=1e-6) and np.allclose(w, [1e-3, -2e-3, 3e-3], atol=1e-9)
+            assert np.allclose(mag, [0.2e-4, 0.01e-4, 0.4e-4], atol=1e-12) and t == pytest.approx(1.0)
+        else:
+            assert np.allclose(a, np.array([10, -20, -1000]) * u.MG)  # milli-g -> m/s^2
+            assert np.allclose(w, np.array([1, -2, 3]) * 1e-3)  # milli-rad/s -> rad/s
+            assert np.allclose(mag, np.array([200, 10, 400]) * u.MGAUSS_T)
+            assert t == pytest.approx(1.0)
+        assert key.sysid == 1 and key.compid == 1
+    assert got["SCALED_IMU2"][0].instance == 1 and got["SCALED_IMU3"][0].instance == 2
+
+
+def test_udp_every_imu_message_with_its_scaling():
+    async def main():
+        port = _free_port()
+        link = await MavLink(f"udpin:127.0.0.1:{port}").open()
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        enc = _encoder()
+        for m in _imu_messages():
+            tx.sendto(m.pack(enc), ("127.0.0.1", port))
+        msgs = await _collect(link, 5)
+        # replies go back to the last sender
+        link.send(mavlink2.MAVLink_heartbeat_message(18, 8, 0, 0, 3, 3))
+        tx.settimeout(2.0)
+        reply = tx.recv(300)
+        tx.close()
+        await link.close()
+        return msgs, reply
+
+    msgs, reply = asyncio.run(main())
+    _check_scaling(msgs)
+    assert all(t > 0 for t, _ in msgs)  # arrival stamped with the monotonic clock
+    parsed = _encoder().parse_buffer(reply)
+    assert parsed[0].get_type() == "HEARTBEAT" and parsed[0].get_srcComponent() == 191
+
+
+def test_tcp_server_and_client_reconnecting():
+    async def main():
+        port = _free_port(socket.SOCK_STREAM)
+        client = await MavLink(f"tcp:127.0.0.1:{port}", source_system=1, source_component=1).open()
+        await asyncio.sleep(0.3)  # the client retries with backoff until the server is up
+        server = await MavLink(f"tcpin:127.0.0.1:{port}").open()
+        for _ in range(100):
+            if client._transport is not None:
+                break
+            await asyncio.sleep(0.05)
+        for m in _imu_messages():
+            client.send(m)
+        msgs = await _collect(server, 5)
+        await client.close()
+        await server.close()
+        return msgs
+
+    _check_scaling(asyncio.run(main()))
+
+
+def test_serial_over_a_pseudo_terminal():
+    async def main():
+        master, slave = os.openpty()
+        link = await MavLink(f"{os.ttyname(slave)},115200").open()
+        for _ in range(100):  # until pyserial has the port open (and in raw mode)
+            if link._serial is not None:
+                break
+            await asyncio.sleep(0.02)
+        await asyncio.sleep(0.05)
+        enc = _encoder()
+        data = b"".join(m.pack(enc) for m in _imu_messages())
+        os.write(master, b"\x00\x01 line noise " + data)  # junk before the frames is skipped
+        msgs = await _collect(link, 5)
+        await link.close()
+        os.close(master)
+        os.close(slave)
+        return msgs, link.stats
+
+    msgs, stats = asyncio.run(main())
+    _check_scaling(msgs)
+
+
+@pytest.mark.parametrize("sender_key,age_s,accepted", [(KEY, 0.0, True), (None, 0.0, False), (bytes(32), 0.0, False),
+                                                       (KEY, 3600.0, False)], ids=["signed", "unsigned", "wrong-key", "replayed"])
+def test_signed_only_mode(sender_key, age_s, accepted):
+    async def main():
+        port = _free_port()
+        link = await MavLink(f"udpin:127.0.0.1:{port}", key=KEY, signed_only=True).open()
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        enc = _encoder(sender_key, age_s=age_s)
+        for m in _imu_messages():
+            tx.sendto(m.pack(enc), ("127.0.0.1", port))
+        msgs = await _collect(link, 5, timeout=1.0)
+        tx.close()
+        await link.close()
+        return msgs, link
+
+    msgs, link = asyncio.run(main())
+    if accepted:
+        assert len(msgs) == 5
+    else:
+        assert msgs == []
+        assert link.stats.signing_refused == 5 and link.stats.corrupt == 0
+
+
+def test_outgoing_messages_are_signed():
+    link = MavLink("udpout:127.0.0.1:9", key=KEY)
+    buf = mavlink2.MAVLink_heartbeat_message(18, 8, 0, 0, 3, 3).pack(link.mav)
+    assert buf[2] & 0x01  # MAVLINK_IFLAG_SIGNED
+    rx = _encoder()
+    rx.signing.secret_key = KEY
+    rx.signing.allow_unsigned_callback = lambda mav, msgid: False
+    assert rx.parse_buffer(buf)[0].get_type() == "HEARTBEAT"
+
+
+def test_key_file_permissions_and_formats(tmp_path):
+    p = tmp_path / "key"
+    p.write_text("correct horse battery staple\n")
+    os.chmod(p, 0o644)
+    with pytest.raises(ConfigError, match="chmod 600"):
+        load_key(p)
+    os.chmod(p, 0o600)
+    assert len(load_key(p)) == 32
+    p.write_text(KEY.hex())
+    assert load_key(p) == KEY
+
+
+@pytest.mark.parametrize("bad", ["", "udpin:127.0.0.1", "tcp:host:99999", "bluetooth:x", "/dev/ttyS0,fast"])
+def test_bad_connection_strings_name_themselves(bad):
+    with pytest.raises(ConfigError):
+        parse_url(bad)
