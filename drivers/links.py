@@ -17,7 +17,7 @@ import asyncio
 import hashlib
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
 
