@@ -1,0 +1,129 @@
+"""What the aligner sends back to the vehicle, built from an ``aligner.result/1`` document
+(or a live status), as pymavlink messages.
+
+- HEARTBEAT at 1 Hz as ``MAV_TYPE_ONBOARD_CONTROLLER`` with ``MAV_AUTOPILOT_INVALID``,
+  ``system_status`` CALIBRATING while aligning, then STANDBY.
+- ATTITUDE_QUATERNION_COV: q as w, x, y, z; the covariance diagonal is sigma^2 in rad^2
+  (roll, pitch, yaw), NaN where unknown (no heading: yaw NaN).
+- DEBUG_VECT ``ACCBIAS`` (m/s^2), ``GYRBIAS`` (rad/s), ``ACCSIG``, ``GYRSIG``: NaN where a
+  bias is unobservable.
+- NAMED_VALUE_FLOAT for scalars (``HDG_SIG`` heading sigma, rad; ``ALN_PHASE``,
+  ``ALN_PROG``, ``ALN_OBS``: the phase number, its progress 0-1, and a bit mask of the
+  observable biases: bits 0-2 accel x, y, z, bits 3-5 gyro x, y, z).
+- STATUSTEXT on each phase change and for the result, in 50-character chunks (MAVLink 2
+  ``id``/``chunk_seq`` so a ground station can join them), with a severity.
+
+Never ODOMETRY, ATT_POS_MOCAP or VISION_*: autopilots fuse those as navigation input.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from aligner import units as u
+from aligner.attitude import dcm_to_quat, euler_to_dcm
+
+from .links import mavlink2 as mv
+
+MAV_COMP_ID_ONBOARD_COMPUTER = 191
+FORBIDDEN = {"ODOMETRY", "ATT_POS_MOCAP", "VISION_POSITION_ESTIMATE", "VISION_SPEED_ESTIMATE", "VISION_POSITION_DELTA"}
+PHASES = ("connecting", "waiting_for_imu", "waiting_for_rest", "coarse", "fine", "result", "monitoring")
+SEVERITY = {"aligned": mv.MAV_SEVERITY_NOTICE, "not_converged": mv.MAV_SEVERITY_WARNING, "no_data": mv.MAV_SEVERITY_WARNING,
+            "bad_input": mv.MAV_SEVERITY_ERROR, "motion": mv.MAV_SEVERITY_WARNING, "link_lost": mv.MAV_SEVERITY_ERROR}
+
+
+def check_component(compid: int) -> int:
+    """Our component id: 191 unless configured, never 255 (autopilots take 255 for the GCS)."""
+    if not 1 <= int(compid) <= 254:
+        raise ValueError(f"component id {compid} is outside 1-254 (255 is the ground station's)")
+    return int(compid)
+
+
+def heartbeat(aligning: bool):
+    status = mv.MAV_STATE_CALIBRATING if aligning else mv.MAV_STATE_STANDBY
+    return mv.MAVLink_heartbeat_message(mv.MAV_TYPE_ONBOARD_CONTROLLER, mv.MAV_AUTOPILOT_INVALID, 0, 0, status, 3)
+
+
+def _f(x):
+    return float("nan") if x is None else float(x)
+
+
+def attitude_cov(doc: dict, time_usec: int):
+    """ATTITUDE_QUATERNION_COV from a result document (None when it has no attitude)."""
+    a = doc.get("attitude")
+    if not a or a.get("roll_deg") is None:
+        return None
+    yaw = a["yaw_deg"]
+    C = euler_to_dcm(*np.deg2rad([a["roll_deg"], a["pitch_deg"], yaw if yaw is not None else 0.0]))
+    q = [float(x) for x in dcm_to_quat(C)]
+    sig = [_f(s) for s in a["sigma_deg"]]
+    if yaw is None:
+        sig[2] = float("nan")
+    cov = [float("nan")] * 9
+    for i in range(3):
+        cov[4 * i] = math.radians(sig[i]) ** 2 if math.isfinite(sig[i]) else float("nan")
+    return mv.MAVLink_attitude_quaternion_cov_message(int(time_usec), q, float("nan"), float("nan"), float("nan"), cov)
+
+
+def bias_vectors(doc: dict, time_usec: int) -> list:
+    """DEBUG_VECT ACCBIAS, GYRBIAS, ACCSIG, GYRSIG in SI (NaN where unobservable)."""
+    ab, gb = doc.get("accel_bias"), doc.get("gyro_bias")
+    if not ab or not gb:
+        return []
+    acc = [_f(v) * u.UG for v in ab["value_ug"]]
+    gyr = [_f(v) * u.DPH for v in gb["value_dph"]]
+    accs = [_f(v) * u.UG for v in ab["sigma_ug"]]
+    gyrs = [_f(v) * u.DPH for v in gb["sigma_dph"]]
+    out = []
+    for name, v in (("ACCBIAS", acc), ("GYRBIAS", gyr), ("ACCSIG", accs), ("GYRSIG", gyrs)):
+        out.append(mv.MAVLink_debug_vect_message(name.encode(), int(time_usec), *v))
+    return out
+
+
+def observability_mask(doc: dict) -> int:
+    ab, gb = doc.get("accel_bias"), doc.get("gyro_bias")
+    if not ab or not gb:
+        return 0
+    bits = list(ab["observable"]) + list(gb["observable"])
+    return sum(1 << i for i, b in enumerate(bits) if b)
+
+
+def named_values(doc: dict, phase: str, progress: float, time_boot_ms: int) -> list:
+    out = [
+        mv.MAVLink_named_value_float_message(int(time_boot_ms), b"ALN_PHASE", float(PHASES.index(phase))),
+        mv.MAVLink_named_value_float_message(int(time_boot_ms), b"ALN_PROG", float(min(max(progress, 0.0), 1.0))),
+        mv.MAVLink_named_value_float_message(int(time_boot_ms), b"ALN_OBS", float(observability_mask(doc))),
+    ]
+    a = doc.get("attitude") or {}
+    sig = (a.get("sigma_deg") or [None] * 3)[2]
+    if sig is not None and math.isfinite(sig) and a.get("yaw_deg") is not None:
+        out.append(mv.MAVLink_named_value_float_message(int(time_boot_ms), b"HDG_SIG", math.radians(sig)))
+    return out
+
+
+def statustext(text: str, severity: int, msg_id: int = 0) -> list:
+    """STATUSTEXT in 50-character chunks (``id`` and ``chunk_seq`` join them; a text that
+    fits one message has id 0)."""
+    text = " ".join(str(text).split())
+    chunks = [text[i:i + 50] for i in range(0, max(len(text), 1), 50)]
+    mid = 0 if len(chunks) == 1 else (msg_id % 65535) + 1
+    return [mv.MAVLink_statustext_message(severity, c.encode(), mid, k) for k, c in enumerate(chunks)]
+
+
+def result_statustext(doc: dict, msg_id: int = 0) -> list:
+    return statustext(f"ALN {doc['status']}: {doc['message']}", SEVERITY.get(doc["status"], mv.MAV_SEVERITY_INFO), msg_id)
+
+
+def result_messages(doc: dict, time_usec: int, msg_id: int = 0) -> list:
+    """Everything that goes out with a final result."""
+    out = []
+    att = attitude_cov(doc, time_usec)
+    if att is not None:
+        out.append(att)
+    out += bias_vectors(doc, time_usec)
+    out += named_values(doc, "result", 1.0, time_usec // 1000)
+    out += result_statustext(doc, msg_id)
+    assert not any(m.get_type() in FORBIDDEN for m in out)
+    return out
