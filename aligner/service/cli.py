@@ -179,7 +179,7 @@ def cmd_replay(args) -> int:
                              EXIT_BAD_INPUT) from None
     opts = ReplayOptions(method=args.method, aiding=args.aiding, reference_rpy_deg=rpy,
                          reference_sigma_deg=args.reference_sigma_deg, message=args.message, sysid=args.sysid,
-                         coarse_s=args.coarse_s, fine_s=args.fine_s)
+                         coarse_s=args.coarse_s, fine_s=args.fine_s, speed=max(0.0, args.speed))
     doc = replay(args.path, site, sensor, opts)
     if args.json:
         _write_json(args.json, doc)
@@ -255,6 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--sensor", default="industrial-mems", help="sensor profile name or .toml path")
     r.add_argument("--coarse-s", type=float, default=30.0)
     r.add_argument("--fine-s", type=float, default=None)
+    r.add_argument("--speed", type=float, default=0.0, help="real-time factor (default 0: as fast as possible)")
     r.add_argument("--json", metavar="OUT")
     r.add_argument("--headless", action="store_true", help="print the result as JSON only")
     r.set_defaults(func=cmd_replay)

@@ -7,6 +7,7 @@ never blended with what follows.
 
 from __future__ import annotations
 
+import time
 import warnings as _warnings
 from dataclasses import dataclass
 
@@ -33,6 +34,7 @@ class ReplayOptions:
     fine_s: float | None = None
     max_motion_s: float = 20.0
     chunk_s: float = 1.0
+    speed: float = 0.0  # real-time factor; 0: as fast as possible
 
 
 def _motion_cut(batch: ImuBatch, sensor, opts: ReplayOptions):
@@ -139,10 +141,15 @@ def replay(path, site, sensor, opts: ReplayOptions | None = None) -> dict:
         with _warnings.catch_warnings():
             _warnings.simplefilter("ignore")
             t0 = data.t[0]
+            wall0 = time.monotonic()
             edges = np.arange(t0, data.t[-1] + opts.chunk_s, opts.chunk_s)
             idx = np.searchsorted(data.t, edges)
             for i0, i1 in zip(idx[:-1], idx[1:]):
                 if i1 > i0:
+                    if opts.speed > 0:  # the log's clock, scaled, paces the replay
+                        wait = (data.t[i1 - 1] - t0) / opts.speed - (time.monotonic() - wall0)
+                        if wait > 0:
+                            time.sleep(wait)
                     al.feed(data[i0:i1])
             est = al.finalize()
     except NoDataError as exc:

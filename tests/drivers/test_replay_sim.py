@@ -59,3 +59,19 @@ def test_mems_scaled_tlog_int16(tmp_path):
     assert abs(np.rad2deg(_euler_err(doc, r)[2])) < 1.5  # WMM declination, calibrated compass
     bg = np.array(doc["gyro_bias"]["value_dph"]) - r.truth.gyro_bias[-1] / 4.84813681109536e-06
     assert np.all(np.abs(bg) < 3.5 * np.array(doc["gyro_bias"]["sigma_dph"]))
+
+
+def test_speed_paces_the_replay_by_the_log_clock(tmp_path):
+    import time
+
+    sc = load_scenario("mems")
+    r = simulate(sc, 0, duration_s=14.0)
+    path = tmp_path / "m.tlog"
+    write_tlog(path, r.imu)
+    s = r.truth.site.as_dict()
+    site = Site(s["lat_deg"], s["lon_deg"], s["alt_m"])
+    t0 = time.monotonic()
+    doc = replay(path, site, sc.sensor_model(), ReplayOptions(speed=7.0, coarse_s=10.0))
+    wall = time.monotonic() - t0
+    assert doc["status"] == "aligned"
+    assert wall >= 13.0 / 7.0 * 0.9  # at 7x real time, 14 s of log takes about 2 s
