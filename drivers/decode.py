@@ -76,3 +76,69 @@ def decode(msg):
 def quantization(message: str) -> tuple[float, float]:
     """(accel LSB m/s^2, gyro LSB rad/s) of a message type (0 for floats)."""
     return (0.0, 0.0) if message == "HIGHRES_IMU" else (INT16_ACCEL_LSB, INT16_GYRO_LSB)
+
+
+class StreamAssembler:
+    """Live messages -> per-stream :class:`aligner.imu.ImuBatch` chunks.
+
+    One stream per (system, component, message, IMU instance). The vehicle's timestamp is
+    unwrapped (``time_boot_ms`` is uint32 milliseconds and wraps after 49.7 days); a
+    timestamp that goes back by more than ``reboot_s`` is a reboot (the stream's
+    ``reboots`` count goes up and its samples restart); a repeated or slightly backwards
+    stamp is dropped and counted.
+    """
+
+    WRAP_MS = 2**32 * 1e-3  # s
+
+    def __init__(self, reboot_s: float = 1.0):
+        self.reboot_s = reboot_s
+        self._rows: dict = {}
+        self._last: dict = {}
+        self._offset: dict = {}
+        self.reboots: dict = {}
+        self.dropped: dict = {}
+        self.counts: dict = {}
+
+    def add(self, msg) -> StreamKey | None:
+        d = decode(msg)
+        if d is None:
+            return None
+        key, t, w, a, m = d
+        off = self._offset.get(key, 0.0)
+        last = self._last.get(key)
+        t_u = t + off
+        if last is not None and t_u <= last:
+            if key.message not in ("HIGHRES_IMU", "RAW_IMU") and last - t_u > self.WRAP_MS / 2:
+                off += self.WRAP_MS  # time_boot_ms wrapped
+                self._offset[key] = off
+                t_u = t + off
+            elif last - t_u > self.reboot_s:
+                self.reboots[key] = self.reboots.get(key, 0) + 1
+                self._rows[key] = []
+                self._offset[key] = 0.0
+                t_u = t
+            else:
+                self.dropped[key] = self.dropped.get(key, 0) + 1
+                return key
+        self._last[key] = t_u
+        self._rows.setdefault(key, []).append((t_u, w, a, m))
+        self.counts[key] = self.counts.get(key, 0) + 1
+        return key
+
+    def best(self, message: str | None = None, sysid: int | None = None) -> StreamKey | None:
+        keys = [k for k in self.counts if (message is None or k.message == message) and (sysid is None or k.sysid == sysid)]
+        if not keys:
+            return None
+        return min(keys, key=lambda k: (PREFERENCE.get(k.message, 0), -self.counts[k]))
+
+    def take(self, key: StreamKey):
+        """The samples collected for ``key`` since the last call, as an ImuBatch (or None)."""
+        from aligner.imu import ImuBatch
+
+        rows = self._rows.get(key) or []
+        if not rows:
+            return None
+        self._rows[key] = []
+        la, lg = quantization(key.message)
+        return ImuBatch(np.array([r[0] for r in rows]), np.array([r[1] for r in rows]), np.array([r[2] for r in rows]),
+                        np.array([r[3] for r in rows]), la, lg, {"stream": str(key)})
