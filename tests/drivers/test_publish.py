@@ -8,7 +8,7 @@ import pytest
 from aligner.attitude import quat_to_dcm, dcm_to_euler
 from aligner.earth import Site
 from aligner.service.config import load_sensor_profile
-from aligner.service.replay import ReplayOptions, replay
+from aligner.service.replay import replay
 from drivers import publish
 from drivers.links import mavlink2 as mv
 from sim.scenario import load_scenario, simulate
