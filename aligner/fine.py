@@ -12,10 +12,11 @@ covariance runs slowly.
   ``C_n^b`` from the reference attitude when one is given, else from the current
   estimate carried through the recorded motion), then the 6-state EKF of eq. 25 on
   ``[dv, eps]`` with those means as its input ``U``. The 6-state filter's own
-  covariance ignores the error of the means, so the uncertainty reported for this
-  method comes from the 15-state covariance of the same data and aiding (the same
-  recursion the conventional filter runs), mapped through the same observability
-  analysis.
+  covariance ignores the error of the means, so it is not what is reported: in one
+  orientation the report propagates eq. 23's error from the attitude covariance (of a
+  15-state recursion over the same data and aiding) plus the means' own noise; in
+  several orientations it is that 15-state covariance itself (conservative: it does not
+  credit eq. 23's premise that the true rate at rest is exactly Earth rate).
 
 Both report through :func:`aligner.observability.report`: unobservable bias
 combinations are set to zero and reported as such (section 8), never as numbers.
