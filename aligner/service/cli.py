@@ -165,9 +165,17 @@ def cmd_replay(args) -> int:
     from .replay import ReplayOptions, replay
     from .result import STATUS_EXIT
 
-    if args.lat is None:
-        raise _UserError("give the site: --lat DEG [--lon DEG] [--alt M] (heading and gravity depend on it)", EXIT_BAD_INPUT)
-    site = Site(args.lat, args.lon, args.alt, gravity_m_s2=args.gravity)
+    if args.site is not None:
+        if args.lat is not None:
+            raise _UserError("give either --site NAME or --lat/--lon/--alt, not both", EXIT_BAD_INPUT)
+        from .config import load_site
+
+        site = load_site(args.site)
+    elif args.lat is None:
+        raise _UserError("give the site: --lat DEG [--lon DEG] [--alt M] or --site NAME (heading and gravity depend on it)",
+                         EXIT_BAD_INPUT)
+    else:
+        site = Site(args.lat, args.lon, args.alt, gravity_m_s2=args.gravity)
     sensor = load_sensor_profile(args.sensor)
     rpy = None
     if args.reference_rpy:
@@ -242,6 +250,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_paper)
     r = sub.add_parser("replay", help="align a recorded log (MAVLink .tlog or PX4 .ulg)")
     r.add_argument("path")
+    r.add_argument("--site", help="a named site of config/sites.toml")
     r.add_argument("--lat", type=float)
     r.add_argument("--lon", type=float, default=0.0)
     r.add_argument("--alt", type=float, default=0.0)

@@ -108,3 +108,27 @@ def load_sensor_profile(name_or_path: str | Path) -> SensorModel:
                 f"unknown sensor profile {name_or_path!r} (known: {', '.join(sensor_profile_names())})"
             )
     return sensor_from_dict(load_toml(p), name=p.stem, where=str(p.name))
+
+
+_SITE_KEYS = {"lat_deg", "lon_deg", "alt_m", "gravity_m_s2"}
+
+
+def site_names() -> list[str]:
+    return sorted(load_toml(CONFIG_DIR / "sites.toml").get("sites", {}))
+
+
+def load_site(name: str):
+    """A named site from ``config/sites.toml`` as an :class:`aligner.earth.Site`."""
+    from ..earth import Site
+
+    sites = load_toml(CONFIG_DIR / "sites.toml").get("sites", {})
+    if name not in sites:
+        raise ConfigError(f"unknown site {name!r} (known: {', '.join(sorted(sites))})")
+    t = sites[name]
+    unknown = set(t) - _SITE_KEYS
+    if unknown:
+        raise ConfigError(f"sites.{name}: unknown key(s) {', '.join(sorted(unknown))} (known: {', '.join(sorted(_SITE_KEYS))})")
+    if "lat_deg" not in t:
+        raise ConfigError(f"sites.{name}: lat_deg is missing")
+    vals = {k: _number(v, f"sites.{name}.{k}") for k, v in t.items()}
+    return Site(vals["lat_deg"], vals.get("lon_deg", 0.0), vals.get("alt_m", 0.0), vals.get("gravity_m_s2"))

@@ -36,3 +36,20 @@ def test_user_mistakes_give_one_sentence_and_an_exit_code():
     assert "unknown scenario 'no-such'" in p.stderr and "Traceback" not in p.stderr
     p = subprocess.run([sys.executable, "-m", "aligner", "paper", "--json", "/proc/forbidden/x.json"], capture_output=True, text=True)
     assert p.returncode == 4 and "cannot write" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_replay_with_a_named_site_and_bad_site_names(tmp_path):
+    from sim.scenario import simulate
+    from sim.tlog import write_tlog
+
+    r = simulate("mems", 0, duration_s=40.0)
+    p = tmp_path / "m.tlog"
+    write_tlog(p, r.imu)
+    out = tmp_path / "r.json"
+    code = main(["replay", str(p), "--site", "scenario", "--coarse-s", "10", "--json", str(out), "--headless"])
+    doc = json.loads(out.read_text())
+    assert code == 0 and doc["status"] == "aligned" and abs(doc["site"]["lat_deg"] - 34.35) < 1e-9
+    pr = subprocess.run([sys.executable, "-m", "aligner", "replay", str(p), "--site", "atlantis"], capture_output=True, text=True)
+    assert pr.returncode == 4 and "unknown site 'atlantis'" in pr.stderr and "Traceback" not in pr.stderr
+    pr = subprocess.run([sys.executable, "-m", "aligner", "replay", str(p)], capture_output=True, text=True)
+    assert pr.returncode == 4 and "give the site" in pr.stderr
