@@ -38,7 +38,7 @@ from .coarse import CoarseResult, coarse_align
 from .errors import BadInputError, HeadingUnavailableWarning, NoDataError
 from .imu import ImuBatch, validate
 from .motion import RestDetector
-from .observability import Estimate, report
+from .observability import Estimate, euler_jacobian, report
 from .sensor import SensorModel
 from .strapdown import Intervals, NavState, body_rotations, compensate, held_trajectory, nav_step, preintegrate
 
@@ -757,10 +757,7 @@ class Aligner:
             b_g=b_g,
             P=P,
             prior=self._prior(),
-            site=self.site,
-            sensor=self.sensor,
             coarse=self.coarse,
-            aiding=self.aiding,
             gravity_sigma=self._gravity_sigma(),
             mag_sigma=self._mag_sigma() if self.aiding.magnetometer else None,
             method=self.config.method,
@@ -923,18 +920,10 @@ def _blockdiag(mats):
 
 
 def _euler_cov_to_eps(C, sigma_rpy):
-    """Covariance of ``eps_n`` for independent Euler-angle errors ``sigma_rpy`` at C."""
-    from .attitude import dcm_to_euler
-
-    r, pch, y = dcm_to_euler(C)
-    J = np.zeros((3, 3))
-    h = 1e-7
-    base = np.array([r, pch, y])
-    for i in range(3):
-        d = base.copy()
-        d[i] += h
-        J[:, i] = attitude_error(euler_to_dcm(*base), euler_to_dcm(*d)) / h * -1.0
-    return J @ np.diag(np.asarray(sigma_rpy) ** 2) @ J.T
+    """Covariance of ``eps_n`` for independent Euler-angle errors ``sigma_rpy`` at C
+    (the inverse of :func:`aligner.observability.euler_jacobian`)."""
+    Jinv = np.linalg.inv(euler_jacobian(C))
+    return Jinv @ np.diag(np.asarray(sigma_rpy, dtype=float) ** 2) @ Jinv.T
 
 
 def align(batch: ImuBatch, site, sensor: SensorModel, config: AlignConfig | None = None, aiding: Aiding | None = None,

@@ -138,7 +138,7 @@ class Estimate:
         return [None if a.value is None else a.value / u.DPH for a in self.gyro_bias]
 
 
-def report(*, C_b_n, b_a, b_g, P, prior, site, sensor, coarse, aiding, gravity_sigma, mag_sigma, method, phase, t,
+def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, method, phase, t,
            n_samples, duration, fine_rest_s, warnings, detector, nis) -> Estimate:
     """Turn a filter's state into the honest report described in the module docstring."""
     D = prior[6:15]
