@@ -24,6 +24,8 @@ combinations are set to zero and reported as such (section 8), never as numbers.
 
 from __future__ import annotations
 
+import copy
+
 import warnings
 from dataclasses import dataclass, field
 
@@ -210,6 +212,7 @@ class Aligner:
         self._disturbance = 0.0  # m/s^2 of accelerometer scatter beyond the sensor noise
         self._mag_update_sigma = 0.0  # rad: scatter of 1-s magnetic headings seen at rest
         self._final: Estimate | None = None
+        self.coarse_t_end: float | None = None  # vehicle time the coarse window ended
 
     # ------------------------------------------------------------------ input
     def _setup(self, batch: ImuBatch):
@@ -259,6 +262,28 @@ class Aligner:
             self._coarse_step()
         if self.phase == "fine":
             self._fine_step()
+
+    def snapshot(self) -> "Aligner":
+        """A copy to continue or finalize independently (cheap: the stored intervals and
+        batches are never modified in place, so only the mutable state is copied)."""
+        c = copy.copy(self)
+        c._pass = copy.deepcopy(self._pass)
+        c._detector = copy.deepcopy(self._detector)
+        for name in ("_intervals", "_rest", "_pending", "_coarse_buf", "warnings"):
+            setattr(c, name, list(getattr(self, name)))
+        return c
+
+    @property
+    def detector(self) -> RestDetector | None:
+        """The stationarity detector (None before the first sample)."""
+        return self._detector
+
+    def coarse_rest_s(self) -> float:
+        """Seconds of uninterrupted rest collected towards the coarse window (coarse phase)."""
+        if self.phase != "coarse" or not self._coarse_buf:
+            return 0.0
+        b = ImuBatch.concat(self._coarse_buf)
+        return float(b.t[-1] - b.t[0] + self._dt_nominal) if len(b) else 0.0
 
     def _judged_until(self) -> float:
         h = self._detector.history_t
@@ -405,6 +430,7 @@ class Aligner:
         self.phase = "fine"
         cr = self.coarse
         self._t0_filter = float(buf.t[0]) - self._dt_nominal
+        self.coarse_t_end = float(buf.t[-1])
         # the fine filter runs over the coarse window too, from its start
         self._pending = [buf] + self._pending
         self._pass = self._new_pass(cr.C_b_n, np.zeros(3), np.zeros(3))

@@ -161,7 +161,7 @@ def cmd_demo(args) -> int:
 def cmd_replay(args) -> int:
     """Align a recorded log (tlog, ULog)."""
     from ..earth import Site
-    from .config import load_sensor_profile
+    from .config import load_convergence, load_sensor_profile
     from .replay import ReplayOptions, replay
     from .result import STATUS_EXIT
 
@@ -187,8 +187,9 @@ def cmd_replay(args) -> int:
                              EXIT_BAD_INPUT) from None
     opts = ReplayOptions(method=args.method, aiding=args.aiding, reference_rpy_deg=rpy,
                          reference_sigma_deg=args.reference_sigma_deg, message=args.message, sysid=args.sysid,
-                         coarse_s=args.coarse_s, fine_s=args.fine_s, speed=max(0.0, args.speed))
-    doc = replay(args.path, site, sensor, opts)
+                         coarse_s=args.coarse_s, fine_s=args.fine_s, early_stop=not args.no_early_stop,
+                         speed=max(0.0, args.speed))
+    doc = replay(args.path, site, sensor, opts, load_convergence(args.sensor))
     if args.json:
         _write_json(args.json, doc)
     if args.headless:
@@ -263,7 +264,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--sysid", type=int)
     r.add_argument("--sensor", default="industrial-mems", help="sensor profile name or .toml path")
     r.add_argument("--coarse-s", type=float, default=30.0)
-    r.add_argument("--fine-s", type=float, default=None)
+    r.add_argument("--fine-s", type=float, default=None,
+                   help="longest fine alignment, s of vehicle time (default: the sensor profile's max_fine_s)")
+    r.add_argument("--no-early-stop", action="store_true",
+                   help="keep filtering to the end of the data (or of --fine-s) after convergence")
     r.add_argument("--speed", type=float, default=0.0, help="real-time factor (default 0: as fast as possible)")
     r.add_argument("--json", metavar="OUT")
     r.add_argument("--headless", action="store_true", help="print the result as JSON only")

@@ -56,8 +56,8 @@ def sensor_from_dict(data: dict, name: str = "custom", where: str = "sensor prof
     kwargs: dict = {"name": str(data.get("name", name))}
     seen = set()
     for section, value in data.items():
-        if section in ("name", "description"):
-            continue
+        if section in ("name", "description", "converge"):
+            continue  # [converge] is the service's (load_convergence)
         if section not in _SENSOR_KEYS:
             raise ConfigError(f"{where}: unknown section [{section}] (known: {', '.join(_SENSOR_KEYS)})")
         if not isinstance(value, dict):
@@ -100,6 +100,46 @@ def sensor_profile_names() -> list[str]:
 
 def load_sensor_profile(name_or_path: str | Path) -> SensorModel:
     """A sensor profile by name (``config/sensors/NAME.toml``) or by file path."""
+    p = _profile_path(name_or_path)
+    return sensor_from_dict(load_toml(p), name=p.stem, where=str(p.name))
+
+
+# [converge]: when the service stops filtering (aligner.service.session.Convergence)
+_CONVERGE_KEYS = {
+    "level_sigma_deg": (0.0, 90.0),
+    "heading_sigma_deg": (0.0, 180.0),
+    "accel_bias_sigma_ug": (0.0, 1e6),
+    "gyro_bias_sigma_dph": (0.0, 1e6),
+    "min_fine_s": (0.0, 86400.0),
+    "max_fine_s": (1.0, 86400.0),
+    "settle_s": (1.0, 3600.0),
+    "settle_tol": (1e-4, 1.0),
+}
+
+
+def convergence_from_dict(data: dict, where: str = "sensor profile"):
+    """The ``[converge]`` table of a profile as a :class:`~aligner.service.session.Convergence`."""
+    from .session import Convergence
+
+    table = data.get("converge", {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: [converge] must be a table")
+    kwargs = {}
+    for key, raw in table.items():
+        if key not in _CONVERGE_KEYS:
+            raise ConfigError(f"{where}: unknown key converge.{key} (known: {', '.join(_CONVERGE_KEYS)})")
+        lo, hi = _CONVERGE_KEYS[key]
+        x = _number(raw, f"{where}: converge.{key}")
+        if not lo <= x <= hi:
+            raise ConfigError(f"{where}: converge.{key} = {x} is outside [{lo}, {hi}]")
+        kwargs[key] = x
+    c = Convergence(**kwargs)
+    if c.min_fine_s > c.max_fine_s:
+        raise ConfigError(f"{where}: converge.min_fine_s ({c.min_fine_s:g}) exceeds converge.max_fine_s ({c.max_fine_s:g})")
+    return c
+
+
+def _profile_path(name_or_path) -> Path:
     p = Path(name_or_path)
     if p.suffix != ".toml":
         p = CONFIG_DIR / "sensors" / f"{name_or_path}.toml"
@@ -107,7 +147,13 @@ def load_sensor_profile(name_or_path: str | Path) -> SensorModel:
             raise ConfigError(
                 f"unknown sensor profile {name_or_path!r} (known: {', '.join(sensor_profile_names())})"
             )
-    return sensor_from_dict(load_toml(p), name=p.stem, where=str(p.name))
+    return p
+
+
+def load_convergence(name_or_path: str | Path):
+    """The convergence thresholds of a sensor profile (defaults where it has none)."""
+    p = _profile_path(name_or_path)
+    return convergence_from_dict(load_toml(p), where=str(p.name))
 
 
 _SITE_KEYS = {"lat_deg", "lon_deg", "alt_m", "gravity_m_s2"}

@@ -8,16 +8,16 @@ never blended with what follows.
 from __future__ import annotations
 
 import time
-import warnings as _warnings
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import AlignerError, BadInputError, NoDataError
-from ..fine import AlignConfig, Aiding, Aligner
+from ..errors import BadInputError, NoDataError
+from ..fine import Aiding
 from ..imu import ImuBatch
 from ..motion import RestDetector
 from .result import result_dict
+from .session import Convergence, Session, SessionOptions
 
 MIN_RATE_HZ = 50.0
 
@@ -31,7 +31,8 @@ class ReplayOptions:
     message: str | None = None
     sysid: int | None = None
     coarse_s: float = 30.0
-    fine_s: float | None = None
+    fine_s: float | None = None  # longest fine alignment (None: the profile's max_fine_s, or the data)
+    early_stop: bool = True  # end once converged (False: filter to the end of the data or of fine_s)
     max_motion_s: float = 20.0
     chunk_s: float = 1.0
     speed: float = 0.0  # real-time factor; 0: as fast as possible
@@ -56,12 +57,17 @@ def _motion_cut(batch: ImuBatch, sensor, opts: ReplayOptions):
     return None, d.events
 
 
-def replay(path, site, sensor, opts: ReplayOptions | None = None) -> dict:
+def replay(path, site, sensor, opts: ReplayOptions | None = None, convergence: Convergence | None = None) -> dict:
     """Align a log; returns the ``aligner.result/1`` document (never raises for a bad
-    file or bad data: the status and message say what was wrong)."""
+    file or bad data: the status and message say what was wrong). ``convergence``: the
+    sensor profile's thresholds (defaults when None)."""
     from drivers.logs import read_log
 
     opts = opts or ReplayOptions()
+    if convergence is None:
+        from .config import load_convergence, sensor_profile_names
+
+        convergence = load_convergence(sensor.name) if sensor.name in sensor_profile_names() else Convergence()
     notes: list[str] = []
     info = {"source": str(path), "message": None, "samples": 0, "rate_hz": None, "duration_s": None,
             "dropped": 0, "corrupt": 0}
@@ -133,32 +139,22 @@ def replay(path, site, sensor, opts: ReplayOptions | None = None) -> dict:
         data = batch.window(batch.t[0], cut)
         notes.append(f"motion from t = {cut:.2f} s did not stop within {opts.max_motion_s:g} s (takeoff or drive?): "
                      "the result is from the rest before it")
-    if opts.fine_s is not None:
-        data = data.window(data.t[0], data.t[0] + opts.coarse_s + opts.fine_s + 1e-9)
-
-    al = Aligner(site, sensor, AlignConfig(method=opts.method, coarse_s=opts.coarse_s), aid)
-    try:
-        with _warnings.catch_warnings():
-            _warnings.simplefilter("ignore")
-            t0 = data.t[0]
-            wall0 = time.monotonic()
-            edges = np.arange(t0, data.t[-1] + opts.chunk_s, opts.chunk_s)
-            idx = np.searchsorted(data.t, edges)
-            for i0, i1 in zip(idx[:-1], idx[1:]):
-                if i1 > i0:
-                    if opts.speed > 0:  # the log's clock, scaled, paces the replay
-                        wait = (data.t[i1 - 1] - t0) / opts.speed - (time.monotonic() - wall0)
-                        if wait > 0:
-                            time.sleep(wait)
-                    al.feed(data[i0:i1])
-            est = al.finalize()
-    except NoDataError as exc:
-        status = "motion" if events else "no_data"
-        msg = str(exc) + ("; the vehicle moved" if events else "")
-        return fail(status, msg, al.estimate())
-    except AlignerError as exc:
-        return fail("bad_input", str(exc), al.estimate())
-    yaw = est.euler[2]
-    msg = (f"aligned ({opts.method}): roll {np.rad2deg(est.euler[0]):.3f}, pitch {np.rad2deg(est.euler[1]):.3f} deg, "
-           + (f"heading {np.rad2deg(yaw) % 360:.2f} deg ({est.heading_source})" if yaw is not None else "heading unavailable"))
-    return fail("aligned", msg, est)
+    sess = Session(site, sensor, aid, SessionOptions(method=opts.method, coarse_s=opts.coarse_s, fine_s=opts.fine_s,
+                                                     early_stop=opts.early_stop, max_motion_s=opts.max_motion_s),
+                   convergence, input_info=info, notes=notes)
+    t0 = data.t[0]
+    wall0 = time.monotonic()
+    # whole chunks of the log's clock (indices, not times, so no sample is fed twice)
+    step = max(1, int(round(opts.chunk_s * batch.rate_hz)))
+    for i0 in range(0, len(data), step):
+        part = data[i0:i0 + step]
+        if opts.speed > 0:  # the log's clock, scaled, paces the replay
+            wait = (part.t[-1] - t0) / opts.speed - (time.monotonic() - wall0)
+            if wait > 0:
+                time.sleep(wait)
+        if sess.feed(part) is not None:
+            break
+    doc = sess.finish()
+    if doc["status"] == "no_data" and events:
+        doc["status"] = "motion"
+    return doc

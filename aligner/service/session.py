@@ -1,0 +1,386 @@
+"""One alignment of one IMU stream, phase by phase, driven by the vehicle's clock.
+
+The :class:`Session` is the pipeline's estimator stage, shared by ``aligner replay`` and
+``aligner run``: it takes consecutive sample batches, runs the core's coarse and fine
+alignment, tracks the phase, decides when the fine filter has converged (and the ETA
+to that), and turns the end of it into an ``aligner.result/1`` document. It does no
+I/O, so replay and the live service differ only in where batches come from.
+
+Convergence (thresholds from the sensor profile's ``[converge]`` table): after
+``min_fine_s`` of fine alignment, every tracked sigma (level; heading, when there is
+one; each observable bias) is either below its threshold or has *settled* (improved
+by less than ``settle_tol`` over the last ``settle_s``: more data at rest will not
+help). The one exception is a gyrocompass heading above its threshold: its floor is
+set by the orientation, not by time (method.md section 8), and a turn lifts it, so it
+never stops the run early. With early stop the session ends once converged; otherwise,
+or when not converged, at ``max_fine_s`` (or the user's ``--fine-s``) or at the end of
+the data, with status ``aligned`` if every sigma is below its threshold or settled and
+``not_converged`` if not.
+
+Motion during fine alignment is carried through (a turn then a rest is a second
+orientation). Motion that lasts longer than ``max_motion_s`` (a takeoff, a drive) ends
+the session with the result of the rest before it: the aligner is copied when the
+motion starts, and that copy gives the result.
+"""
+
+from __future__ import annotations
+
+import warnings as _warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import AlignerError, BadInputError, NoDataError
+from ..fine import AlignConfig, Aiding, Aligner
+from ..imu import ImuBatch
+from .result import result_dict
+
+
+@dataclass(frozen=True)
+class Convergence:
+    """When to stop filtering (datasheet units; see the module docstring)."""
+
+    level_sigma_deg: float = 0.05
+    heading_sigma_deg: float = 1.0
+    accel_bias_sigma_ug: float = 100.0
+    gyro_bias_sigma_dph: float = 0.5
+    min_fine_s: float = 30.0
+    max_fine_s: float = 600.0
+    settle_s: float = 60.0
+    settle_tol: float = 0.02
+
+
+@dataclass(frozen=True)
+class SessionOptions:
+    method: str = "proposed"
+    coarse_s: float = 30.0
+    fine_s: float | None = None  # the user's limit on fine time (None: the profile's max_fine_s)
+    early_stop: bool = True
+    max_motion_s: float = 20.0
+    filter_rate_hz: float = 10.0
+    status_every_s: float = 1.0  # vehicle seconds between convergence checks
+
+
+def _quantities(doc) -> dict:
+    """name -> (sigma in threshold units, threshold key, is a gyrocompass heading, at
+    its floor). An attitude angle that the data do not determine (its sigma is set by
+    the prior of an unobservable bias, method.md section 8) is at its floor: waiting
+    longer at rest cannot improve it."""
+    out = {}
+    a = doc.get("attitude")
+    if not a:
+        return out
+    sig = a["sigma_deg"]
+    seen = (doc.get("observability") or {}).get("attitude") or [True] * 3
+    if sig[0] is not None and sig[1] is not None:
+        out["level"] = (max(sig[0], sig[1]), "level_sigma_deg", False, not (seen[0] and seen[1]))
+    if a["yaw_deg"] is not None and sig[2] is not None:
+        out["heading"] = (sig[2], "heading_sigma_deg", a["heading_source"] == "gyrocompass", not seen[2])
+    for key, unit, thr in (("accel_bias", "ug", "accel_bias_sigma_ug"), ("gyro_bias", "dph", "gyro_bias_sigma_dph")):
+        b = doc.get(key) or {}
+        for i, ax in enumerate("xyz"):
+            if b.get("observable", [False] * 3)[i] and b[f"sigma_{unit}"][i] is not None:
+                out[f"{key}_{ax}"] = (b[f"sigma_{unit}"][i], thr, False, False)
+    return out
+
+
+class Session:
+    """Coarse + fine alignment of one stream with phases, convergence and a result.
+
+    Parameters
+    ----------
+    site, sensor : the core's Site and SensorModel
+    aiding : :class:`aligner.fine.Aiding`
+    options : :class:`SessionOptions`
+    convergence : :class:`Convergence` (the sensor profile's)
+    input_info : the result's ``input`` block; the caller may update it in place
+    notes : warnings to carry into the result (e.g. the residual-bias note)
+    """
+
+    def __init__(self, site, sensor, aiding: Aiding, options: SessionOptions | None = None,
+                 convergence: Convergence | None = None, input_info: dict | None = None, notes=()):
+        self.site, self.sensor, self.aiding = site, sensor, aiding
+        self.opts = options or SessionOptions()
+        self.conv = convergence or Convergence()
+        self.input_info = input_info if input_info is not None else {}
+        self.notes = list(notes)
+        self.aligner = Aligner(site, sensor, AlignConfig(method=self.opts.method, coarse_s=self.opts.coarse_s,
+                                                         filter_rate_hz=self.opts.filter_rate_hz), aiding)
+        self.result: dict | None = None
+        self.doc: dict | None = None  # the running estimate as a result document
+        self.history: list = []  # (t_fine, {quantity: sigma})
+        self.eta_s: float | None = None
+        self._next_check: float | None = None
+        self._snapshot: Aligner | None = None
+        self._snapshot_event = None
+        self._ring: list = []  # (t_last, Aligner copy) before each of the latest feeds
+        self._fine_t0: float | None = None
+        self._next_trial = 0.0
+        self._trial_wait = 0.0
+        self.t_last: float | None = None
+
+    # ------------------------------------------------------------------ state
+    @property
+    def done(self) -> bool:
+        return self.result is not None
+
+    @property
+    def phase(self) -> str:
+        if self.result is not None:
+            return "result"
+        al = self.aligner
+        if al.detector is None:
+            return "waiting_for_imu"
+        if al.phase == "coarse":
+            return "coarse" if al.coarse_rest_s() > 0 and not al.detector.moving else "waiting_for_rest"
+        return "fine"
+
+    @property
+    def moving(self) -> bool:
+        d = self.aligner.detector
+        return bool(d.moving) if d is not None else False
+
+    @property
+    def fine_elapsed_s(self) -> float:
+        if self._fine_t0 is None or self.t_last is None:
+            return 0.0
+        return self.t_last - self._fine_t0
+
+    @property
+    def fine_limit_s(self) -> float:
+        return self.opts.fine_s if self.opts.fine_s is not None else self.conv.max_fine_s
+
+    @property
+    def progress(self) -> float:
+        """0..1 within the current phase."""
+        ph = self.phase
+        if ph == "coarse":
+            return min(1.0, self.aligner.coarse_rest_s() / self.opts.coarse_s)
+        if ph == "fine":
+            el = self.fine_elapsed_s
+            left = self.eta_s if self.eta_s is not None else max(self.fine_limit_s - el, 0.0)
+            return min(1.0, el / max(el + left, 1e-9))
+        return 1.0 if ph == "result" else 0.0
+
+    # ------------------------------------------------------------------ input
+    def feed(self, batch: ImuBatch) -> dict | None:
+        """Add consecutive samples; returns the result document when the session ends."""
+        if self.result is not None or len(batch) == 0:
+            return self.result
+        al = self.aligner
+        if al.phase == "fine" and self._snapshot is None:
+            # copies from before the latest batches: the rest before a motion that the
+            # detector reports a window late
+            self._ring.append((self.t_last, al.snapshot()))
+            keep_from = self.t_last - 3 * self.sensor.rest_window  # the detector's lag, and a margin
+            while len(self._ring) > 2 and self._ring[1][0] <= keep_from:
+                self._ring.pop(0)
+        try:
+            with _warnings.catch_warnings():
+                _warnings.simplefilter("ignore")
+                al.feed(batch)
+        except BadInputError as exc:
+            return self._end("bad_input", str(exc))
+        self.t_last = float(batch.t[-1])
+        if al.phase == "fine" and self._fine_t0 is None:
+            self._fine_t0 = al.coarse_t_end
+            self._next_check = self.t_last
+        if al.phase != "fine":
+            return None
+        self._watch_motion()
+        if self.result is not None:
+            return self.result
+        if self.t_last >= self._next_check:
+            self._next_check = self.t_last + self.opts.status_every_s
+            self._check()
+        return self.result
+
+    def _watch_motion(self):
+        d = self.aligner.detector
+        ev = d.events[-1] if d.events else None
+        ongoing = ev is not None and ev.t_end is None
+        if ongoing and self._snapshot is None and ev is not self._snapshot_event:
+            # the rest before this motion, kept in case the motion does not stop
+            before = [a for t, a in self._ring if t is not None and t <= ev.t_start]
+            self._snapshot = before[-1] if before else (self._ring[0][1] if self._ring else self.aligner.snapshot())
+            self._snapshot_event = ev
+            self._ring = []
+        elif not ongoing and self._snapshot is not None:
+            self._snapshot = None  # it stopped: carried through (a new orientation)
+        if ongoing and self._snapshot is not None and self.t_last - ev.t_start > self.opts.max_motion_s:
+            self.aligner = self._snapshot
+            self._snapshot = None
+            self.t_last = self.aligner._t_last
+            self.notes.append(
+                f"motion from t = {ev.t_start:.2f} s did not stop within {self.opts.max_motion_s:g} s "
+                "(takeoff or drive?): the result is from the rest before it"
+            )
+            fine = (ev.t_start - self._fine_t0) if self._fine_t0 is not None else 0.0
+            if fine < self.conv.min_fine_s:
+                self._end("motion", f"the vehicle moved after {max(fine, 0.0):.1f} s of fine alignment "
+                                    f"({self.conv.min_fine_s:g} s needed): align it at rest", final=True)
+            else:
+                self._end_converged(reason="the vehicle moved away")
+
+    # ------------------------------------------------------------------ convergence
+    def _check(self):
+        est = self.aligner.estimate()
+        self.doc = self._doc("running", "aligning", est)
+        q = _quantities(self.doc)
+        t = self.fine_elapsed_s
+        self.history.append((t, {k: v[0] for k, v in q.items()}))
+        self._trim_history()
+        state = self._judge(q, t)
+        self.eta_s = state["eta"]
+        if t >= self.fine_limit_s:
+            self._end_converged(reason=f"{self.fine_limit_s:g} s of fine alignment")
+        elif self.opts.early_stop and t >= self.conv.min_fine_s and state["stop"] and t >= self._next_trial:
+            self._try_stop(q)
+
+    def _trial_backoff(self):
+        """Not yet: try again later, each time twice as late (a trial re-runs the filter)."""
+        self._trial_wait = 2 * self._trial_wait if self._trial_wait else self.conv.settle_s / 2
+        self._next_trial = self.fine_elapsed_s + self._trial_wait
+
+    def _try_stop(self, running):
+        """Finalize a copy: after a turn the re-run over all the data may report larger
+        sigmas than the running first pass; stop only if it still meets the targets."""
+        trial = self.aligner.snapshot()
+        try:
+            with _warnings.catch_warnings():
+                _warnings.simplefilter("ignore")
+                est = trial.finalize()
+        except AlignerError:
+            self._trial_backoff()
+            return
+        q = _quantities(self._doc("aligned", "", est))
+        for name, (sig, key, _, _) in q.items():
+            if sig > getattr(self.conv, key) and sig > (1 + self.conv.settle_tol) * running.get(name, (np.inf,))[0]:
+                self._trial_backoff()
+                return
+        self.aligner = trial
+        self._end_converged(reason="converged")
+
+    def _trim_history(self):
+        keep_from = self.fine_elapsed_s - 2 * self.conv.settle_s
+        while len(self.history) > 2 and self.history[1][0] < keep_from:
+            self.history.pop(0)
+
+    def _past(self, name, dt):
+        """A quantity's sigma ``dt`` seconds ago (None when the history is shorter)."""
+        t_now = self.history[-1][0]
+        for t, vals in reversed(self.history):
+            if t_now - t >= dt - 1e-6:
+                return vals.get(name)
+        return None
+
+    def _judge(self, q, t):
+        """Per quantity: below its threshold, or settled. ``stop``: every quantity is
+        below or settled, and a gyrocompass heading is below (early stop); ``done``: the
+        attitude (level, heading) is below or settled (the final status); ``unmet``: what
+        is neither; and the ETA to ``stop``."""
+        stop_all, done_att, etas, unmet = True, True, [], []
+        c = self.conv
+        span = min(c.settle_s, t / 2)  # short data: judge the trend over what there is
+        for name, (sig, key, gyro_heading, floor) in q.items():
+            thr = getattr(c, key)
+            below = sig <= thr
+            old = self._past(name, span) if span >= 5.0 else None
+            # settled: at its floor, or improving by less than settle_tol per settle_s
+            # after min_fine_s
+            settled = floor or (t >= c.min_fine_s and old is not None and old > 0
+                                and (old - sig) / old < c.settle_tol * span / c.settle_s)
+            if not (below or settled):
+                unmet.append((name, sig, thr))
+                if name in ("level", "heading"):
+                    done_att = False
+            if not (below or (settled and not gyro_heading)):
+                stop_all = False
+                etas.append(self._eta_one(name, sig, thr, t, gyro_heading))
+        eta = max(etas) if etas else 0.0
+        left = max(self.fine_limit_s - t, 0.0)
+        if not self.opts.early_stop or not np.isfinite(eta):
+            eta = left
+        else:
+            eta = min(max(eta, c.min_fine_s - t, 0.0), left)
+        return {"stop": stop_all, "done": done_att, "unmet": unmet, "eta": float(eta)}
+
+    def _eta_one(self, name, sig, thr, t, gyro_heading):
+        """Time until ``sig`` reaches ``thr`` on its recent trend ``sigma ~ t^k`` (inf
+        when flat: a gyrocompass heading at its one-orientation floor); a quantity that
+        is flat but not yet settled settles within ``settle_s``."""
+        dt = min(self.conv.settle_s, t / 2)
+        old = self._past(name, dt) if t > 2 else None
+        if old is None or not old > sig > 0:
+            return np.inf if gyro_heading else self.conv.settle_s
+        k = np.log(sig / old) / np.log(t / (t - dt))
+        if k < -0.02:
+            return t * (thr / sig) ** (1.0 / k) - t
+        return np.inf if gyro_heading else self.conv.settle_s
+
+    # ------------------------------------------------------------------ the end
+    def _end_converged(self, reason):
+        """Finalize the core and set the status from the convergence state."""
+        self._end(None, reason, final=True)
+
+    def finish(self, reason="end of the data") -> dict:
+        """End now (end of a log, a signal, link loss is the caller's): the result."""
+        if self.result is None:
+            self._end(None, reason, final=True)
+        return self.result
+
+    def _end(self, status, message, final=False):
+        al = self.aligner
+        est = None
+        if status is None:
+            try:
+                with _warnings.catch_warnings():
+                    _warnings.simplefilter("ignore")
+                    est = al.finalize()
+            except NoDataError as exc:
+                moved = bool(al.detector and al.detector.events)
+                self.result = self._doc("motion" if moved else "no_data",
+                                        str(exc) + ("; the vehicle moved" if moved else ""), al.estimate())
+                return self.result
+            except AlignerError as exc:
+                self.result = self._doc("bad_input", str(exc), al.estimate())
+                return self.result
+            doc = self._doc("aligned", "", est)
+            q = _quantities(doc)
+            self.history.append((self.fine_elapsed_s, {k: v[0] for k, v in q.items()}))
+            state = self._judge(q, self.fine_elapsed_s)
+            status = "aligned" if state["done"] else "not_converged"
+            unmet = state["unmet"]
+            for name, sig, thr in state["unmet"]:
+                if name not in ("level", "heading"):
+                    self.notes.append(f"{name.replace('_', ' ')} sigma {sig:.3g} is above its {thr:g} target and still "
+                                      "falling: a longer rest would give a better value")
+            gyro_heading = q.get("heading", (0, 0, False, False))
+            if status == "aligned" and gyro_heading[2] and gyro_heading[0] > self.conv.heading_sigma_deg:
+                self.notes.append(
+                    f"heading sigma {gyro_heading[0]:.3g} deg is above the {self.conv.heading_sigma_deg:g} deg target: "
+                    "one orientation cannot separate the accelerometer biases from the tilt, which limits "
+                    "gyrocompassing; turn the vehicle by 90 deg or more and let it rest again, or give a reference"
+                )
+            yaw = est.euler[2]
+            head = (f"aligned ({self.opts.method}): roll {np.rad2deg(est.euler[0]):.3f}, pitch "
+                    f"{np.rad2deg(est.euler[1]):.3f} deg, "
+                    + (f"heading {np.rad2deg(yaw) % 360:.2f} deg ({est.heading_source})" if yaw is not None
+                       else "heading unavailable"))
+            if status == "not_converged":
+                why = ", ".join(f"{n} {s:.3g} > {t:.3g}" for n, s, t in unmet if n in ("level", "heading"))
+                head = head.replace("aligned", "not converged", 1) + f" after {message}; not yet: {why}"
+            else:
+                head += f" ({message})"
+            self.result = self._doc(status, head, est)
+            return self.result
+        self.result = self._doc(status, message, est if est is not None else al.estimate())
+        return self.result
+
+    def _doc(self, status, message, est):
+        info = dict(self.input_info)
+        if self.aligner.t_first is not None and self.t_last is not None:
+            info["aligned_s"] = round(self.t_last - self.aligner.t_first, 3)
+        info["fine_s"] = round(self.fine_elapsed_s, 3)
+        return result_dict(status=status, message=message, method=self.opts.method, aiding=self.aiding.names(),
+                           site=self.site, input_info=info, est=est, warnings=self.notes)

@@ -1,0 +1,68 @@
+"""What the dashboard shows: one :class:`Status` per aligner (one per vehicle).
+
+The live service fills it from its own pipeline; ``aligner monitor`` fills the same
+type from what a remote aligner publishes over MAVLink. The dashboard renders nothing
+else, so both look the same.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+# the phases, in order (drivers.publish.PHASES mirrors this for ALN_PHASE)
+PHASES = ("connecting", "waiting_for_imu", "waiting_for_rest", "coarse", "fine", "result", "monitoring")
+
+PHASE_LABEL = {
+    "connecting": "connecting",
+    "waiting_for_imu": "waiting for IMU data (stream requested)",
+    "waiting_for_rest": "waiting for the vehicle to rest",
+    "coarse": "coarse alignment",
+    "fine": "fine alignment",
+    "result": "result",
+    "monitoring": "monitoring (daemon)",
+}
+
+
+@dataclass
+class LinkView:
+    """The link as the operator sees it."""
+
+    endpoint: str = ""
+    sysid: int | None = None  # the vehicle's
+    compid: int | None = None
+    autopilot: str | None = None  # "ArduPilot", "PX4", ...
+    message: str | None = None  # the IMU message in use
+    rate_hz: float = 0.0  # measured
+    dropped: int = 0  # overload drops + stream repeats
+    corrupt: int = 0  # frames that failed to parse
+    since_last_s: float | None = None  # wall seconds since the last IMU sample
+    requested: str | None = None  # how the stream was asked for
+
+
+@dataclass
+class Status:
+    """A snapshot of one aligner for display.
+
+    ``doc`` is an ``aligner.result/1`` document (the running estimate while aligning,
+    the final one after): the dashboard takes attitude, sigmas, biases and their
+    observability from it. Histories are ``(vehicle time s, value deg)`` pairs.
+    """
+
+    phase: str = "connecting"
+    progress: float = 0.0  # 0..1 within the phase
+    eta_s: float | None = None  # to convergence (fine phase), None when unknown
+    t_vehicle: float | None = None
+    moving: bool = False
+    rest_s: float = 0.0  # seconds of uninterrupted rest so far
+    method: str = "proposed"
+    doc: dict | None = None
+    heading_sigma_hist: list = field(default_factory=list)
+    level_sigma_hist: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
+    link: LinkView = field(default_factory=LinkView)
+    alignments: int = 0  # results so far (daemon: more than one)
+    final_status: str | None = None  # the result's status once there is one
+
+    @property
+    def phase_index(self) -> int:
+        return PHASES.index(self.phase)

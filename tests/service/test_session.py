@@ -1,0 +1,107 @@
+"""The pipeline's estimator stage: phases, convergence and early stop, lasting motion."""
+
+import numpy as np
+import pytest
+
+from aligner.fine import Aiding
+from aligner.imu import ImuBatch
+from aligner.service.config import load_convergence
+from aligner.service.session import Session, SessionOptions
+from sim.scenario import load_scenario, simulate
+
+
+def _aiding(sc, r):
+    mag = sc.aiding.magnetometer
+    ref = tuple(np.atleast_2d(r.truth.reference_euler_rad)[0]) if sc.aiding.reference else None
+    return Aiding(reference_rpy=ref, magnetometer=mag, declination=r.truth.declination_rad if mag else None,
+                  mag_hard_iron=tuple(r.truth.hard_iron) if mag else (0.0, 0.0, 0.0))
+
+
+def _run(name, seed=0, batch=None, chunk_s=0.1, conv=None, **opts):
+    sc = load_scenario(name)
+    r = simulate(sc, seed)
+    b = batch if batch is not None else r.imu
+    s = Session(r.truth.site, sc.sensor_model(), _aiding(sc, r), SessionOptions(**opts),
+                conv or load_convergence(sc.sensor))
+    n = max(1, int(round(chunk_s * b.rate_hz)))
+    phases, trace = [], []
+    doc = None
+    for i0 in range(0, len(b), n):
+        doc = s.feed(b[i0:i0 + n])
+        if not phases or phases[-1] != s.phase:
+            phases.append(s.phase)
+        if s.phase == "fine":
+            trace.append((s.fine_elapsed_s, s.eta_s, s.progress))
+        if doc is not None:
+            break
+    doc = doc or s.finish()
+    if phases[-1] != "result":
+        phases.append(s.phase)
+    return doc, r, phases, trace
+
+
+@pytest.mark.parametrize("early_stop", [True, False])
+def test_paper_early_stop_ends_once_converged(early_stop):
+    doc, r, phases, trace = _run("paper", early_stop=early_stop)
+    assert doc["status"] == "aligned", doc["message"]
+    assert phases == ["waiting_for_rest", "coarse", "fine", "result"]
+    conv = load_convergence("tactical")
+    fine = doc["input"]["fine_s"]
+    if early_stop:
+        assert conv.min_fine_s <= fine < 0.5 * 570 and "converged" in doc["message"]
+        assert max(doc["accel_bias"]["sigma_ug"][:2]) <= conv.accel_bias_sigma_ug
+        assert max(doc["gyro_bias"]["sigma_dph"]) <= conv.gyro_bias_sigma_dph
+    else:
+        assert fine == pytest.approx(570.0, abs=0.2) and "end of the data" in doc["message"]
+    ba = np.array(doc["accel_bias"]["value_ug"][:2]) - r.truth.accel_bias[-1][:2] / 9.80665e-6
+    assert np.all(np.abs(ba) < 3.5 * np.array(doc["accel_bias"]["sigma_ug"][:2]))
+    # progress rises to 1 and the ETA is finite throughout the fine phase
+    prog = [p for _, _, p in trace]
+    assert all(0.0 <= p <= 1.0 for p in prog) and prog[-1] > prog[0]
+    assert all(e is not None and np.isfinite(e) for _, e, _ in trace[10:])
+
+
+def test_one_position_tactical_heading_does_not_stop_early_and_says_why():
+    doc, r, _, _ = _run("self-tactical")
+    assert doc["status"] == "aligned" and doc["input"]["fine_s"] == pytest.approx(570.0, abs=0.2)
+    assert doc["attitude"]["sigma_deg"][2] > 10.0
+    assert any("above the 0.5 deg target" in w and "turn the vehicle" in w for w in doc["warnings"])
+
+
+def test_heading_still_improving_at_the_limit_is_not_converged_with_the_reason():
+    # two-position turns at 300 s: 20 s after the turn the heading is observable and still
+    # improving, above a 0.05 deg target
+    from dataclasses import replace
+
+    conv = replace(load_convergence("tactical"), heading_sigma_deg=0.05)
+    doc, _, _, _ = _run("two-position", fine_s=300.0, early_stop=False, conv=conv)
+    assert doc["status"] == "not_converged", doc["message"]
+    assert "not yet: heading" in doc["message"] and doc["attitude"]["yaw_deg"] is not None
+    assert doc["input"]["fine_s"] == pytest.approx(300.0, abs=1.1)
+
+
+def test_lasting_motion_gives_the_result_of_the_rest_before_it():
+    sc = load_scenario("mems")
+    r = simulate(sc, 1, duration_s=120.0)
+    b = r.imu
+    spin = b.t > b.t[0] + 70.0  # a 30-deg/s turn from 70 s that does not stop (a drive)
+    g = b.gyro.copy()
+    g[spin, 2] += np.deg2rad(30.0)
+    moved = ImuBatch(b.t, g, b.accel, b.mag, b.accel_lsb, b.gyro_lsb)
+    doc, _, phases, _ = _run("mems", seed=1, batch=moved, early_stop=False)
+    assert doc["status"] == "aligned", doc["message"]
+    assert any("did not stop within 20 s" in w for w in doc["warnings"])
+    # the attitude is the one at rest: the yaw of the rest, not turned by the spin
+    yaw_rest = np.rad2deg(r.truth.euler_rad[0][2]) % 360
+    assert abs((doc["attitude"]["yaw_deg"] - yaw_rest + 180) % 360 - 180) < 3.0
+    assert doc["input"]["fine_s"] < 45.0
+
+
+def test_motion_soon_after_coarse_is_a_motion_status():
+    sc = load_scenario("mems")
+    r = simulate(sc, 1, duration_s=90.0)
+    b = r.imu
+    g = b.gyro.copy()
+    g[b.t > b.t[0] + 35.0, 2] += np.deg2rad(30.0)
+    doc, _, _, _ = _run("mems", seed=1, batch=ImuBatch(b.t, g, b.accel, b.mag, b.accel_lsb, b.gyro_lsb))
+    assert doc["status"] == "motion" and "s of fine alignment" in doc["message"]
