@@ -1,4 +1,5 @@
-"""Recorded logs as IMU sample sources: MAVLink telemetry logs (``.tlog``) and PX4 ULog.
+"""Recorded logs as IMU sample sources: MAVLink telemetry logs (``.tlog``), PX4 ULog and
+ArduPilot DataFlash (``.bin``).
 
 A reader returns a :class:`LogData`: one :class:`aligner.imu.ImuBatch` per IMU stream in
 the log (SI, body FRD, the log's own timestamps), what else the log says about the
@@ -7,7 +8,9 @@ vehicle (armed, autopilot), and the autopilot's own attitude where it has one.
 
 from __future__ import annotations
 
+import mmap
 import os
+from contextlib import contextmanager, redirect_stderr, redirect_stdout
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -194,17 +197,278 @@ def read_ulog(path) -> LogData:
     return out
 
 
+# --------------------------------------------------------------------------- ArduPilot DataFlash
+
+DATAFLASH_HEAD = b"\xa3\x95"  # every message starts with these
+_DF_FMT_HEAD = b"\xa3\x95\x80"  # a message, of type 128: FMT
+_DF_IMU_NAMES = {"IMU": 0, "IMU2": 1, "IMU3": 2}  # older logs: no I column, one name per IMU
+_DF_MAG_NAMES = {"MAG": 0, "MAG2": 1, "MAG3": 2}
+_DF_EV_ARMED, _DF_EV_DISARMED = 10, 11
+# DataFlash format characters -> numpy (little-endian, packed) and their scale to the value
+_DF_NP = {"b": "i1", "B": "u1", "M": "u1", "h": "<i2", "H": "<u2", "i": "<i4", "I": "<u4", "q": "<i8",
+          "Q": "<u8", "f": "<f4", "d": "<f8", "g": "<f2", "c": "<i2", "C": "<u2", "e": "<i4", "E": "<u4",
+          "L": "<i4", "n": "S4", "N": "S16", "Z": "S64", "a": ("<i2", (32,))}
+_DF_SCALE = {"c": 0.01, "C": 0.01, "e": 0.01, "E": 0.01, "L": 1e-7}
+# what pymavlink's indexer says about every byte it skips (partly from C, straight to fd 2)
+_DF_NOISE = ("bad header", "unknown msg type", "Skipped ", "Failed to parse", "bad msg at offset", "out of data",
+             "unpack requires", "Failed to transform array", "DFFormat:")
+
+
+@contextmanager
+def _quiet_pymavlink():
+    """Hold stdout/stderr (``sys`` and file descriptor 2) while pymavlink indexes a
+    DataFlash log, then pass on whatever was written that is not pymavlink's per-byte
+    corruption noise."""
+    import io
+    import sys
+    import tempfile
+
+    py = io.StringIO()
+    with tempfile.TemporaryFile() as tmp:
+        saved = None
+        try:
+            sys.stderr.flush()
+            saved = os.dup(2)
+            os.dup2(tmp.fileno(), 2)
+        except (OSError, ValueError, AttributeError):  # no fd 2 (embedded, closed): Python level only
+            if saved is not None:
+                os.close(saved)
+            saved = None
+        try:
+            with redirect_stdout(py), redirect_stderr(py):
+                yield
+        finally:
+            if saved is not None:
+                os.dup2(saved, 2)
+                os.close(saved)
+            tmp.seek(0)
+            text = tmp.read().decode(errors="replace") + py.getvalue()
+            other = [ln for ln in text.splitlines() if ln.strip() and not ln.startswith(_DF_NOISE)]
+            if other:
+                sys.stderr.write("\n".join(other) + "\n")
+
+
+def _df_open(p: Path):
+    """pymavlink's binary DataFlash reader (it indexes every message by type). Its clock
+    set-up is skipped: it parses the whole log in Python looking for a GPS time, and we
+    use the messages' own ``TimeUS``."""
+    from pymavlink.DFReader import DFReader_binary
+
+    class _Reader(DFReader_binary):
+        def init_clock(self):
+            self._rewind(keep_messages=True)
+            self.init_clock_usec()
+
+    with _quiet_pymavlink():
+        return _Reader(str(p))
+
+
+def _df_columns(buf, offsets, fmt, want, warnings, source, chunk: int = 65536) -> tuple[dict | None, int]:
+    """Columns ``want`` (those the format has) of every complete message of one type,
+    vectorized: ``{column: float array}`` and the number of messages cut off by the end
+    of the file. A format whose columns do not fit its length gives None (and a warning)."""
+    cols = list(fmt.columns)
+    chars = str(fmt.format)[: len(cols)]
+    names, formats, offs, scale = [], [], [], {}
+    pos = 0
+    for c, ch in zip(cols, chars):
+        dt = np.dtype(_DF_NP[ch])
+        if c in want and c not in names:
+            names.append(c)
+            formats.append(dt)
+            offs.append(pos)
+            if ch in _DF_SCALE:
+                scale[c] = _DF_SCALE[ch]
+        pos += dt.itemsize
+    body = int(fmt.len) - 3
+    if pos > body:
+        warnings.append(f"{source}: {fmt.name} messages skipped: their format needs {pos} bytes but the FMT gives {body}")
+        return None, 0
+    if not names:
+        return {}, 0
+    dtype = np.dtype({"names": names, "formats": formats, "offsets": offs, "itemsize": body})
+    o = np.asarray(offsets, dtype=np.int64) + 3
+    complete = o + body <= len(buf)
+    cut = int(np.sum(~complete))
+    o = o[complete]
+    span = np.arange(body)
+    parts = []
+    for i in range(0, len(o), chunk):
+        rows = buf[o[i:i + chunk, None] + span]  # (n, body) bytes, a copy
+        parts.append(rows.view(dtype).reshape(-1))
+    rec = np.concatenate(parts) if parts else np.zeros(0, dtype)
+    out = {c: rec[c].astype(float) * scale.get(c, 1.0) for c in names}
+    return out, cut
+
+
+def read_dataflash(path) -> LogData:
+    """An ArduPilot DataFlash log (``.bin``), through pymavlink's ``DFReader_binary``.
+
+    ``IMU`` messages (``TimeUS``, instance ``I``; older logs: ``IMU``, ``IMU2``, ``IMU3``
+    without ``I``; ``GyrX..Z`` rad/s, ``AccX..Z`` m/s^2, body FRD), one stream per
+    instance; the magnetometer from ``MAG`` (milligauss, body frame, offsets applied by
+    ArduPilot), from the lowest compass instance logged (ArduPilot's default primary),
+    held from the next ``MAG`` sample within 0.1 s of each IMU sample (as
+    :func:`read_ulog` does; unhealthy samples dropped); arming from ``EV`` (Id 10 ARMED,
+    11 DISARMED) and ``ARM`` (``ArmState``). A message cut off by the end of the file is
+    left out; ``corrupt`` counts the runs of bytes that are no message.
+    """
+    p = _check_file(path)
+    with p.open("rb") as fh:
+        head = fh.read(65536)
+    if _DF_FMT_HEAD not in head:
+        hint = "; a telemetry log? name it .tlog" if head[:1] == b"\x00" else ""
+        raise BadInputError(f"{p}: not an ArduPilot DataFlash log (no FMT message at its start){hint}")
+    try:
+        df = _df_open(p)  # only its index is used: offsets of every message, by type
+    except Exception as exc:  # pymavlink raises plain exceptions for unreadable files
+        why = "".join(ch if ch.isprintable() else "?" for ch in str(exc))[:120] or type(exc).__name__
+        raise BadInputError(f"{p}: not a readable ArduPilot DataFlash log ({why})") from None
+    df.close()
+    with p.open("rb") as fh:  # our own read-only map, released with the last array on it
+        buf = np.frombuffer(mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ), dtype=np.uint8)
+    out = LogData(source=str(p), autopilot="ArduPilot")
+    out.streams, out.armed_at, out.disarmed_seen, cut = _df_decode(df, buf, p, out.warnings)
+    out.corrupt, tail = _df_corrupt(df, buf)
+    if cut or tail:
+        out.warnings.append(f"{p.name}: the last message is cut off (truncated file?); read what is complete")
+    if out.corrupt:
+        out.warnings.append(f"{p.name}: {out.corrupt} run(s) of corrupt bytes skipped")
+    return out
+
+
+def _df_types(df, names):
+    """(name, format, offsets) of the message types present, in ``names`` order."""
+    got = []
+    for name in names:
+        mtype = df.name_to_id.get(name)
+        if mtype is not None and mtype in df.formats and len(df.offsets[mtype]):
+            got.append((name, df.formats[mtype], df.offsets[mtype]))
+    return got
+
+
+def _df_time(c):
+    if "TimeUS" in c:
+        return c["TimeUS"] * 1e-6
+    if "TimeMS" in c:
+        return c["TimeMS"] * 1e-3
+    return None
+
+
+def _df_decode(df, buf, p, warnings):
+    cut = 0
+    # IMU
+    rows: dict = {}
+    for name, fmt, offs in _df_types(df, _DF_IMU_NAMES):
+        want = {"TimeUS", "TimeMS", "I"} | {f"{s}{ax}" for s in ("Gyr", "Acc") for ax in "XYZ"}
+        c, n_cut = _df_columns(buf, offs, fmt, want, warnings, p.name)
+        if c is None:
+            continue
+        cut += n_cut
+        t = _df_time(c)
+        if t is None or not all(f"{s}{ax}" in c for s in ("Gyr", "Acc") for ax in "XYZ"):
+            warnings.append(f"{p.name}: {name} messages without TimeUS, GyrX..Z and AccX..Z skipped")
+            continue
+        w = np.column_stack([c[f"Gyr{ax}"] for ax in "XYZ"])
+        a = np.column_stack([c[f"Acc{ax}"] for ax in "XYZ"])
+        inst = c["I"].astype(int) if "I" in c else np.full(len(t), _DF_IMU_NAMES[name])
+        for i in np.unique(inst):
+            k = inst == i
+            if int(i) in rows:
+                warnings.append(f"{p.name}: IMU instance {int(i)} logged twice ({name}); keeping the longer")
+                if rows[int(i)][0].size >= k.sum():
+                    continue
+            rows[int(i)] = (t[k], w[k], a[k])
+    if not rows:
+        if not df.name_to_id:
+            raise BadInputError(f"{p}: no DataFlash message format could be read: not an ArduPilot .bin log?")
+        have = ", ".join(sorted(n for n in df.name_to_id if n != "FMT")[:12]) or "none"
+        why = f"; {warnings[-1]}" if warnings else ""
+        raise NoDataError(f"{p}: the log has no IMU messages (no IMU data; messages: {have}){why}")
+    # magnetometer: the lowest instance logged
+    mags: dict = {}
+    for name, fmt, offs in _df_types(df, _DF_MAG_NAMES):
+        want = {"TimeUS", "TimeMS", "I", "MagX", "MagY", "MagZ", "Health"}
+        c, n_cut = _df_columns(buf, offs, fmt, want, warnings, p.name)
+        if c is None:
+            continue
+        cut += n_cut
+        tm = _df_time(c)
+        if tm is None or not all(f"Mag{ax}" in c for ax in "XYZ"):
+            continue
+        field = np.column_stack([c[f"Mag{ax}"] for ax in "XYZ"]) * 1e-7  # milligauss -> tesla
+        inst = c["I"].astype(int) if "I" in c else np.full(len(tm), _DF_MAG_NAMES[name])
+        ok = c["Health"] > 0 if "Health" in c else np.ones(len(tm), bool)
+        for i in np.unique(inst):
+            k = (inst == i) & ok
+            if k.any() and int(i) not in mags:
+                mags[int(i)] = (tm[k], field[k])
+    mag_src = None
+    if mags:
+        i_mag = min(mags)
+        tm, field = mags[i_mag]
+        tm, (field,) = _monotonic(tm, [field], f"{p.name} MAG[{i_mag}]", warnings)
+        mag_src = (tm, field)
+    streams = {}
+    for i in sorted(rows):
+        t, w, a = rows[i]
+        key = StreamKey(1, 1, "IMU", i)
+        t, (w, a) = _monotonic(t, [w, a], f"{p.name} {key}", warnings)
+        mag = None
+        if mag_src is not None and len(t):
+            tm, field = mag_src
+            mag = np.full((len(t), 3), np.nan)
+            idx = np.clip(np.searchsorted(tm, t), 0, len(tm) - 1)
+            ok = np.abs(tm[idx] - t) < 0.1
+            mag[ok] = field[idx[ok]]
+        streams[key] = ImuBatch(t, w, a, mag, 0.0, 0.0, {"stream": str(key)})
+    # arming
+    armed_at, disarmed = [], False
+    for name, fmt, offs in _df_types(df, ("EV", "ARM")):
+        c, n_cut = _df_columns(buf, offs, fmt, {"TimeUS", "TimeMS", "Id", "ArmState"}, warnings, p.name)
+        if c is None:
+            continue
+        cut += n_cut
+        te = _df_time(c)
+        state = c.get("Id") if name == "EV" else c.get("ArmState")
+        if te is None or state is None:
+            continue
+        on, off = (_DF_EV_ARMED, _DF_EV_DISARMED) if name == "EV" else (1, 0)
+        armed_at += list(te[state == on])
+        disarmed |= bool(np.any(state == off))
+    return streams, [float(x) for x in sorted(set(armed_at))], disarmed, cut
+
+
+def _df_corrupt(df, buf) -> tuple[int, bool]:
+    """Runs of bytes between (or before) the indexed messages that belong to none; and
+    whether the file ends in the header of a message cut off."""
+    starts, lens = [], []
+    for mtype, offs in enumerate(df.offsets):
+        if len(offs) and mtype in df.formats:
+            starts.append(np.asarray(offs, dtype=np.int64))
+            lens.append(np.full(len(offs), int(df.formats[mtype].len), dtype=np.int64))
+    if not starts:
+        return (1 if len(buf) else 0), False
+    s = np.concatenate(starts)
+    order = np.argsort(s, kind="stable")
+    s, e = s[order], (s + np.concatenate(lens))[order]
+    tail = buf[e[-1]:e[-1] + 3].tobytes() if e[-1] < len(buf) else b""
+    return int(s[0] > 0) + int(np.sum(s[1:] != e[:-1])), 0 < len(tail) < 3 and DATAFLASH_HEAD.startswith(tail)
+
+
 def read_log(path) -> LogData:
-    """Any supported log, by its content (ULog magic) or extension."""
+    """Any supported log, by its content (ULog magic, DataFlash FMT) or extension."""
     p = _check_file(path)
     with p.open("rb") as fh:
         head = fh.read(8)
     if head[:7] == b"ULog\x01\x12\x35":
         return read_ulog(p)
+    if head[:3] == _DF_FMT_HEAD:  # an ArduPilot DataFlash log starts with its FMT messages
+        return read_dataflash(p)
     if p.suffix.lower() in (".tlog", ".mavlink", ".log", ".raw") or p.suffix == "":
         return read_tlog(p)
     if p.suffix.lower() == ".ulg":
         return read_ulog(p)
     if p.suffix.lower() == ".bin":
-        raise BadInputError(f"{p}: ArduPilot DataFlash logs are not read yet; replay the telemetry log (.tlog) instead")
+        return read_dataflash(p)
     return read_tlog(p)
