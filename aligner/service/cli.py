@@ -158,45 +158,104 @@ def cmd_demo(args) -> int:
     return EXIT_OK
 
 
-def cmd_replay(args) -> int:
-    """Align a recorded log (tlog, ULog)."""
+# command-line option (argparse dest) -> settings key (aligner.service.settings)
+_SETTING_OF = {
+    "site": "site.name", "lat": "site.lat_deg", "lon": "site.lon_deg", "alt": "site.alt_m", "gravity": "site.gravity_m_s2",
+    "method": "alignment.method", "aiding": "alignment.aiding", "reference_rpy": "alignment.reference_rpy_deg",
+    "reference_sigma_deg": "alignment.reference_sigma_deg", "sensor": "alignment.sensor", "coarse_s": "alignment.coarse_s",
+    "fine_s": "alignment.fine_s", "early_stop": "alignment.early_stop", "message": "input.message", "sysid": "input.sysid",
+    "imu_rate_hz": "input.imu_rate_hz", "connect": "link.connect", "timeout_s": "link.timeout_s",
+    "component_id": "link.component_id", "send": "link.send", "signing_key": "link.signing_key",
+    "signed_only": "link.signed_only", "json": "output.json", "log_tlog": "output.log_tlog", "headless": "output.headless",
+    "attitude_rate_hz": "output.attitude_rate_hz", "daemon": "daemon.enabled",
+}
+
+
+def _resolve(args):
+    """Settings (command line > ALIGNER_* > --config > config/default.toml), the site,
+    the sensor and its convergence thresholds."""
     from ..earth import Site
-    from .config import load_convergence, load_sensor_profile
-    from .replay import ReplayOptions, replay
-    from .result import STATUS_EXIT
+    from .config import load_convergence, load_sensor_profile, load_site
+    from .settings import load_settings
 
-    if args.site is not None:
-        if args.lat is not None:
-            raise _UserError("give either --site NAME or --lat/--lon/--alt, not both", EXIT_BAD_INPUT)
-        from .config import load_site
-
-        site = load_site(args.site)
-    elif args.lat is None:
+    cli = {key: getattr(args, dest) for dest, key in _SETTING_OF.items() if hasattr(args, dest)}
+    st = load_settings(cli=cli, config_file=args.config)
+    si = st.site
+    if si.name:
+        if si.lat_deg is not None and st.source("site.lat_deg") == st.source("site.name"):
+            raise _UserError("give either a site name or a latitude, not both", EXIT_BAD_INPUT)
+        site = load_site(si.name) if si.lat_deg is None or st.source("site.name") == "cli" else None
+        if site is None:
+            site = Site(si.lat_deg, si.lon_deg, si.alt_m, gravity_m_s2=si.gravity_m_s2 or None)
+    elif si.lat_deg is None:
         raise _UserError("give the site: --lat DEG [--lon DEG] [--alt M] or --site NAME (heading and gravity depend on it)",
                          EXIT_BAD_INPUT)
     else:
-        site = Site(args.lat, args.lon, args.alt, gravity_m_s2=args.gravity)
-    sensor = load_sensor_profile(args.sensor)
-    rpy = None
-    if args.reference_rpy:
-        try:
-            rpy = tuple(float(x) for x in args.reference_rpy.split(","))
-            assert len(rpy) == 3
-        except (ValueError, AssertionError):
-            raise _UserError(f"--reference-rpy takes three comma-separated angles in degrees, got {args.reference_rpy!r}",
-                             EXIT_BAD_INPUT) from None
-    opts = ReplayOptions(method=args.method, aiding=args.aiding, reference_rpy_deg=rpy,
-                         reference_sigma_deg=args.reference_sigma_deg, message=args.message, sysid=args.sysid,
-                         coarse_s=args.coarse_s, fine_s=args.fine_s, early_stop=not args.no_early_stop,
-                         speed=max(0.0, args.speed))
-    doc = replay(args.path, site, sensor, opts, load_convergence(args.sensor))
-    if args.json:
-        _write_json(args.json, doc)
-    if args.headless:
+        site = Site(si.lat_deg, si.lon_deg, si.alt_m, gravity_m_s2=si.gravity_m_s2 or None)
+    sensor = load_sensor_profile(st.alignment.sensor)
+    conv = load_convergence(st.alignment.sensor)
+    return st, site, sensor, conv
+
+
+def cmd_replay(args) -> int:
+    """Align a recorded log (tlog, ULog, DataFlash)."""
+    from .replay import ReplayOptions, replay
+    from .result import STATUS_EXIT
+
+    st, site, sensor, conv = _resolve(args)
+    a = st.alignment
+    opts = ReplayOptions(method=a.method, aiding=a.aiding, reference_rpy_deg=a.reference_rpy_deg,
+                         reference_sigma_deg=a.reference_sigma_deg, message=st.input.message or None,
+                         sysid=st.input.sysid or None, coarse_s=a.coarse_s, fine_s=a.fine_s, early_stop=a.early_stop,
+                         max_motion_s=a.max_motion_s, speed=max(0.0, args.speed))
+    doc = replay(args.path, site, sensor, opts, conv)
+    if st.output.json:
+        _write_json(st.output.json, doc)
+    if st.output.headless:
         print(json.dumps(doc))
     else:
         _print_result(doc)
     return STATUS_EXIT[doc["status"]]
+
+
+def cmd_run(args) -> int:
+    """Align a vehicle over a live MAVLink link."""
+    from .live import RunOptions, exit_code, run_live
+    from .session import SessionOptions
+
+    st, site, sensor, conv = _resolve(args)
+    a, ln = st.alignment, st.link
+    if not ln.connect:
+        raise _UserError("give the link: --connect URL (e.g. udpin:0.0.0.0:14550, tcp:127.0.0.1:5760, "
+                         "/dev/ttyACM0,115200)", EXIT_BAD_INPUT)
+    if a.aiding == "reference" and a.reference_rpy_deg is None:
+        raise _UserError("--aiding reference needs --reference-rpy R,P,Y (degrees)", EXIT_BAD_INPUT)
+    from drivers.links import load_key, parse_url
+
+    parse_url(ln.connect)
+    key = load_key(ln.signing_key) if ln.signing_key else None
+    if ln.signed_only and key is None:
+        raise _UserError("--signed-only needs --signing-key FILE", EXIT_BAD_INPUT)
+    opts = RunOptions(
+        connect=ln.connect,
+        session=SessionOptions(method=a.method, coarse_s=a.coarse_s, fine_s=a.fine_s, early_stop=a.early_stop,
+                               max_motion_s=a.max_motion_s, filter_rate_hz=a.filter_rate_hz),
+        aiding=a.aiding, reference_rpy_deg=a.reference_rpy_deg, reference_sigma_deg=a.reference_sigma_deg,
+        message=st.input.message or None, sysid=st.input.sysid or None, imu_rate_hz=st.input.imu_rate_hz,
+        send=ln.send, component_id=ln.component_id, timeout_s=ln.timeout_s, daemon=st.daemon.enabled,
+        attitude_rate_hz=st.output.attitude_rate_hz, log_tlog=st.output.log_tlog or None, key=key,
+        signed_only=ln.signed_only)
+    doc, live = run_live(opts, site, sensor, conv, headless=st.output.headless, json_out=st.output.json or None)
+    if not st.output.headless:
+        _print_result(doc)
+    return exit_code(doc, live)
+
+
+def cmd_sim(args) -> int:
+    """The emulated vehicle (sim.vehicle)."""
+    from sim.vehicle import main as sim_main
+
+    return sim_main(args.sim_args)
 
 
 def _print_result(doc):
@@ -240,6 +299,31 @@ class _UserError(Exception):
         self.code = code
 
 
+def _alignment_options(r):
+    """Options shared by replay and run; None means "not given" (settings decide)."""
+    r.add_argument("--config", metavar="FILE", help="a TOML config (see config/default.toml)")
+    r.add_argument("--site", help="a named site of config/sites.toml")
+    r.add_argument("--lat", type=float, help="latitude, deg")
+    r.add_argument("--lon", type=float, help="longitude, deg")
+    r.add_argument("--alt", type=float, help="height above the ellipsoid, m")
+    r.add_argument("--gravity", type=float, help="measured local gravity, m/s^2 (default: WGS-84 normal gravity)")
+    r.add_argument("--method", choices=("proposed", "conventional"))
+    r.add_argument("--aiding", choices=("auto", "zupt", "reference"))
+    r.add_argument("--reference-rpy", metavar="R,P,Y", help="reference attitude, degrees")
+    r.add_argument("--reference-sigma-deg", type=float)
+    r.add_argument("--message", choices=("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU",
+                                         "sensor_combined", "IMU"))
+    r.add_argument("--sysid", type=int)
+    r.add_argument("--sensor", help="sensor profile name or .toml path (default industrial-mems)")
+    r.add_argument("--coarse-s", type=float, help="coarse window, s of vehicle time (default 30)")
+    r.add_argument("--fine-s", type=float,
+                   help="longest fine alignment, s of vehicle time (default: the sensor profile's max_fine_s)")
+    r.add_argument("--no-early-stop", dest="early_stop", action="store_const", const=False,
+                   help="keep filtering to the end of the data (or of --fine-s) after convergence")
+    r.add_argument("--json", metavar="OUT", help="write the result (aligner.result/1)")
+    r.add_argument("--headless", action="store_const", const=True, help="no tables or dashboard: JSON only")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="aligner", description="Static pre-flight alignment of a strapdown INS.")
     ap.add_argument("--version", action="version", version=f"aligner {__version__}")
@@ -249,29 +333,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="OUT", help="write the comparison as JSON (schema aligner.paper/1)")
     p.add_argument("--normal-gravity", action="store_true", help="use the WGS-84 normal gravity model, not the measured value")
     p.set_defaults(func=cmd_paper)
-    r = sub.add_parser("replay", help="align a recorded log (MAVLink .tlog or PX4 .ulg)")
+    r = sub.add_parser("replay", help="align a recorded log (MAVLink .tlog, PX4 .ulg, ArduPilot .bin)")
     r.add_argument("path")
-    r.add_argument("--site", help="a named site of config/sites.toml")
-    r.add_argument("--lat", type=float)
-    r.add_argument("--lon", type=float, default=0.0)
-    r.add_argument("--alt", type=float, default=0.0)
-    r.add_argument("--gravity", type=float, default=None, help="measured local gravity, m/s^2")
-    r.add_argument("--method", choices=("proposed", "conventional"), default="proposed")
-    r.add_argument("--aiding", choices=("auto", "zupt", "reference"), default="auto")
-    r.add_argument("--reference-rpy", metavar="R,P,Y")
-    r.add_argument("--reference-sigma-deg", type=float, default=1e-5)
-    r.add_argument("--message", choices=("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU", "sensor_combined"))
-    r.add_argument("--sysid", type=int)
-    r.add_argument("--sensor", default="industrial-mems", help="sensor profile name or .toml path")
-    r.add_argument("--coarse-s", type=float, default=30.0)
-    r.add_argument("--fine-s", type=float, default=None,
-                   help="longest fine alignment, s of vehicle time (default: the sensor profile's max_fine_s)")
-    r.add_argument("--no-early-stop", action="store_true",
-                   help="keep filtering to the end of the data (or of --fine-s) after convergence")
+    _alignment_options(r)
     r.add_argument("--speed", type=float, default=0.0, help="real-time factor (default 0: as fast as possible)")
-    r.add_argument("--json", metavar="OUT")
-    r.add_argument("--headless", action="store_true", help="print the result as JSON only")
     r.set_defaults(func=cmd_replay)
+    n = sub.add_parser("run", help="align a vehicle over a live MAVLink link (dashboard, or --headless JSON lines)")
+    n.add_argument("--connect", metavar="URL", help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT "
+                                                    "or DEVICE[,BAUD]")
+    _alignment_options(n)
+    n.add_argument("--imu-rate-hz", type=float, help="IMU message rate to ask the autopilot for (default 100)")
+    n.add_argument("--daemon", action="store_const", const=True,
+                   help="after a result keep watching: publish it at 1 Hz, align again after the vehicle moves and rests")
+    n.add_argument("--no-send", dest="send", action="store_const", const=False, help="listen only: send nothing")
+    n.add_argument("--timeout-s", type=float, help="wall seconds without IMU data before link_lost (default 5)")
+    n.add_argument("--log-tlog", metavar="FILE", help="record the raw link, both directions")
+    n.add_argument("--component-id", type=int, help="our MAVLink component id (default 191, never 255)")
+    n.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing secret (file readable by its owner only)")
+    n.add_argument("--signed-only", action="store_const", const=True, help="refuse unsigned or wrongly signed input")
+    n.add_argument("--attitude-rate-hz", type=float, help="ATTITUDE_QUATERNION_COV rate (default 2)")
+    n.set_defaults(func=cmd_run)
+    m = sub.add_parser("sim", help="the emulated vehicle: stream a scenario over a link, or write it as a tlog",
+                       add_help=False)
+    m.add_argument("sim_args", nargs=argparse.REMAINDER)
+    m.set_defaults(func=cmd_sim)
     d = sub.add_parser("demo", help="simulate a scenario and align it (offline for now)")
     d.add_argument("--scenario", default="two-position")
     d.add_argument("--seed", type=int, default=0)

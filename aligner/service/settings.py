@@ -142,6 +142,7 @@ class Key:
     check: Callable[[Any], str | None] | None
     help: str
     optional: bool = False
+    flag: str | None = None  # the command-line option, when it is not --KEY
     section: str = field(init=False)
     key: str = field(init=False)
     option: str = field(init=False)  # the command-line option named in errors
@@ -151,26 +152,26 @@ class Key:
         section, key = self.name.split(".")
         object.__setattr__(self, "section", section)
         object.__setattr__(self, "key", key)
-        object.__setattr__(self, "option", "--" + key.replace("_", "-"))
+        object.__setattr__(self, "option", self.flag or "--" + key.replace("_", "-"))
         object.__setattr__(self, "env", f"{ENV_PREFIX}{section}_{key}".upper())
 
 
 _KEYS = (
-    Key("site.name", str, SiteName(), "a named site of config/sites.toml; \"\" = none"),
-    Key("site.lat_deg", float, Range(-90, 90), "latitude, degrees north", optional=True),
-    Key("site.lon_deg", float, Range(-180, 360, hi_open=True), "longitude, degrees east"),
-    Key("site.alt_m", float, Range(-500, 10000), "height above the WGS-84 ellipsoid, m"),
+    Key("site.name", str, SiteName(), "a named site of config/sites.toml; \"\" = none", flag="--site"),
+    Key("site.lat_deg", float, Range(-90, 90), "latitude, degrees north", optional=True, flag="--lat"),
+    Key("site.lon_deg", float, Range(-180, 360, hi_open=True), "longitude, degrees east", flag="--lon"),
+    Key("site.alt_m", float, Range(-500, 10000), "height above the WGS-84 ellipsoid, m", flag="--alt"),
     Key("site.gravity_m_s2", float, ZeroOr(Range(9.7, 9.9), "normal gravity"),
-        "measured local gravity, m/s^2; 0 = WGS-84 normal gravity"),
+        "measured local gravity, m/s^2; 0 = WGS-84 normal gravity", flag="--gravity"),
     Key("alignment.method", str, OneOf(("proposed", "conventional")), "alignment method"),
     Key("alignment.aiding", str, OneOf(("auto", "zupt", "reference")), "aiding for the fine alignment"),
-    Key("alignment.reference_rpy_deg", tuple, None, "reference attitude roll,pitch,yaw, degrees", optional=True),
+    Key("alignment.reference_rpy_deg", tuple, None, "reference attitude roll,pitch,yaw, degrees", optional=True, flag="--reference-rpy"),
     Key("alignment.reference_sigma_deg", float, Range(0, 90, lo_open=True), "1-sigma of the reference attitude, degrees"),
     Key("alignment.sensor", str, SensorName(), "sensor profile name or .toml path"),
     Key("alignment.coarse_s", float, Range(1, 3600), "coarse alignment window, s"),
     Key("alignment.fine_s", float, Range(0, 86400, lo_open=True),
         "fine alignment duration, s; absent = the profile's maximum", optional=True),
-    Key("alignment.early_stop", bool, None, "stop the fine alignment once converged"),
+    Key("alignment.early_stop", bool, None, "stop the fine alignment once converged", flag="--no-early-stop"),
     Key("alignment.filter_rate_hz", float, Range(0.5, 200), "Kalman filter update rate, Hz"),
     Key("alignment.max_motion_s", float, Range(0, 3600, lo_open=True), "motion lasting longer ends the alignment, s"),
     Key("input.message", str, OneOf(("",) + IMU_MESSAGES), "IMU message; \"\" = the best available"),
@@ -179,14 +180,14 @@ _KEYS = (
     Key("link.connect", str, None, "MAVLink connection string; \"\" = none"),
     Key("link.timeout_s", float, Range(0, 3600, lo_open=True), "give up on a silent link after, s"),
     Key("link.component_id", int, Range(1, 254), "our MAVLink component id"),
-    Key("link.send", bool, None, "send to the vehicle; false = listen only"),
+    Key("link.send", bool, None, "send to the vehicle; false = listen only", flag="--no-send"),
     Key("link.signing_key", str, None, "path to a MAVLink 2 signing key; \"\" = none"),
     Key("link.signed_only", bool, None, "accept signed messages only"),
-    Key("output.json", str, None, "write the result as JSON to this path; \"\" = don't"),
+    Key("output.json", str, None, "write the result as JSON to this path; \"\" = don't", flag="--json"),
     Key("output.log_tlog", str, None, "record the link to this .tlog; \"\" = don't"),
     Key("output.headless", bool, None, "no dashboard: print the result as JSON"),
     Key("output.attitude_rate_hz", float, Range(0, 100, lo_open=True), "attitude publication rate, Hz"),
-    Key("daemon.enabled", bool, None, "run as a long-lived service"),
+    Key("daemon.enabled", bool, None, "run as a long-lived service", flag="--daemon"),
 )
 
 SCHEMA: Mapping[str, Key] = MappingProxyType({k.name: k for k in _KEYS})

@@ -304,12 +304,12 @@ def test_bad_values_from_env_name_the_variable():
 
 
 def test_bad_values_from_cli_name_the_option():
-    assert _refused(cli={"site.lat_deg": 91.0}) == "--lat-deg must be within [-90, 90], got 91"
+    assert _refused(cli={"site.lat_deg": 91.0}) == "--lat must be within [-90, 90], got 91"
     assert _refused(cli={"link.component_id": 255}) == "--component-id must be within [1, 254], got 255"
     assert _refused(cli={"alignment.method": "foo"}).startswith("--method must be one of")
     assert _refused(cli={"alignment.reference_rpy_deg": (1.0, 2.0)}).startswith(
-        "--reference-rpy-deg must be a list of exactly 3 numbers, got 2")
-    assert _refused(cli={"alignment.reference_rpy_deg": "1,2"}).startswith("--reference-rpy-deg must be a list of exactly 3")
+        "--reference-rpy must be a list of exactly 3 numbers, got 2")
+    assert _refused(cli={"alignment.reference_rpy_deg": "1,2"}).startswith("--reference-rpy must be a list of exactly 3")
     assert _refused(cli={"alignment.coarse_s": "abc"}) == "--coarse-s must be a number, got 'abc'"
     assert _refused(cli={"input.sysid": True}) == "--sysid must be an integer, got True"
     assert _refused(cli={"output.headless": 1}) == "--headless must be true or false, got 1"

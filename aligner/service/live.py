@@ -1,0 +1,717 @@
+"""``aligner run``: the live alignment service (asyncio).
+
+link reader -> decoder -> bounded queue -> estimator -> publishers
+
+- The reader is the link's protocol callback: it parses bytes and puts messages on a
+  bounded queue without ever waiting (on overload the newest are dropped and counted).
+- The ingest task decodes: HEARTBEAT tells the vehicle and autopilot, COMMAND_ACK
+  answers our stream request, IMU messages go to a :class:`drivers.decode.StreamAssembler`
+  (one stream per system, component, message and IMU instance; the vehicle's clock,
+  unwrapped; repeats dropped and counted; a reboot detected).
+- The estimator task takes the chosen stream's samples about ten times a second (vehicle
+  time, so a vehicle that streams faster than real time aligns from its own clock) and
+  runs the :class:`~aligner.service.session.Session` in a worker thread, so the event
+  loop keeps reading meanwhile.
+- Publishers: HEARTBEAT at 1 Hz, ATTITUDE_QUATERNION_COV at ``attitude_rate_hz``, the
+  DEBUG_VECT biases and NAMED_VALUE_FLOATs every second, STATUSTEXT on each phase
+  change and with the result; the dashboard or JSON lines; the raw tlog.
+
+Phases: connecting -> waiting_for_imu (stream requested) -> waiting_for_rest -> coarse
+-> fine -> result -> (daemon) monitoring.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import json
+import math
+import signal
+import struct
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import AlignerError
+from ..fine import Aiding
+from ..motion import RestDetector
+from .result import result_dict
+from .session import Convergence, Session, SessionOptions
+from .status import LinkView, Status
+
+AUTOPILOTS = {3: "ArduPilot", 12: "PX4"}  # MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
+SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143}
+HEADING_SOURCES = ("none", "gyrocompass", "magnetometer", "reference")
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Everything ``aligner run`` needs besides the site and the sensor."""
+
+    connect: str
+    session: SessionOptions = field(default_factory=SessionOptions)
+    aiding: str = "auto"  # auto | zupt | reference
+    reference_rpy_deg: tuple | None = None
+    reference_sigma_deg: float = 1e-5
+    message: str | None = None  # None: the best stream the vehicle sends
+    sysid: int | None = None
+    imu_rate_hz: float = 100.0  # what we ask for
+    send: bool = True
+    component_id: int = 191
+    timeout_s: float = 5.0  # wall seconds without IMU data before link_lost
+    daemon: bool = False
+    attitude_rate_hz: float = 2.0
+    log_tlog: str | None = None
+    key: bytes | None = None
+    signed_only: bool = False
+    choose_after_s: float = 0.5  # wall seconds of data before picking a stream
+    estimate_every_s: float = 0.1  # wall seconds between estimator batches
+    rerequest_after_s: float = 1.5  # silence before the stream is asked for again
+
+
+class _Tlog:
+    """The raw link, both directions, as a MAVLink telemetry log (each frame after a
+    big-endian uint64 of Unix microseconds)."""
+
+    def __init__(self, path):
+        p = Path(path)
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            self.fh = p.open("ab")
+        except OSError as exc:
+            raise AlignerError(f"cannot write the tlog {p}: {exc.strerror}") from None
+        self._n = 0
+
+    def write(self, buf: bytes):
+        self.fh.write(struct.pack(">Q", int(time.time() * 1e6)) + bytes(buf))
+        self._n += 1
+        if self._n % 200 == 0:
+            self.fh.flush()
+
+    def close(self):
+        self.fh.flush()
+        self.fh.close()
+
+
+class LiveAligner:
+    """One ``aligner run``: link, pipeline, publishers; :meth:`run` returns the result.
+
+    Parameters
+    ----------
+    opts : :class:`RunOptions`
+    site, sensor : the core's Site and SensorModel
+    convergence : the sensor profile's :class:`Convergence`
+    on_status : called with the :class:`Status` about ten times a second (dashboard)
+    on_event : called with each JSON-able event (headless lines: phase, status, result)
+    """
+
+    def __init__(self, opts: RunOptions, site, sensor, convergence: Convergence | None = None,
+                 on_status=None, on_event=None):
+        from drivers.decode import StreamAssembler
+        from drivers.publish import check_component
+
+        self.opts = opts
+        self.site, self.sensor = site, sensor
+        self.conv = convergence or Convergence()
+        try:
+            self.compid = check_component(opts.component_id)
+        except ValueError as exc:
+            raise AlignerError(str(exc)) from None
+        self.on_status = on_status or (lambda st: None)
+        self.on_event = on_event or (lambda ev: None)
+        self.assembler = StreamAssembler()
+        self.link = None
+        self.phase = "connecting"
+        self.vehicle: dict = {}  # sysid -> {"compid", "autopilot", "type"}
+        self.key = None  # the StreamKey in use
+        self.session: Session | None = None
+        self.result: dict | None = None  # the latest result
+        self.results: list = []
+        self.warnings: list[str] = []
+        self.requested: str | None = None
+        self._stop_reason: str | None = None
+        self._stop = asyncio.Event()
+        self._first_imu_wall: float | None = None
+        self._last_imu_wall: float | None = None
+        self._last_request_wall: float | None = None
+        self._start_wall = time.monotonic()
+        self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="estimator")
+        self._busy = False
+        self._monitor: RestDetector | None = None
+        self._monitor_moved = False
+        self._reboots_seen = 0
+        self._msg_seq = 0
+        self._tlog = _Tlog(opts.log_tlog) if opts.log_tlog else None
+        self.input_info = {"source": opts.connect, "message": None, "samples": 0, "rate_hz": None,
+                           "duration_s": None, "dropped": 0, "corrupt": 0}
+        from drivers.request import RateMeter
+
+        self.rate = RateMeter(window_s=2.0)
+        self.hist_heading: list = []
+        self.hist_level: list = []
+        self._t0_vehicle: float | None = None
+        self._published = None
+
+    # ------------------------------------------------------------------ control
+    def stop(self, reason: str = "stopped"):
+        """End the run (signal, key ``q``): the partial result is written."""
+        if self._stop_reason is None:
+            self._stop_reason = reason
+        self._stop.set()
+
+    def restart(self):
+        """Key ``r``: start the alignment again from the next samples."""
+        self.warnings.append("alignment restarted by the operator")
+        self._new_session()
+
+    # ------------------------------------------------------------------ run
+    async def run(self) -> dict:
+        from drivers.links import MavLink
+
+        o = self.opts
+        sysid_out = o.sysid if o.sysid else 1
+        self.link = MavLink(o.connect, source_system=sysid_out, source_component=self.compid, key=o.key,
+                            signed_only=o.signed_only)
+        await self.link.open()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, self.stop, sig.name)
+            except (NotImplementedError, RuntimeError, ValueError):
+                pass
+        self._set_phase("waiting_for_imu" if o.connect else "connecting")
+        tasks = [asyncio.create_task(c) for c in (self._ingest(), self._estimate_loop(), self._publish_loop(),
+                                                  self._watchdog())]
+        try:
+            await self._stop.wait()
+        finally:
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    loop.remove_signal_handler(sig)
+                except (NotImplementedError, RuntimeError, ValueError):
+                    pass
+        doc = self._with_counts(self._final_doc())
+        if o.send:
+            from drivers.publish import heartbeat, result_messages, statustext
+
+            if self._published is None or self._published is not self.result or doc is not self.result:
+                for m in result_messages(doc, self._time_usec(), self._next_msg_id()):
+                    self._send(m)
+            if self._stop_reason in SIGNAL_EXIT:
+                for m in statustext(f"ALN stopped by {self._stop_reason}", 4, self._next_msg_id()):
+                    self._send(m)
+            self._send(heartbeat(False))
+            await asyncio.sleep(0.05)  # let the transport flush
+        await self.link.close()
+        self._pool.shutdown(wait=True)
+        if self._tlog:
+            self._tlog.close()
+        self.on_event({"event": "result", "result": doc})
+        return doc
+
+    def _final_doc(self) -> dict:
+        """The result to hand back: the latest one, or a partial one when stopped early."""
+        reason = self._stop_reason
+        if self.session is not None and not self.session.done and (reason in SIGNAL_EXIT or reason == "quit"):
+            doc = self.session.finish(reason=f"interrupted by {reason}")
+            doc = dict(doc, message=f"interrupted ({reason}): {doc['message']}", interrupted=reason)
+            self._remember(doc)
+            return doc
+        if reason == "link_lost":
+            lost = self._lost_message()
+            partial = None
+            if self.session is not None and not self.session.done and self.session.phase == "fine":
+                partial = self.session.finish(reason="link lost")
+            doc = self._doc("link_lost", lost, partial)
+            self._remember(doc)
+            return doc
+        if self.result is not None:
+            return self.result
+        status = "no_data" if self._first_imu_wall is None else "not_converged"
+        return self._doc(status, f"stopped ({reason}) before a result")
+
+    def _doc(self, status, message, partial=None):
+        if partial is not None:
+            return dict(partial, status=status, message=f"{message}; the estimate so far is attached")
+        return result_dict(status=status, message=message, method=self.opts.session.method, aiding=[],
+                           site=self.site, input_info=dict(self.input_info), warnings=self.warnings)
+
+    def _lost_message(self):
+        t = self.opts.timeout_s
+        if self._first_imu_wall is None:
+            who = f"vehicle {self.opts.sysid}" if self.opts.sysid else "the vehicle"
+            seen = "heard" if self.vehicle else "no HEARTBEAT either"
+            return (f"no IMU data from {who} on {self.opts.connect} within {t:g} s ({seen}; stream asked for by "
+                    f"{self.requested or 'nothing yet'}): check the link and that the autopilot streams IMU messages")
+        return f"the IMU stream stopped: no data for {t:g} s on {self.opts.connect} (link lost)"
+
+    def _with_counts(self, doc):
+        doc = dict(doc)
+        doc["input"] = dict(doc.get("input") or {}, dropped=self._dropped(), corrupt=self._corrupt())
+        doc["input"].pop("corrupt_frames", None)
+        return doc
+
+    def _remember(self, doc):
+        self.result = doc
+        self.results.append(doc)
+
+    # ------------------------------------------------------------------ ingest
+    async def _ingest(self):
+        link = self.link
+        async for t_arr, msg in link.messages():
+            if self._tlog:
+                try:
+                    self._tlog.write(msg.get_msgbuf())
+                except (OSError, ValueError):
+                    pass
+            mtype = msg.get_type()
+            if mtype == "HEARTBEAT":
+                self._heartbeat(msg)
+                continue
+            if mtype == "COMMAND_ACK":
+                self._ack(msg)
+                continue
+            if self.opts.sysid and msg.get_srcSystem() != self.opts.sysid:
+                continue
+            try:
+                key = self.assembler.add(msg)
+            except (ValueError, TypeError, OverflowError):
+                self.input_info["corrupt"] += 1
+                continue
+            if key is None:
+                continue
+            if self.key is None or key == self.key:
+                self._last_imu_wall = t_arr
+                if self._first_imu_wall is None:
+                    self._first_imu_wall = t_arr
+                if key == self.key:
+                    self.rate.add(t_arr)
+
+    def _heartbeat(self, msg):
+        sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+        if msg.type == 18 or msg.autopilot == 8:  # onboard controllers (another aligner), MAV_AUTOPILOT_INVALID
+            return
+        v = self.vehicle.setdefault(sysid, {"compid": compid})
+        v["autopilot"] = AUTOPILOTS.get(msg.autopilot, f"autopilot {msg.autopilot}")
+        v["armed"] = bool(msg.base_mode & 128)
+        if self._last_request_wall is None and self.opts.send and (not self.opts.sysid or self.opts.sysid == sysid):
+            self._request(sysid, compid)
+
+    def _target(self):
+        if self.key is not None:
+            return self.key.sysid, self.key.compid
+        if self.opts.sysid and self.opts.sysid in self.vehicle:
+            return self.opts.sysid, self.vehicle[self.opts.sysid]["compid"]
+        if self.vehicle:
+            sysid = next(iter(self.vehicle))
+            return sysid, self.vehicle[sysid]["compid"]
+        return (self.opts.sysid or 1), 1
+
+    def _request(self, sysid=None, compid=None):
+        """Ask for the stream: SET_MESSAGE_INTERVAL; its COMMAND_ACK decides on the
+        REQUEST_DATA_STREAM fallback (and no answer within a second too)."""
+        from drivers.request import set_message_interval
+
+        if not self.opts.send:
+            return
+        if sysid is None:
+            sysid, compid = self._target()
+        msg = self.opts.message if self.opts.message in ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3",
+                                                            "RAW_IMU") else None
+        msg = msg or (self.key.message if self.key is not None else "HIGHRES_IMU")
+        self._send(set_message_interval(sysid, compid, msg, self.opts.imu_rate_hz))
+        self._last_request_wall = time.monotonic()
+        self._pending_ack = (sysid, compid, self._last_request_wall)
+        self.requested = f"SET_MESSAGE_INTERVAL {msg} {self.opts.imu_rate_hz:g} Hz"
+
+    def _ack(self, msg):
+        from drivers.links import mavlink2 as mv
+        from drivers.request import request_data_stream
+
+        if msg.command != mv.MAV_CMD_SET_MESSAGE_INTERVAL or getattr(self, "_pending_ack", None) is None:
+            return
+        sysid, compid, _ = self._pending_ack
+        self._pending_ack = None
+        if msg.result == mv.MAV_RESULT_ACCEPTED:
+            self.requested += " (accepted)"
+        else:
+            self._send(request_data_stream(sysid, compid, self.opts.imu_rate_hz))
+            self.requested = f"REQUEST_DATA_STREAM RAW_SENSORS {self.opts.imu_rate_hz:g} Hz (interval refused)"
+
+    # ------------------------------------------------------------------ estimator
+    def _choose(self):
+        if self.key is not None or self._first_imu_wall is None:
+            return
+        if time.monotonic() - self._first_imu_wall < self.opts.choose_after_s:
+            return
+        msg = self.opts.message if self.opts.message else None
+        key = self.assembler.best(msg, self.opts.sysid or None)
+        if key is None:
+            return
+        self.key = key
+        self.input_info.update(message=key.message, stream=str(key))
+        ap = self.vehicle.get(key.sysid, {}).get("autopilot")
+        if ap:
+            self.input_info["autopilot"] = ap
+            self.warnings.append(f"{ap} already calibrates its IMU: the biases are the residuals on top of the "
+                                 "autopilot's own")
+        for other in self.assembler.counts:
+            if other != key:
+                self.assembler.take(other)  # not kept: only the chosen stream is aligned
+        self._reboots_seen = self.assembler.reboots.get(key, 0)
+        self._new_session()
+
+    def _aiding(self, batch) -> Aiding:
+        o = self.opts
+        ref = tuple(np.deg2rad(o.reference_rpy_deg)) if (o.aiding == "reference" and o.reference_rpy_deg) else None
+        has_mag = batch.mag is not None and np.isfinite(batch.mag).all(axis=1).mean() > 0.5
+        decl = None
+        if has_mag and o.aiding == "auto":
+            from ..magnetic import declination
+
+            s = self.site.as_dict()
+            decl = declination(s["lat_deg"], s["lon_deg"], s["alt_m"])
+        return Aiding(zupt=True, position=True, reference_rpy=ref,
+                      reference_sigma=(np.deg2rad(o.reference_sigma_deg),) * 3,
+                      magnetometer=decl is not None, declination=decl)
+
+    def _new_session(self):
+        self.session = None  # made on the next batch (the aiding depends on what it holds)
+        self.hist_heading, self.hist_level = [], []
+
+    async def _estimate_loop(self):
+        loop = asyncio.get_running_loop()
+        while True:
+            await asyncio.sleep(self.opts.estimate_every_s)
+            self._choose()
+            if self.key is None:
+                continue
+            reboots = self.assembler.reboots.get(self.key, 0)
+            if reboots != self._reboots_seen:
+                self._reboots_seen = reboots
+                self.warnings.append("the vehicle rebooted (its clock went back): alignment restarted")
+                self.on_event({"event": "reboot", "stream": str(self.key)})
+                self._new_session()
+                self._monitor = None
+            batch = self.assembler.take(self.key)
+            if batch is None or len(batch) == 0:
+                continue
+            self._count(batch)
+            if self.result is not None and (self.session is None or self.session.done):
+                if not self.opts.daemon:
+                    continue
+                self._watch(batch)
+                continue
+            if self.session is None:
+                self.session = Session(self.site, self.sensor, self._aiding(batch), self.opts.session, self.conv,
+                                       input_info=self.input_info, notes=list(self.warnings))
+            self._busy = True
+            try:
+                doc = await loop.run_in_executor(self._pool, self.session.feed, batch)
+            finally:
+                self._busy = False
+            self._track()
+            if doc is not None:
+                self._on_result(doc)
+
+    def _count(self, batch):
+        info = self.input_info
+        info["samples"] += len(batch)
+        if self._t0_vehicle is None:
+            self._t0_vehicle = float(batch.t[0])
+        info["duration_s"] = round(float(batch.t[-1]) - self._t0_vehicle, 3)
+        if info["duration_s"] > 0:
+            info["rate_hz"] = round((info["samples"] - 1) / info["duration_s"], 3)
+        info["dropped"] = self._dropped()
+        info["corrupt_frames"] = self._corrupt()
+
+    def _track(self):
+        s = self.session
+        if s is None:
+            return
+        self._set_phase(s.phase if not s.done else "result")
+        d = s.doc
+        if d and d.get("attitude") and s.history:
+            t = s.fine_elapsed_s
+            sig = d["attitude"]["sigma_deg"]
+            if sig[2] is not None and d["attitude"]["yaw_deg"] is not None:
+                self.hist_heading.append((t, sig[2]))
+            if sig[0] is not None:
+                self.hist_level.append((t, max(sig[0], sig[1])))
+            del self.hist_heading[:-300], self.hist_level[:-300]
+
+    def _on_result(self, doc):
+        doc = self._with_counts(doc)
+        self._remember(doc)
+        self._set_phase("result")
+        self._publish_result(doc)
+        if self.opts.daemon:
+            self._monitor = None
+            self._monitor_moved = False
+            self._set_phase("monitoring")
+        else:
+            self.stop("result")
+
+    def _watch(self, batch):
+        """Daemon: after a result, notice motion, and align again once the vehicle rests."""
+        if self._monitor is None:
+            s = self.sensor
+            rate = batch.rate_hz or self.input_info.get("rate_hz") or 100.0
+            self._monitor = RestDetector(s.rest_window, s.rest_max_rotation, s.rest_max_accel_change,
+                                         s.gyro_sample_sigma(rate), s.accel_sample_sigma(rate))
+        self._monitor.feed(batch.t, batch.gyro, batch.accel)
+        m = self._monitor
+        del m.history_t[:-10], m.history_rest[:-10]  # bounded: only the latest verdicts matter here
+        if m.moving and not self._monitor_moved:
+            self._monitor_moved = True
+            self.on_event({"event": "motion", "t": float(batch.t[-1])})
+        if self._monitor_moved and not m.moving:
+            self.warnings = [w for w in self.warnings if "restarted" not in w]
+            self.warnings.append(f"the vehicle moved after result {len(self.results)}: aligning again")
+            self._monitor = None
+            self._new_session()
+            self.session = Session(self.site, self.sensor, self._aiding(batch), self.opts.session, self.conv,
+                                   input_info=self.input_info, notes=list(self.warnings))
+            self._set_phase("waiting_for_rest")
+
+    # ------------------------------------------------------------------ watchdog
+    async def _watchdog(self):
+        while True:
+            await asyncio.sleep(0.1)
+            now = time.monotonic()
+            last = self._last_imu_wall if self._last_imu_wall is not None else self._start_wall
+            silent = now - last
+            if silent > self.opts.timeout_s and not self._busy:
+                self.stop("link_lost")
+                return
+            if (self.opts.send and self._last_request_wall is not None and silent > self.opts.rerequest_after_s
+                    and now - self._last_request_wall > self.opts.rerequest_after_s):
+                self._request()  # asked again when the stream goes silent
+            if (self._last_request_wall is not None and getattr(self, "_pending_ack", None) is not None
+                    and now - self._last_request_wall > 1.0):
+                from drivers.request import request_data_stream
+
+                sysid, compid, _ = self._pending_ack
+                self._pending_ack = None
+                self._send(request_data_stream(sysid, compid, self.opts.imu_rate_hz))
+                self.requested = f"REQUEST_DATA_STREAM RAW_SENSORS {self.opts.imu_rate_hz:g} Hz (no answer to the interval)"
+
+    # ------------------------------------------------------------------ publish
+    def _send(self, msg):
+        if not self.opts.send or self.link is None:
+            return
+        from drivers.publish import FORBIDDEN
+
+        if msg.get_type() in FORBIDDEN:  # never: autopilots fuse these as navigation input
+            raise AssertionError(f"refusing to send {msg.get_type()}")
+        try:
+            buf = msg.pack(self.link.mav)
+            self.link.send_bytes(buf)
+        except (OSError, struct.error):
+            return
+        if self._tlog:
+            self._tlog.write(buf)
+
+    def _next_msg_id(self):
+        self._msg_seq += 1
+        return self._msg_seq
+
+    def _time_usec(self):
+        s = self.session
+        t = s.t_last if s is not None and s.t_last is not None else time.monotonic() - self._start_wall
+        return int(max(t, 0.0) * 1e6)
+
+    def _set_phase(self, phase):
+        if phase == self.phase:
+            return
+        self.phase = phase
+        from drivers.publish import statustext
+
+        t = self.session.t_last if self.session is not None else None
+        self.on_event({"event": "phase", "phase": phase, "t_vehicle": t, "wall_s": round(time.monotonic() - self._start_wall, 3)})
+        if phase not in ("result",):
+            text = {"waiting_for_imu": "ALN waiting for IMU data", "waiting_for_rest": "ALN waiting for rest",
+                    "coarse": "ALN coarse alignment", "fine": "ALN fine alignment",
+                    "monitoring": "ALN monitoring"}.get(phase, f"ALN {phase}")
+            for m in statustext(text, 6, self._next_msg_id()):  # MAV_SEVERITY_INFO
+                self._send(m)
+
+    def _publish_result(self, doc):
+        from drivers.publish import result_messages
+
+        for m in result_messages(doc, self._time_usec(), self._next_msg_id()):
+            self._send(m)
+        self._published = doc
+        if self.opts.daemon:
+            self.on_event({"event": "result", "result": doc, "final": False})
+
+    def _live_doc(self):
+        if self.session is not None and not self.session.done and self.session.doc is not None:
+            return self.session.doc
+        return self.result
+
+    async def _publish_loop(self):
+        from drivers.publish import attitude_cov, bias_vectors, heartbeat, named_values
+
+        period = 1.0 / max(self.opts.attitude_rate_hz, 0.01)
+        next_att = next_1hz = next_ui = time.monotonic()
+        while True:
+            now = time.monotonic()
+            doc = self._live_doc()
+            if now >= next_1hz:
+                next_1hz = now + 1.0
+                self._send(heartbeat(self.phase not in ("result", "monitoring")))
+                extra = []
+                if doc is not None:
+                    extra += bias_vectors(doc, self._time_usec())
+                for m in named_values(doc or {}, self.phase, self._progress(), self._time_usec() // 1000) + extra:
+                    self._send(m)
+                self._send_extras(doc)
+                self.on_event({"event": "status", **self._status_line()})
+            if now >= next_att and doc is not None:
+                next_att = now + period
+                m = attitude_cov(doc, self._time_usec())
+                if m is not None:
+                    self._send(m)
+            if now >= next_ui:
+                next_ui = now + 0.1
+                self.on_status(self.status())
+            await asyncio.sleep(0.02)
+
+    def _send_extras(self, doc):
+        """NAMED_VALUE_FLOATs the monitor needs beyond drivers.publish: heading source, ETA."""
+        from drivers.links import mavlink2 as mv
+
+        tb = self._time_usec() // 1000
+        src = (doc or {}).get("attitude") or {}
+        hs = HEADING_SOURCES.index(src.get("heading_source", "none")) if src else 0
+        self._send(mv.MAVLink_named_value_float_message(tb, b"ALN_HSRC", float(hs)))
+        eta = self.session.eta_s if self.session is not None and not self.session.done else None
+        self._send(mv.MAVLink_named_value_float_message(tb, b"ALN_ETA", float("nan") if eta is None else float(eta)))
+
+    def _progress(self):
+        if self.phase in ("result", "monitoring"):
+            return 1.0
+        return self.session.progress if self.session is not None else 0.0
+
+    def _dropped(self):
+        d = self.link.dropped if self.link is not None else 0
+        return int(d + sum(self.assembler.dropped.values()))
+
+    def _corrupt(self):
+        return int((self.link.stats.corrupt if self.link is not None else 0) + self.input_info.get("corrupt", 0))
+
+    def _status_line(self):
+        s = self.session
+        d = self._live_doc() or {}
+        a = d.get("attitude") or {}
+        return {
+            "phase": self.phase,
+            "progress": round(self._progress(), 3),
+            "eta_s": None if s is None or s.eta_s is None or s.done else round(s.eta_s, 1),
+            "t_vehicle": None if s is None or s.t_last is None else round(s.t_last, 3),
+            "rate_hz": round(self.rate.rate_hz, 1),
+            "samples": self.input_info["samples"],
+            "dropped": self._dropped(),
+            "corrupt": self._corrupt(),
+            "moving": bool(s.moving) if s is not None else False,
+            "attitude": {k: a.get(k) for k in ("roll_deg", "pitch_deg", "yaw_deg", "sigma_deg", "heading_source")} if a else None,
+            "results": len(self.results),
+        }
+
+    def status(self) -> Status:
+        """What the dashboard shows."""
+        s = self.session
+        sysid = self.key.sysid if self.key is not None else (next(iter(self.vehicle)) if self.vehicle else None)
+        v = self.vehicle.get(sysid, {}) if sysid is not None else {}
+        since = None if self._last_imu_wall is None else time.monotonic() - self._last_imu_wall
+        link = LinkView(endpoint=self.opts.connect, sysid=sysid, compid=v.get("compid"), autopilot=v.get("autopilot"),
+                        message=self.key.message if self.key is not None else None, rate_hz=self.rate.rate_hz,
+                        dropped=self._dropped(), corrupt=self._corrupt(), since_last_s=since, requested=self.requested)
+        rest = 0.0
+        if s is not None and s.aligner.detector is not None:
+            d = s.aligner.detector
+            if not d.moving:
+                t0 = d.events[-1].t_end if d.events and d.events[-1].t_end is not None else s.aligner.t_first
+                rest = (s.t_last - t0) if (t0 is not None and s.t_last is not None) else 0.0
+        warnings = list(self.warnings)
+        doc = self._live_doc()
+        if doc:
+            warnings += [w for w in doc.get("warnings", []) if w not in warnings]
+        return Status(phase=self.phase, progress=self._progress(),
+                      eta_s=None if s is None or s.done else s.eta_s, t_vehicle=None if s is None else s.t_last,
+                      moving=bool(s.moving) if s is not None else False, rest_s=max(rest, 0.0),
+                      method=self.opts.session.method, doc=doc, heading_sigma_hist=list(self.hist_heading),
+                      level_sigma_hist=list(self.hist_level), warnings=warnings, link=link,
+                      alignments=len(self.results), final_status=self.result["status"] if self.result else None)
+
+
+def run_live(opts: RunOptions, site, sensor, convergence=None, headless=False, json_out=None, console=None) -> dict:
+    """Run the service to its end in this thread (the CLI's entry); returns the result."""
+    events_out = sys.stdout
+
+    def emit(ev):
+        if headless:
+            events_out.write(json.dumps(ev, default=_json_default) + "\n")
+            events_out.flush()
+
+    dash = keys = None
+    if not headless:
+        from .dashboard import Dashboard, KeyReader
+
+        dash = Dashboard(console)
+        keys = KeyReader()
+
+    async def main():
+        live = LiveAligner(opts, site, sensor, convergence, on_status=None, on_event=emit)
+        if dash is not None:
+            def show(st):
+                dash.update([st])
+                k = keys.read_keys()
+                if "q" in k:
+                    live.stop("quit")
+                if "r" in k:
+                    live.restart()
+
+            live.on_status = show
+        doc = await live.run()
+        if json_out:
+            Path(json_out).parent.mkdir(parents=True, exist_ok=True)
+            Path(json_out).write_text(json.dumps(doc, indent=2, default=_json_default) + "\n")
+        return doc, live
+
+    if dash is not None:
+        dash.start()
+        keys.start()
+    try:
+        doc, live = asyncio.run(main())
+    finally:
+        if dash is not None:
+            keys.stop()
+            dash.stop()
+    return doc, live
+
+
+def _json_default(x):
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return str(x)
+
+
+def exit_code(doc, live) -> int:
+    from .result import STATUS_EXIT
+
+    if live._stop_reason in SIGNAL_EXIT:
+        return SIGNAL_EXIT[live._stop_reason]
+    return STATUS_EXIT.get(doc["status"], 1)
+
+
+__all__ = ["RunOptions", "LiveAligner", "run_live", "exit_code", "replace"]
