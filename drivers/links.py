@@ -81,6 +81,20 @@ def load_key(path) -> bytes:
     return hashlib.sha256(data).digest()
 
 
+def _grow_receive_buffer(transport, size=4 << 20):
+    """A bigger kernel receive buffer: a burst (a vehicle at 20x real time, a pause of
+    the event loop) then waits in the kernel instead of being lost there, uncounted.
+    The kernel caps it at net.core.rmem_max."""
+    import socket
+
+    sock = transport.get_extra_info("socket")
+    if sock is not None:
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+        except OSError:
+            pass
+
+
 @dataclass
 class LinkStats:
     bytes_in: int = 0
@@ -206,6 +220,8 @@ class MavLink:
                 self._transport, _ = await loop.create_datagram_endpoint(_Udp, local_addr=(e.host, e.port))
             elif e.kind == "udpout":
                 self._transport, _ = await loop.create_datagram_endpoint(_Udp, remote_addr=(e.host, e.port))
+            if e.kind in ("udpin", "udpout"):
+                _grow_receive_buffer(self._transport)
             elif e.kind == "tcpin":
                 self._server = await loop.create_server(_Tcp, e.host, e.port)
             elif e.kind == "tcp":

@@ -234,7 +234,11 @@ class LiveAligner:
         if self.result is not None:
             return self.result
         status = "no_data" if self._first_imu_wall is None else "not_converged"
-        return self._doc(status, f"stopped ({reason}) before a result")
+        doc = self._doc(status, f"stopped ({reason}) before a result"
+                        + ("" if self._first_imu_wall is not None else ": no IMU data had arrived"))
+        if reason in SIGNAL_EXIT:
+            doc["interrupted"] = reason
+        return doc
 
     def _doc(self, status, message, partial=None):
         if partial is not None:
@@ -411,14 +415,22 @@ class LiveAligner:
             if self.session is None:
                 self.session = Session(self.site, self.sensor, self._aiding(batch), self.opts.session, self.conv,
                                        input_info=self.input_info, notes=list(self.warnings))
-            self._busy = True
-            try:
-                doc = await loop.run_in_executor(self._pool, self.session.feed, batch)
-            finally:
-                self._busy = False
-            self._track()
-            if doc is not None:
-                self._on_result(doc)
+                self._set_phase("waiting_for_rest")  # data: now the rest detector's verdict
+            # at most a second of vehicle time per step, so every phase shows (a backlog
+            # after the stream choice, or a vehicle at 20x real time, comes in bigger batches)
+            step = max(1, int(round(batch.rate_hz or 100.0)))
+            for i0 in range(0, len(batch), step):
+                self._busy = True
+                try:
+                    doc = await loop.run_in_executor(self._pool, self.session.feed, batch[i0:i0 + step])
+                finally:
+                    self._busy = False
+                self._track()
+                if doc is not None:
+                    self._on_result(doc)
+                    if self.opts.daemon and i0 + step < len(batch):
+                        self._watch(batch[i0 + step:])
+                    break
 
     def _count(self, batch):
         info = self.input_info

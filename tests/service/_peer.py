@@ -1,0 +1,96 @@
+"""A small MAVLink vehicle for the live-service tests: real UDP on loopback, real
+pymavlink frames. It heartbeats as a PX4 autopilot, waits for a stream request
+(SET_MESSAGE_INTERVAL, acknowledged), then streams HIGHRES_IMU from a simulated batch
+at ``speed`` times real time, stamped with its own clock, and records what it gets."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import socket
+import time
+
+import numpy as np
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mv  # noqa: E402
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Peer(asyncio.DatagramProtocol):
+    def __init__(self, batch, port, speed=20.0, sysid=1, compid=1, wait_request=True, stop_after_s=None):
+        self.batch, self.port, self.speed = batch, port, speed
+        self.mav = mv.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        self.rx = mv.MAVLink(None)
+        self.rx.robust_parsing = True
+        self.received: list = []
+        self.requests: list = []
+        self.streaming = not wait_request
+        self.stop_after_s = stop_after_s
+        self.sent = 0
+        self.transport = None
+
+    def connection_made(self, transport):
+        self.transport = transport
+
+    def datagram_received(self, data, addr):
+        for m in self.rx.parse_buffer(data) or []:
+            if m.get_type() == "BAD_DATA":
+                continue
+            self.received.append(m)
+            if m.get_type() == "COMMAND_LONG" and m.command == mv.MAV_CMD_SET_MESSAGE_INTERVAL:
+                self.requests.append((int(m.param1), m.param2))
+                self.send(mv.MAVLink_command_ack_message(m.command, mv.MAV_RESULT_ACCEPTED))
+                self.streaming = True
+
+    def send(self, msg):
+        self.transport.sendto(msg.pack(self.mav), ("127.0.0.1", self.port))
+
+    def heartbeat(self):
+        self.send(mv.MAVLink_heartbeat_message(mv.MAV_TYPE_QUADROTOR, mv.MAV_AUTOPILOT_PX4, 0, 0, mv.MAV_STATE_STANDBY, 3))
+
+    def of(self, name):
+        return [m for m in self.received if m.get_type() == name]
+
+    async def run(self):
+        """Stream the batch (bounded: ends with the batch, or at ``stop_after_s`` of vehicle time)."""
+        loop = asyncio.get_running_loop()
+        await loop.create_datagram_endpoint(lambda: self, local_addr=("127.0.0.1", 0))
+        b = self.batch
+        mag = b.mag if b.mag is not None else np.full((len(b), 3), np.nan)
+        rows = list(zip((b.t * 1e6).astype("int64").tolist(), b.accel.tolist(), b.gyro.tolist(),
+                        (mag * 1e4).tolist()))  # tesla -> gauss
+        k = 0
+        t_vehicle = 0.0
+        next_hb = 0.0
+        wall0 = None
+        t_start = float(b.t[0])
+        while k < len(rows):
+            if t_vehicle >= next_hb:
+                self.heartbeat()
+                next_hb += 1.0
+            if not self.streaming:
+                await asyncio.sleep(0.05)
+                t_vehicle += 0.05
+                continue
+            if wall0 is None:
+                wall0 = time.monotonic()
+            t_vehicle = t_start + (time.monotonic() - wall0) * self.speed
+            if self.stop_after_s is not None and t_vehicle - t_start > self.stop_after_s:
+                break
+            while k < len(rows) and rows[k][0] * 1e-6 <= t_vehicle:
+                tu, a, g, m = rows[k]
+                flags = 0x3F if m[0] != m[0] else 0x1FF
+                m = [0.0, 0.0, 0.0] if m[0] != m[0] else m
+                self.send(mv.MAVLink_highres_imu_message(tu, a[0], a[1], a[2], g[0], g[1], g[2], m[0], m[1], m[2],
+                                                         0, 0, 0, 0, flags, 0))
+                self.sent += 1
+                k += 1
+            await asyncio.sleep(0.01)
+        self.transport.close()

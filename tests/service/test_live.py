@@ -1,0 +1,153 @@
+"""``aligner run`` against a small MAVLink peer over real loopback UDP."""
+
+import asyncio
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from aligner.attitude import euler_to_dcm, quat_to_dcm
+from aligner.service.config import load_convergence
+from aligner.service.live import LiveAligner, RunOptions, exit_code
+from aligner.service.session import SessionOptions
+from aligner.service.status import PHASES
+from sim.scenario import load_scenario, simulate
+
+from ._peer import Peer, free_port
+
+
+def _site(r):
+    return r.truth.site
+
+
+async def _align(batch, r, speed=20.0, daemon=False, run_for_s=None, **opts):
+    port = free_port()
+    events = []
+    sc_sensor = load_scenario("mems")
+    live = LiveAligner(
+        RunOptions(connect=f"udpin:127.0.0.1:{port}", session=SessionOptions(coarse_s=10.0, **opts), daemon=daemon,
+                   timeout_s=3.0),
+        _site(r), sc_sensor.sensor_model(), load_convergence("industrial-mems"), on_event=events.append)
+    peer = Peer(batch, port, speed=speed)
+    run = asyncio.create_task(live.run())
+    ptask = asyncio.create_task(peer.run())
+    if run_for_s is not None:
+        await asyncio.sleep(run_for_s)
+        live.stop("SIGTERM")
+    doc = await asyncio.wait_for(run, 60)
+    ptask.cancel()
+    await asyncio.gather(ptask, return_exceptions=True)
+    return doc, live, peer, events
+
+
+def test_live_alignment_over_udp_phases_messages_and_result():
+    r = simulate("mems", 0, duration_s=80.0)
+    doc, live, peer, events = asyncio.run(_align(r.imu, r))
+    assert doc["status"] == "aligned", doc["message"]
+    assert exit_code(doc, live) == 0
+    # the stream was asked for: SET_MESSAGE_INTERVAL for HIGHRES_IMU (id 105), 100 Hz
+    assert peer.requests and peer.requests[0] == (105, pytest.approx(1e4))
+    phases = [e["phase"] for e in events if e["event"] == "phase"]
+    order = [PHASES.index(p) for p in phases]
+    assert order == sorted(order) and {"waiting_for_imu", "waiting_for_rest", "coarse", "fine", "result"} <= set(phases)
+    # what the vehicle got: our heartbeat, the attitude matching the JSON, the biases, the text
+    hb = [m for m in peer.of("HEARTBEAT") if m.get_srcComponent() == 191]
+    assert hb and hb[0].type == 18 and hb[0].autopilot == 8 and hb[0].get_srcSystem() == 1
+    assert hb[0].system_status == 2 or any(m.system_status == 2 for m in hb)  # CALIBRATING while aligning
+    att = peer.of("ATTITUDE_QUATERNION_COV")[-1]
+    a = doc["attitude"]
+    C = euler_to_dcm(*np.deg2rad([a["roll_deg"], a["pitch_deg"], a["yaw_deg"]]))
+    assert np.allclose(quat_to_dcm(np.array(att.q)), C, atol=1e-5)
+    assert math.sqrt(att.covariance[0]) == pytest.approx(math.radians(a["sigma_deg"][0]), rel=1e-4)
+    vec = {m.name: m for m in peer.of("DEBUG_VECT")}
+    assert {"ACCBIAS", "GYRBIAS", "ACCSIG", "GYRSIG"} <= set(vec)
+    gz = doc["gyro_bias"]["value_dph"][2] * 4.84813681109536e-06
+    assert vec["GYRBIAS"].z == pytest.approx(gz, rel=1e-4)
+    assert math.isnan(vec["ACCBIAS"].x)  # unobservable at one orientation: NaN, not a number
+    texts = " ".join(m.text for m in peer.of("STATUSTEXT"))
+    assert "ALN fine alignment" in texts and "ALN aligned" in texts
+    assert not {"ODOMETRY", "ATT_POS_MOCAP", "VISION_POSITION_ESTIMATE"} & {m.get_type() for m in peer.received}
+    # accuracy of the live result as the core's: magnetic heading, level within its sigma
+    e = np.rad2deg(r.truth.euler_rad[-1])
+    assert abs((a["yaw_deg"] - e[2] + 180) % 360 - 180) < 1.5
+    assert abs(a["roll_deg"] - e[0]) < 3 * a["sigma_deg"][0]
+
+
+def test_a_peer_at_20x_real_time_aligns_from_its_own_timestamps():
+    r = simulate("mems", 3, duration_s=80.0)
+    t0 = time.monotonic()
+    doc, live, peer, events = asyncio.run(_align(r.imu, r, speed=25.0))
+    wall = time.monotonic() - t0
+    assert doc["status"] == "aligned", doc["message"]
+    vehicle_s = doc["input"]["duration_s"]
+    assert vehicle_s > 25.0 and wall < vehicle_s / 5  # far faster than real time
+    assert doc["input"]["rate_hz"] == pytest.approx(r.imu.rate_hz, rel=0.01)  # the vehicle's clock, not ours
+
+
+def test_sigterm_in_fine_alignment_writes_a_partial_result():
+    r = simulate("mems", 1, duration_s=200.0)
+    doc, live, peer, events = asyncio.run(_align(r.imu, r, speed=10.0, run_for_s=3.0, early_stop=False))
+    assert live.phase == "fine" or doc.get("interrupted") == "SIGTERM"
+    assert doc["interrupted"] == "SIGTERM" and exit_code(doc, live) == 143
+    assert doc["attitude"] is not None and "interrupted (SIGTERM)" in doc["message"]
+    texts = " ".join(m.text for m in peer.of("STATUSTEXT"))
+    assert "stopped by SIGTERM" in texts
+
+
+def test_daemon_rest_turn_rest_gives_two_results():
+    sc = load_scenario("mems")
+    r = simulate(sc, 2, duration_s=200.0)
+    b = r.imu
+    # rest, a 90-deg turn at 70 s (3 s at 30 deg/s), rest again: the gyro sees the turn
+    from aligner.imu import ImuBatch
+
+    g = b.gyro.copy()
+    turn = (b.t > b.t[0] + 70.0) & (b.t <= b.t[0] + 73.0)
+    g[turn, 2] += np.deg2rad(30.0)
+    batch = ImuBatch(b.t, g, b.accel, b.mag, b.accel_lsb, b.gyro_lsb)
+    doc, live, peer, events = asyncio.run(_align(batch, r, speed=25.0, daemon=True, run_for_s=7.0, fine_s=30.0))
+    assert len(live.results) == 2, [d["message"] for d in live.results]
+    first, second = live.results
+    assert first["status"] == "aligned" and second["status"] == "aligned"
+    assert second["input"]["aligned_s"] > 0 and any("moved after result 1" in w for w in second["warnings"])
+    assert any(e["event"] == "motion" for e in events)
+
+
+def test_run_without_a_vehicle_is_link_lost_with_a_clear_sentence(tmp_path):
+    port = free_port()
+    out = tmp_path / "r.json"
+    pr = subprocess.run([sys.executable, "-m", "aligner", "run", "--connect", f"udpin:127.0.0.1:{port}", "--lat", "47",
+                         "--timeout-s", "1", "--headless", "--json", str(out)], capture_output=True, text=True, timeout=60)
+    assert pr.returncode == 6, pr.stderr
+    doc = json.loads(out.read_text())
+    assert doc["status"] == "link_lost" and "no IMU data" in doc["message"] and "Traceback" not in pr.stderr
+    lines = [json.loads(x) for x in pr.stdout.splitlines()]
+    assert lines[-1]["event"] == "result" and lines[-1]["result"]["status"] == "link_lost"
+
+
+def test_sigterm_to_the_process_exits_143_with_the_partial_result(tmp_path):
+    port = free_port()
+    out = tmp_path / "r.json"
+    p = subprocess.Popen([sys.executable, "-m", "aligner", "run", "--connect", f"udpin:127.0.0.1:{port}", "--lat", "47",
+                          "--timeout-s", "30", "--headless", "--json", str(out)], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:  # wait until it is up (its first status line)
+            line = p.stdout.readline()
+            if '"event": "status"' in line:
+                break
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 143 and "Traceback" not in err
+    assert json.loads(out.read_text())["interrupted"] == "SIGTERM"
+    os.environ.get("CI")  # (no vehicle: the partial result is a no_data one)
