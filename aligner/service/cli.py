@@ -251,6 +251,62 @@ def cmd_run(args) -> int:
     return exit_code(doc, live)
 
 
+def cmd_monitor(args) -> int:
+    """Watch remote aligners (estimates nothing)."""
+    import asyncio
+
+    from drivers.links import load_key, parse_url
+
+    from .monitor import Monitor
+
+    parse_url(args.connect)
+    mon = Monitor(args.connect, key=load_key(args.signing_key) if args.signing_key else None)
+    until = (lambda m: m.aligners and all(a.final_status for a in m.aligners.values())) if args.until_result else None
+    dash = keys = None
+    state = {"selected": 0, "next_line": 0.0}
+
+    def update(m):
+        sts = m.statuses()
+        if dash is not None:
+            for k in keys.read_keys():
+                if k == "q":
+                    raise KeyboardInterrupt
+                if k.isdigit() and sts:
+                    state["selected"] = min(int(k) - 1, len(sts) - 1) if k != "0" else 0
+                if k == "\t" and sts:
+                    state["selected"] = (state["selected"] + 1) % len(sts)
+            dash.update(sts, selected=state["selected"])
+        elif time.monotonic() >= state["next_line"]:
+            state["next_line"] = time.monotonic() + 1.0
+            print(json.dumps({"event": "status", "aligners": [_status_json(s) for s in sts]}), flush=True)
+
+    if not args.headless:
+        from .dashboard import Dashboard, KeyReader
+
+        dash, keys = Dashboard(), KeyReader()
+        dash.start()
+        keys.start()
+    try:
+        asyncio.run(mon.run(on_update=update, until=until, duration_s=args.duration_s))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if dash is not None:
+            keys.stop()
+            dash.stop()
+    out = {"schema": "aligner.monitor/1", "aligners": [_status_json(s) for s in mon.statuses()]}
+    if args.json:
+        _write_json(args.json, out)
+    if args.headless:
+        print(json.dumps(dict(out, event="end")), flush=True)
+    return EXIT_OK if mon.aligners else EXIT_NO_DATA
+
+
+def _status_json(st):
+    return {"sysid": st.link.sysid, "phase": st.phase, "progress": round(st.progress, 3), "eta_s": st.eta_s,
+            "final_status": st.final_status, "results": st.alignments, "result": st.doc}
+
+
 def cmd_sim(args) -> int:
     """The emulated vehicle (sim.vehicle)."""
     from sim.vehicle import main as sim_main
@@ -353,6 +409,14 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--signed-only", action="store_const", const=True, help="refuse unsigned or wrongly signed input")
     n.add_argument("--attitude-rate-hz", type=float, help="ATTITUDE_QUATERNION_COV rate (default 2)")
     n.set_defaults(func=cmd_run)
+    o = sub.add_parser("monitor", help="watch aligners on a link (estimates nothing): the operator's dashboard")
+    o.add_argument("--connect", metavar="URL", required=True)
+    o.add_argument("--signing-key", metavar="FILE")
+    o.add_argument("--headless", action="store_true", help="JSON lines instead of the dashboard")
+    o.add_argument("--json", metavar="OUT", help="write what was seen at the end (aligner.monitor/1)")
+    o.add_argument("--duration-s", type=float, help="stop after this many seconds")
+    o.add_argument("--until-result", action="store_true", help="stop once every aligner seen has published a result")
+    o.set_defaults(func=cmd_monitor)
     m = sub.add_parser("sim", help="the emulated vehicle: stream a scenario over a link, or write it as a tlog",
                        add_help=False)
     m.add_argument("sim_args", nargs=argparse.REMAINDER)

@@ -200,7 +200,7 @@ class LiveAligner:
         if o.send:
             from drivers.publish import heartbeat, result_messages, statustext
 
-            if self._published is None or self._published is not self.result or doc is not self.result:
+            if self._stop_reason != "result":  # (a result that ended the run is already out)
                 for m in result_messages(doc, self._time_usec(), self._next_msg_id()):
                     self._send(m)
             if self._stop_reason in SIGNAL_EXIT:

@@ -94,3 +94,36 @@ class Peer(asyncio.DatagramProtocol):
                 k += 1
             await asyncio.sleep(0.01)
         self.transport.close()
+
+
+class Relay:
+    """A loopback UDP relay: the vehicle talks to ``port_in``; everything is passed to
+    the aligner at ``aligner_port``, and what the aligner sends back goes to the vehicle
+    and, copied, to ``monitor_port`` (as mavlink-router would with an extra output)."""
+
+    def __init__(self, port_in, aligner_port, monitor_port):
+        self.port_in, self.aligner_port, self.monitor_port = port_in, aligner_port, monitor_port
+        self.vehicle_addr = None
+        self.front = self.back = None
+
+    async def start(self):
+        loop = asyncio.get_running_loop()
+        relay = self
+
+        class Front(asyncio.DatagramProtocol):
+            def datagram_received(self, data, addr):
+                relay.vehicle_addr = addr
+                relay.back.sendto(data, ("127.0.0.1", relay.aligner_port))
+
+        class Back(asyncio.DatagramProtocol):
+            def datagram_received(self, data, addr):
+                if relay.vehicle_addr is not None:
+                    relay.front.sendto(data, relay.vehicle_addr)
+                relay.back.sendto(data, ("127.0.0.1", relay.monitor_port))
+
+        self.front, _ = await loop.create_datagram_endpoint(Front, local_addr=("127.0.0.1", self.port_in))
+        self.back, _ = await loop.create_datagram_endpoint(Back, local_addr=("127.0.0.1", 0))
+
+    def close(self):
+        self.front.close()
+        self.back.close()

@@ -1,0 +1,74 @@
+"""``aligner monitor`` pointed at a running ``aligner run`` through a loopback UDP relay
+shows what the aligner's own JSON says: phase, attitude, biases."""
+
+import asyncio
+
+import pytest
+
+from aligner.service.config import load_convergence
+from aligner.service.dashboard import render
+from aligner.service.live import LiveAligner, RunOptions
+from aligner.service.monitor import Monitor
+from aligner.service.session import SessionOptions
+from sim.scenario import load_scenario, simulate
+
+from ._peer import Peer, Relay, free_port
+
+
+async def _scene():
+    r = simulate("mems", 4, duration_s=80.0)
+    p_relay, p_aligner, p_monitor = free_port(), free_port(), free_port()
+    relay = Relay(p_relay, p_aligner, p_monitor)
+    await relay.start()
+    mon = Monitor(f"udpin:127.0.0.1:{p_monitor}")
+    phases = []
+
+    def seen(m):
+        for st in m.statuses():
+            if not phases or phases[-1] != st.phase:
+                phases.append(st.phase)
+
+    mtask = asyncio.create_task(mon.run(on_update=seen, until=lambda m: any(a.final_status for a in m.aligners.values()),
+                                        duration_s=40))
+    live = LiveAligner(RunOptions(connect=f"udpin:127.0.0.1:{p_aligner}", session=SessionOptions(coarse_s=10.0),
+                                  timeout_s=3.0), r.truth.site, load_scenario("mems").sensor_model(),
+                       load_convergence("industrial-mems"))
+    peer = Peer(r.imu, p_relay, speed=20.0)
+    run = asyncio.create_task(live.run())
+    ptask = asyncio.create_task(peer.run())
+    doc = await asyncio.wait_for(run, 60)
+    await asyncio.wait_for(mtask, 30)
+    ptask.cancel()
+    await asyncio.gather(ptask, return_exceptions=True)
+    relay.close()
+    return doc, mon, phases
+
+
+def test_monitor_shows_what_the_aligner_published():
+    doc, mon, phases = asyncio.run(_scene())
+    assert doc["status"] == "aligned", doc["message"]
+    assert list(mon.aligners) == [1]
+    ra = mon.aligners[1]
+    st = ra.status("test")
+    seen = st.doc
+    assert st.final_status == "aligned" and st.phase == "result"
+    assert "fine" in phases and phases.index("fine") < phases.index("result")
+    a, b = doc["attitude"], seen["attitude"]
+    for k in ("roll_deg", "pitch_deg", "yaw_deg"):
+        assert b[k] == pytest.approx(a[k], abs=2e-4)
+    for i in range(3):
+        assert b["sigma_deg"][i] == pytest.approx(a["sigma_deg"][i], rel=1e-3)
+    assert b["heading_source"] == a["heading_source"] == "magnetometer"
+    for key, unit in (("accel_bias", "ug"), ("gyro_bias", "dph")):
+        assert seen[key]["observable"] == doc[key]["observable"]
+        for x, y in zip(seen[key][f"value_{unit}"], doc[key][f"value_{unit}"]):
+            assert (x is None and y is None) or x == pytest.approx(y, rel=1e-4)
+    assert doc["message"].startswith(ra.message[:40])
+    # and the dashboard draws it
+    from rich.console import Console
+    import io
+
+    con = Console(record=True, width=80, height=24, file=io.StringIO(), force_terminal=True, color_system=None)
+    con.print(render([st]))
+    text = con.export_text()
+    assert f"{a['roll_deg']:.3f}" in text and "aligned" in text
