@@ -166,6 +166,24 @@ class MavLink:
             except asyncio.QueueFull:
                 self.dropped += 1  # the reader never waits on the consumer
 
+    def kernel_drops(self) -> int | None:
+        """Datagrams the kernel dropped for our UDP socket (receive buffer full), from
+        /proc/net/udp on Linux; None where that is not available."""
+        if self.endpoint.kind not in ("udpin", "udpout") or self._transport is None:
+            return None
+        sock = self._transport.get_extra_info("socket")
+        try:
+            inode = str(os.fstat(sock.fileno()).st_ino)
+            for table in ("/proc/net/udp", "/proc/net/udp6"):
+                with open(table) as fh:
+                    for line in fh.readlines()[1:]:
+                        f = line.split()
+                        if len(f) > 12 and f[9] == inode:
+                            return int(f[12])
+        except (OSError, ValueError, AttributeError):
+            return None
+        return None
+
     async def messages(self):
         """Decoded messages as ``(monotonic arrival time, message)``."""
         while True:

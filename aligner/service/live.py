@@ -70,6 +70,7 @@ class RunOptions:
     choose_after_s: float = 0.5  # wall seconds of data before picking a stream
     estimate_every_s: float = 0.1  # wall seconds between estimator batches
     rerequest_after_s: float = 1.5  # silence before the stream is asked for again
+    queue_size: int = 10000  # messages between the reader and the decoder; beyond: dropped, counted
 
 
 class _Tlog:
@@ -154,6 +155,8 @@ class LiveAligner:
         self.hist_level: list = []
         self._t0_vehicle: float | None = None
         self._published = None
+        self.ingested = 0  # messages taken off the link's queue
+        self.kernel_dropped = 0
 
     # ------------------------------------------------------------------ control
     def stop(self, reason: str = "stopped"):
@@ -174,7 +177,7 @@ class LiveAligner:
         o = self.opts
         sysid_out = o.sysid if o.sysid else 1
         self.link = MavLink(o.connect, source_system=sysid_out, source_component=self.compid, key=o.key,
-                            signed_only=o.signed_only)
+                            signed_only=o.signed_only, queue_size=o.queue_size)
         await self.link.open()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -269,6 +272,7 @@ class LiveAligner:
     async def _ingest(self):
         link = self.link
         async for t_arr, msg in link.messages():
+            self.ingested += 1
             if self._tlog:
                 try:
                     self._tlog.write(msg.get_msgbuf())
@@ -613,8 +617,13 @@ class LiveAligner:
         return self.session.progress if self.session is not None else 0.0
 
     def _dropped(self):
+        """Overload drops (the queue to the decoder), stream repeats, and datagrams the
+        kernel dropped (UDP on Linux)."""
         d = self.link.dropped if self.link is not None else 0
-        return int(d + sum(self.assembler.dropped.values()))
+        k = self.link.kernel_drops() if self.link is not None else None
+        if k is not None:
+            self.kernel_dropped = k
+        return int(d + sum(self.assembler.dropped.values()) + self.kernel_dropped)
 
     def _corrupt(self):
         return int((self.link.stats.corrupt if self.link is not None else 0) + self.input_info.get("corrupt", 0))

@@ -151,3 +151,58 @@ def test_sigterm_to_the_process_exits_143_with_the_partial_result(tmp_path):
     assert p.returncode == 143 and "Traceback" not in err
     assert json.loads(out.read_text())["interrupted"] == "SIGTERM"
     os.environ.get("CI")  # (no vehicle: the partial result is a no_data one)
+
+
+def test_a_20_khz_flood_does_not_block_the_reader_and_drops_are_counted():
+    """A sender thread floods HIGHRES_IMU at 20 kHz (vehicle clock too) for 2 s while the
+    aligner runs its estimator; the reader parses what arrives without waiting on the
+    estimator, and every message is either consumed or counted as dropped."""
+    import socket as so
+    import threading
+
+    from pymavlink.dialects.v20 import common as mv
+
+    async def scene():
+        port = free_port()
+        r = simulate("mems", 0, duration_s=5.0)
+        live = LiveAligner(RunOptions(connect=f"udpin:127.0.0.1:{port}", session=SessionOptions(coarse_s=1.0),
+                                      timeout_s=2.0, send=False, queue_size=2000), r.truth.site, load_scenario("mems").sensor_model(),
+                           load_convergence("industrial-mems"))
+        run = asyncio.create_task(live.run())
+        await asyncio.sleep(0.2)
+        mav = mv.MAVLink(None, srcSystem=1, srcComponent=1)
+        n = 40000
+        frames = [mv.MAVLink_highres_imu_message(int(k * 50), 0.01, -0.02, -9.79, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0
+                                                 ).pack(mav) for k in range(n)]
+        sent = [0]
+
+        def flood():
+            s = so.socket(so.AF_INET, so.SOCK_DGRAM)
+            t0 = time.perf_counter()
+            for k, f in enumerate(frames):
+                if k % 20 == 0:
+                    while time.perf_counter() - t0 < k / 20000.0:  # 20 kHz, in bursts of 20
+                        time.sleep(0.0002)
+                s.sendto(f, ("127.0.0.1", port))
+                sent[0] += 1
+            s.close()
+
+        th = threading.Thread(target=flood)
+        th.start()
+        while th.is_alive():
+            await asyncio.sleep(0.05)
+        doc = await asyncio.wait_for(run, 30)  # the stream stops: link_lost after 2 s
+        return sent[0], live, doc
+
+    sent, live, doc = asyncio.run(scene())
+    st = live.link.stats
+    assert sent == 40000
+    # the reader kept up with most datagrams (the rest the kernel dropped: a Python sender, the
+    # aligner and its estimator share 2 cores here)
+    assert st.messages >= 0.6 * sent
+    # nothing went uncounted: what the reader parsed was consumed or dropped from the bounded
+    # queue (at most a queue's worth still waiting at the end), and what the kernel lost
+    # for want of buffer is counted too
+    assert st.messages - 2000 <= live.ingested + live.link.dropped <= st.messages
+    assert live.kernel_dropped == sent - st.messages
+    assert doc["input"]["dropped"] >= live.link.dropped + live.kernel_dropped and doc["status"] == "link_lost"

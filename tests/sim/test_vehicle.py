@@ -666,3 +666,14 @@ def test_sigint_stops_cleanly():
             proc.kill()
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "(interrupted)" in out and "HIGHRES_IMU" in out
+
+
+def test_main_port_in_use_is_a_link_error(capsys):
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    try:
+        code = main(["--connect", f"udpin:127.0.0.1:{s.getsockname()[1]}", "--scenario", "paper", "--speed", "50"])
+    finally:
+        s.close()
+    err = capsys.readouterr().err
+    assert code == 6 and err.startswith("aligner sim: cannot open") and err.count("\n") == 1
