@@ -9,7 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
 
 from .errors import BadInputError
 
@@ -38,6 +37,8 @@ class Correction:
 
 def chi2_gate(dof: int, prob: float = 0.9999) -> float:
     """The chi-square threshold that a consistent innovation exceeds with ``1 - prob``."""
+    from scipy.stats import chi2  # imported here: scipy.stats takes over a second to import
+
     return float(chi2.ppf(prob, dof))
 
 

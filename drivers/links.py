@@ -196,6 +196,7 @@ class MavLink:
     def send(self, msg) -> None:
         """Send a pymavlink message (signed when a key is set)."""
         buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256  # pack() leaves the sequence number alone
         self.send_bytes(buf)
 
     def send_bytes(self, buf: bytes) -> None:

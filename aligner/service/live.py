@@ -528,6 +528,7 @@ class LiveAligner:
             raise AssertionError(f"refusing to send {msg.get_type()}")
         try:
             buf = msg.pack(self.link.mav)
+            self.link.mav.seq = (self.link.mav.seq + 1) % 256
             self.link.send_bytes(buf)
         except (OSError, struct.error):
             return

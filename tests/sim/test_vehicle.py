@@ -594,6 +594,7 @@ def test_options_refuse_bad_values():
     (["--scenario", "paper", "--seed", "x", "--out", "X"], "--seed"),
     (["--scenario", "paper", "--pause-at", "3", "--out", "X"], "pause_s"),
     (["--out", "X"], "--scenario"),
+    (["--scenario", "paper", "--drop", "0.1", "--reboot-at", "3", "--out", "X"], "--drop, --reboot-at act on a live link"),
     (["--scenario", "paper", "--flavor", "inav", "--out", "X"], "--flavor"),
 ])
 def test_main_bad_arguments_exit_4_with_one_sentence(tmp_path, capsys, argv, needle):

@@ -1,0 +1,880 @@
+"""An emulated autopilot: an asyncio MAVLink peer that sends a simulated scenario live.
+
+The IMU samples come from :func:`sim.scenario.simulate` (at the scenario's rate); the
+vehicle's own clock runs ``speed`` times faster than the wall clock, and every timestamp it
+sends is its *boot clock* (``time_usec`` of HIGHRES_IMU / RAW_IMU, ``time_boot_ms`` of
+SCALED_IMU), so the data stay consistent at any speed. The loop wakes every ~10 ms of wall
+time and sends everything that fell due meanwhile, in vehicle-time order (at 20x that is
+bursts of a few dozen messages), packed several frames to a write (UDP datagrams of at most
+:attr:`Vehicle.max_datagram` bytes; a MAVLink parser reads them as a byte stream).
+
+Flavours
+--------
+``px4``
+    HEARTBEAT ``MAV_AUTOPILOT_PX4``; streams ``message`` (default HIGHRES_IMU) at 50 Hz from
+    boot. Streams HIGHRES_IMU and SCALED_IMU on request; RAW_IMU is not a PX4 stream.
+    REQUEST_DATA_STREAM is ignored (PX4 has no data streams).
+``ardupilot``
+    HEARTBEAT ``MAV_AUTOPILOT_ARDUPILOTMEGA``; every IMU stream is off until asked.
+    RAW_IMU and SCALED_IMU (int16 milli-g, milli-rad/s, milli-gauss, the same scaling, as
+    ArduPilot fills them) and HIGHRES_IMU on SET_MESSAGE_INTERVAL; REQUEST_DATA_STREAM for
+    ``MAV_DATA_STREAM_RAW_SENSORS`` or ``MAV_DATA_STREAM_ALL`` turns on the int16 message
+    (``message`` if it is one, else RAW_IMU) at ``req_message_rate`` Hz (rate 0 or
+    ``start_stop`` 0 turns it off).
+
+Both send HEARTBEAT at 1 Hz of vehicle time as ``MAV_TYPE_QUADROTOR``, base_mode 0
+(disarmed), ``MAV_STATE_STANDBY``.
+
+Rates and averaging
+-------------------
+Each IMU message is the *mean* over the interval since the previous message of that
+stream (the convention of :mod:`aligner.imu`: sample k is the mean rate / specific force
+over the interval ending at its timestamp). A stream at ``r`` Hz emits on the first
+scenario sample at or after each multiple of ``1/r`` (so non-integer ratios keep the exact
+average rate, with a jitter of one scenario sample), carrying the mean of the scenario
+samples since its last message and the timestamp of the last of them; the int16 messages
+round that mean to the nearest count. Asked for more than the scenario rate, a stream
+sends every sample.
+
+Commands (answered only when addressed to our system/component, or broadcast 0)
+----------------------------------------------------------------------------------
+``COMMAND_LONG MAV_CMD_SET_MESSAGE_INTERVAL`` (param1 message id, param2 interval us;
+-1 off, 0 the flavour's boot default: 50 Hz for px4's boot stream, off otherwise) is
+answered by COMMAND_ACK:
+
+- ``ACCEPTED``: an IMU message the flavour streams (see above), with a valid interval;
+- ``UNSUPPORTED``: any other message id (RAW_IMU on px4, SCALED_IMU2/3, the single IMU
+  has no second instance, non-IMU messages: this emulator streams only the IMU);
+- ``DENIED``: a NaN or negative interval other than -1.
+
+Any other COMMAND_LONG gets ``UNSUPPORTED``. REQUEST_DATA_STREAM has no ACK in MAVLink.
+
+Faults (live link only; drawn from a generator seeded by ``seed``)
+------------------------------------------------------------------
+Per IMU message: ``drop`` (not sent), ``corrupt`` (one random byte of the frame XORed with
+a random non-zero value: the receiver's CRC refuses it, and a damaged length byte can
+swallow the next frame too), ``duplicate`` (the very same frame sent twice, same sequence
+number). ``pause_at``/``pause_s``: a link outage of ``pause_s`` vehicle seconds: nothing is
+sent (not even HEARTBEAT, COMMAND_ACK) and commands received meanwhile are recorded but
+not acted upon; the motion and the clock go on. ``reboot_at``: the boot clock restarts at
+0 (samples after ``reboot_at`` carry ``t - reboot_at``: the timestamps jump back), the
+MAVLink sequence restarts, and the streams return to the flavour's boot defaults (px4
+streams again at 50 Hz; ardupilot goes quiet until asked again, as a real reboot forgets
+SET_MESSAGE_INTERVAL); the motion and the 1 Hz heartbeat go on without a gap (combine
+with a pause for the silence of a real reboot).
+
+``python -m sim.vehicle --connect udpout:127.0.0.1:14550 --scenario paper --speed 10``
+(``aligner sim`` calls :func:`main`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import os
+import signal
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np  # noqa: E402
+
+from aligner import units as u  # noqa: E402
+from aligner.errors import AlignerError, ConfigError  # noqa: E402
+from drivers.links import MavLink, parse_url  # noqa: E402
+from drivers.links import mavlink2 as mv  # noqa: E402
+from drivers.request import MESSAGE_IDS  # noqa: E402
+
+from .scenario import load_scenario, simulate  # noqa: E402
+from .tlog import _TS, HIGHRES_ACC_GYRO, HIGHRES_MAG, TESLA_PER_GAUSS, _int16, write_tlog  # noqa: E402
+
+FLAVORS = ("px4", "ardupilot")
+#: IMU messages each flavour streams (the first is its default ``message``)
+SUPPORTED = {"px4": ("HIGHRES_IMU", "SCALED_IMU"), "ardupilot": ("RAW_IMU", "SCALED_IMU", "HIGHRES_IMU")}
+INT16_MESSAGES = ("RAW_IMU", "SCALED_IMU")
+PX4_BOOT_RATE_HZ = 50.0
+HEARTBEAT_HZ = 1.0
+AUTOPILOT = {"px4": mv.MAV_AUTOPILOT_PX4, "ardupilot": mv.MAV_AUTOPILOT_ARDUPILOTMEGA}
+_ID_TO_NAME = {v: k for k, v in MESSAGE_IDS.items()}
+_RESULT_NAMES = {e: v.name.replace("MAV_RESULT_", "") for e, v in mv.enums["MAV_RESULT"].items()}
+_EPS = 1e-9  # s, tolerance of the emission schedule
+EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 4, 130
+
+
+# --------------------------------------------------------------------------- options
+
+
+def _prob(name, x):
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or not 0.0 <= x <= 1.0:
+        raise ConfigError(f"{name} = {x!r} is not a probability in [0, 1]")
+    return float(x)
+
+
+def _time(name, x, *, positive=False, allow_none=True):
+    if x is None and allow_none:
+        return None
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x < 0 or (positive and x == 0):
+        raise ConfigError(f"{name} = {x!r} must be a {'positive' if positive else 'non-negative'} number of seconds")
+    return float(x)
+
+
+@dataclass
+class VehicleOptions:
+    """How the emulated vehicle behaves (see the module docstring).
+
+    Attributes
+    ----------
+    scenario : scenario name (``config/scenarios``) or path of a ``.toml``
+    seed : simulator seed (the fault draws use a generator derived from it)
+    speed : time factor: the vehicle clock runs ``speed`` times the wall clock
+    flavor : ``px4`` or ``ardupilot``
+    message : px4: its boot stream (default HIGHRES_IMU); ardupilot: the int16 message
+        REQUEST_DATA_STREAM turns on (default RAW_IMU); also the message of :func:`write_log`
+    sysid, compid : our MAVLink system and component
+    duration_s : s of vehicle time to simulate (default the scenario's)
+    drop, duplicate, corrupt : probability per IMU message
+    pause_at, pause_s : vehicle time (s) and length (s) of a silence
+    reboot_at : vehicle time (s) at which the boot clock restarts at 0
+    loop : after the scenario ends keep sending heartbeats until stopped
+    """
+
+    scenario: str | Path
+    seed: int = 0
+    speed: float = 1.0
+    flavor: str = "px4"
+    message: str | None = None
+    sysid: int = 1
+    compid: int = 1
+    duration_s: float | None = None
+    drop: float = 0.0
+    duplicate: float = 0.0
+    corrupt: float = 0.0
+    pause_at: float | None = None
+    pause_s: float = 0.0
+    reboot_at: float | None = None
+    loop: bool = False
+
+    def __post_init__(self):
+        if self.flavor not in FLAVORS:
+            raise ConfigError(f"flavor {self.flavor!r} is not one of {', '.join(FLAVORS)}")
+        if self.message is not None and self.message not in SUPPORTED[self.flavor]:
+            raise ConfigError(f"the {self.flavor} flavour does not stream {self.message!r} "
+                              f"(it streams {', '.join(SUPPORTED[self.flavor])})")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ConfigError(f"seed = {self.seed!r} must be a non-negative integer")
+        if (isinstance(self.speed, bool) or not isinstance(self.speed, (int, float)) or not math.isfinite(self.speed)
+                or not 0 < self.speed <= 1000):
+            raise ConfigError(f"speed = {self.speed!r} must be a time factor in (0, 1000]")
+        for name in ("sysid", "compid"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 255:
+                raise ConfigError(f"{name} = {v!r} must be an integer in 1-255")
+        for name in ("drop", "duplicate", "corrupt"):
+            setattr(self, name, _prob(name, getattr(self, name)))
+        self.duration_s = _time("duration_s", self.duration_s, positive=True)
+        self.pause_at = _time("pause_at", self.pause_at)
+        self.pause_s = _time("pause_s", self.pause_s, allow_none=False)
+        self.reboot_at = _time("reboot_at", self.reboot_at, positive=True)
+        if self.pause_at is not None and self.pause_s <= 0:
+            raise ConfigError("pause_at needs a pause_s > 0 (the length of the silence)")
+        if self.pause_at is None and self.pause_s > 0:
+            raise ConfigError("pause_s needs pause_at (when the silence starts)")
+
+    @property
+    def resolved_message(self) -> str:
+        """``message``, or the flavour's default (px4 HIGHRES_IMU, ardupilot RAW_IMU)."""
+        return self.message or SUPPORTED[self.flavor][0]
+
+    @property
+    def data_stream_message(self) -> str:
+        """The int16 message ardupilot's REQUEST_DATA_STREAM turns on."""
+        m = self.resolved_message
+        return m if m in INT16_MESSAGES else "RAW_IMU"
+
+
+# --------------------------------------------------------------------------- recording
+
+
+def _jsonable(x):
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, (bytes, bytearray)):
+        return list(x)
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, np.generic):
+        return _jsonable(x.item())
+    return x
+
+
+def _fields(msg) -> dict:
+    d = msg.to_dict()
+    d.pop("mavpackettype", None)
+    return {k: (v.rstrip("\x00") if isinstance(v, str) else v) for k, v in d.items()}
+
+
+class Received(list):
+    """What the vehicle received: ``(vehicle time s, message type, dict of fields)`` in
+    arrival order; ``requests`` lists the stream requests seen and what was answered."""
+
+    def __init__(self):
+        super().__init__()
+        self.requests: list[dict] = []
+
+    def by_type(self, name: str) -> list:
+        return [r for r in self if r[1] == name]
+
+    def statustexts(self) -> list[dict]:
+        """STATUSTEXT joined by ``id``/``chunk_seq`` (id 0: a text of its own), in the
+        order their first chunk arrived: ``{"t", "severity", "text"}``."""
+        out: list[dict] = []
+        open_: dict = {}  # id -> (entry, {chunk_seq: text})
+        for t, name, f in self:
+            if name != "STATUSTEXT":
+                continue
+            mid, seq, text = int(f.get("id", 0) or 0), int(f.get("chunk_seq", 0) or 0), f.get("text", "")
+            if mid == 0:
+                out.append({"t": t, "severity": f.get("severity"), "text": text})
+                continue
+            entry = open_.get(mid)
+            if entry is None or seq in entry[1]:  # a new text reusing the id
+                entry = ({"t": t, "severity": f.get("severity"), "text": ""}, {})
+                open_[mid] = entry
+                out.append(entry[0])
+            entry[1][seq] = text
+            entry[0]["text"] = "".join(entry[1][k] for k in sorted(entry[1]))
+        return out
+
+    def summary(self) -> dict:
+        counts = Counter(name for _, name, _ in self)
+        att = self.by_type("ATTITUDE_QUATERNION_COV")
+        debug: dict = {}
+        for t, _, f in self.by_type("DEBUG_VECT"):
+            debug[f.get("name", "")] = {"t": t, "time_usec": f.get("time_usec"), "x": f.get("x"), "y": f.get("y"),
+                                        "z": f.get("z")}
+        named: dict = {}
+        for t, _, f in self.by_type("NAMED_VALUE_FLOAT"):
+            named[f.get("name", "")] = {"t": t, "value": f.get("value")}
+        return {
+            "messages": len(self),
+            "counts": dict(sorted(counts.items())),
+            "attitude_quaternion_cov": dict(att[-1][2], t=att[-1][0]) if att else None,
+            "debug_vect": debug,
+            "named_value_float": named,
+            "statustext": self.statustexts(),
+            "requests": list(self.requests),
+        }
+
+    def save_json(self, path) -> None:
+        """``{"schema": "aligner.sim.received/1", "summary", "messages": [{t, type, fields}]}``
+        (NaN and infinities as null)."""
+        doc = {
+            "schema": "aligner.sim.received/1",
+            "summary": self.summary(),
+            "messages": [{"t": t, "type": name, "fields": f} for t, name, f in self],
+        }
+        Path(path).write_text(json.dumps(_jsonable(doc), indent=1, allow_nan=False))
+
+
+# --------------------------------------------------------------------------- the vehicle
+
+
+class _Stream:
+    __slots__ = ("name", "rate_hz", "interval", "start", "next_due")
+
+    def __init__(self, name, rate_hz, start, base_t):
+        self.name = name
+        self.start = start  # first scenario sample not yet in a message
+        self.set_rate(rate_hz, base_t)
+
+    def set_rate(self, rate_hz, base_t):
+        self.rate_hz = rate_hz
+        self.interval = 1.0 / rate_hz
+        self.next_due = base_t + self.interval
+
+
+def imu_message(name: str, t_boot: float, gyro, accel, mag=None, imu_id: int = 0):
+    """One IMU message (pymavlink), with :mod:`sim.tlog`'s scaling.
+
+    ``t_boot`` s since boot; gyro rad/s, accel m/s^2 (FRD), mag tesla or None (NaN: absent).
+    HIGHRES_IMU: float SI, mag in gauss, ``fields_updated`` 0x3F | 0x1C0 with a mag;
+    RAW_IMU / SCALED_IMU: int16 milli-g, milli-rad/s, milli-gauss, rounded and clipped.
+    """
+    has_mag = mag is not None and bool(np.all(np.isfinite(mag)))
+    m3 = np.asarray(mag, float) if has_mag else np.zeros(3)
+    if name == "HIGHRES_IMU":
+        a, g, m = [float(x) for x in accel], [float(x) for x in gyro], (m3 / TESLA_PER_GAUSS).tolist()
+        flags = HIGHRES_ACC_GYRO | (HIGHRES_MAG if has_mag else 0)
+        return mv.MAVLink_highres_imu_message(int(round(t_boot * 1e6)), *a, *g, *m, 0.0, 0.0, 0.0, 0.0, flags, imu_id)
+    r = _int16(np.concatenate([np.asarray(accel, float) / u.MG, np.asarray(gyro, float) / u.MRAD_S,
+                               m3 / u.MGAUSS_T])).tolist()
+    if name == "RAW_IMU":
+        return mv.MAVLink_raw_imu_message(int(round(t_boot * 1e6)), *r, imu_id, 0)
+    if name == "SCALED_IMU":
+        return mv.MAVLink_scaled_imu_message(int(round(t_boot * 1e3)) & 0xFFFFFFFF, *r, 0)
+    raise ValueError(f"no encoder for {name!r}")
+
+
+class Vehicle:
+    """The emulated autopilot on one link.
+
+    ``Vehicle(url, options)``; ``await v.run()`` until the scenario ends (then, with
+    ``options.loop``, heartbeats until :meth:`stop`) or :meth:`stop`. ``tlog``: also write
+    every frame sent (wall-clock stamps) to this telemetry log.
+
+    Raises ConfigError at construction for a malformed URL, an unknown scenario or a fault
+    time after the scenario's end; :meth:`run` raises LinkError if the link cannot open.
+    """
+
+    tick_s = 0.01  # wall seconds between wake-ups
+    #: bytes: the frames due at one wake-up go out together, in writes (UDP datagrams) of at
+    #: most this size (one frame each when 0); a burst at 20x is then a few datagrams, not
+    #: hundreds that overflow a receiver's socket buffer after a scheduling hiccup
+    max_datagram = 1400
+
+    def __init__(self, url: str, options: VehicleOptions, *, tlog=None):
+        self.url = url
+        self.endpoint = parse_url(url)
+        self.options = o = options
+        self.sim = simulate(load_scenario(o.scenario), o.seed, duration_s=o.duration_s)
+        sc = self.sim.scenario
+        self.scenario = sc
+        self.rate_hz = float(sc.rate_hz)
+        self.duration_s = float(sc.duration_s)
+        if not o.loop:
+            for name in ("pause_at", "reboot_at"):
+                v = getattr(o, name)
+                if v is not None and v >= self.duration_s:
+                    raise ConfigError(f"{name} = {v:g} s is not before the end of the scenario ({self.duration_s:g} s)")
+        imu = self.sim.imu
+        self._t = imu.t
+        self._tl = imu.t.tolist()
+        z = np.zeros((1, 3))
+        self._cg = np.concatenate([z, np.cumsum(imu.gyro, axis=0)])
+        self._ca = np.concatenate([z, np.cumsum(imu.accel, axis=0)])
+        if imu.mag is not None:
+            ok = np.all(np.isfinite(imu.mag), axis=1)
+            self._cm = np.concatenate([z, np.cumsum(np.where(ok[:, None], imu.mag, 0.0), axis=0)])
+            self._cn = np.concatenate([[0], np.cumsum(ok)])
+        else:
+            self._cm = self._cn = None
+        self._rng = np.random.default_rng([int(o.seed), 0xFA17])
+        self.received = Received()
+        self._sent: Counter = Counter()
+        self._faults = {"dropped": 0, "duplicated": 0, "corrupted": 0, "paused_s": 0.0, "reboots": 0, "silenced": 0}
+        self._streams: dict[str, _Stream] = {}
+        self._i = 0  # next scenario sample
+        self._next_hb = 0.0
+        self._boot_offset = 0.0
+        self._rebooted = False
+        self._stop = False
+        self._t0: float | None = None
+        self._frozen: float | None = None
+        self.ended = False  # the scenario's last sample has gone out
+        self.interrupted = False
+        self.link: MavLink | None = None
+        self._tlog_path = tlog
+        self._out: list[bytes] = []
+        self._out_len = 0
+        self._tlog = None
+        self._boot_streams()
+
+    # ----------------------------------------------------------------- state
+    @property
+    def time_s(self) -> float:
+        """Vehicle time (s) since the start of :meth:`run` (monotonic; a reboot restarts the
+        boot clock, not this)."""
+        if self._frozen is not None:
+            return self._frozen
+        if self._t0 is None:
+            return 0.0
+        return (time.monotonic() - self._t0) * self.options.speed
+
+    @property
+    def boot_time_s(self) -> float:
+        """The vehicle's boot clock (s): :attr:`time_s` minus the time of the last reboot."""
+        return self.time_s - self._boot_offset
+
+    @property
+    def sent(self) -> dict:
+        """Frames put on the link by message type (a duplicate counts twice; dropped and
+        silenced messages and those before a udpin/tcpin peer is known do not count)."""
+        return dict(self._sent)
+
+    @property
+    def faults(self) -> dict:
+        """``dropped``, ``duplicated``, ``corrupted`` IMU messages, ``paused_s`` (vehicle s of
+        silence so far), ``reboots``, and ``silenced`` (messages not sent during the pause)."""
+        return dict(self._faults)
+
+    @property
+    def streams(self) -> dict:
+        """Active IMU streams: message -> rate Hz."""
+        return {n: s.rate_hz for n, s in self._streams.items()}
+
+    def stop(self) -> None:
+        """End :meth:`run` at its next wake-up (safe from a signal handler)."""
+        if not self.ended:
+            self.interrupted = True
+        self._stop = True
+
+    def _silent(self, t: float) -> bool:
+        o = self.options
+        return o.pause_at is not None and o.pause_at <= t < o.pause_at + o.pause_s
+
+    def _boot_streams(self):
+        self._streams = {}
+        if self.options.flavor == "px4":
+            base = self._tl[self._i - 1] if self._i > 0 else 0.0
+            rate = min(PX4_BOOT_RATE_HZ, self.rate_hz)
+            self._streams[self.options.resolved_message] = _Stream(self.options.resolved_message, rate, self._i, base)
+
+    # ----------------------------------------------------------------- output
+    def _can_send(self) -> bool:
+        link = self.link
+        if link is None:
+            return False
+        kind = link.endpoint.kind
+        if kind == "udpin":
+            return link._peer is not None
+        if kind in ("tcp", "tcpin"):
+            return link._transport is not None and not link._transport.is_closing()
+        return True
+
+    def _put(self, name: str, buf: bytes) -> None:
+        if self._out and self._out_len + len(buf) > self.max_datagram:
+            self._flush()
+        self._out.append(buf)
+        self._out_len += len(buf)
+        self._sent[name] += 1
+        if self._tlog is not None:
+            self._tlog.write(_TS.pack(int(time.time() * 1e6)) + buf)
+
+    def _flush(self) -> None:
+        """Send the frames queued by :meth:`_put`, several to a datagram."""
+        if self._out:
+            self.link.send_bytes(b"".join(self._out))
+            self._out.clear()
+            self._out_len = 0
+
+    def _pack(self, msg) -> bytes:
+        mav = self.link.mav
+        buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256  # pymavlink's pack() does not advance it (MAVLink.send() does)
+        return buf
+
+    def _send(self, msg) -> None:
+        if not self._can_send():
+            return
+        self._put(msg.get_type(), self._pack(msg))
+
+    def _heartbeat(self):
+        self._send(mv.MAVLink_heartbeat_message(mv.MAV_TYPE_QUADROTOR, AUTOPILOT[self.options.flavor], 0, 0,
+                                                mv.MAV_STATE_STANDBY, 3))
+
+    def _send_imu(self, msg) -> None:
+        o = self.options
+        r = self._rng.random(5)
+        if r[0] < o.drop:
+            self._faults["dropped"] += 1
+            return
+        if not self._can_send():
+            return
+        buf = self._pack(msg)
+        first = buf
+        if r[1] < o.corrupt:
+            b = bytearray(buf)
+            j = int(r[3] * len(b)) % len(b)
+            b[j] ^= 1 + int(r[4] * 255) % 255
+            first = bytes(b)
+            self._faults["corrupted"] += 1
+        self._put(msg.get_type(), first)
+        if r[2] < o.duplicate:
+            self._put(msg.get_type(), buf)
+            self._faults["duplicated"] += 1
+
+    def _emit(self, s: _Stream, a: int, b: int) -> None:
+        """Message of stream ``s`` with the mean of scenario samples a..b (inclusive)."""
+        k = b - a + 1
+        g = (self._cg[b + 1] - self._cg[a]) / k
+        acc = (self._ca[b + 1] - self._ca[a]) / k
+        mag = None
+        if self._cm is not None:
+            n = self._cn[b + 1] - self._cn[a]
+            if n > 0:
+                mag = (self._cm[b + 1] - self._cm[a]) / n
+        t = self._tl[b]
+        if self._silent(t):
+            self._faults["silenced"] += 1
+            return
+        self._send_imu(imu_message(s.name, t - self._boot_offset, g, acc, mag))
+
+    def _heartbeats_until(self, t: float) -> None:
+        while self._next_hb <= t + _EPS:
+            if not self._silent(self._next_hb):
+                self._heartbeat()
+            self._next_hb += 1.0 / HEARTBEAT_HZ
+
+    def _reboot(self, at: float) -> None:
+        self._rebooted = True
+        self._faults["reboots"] += 1
+        self._boot_offset = at
+        if self.link is not None:
+            self.link.mav.seq = 0
+        self._boot_streams()
+        for s in self._streams.values():  # the boot stream's first message covers (reboot, reboot + 1/r]
+            s.next_due = at + s.interval
+
+    def _advance(self, tau: float) -> None:
+        o = self.options
+        tl, n = self._tl, len(self._tl)
+        while self._i < n and tl[self._i] <= tau:
+            i = self._i
+            ti = tl[i]
+            if o.reboot_at is not None and not self._rebooted and ti > o.reboot_at:
+                self._reboot(o.reboot_at)
+            self._heartbeats_until(ti)
+            for s in list(self._streams.values()):
+                if ti >= s.next_due - _EPS:
+                    self._emit(s, s.start, i)
+                    s.start = i + 1
+                    s.next_due += s.interval
+                    if s.next_due <= ti + _EPS:
+                        s.next_due = ti + s.interval
+            self._i += 1
+        if o.reboot_at is not None and not self._rebooted and tau > o.reboot_at:  # in the loop phase
+            self._reboot(o.reboot_at)
+        self._heartbeats_until(tau)
+        if o.pause_at is not None:
+            self._faults["paused_s"] = float(min(max(tau - o.pause_at, 0.0), o.pause_s))
+        self._flush()
+        if self._i >= n:
+            self.ended = True
+
+    # ----------------------------------------------------------------- input
+    def _for_us(self, msg) -> bool:
+        return (msg.target_system in (0, self.options.sysid)) and (msg.target_component in (0, self.options.compid))
+
+    def _ack(self, msg, result: int) -> None:
+        if not self._silent(self.time_s):
+            self._send(mv.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                                      msg.get_srcComponent()))
+            self._flush()
+
+    def _set_stream(self, name: str, rate_hz: float | None) -> float | None:
+        """Turn a stream on at ``rate_hz`` (capped at the scenario rate) or off (None)."""
+        if rate_hz is None or rate_hz <= 0:
+            self._streams.pop(name, None)
+            return None
+        rate_hz = min(float(rate_hz), self.rate_hz)
+        base = self._tl[self._i - 1] if self._i > 0 else 0.0
+        s = self._streams.get(name)
+        if s is None:
+            self._streams[name] = _Stream(name, rate_hz, self._i, base)
+        else:
+            s.set_rate(rate_hz, self._tl[s.start - 1] if s.start > 0 else 0.0)
+            if s.next_due <= base:
+                s.next_due = base + s.interval
+        return rate_hz
+
+    def _set_message_interval(self, msg, req: dict) -> int:
+        o = self.options
+        p1, p2 = msg.param1, msg.param2
+        mid = int(round(p1)) if math.isfinite(p1) else None
+        name = _ID_TO_NAME.get(mid)
+        req.update(message=name or mid, interval_us=p2 if math.isfinite(p2) else None)
+        if name is None or name not in SUPPORTED[o.flavor]:
+            return mv.MAV_RESULT_UNSUPPORTED
+        if not math.isfinite(p2) or (p2 < 0 and p2 != -1):
+            return mv.MAV_RESULT_DENIED
+        if p2 == -1:
+            rate = None
+        elif p2 == 0:
+            rate = PX4_BOOT_RATE_HZ if (o.flavor == "px4" and name == o.resolved_message) else None
+        else:
+            rate = 1e6 / p2
+        req["rate_hz"] = self._set_stream(name, rate)
+        return mv.MAV_RESULT_ACCEPTED
+
+    def _on_message(self, msg) -> None:
+        tau = self.time_s
+        name = msg.get_type()
+        self.received.append((tau, name, _fields(msg)))
+        if name not in ("COMMAND_LONG", "REQUEST_DATA_STREAM") or not self._for_us(msg):
+            return
+        req = {"t": tau, "kind": name, "from": [msg.get_srcSystem(), msg.get_srcComponent()]}
+        self.received.requests.append(req)
+        if self._silent(tau):
+            req["result"] = "IGNORED (paused)"
+            return
+        if name == "REQUEST_DATA_STREAM":
+            req.update(stream_id=msg.req_stream_id, rate_hz=msg.req_message_rate, start=msg.start_stop)
+            if self.options.flavor != "ardupilot":
+                req["result"] = "IGNORED (px4 has no data streams)"
+            elif msg.req_stream_id not in (mv.MAV_DATA_STREAM_ALL, mv.MAV_DATA_STREAM_RAW_SENSORS):
+                req["result"] = "IGNORED (not an IMU stream)"
+            else:
+                on = bool(msg.start_stop) and msg.req_message_rate > 0
+                m = self.options.data_stream_message
+                req["message"] = m
+                req["rate_hz"] = self._set_stream(m, msg.req_message_rate if on else None)
+                req["result"] = "STARTED" if on else "STOPPED"
+            return
+        req["command"] = msg.command
+        if msg.command == mv.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_message_interval(msg, req)
+        else:
+            result = mv.MAV_RESULT_UNSUPPORTED
+        req["result"] = _RESULT_NAMES.get(result, str(result))
+        self._ack(msg, result)
+
+    async def _receive(self) -> None:
+        async for _, msg in self.link.messages():
+            try:
+                self._on_message(msg)
+            except Exception as exc:  # a malformed request must not kill the vehicle
+                self.received.requests.append({"t": self.time_s, "kind": msg.get_type(), "result": f"ERROR {exc}"})
+
+    # ----------------------------------------------------------------- run
+    async def run(self) -> dict:
+        """Run the vehicle; returns :meth:`report`. Raises LinkError if the link fails to open."""
+        if self._t0 is not None:
+            raise RuntimeError("a Vehicle runs once")
+        o = self.options
+        self.link = MavLink(self.url, source_system=o.sysid, source_component=o.compid)
+        await self.link.open()
+        if self._tlog_path is not None:
+            try:
+                self._tlog = open(self._tlog_path, "wb")
+            except OSError as exc:
+                await self.link.close()
+                raise ConfigError(f"cannot write {self._tlog_path}: {exc.strerror}") from None
+        self._t0 = time.monotonic()
+        rx = asyncio.create_task(self._receive())
+        try:
+            wake = self._t0
+            while not self._stop:
+                self._advance(self.time_s)
+                if self.ended and not o.loop:
+                    break
+                wake += self.tick_s
+                delay = wake - time.monotonic()
+                if delay < 0:  # behind: catch up from now (the clock is the wall clock anyway)
+                    wake, delay = time.monotonic(), 0.0
+                await asyncio.sleep(delay)
+        finally:
+            self._frozen = self.time_s
+            await asyncio.sleep(0)  # let the receiver take what already arrived
+            rx.cancel()
+            try:
+                await rx
+            except (asyncio.CancelledError, Exception):
+                pass
+            await self.link.close()
+            if self._tlog is not None:
+                self._tlog.close()
+        return self.report()
+
+    def report(self) -> dict:
+        o = self.options
+        return {
+            "scenario": self.scenario.name,
+            "flavor": o.flavor,
+            "speed": o.speed,
+            "time_s": self.time_s,
+            "ended": self.ended,
+            "interrupted": self.interrupted,
+            "streams": self.streams,
+            "sent": self.sent,
+            "faults": self.faults,
+            "received": len(self.received),
+        }
+
+
+# --------------------------------------------------------------------------- offline log
+
+
+def _tlog_records(data: bytes):
+    """(offset, length) of each record of a tlog written by :func:`sim.tlog.write_tlog`."""
+    pos, n = 0, len(data)
+    while pos + 9 <= n:
+        magic = data[pos + 8]
+        if magic == 0xFD:
+            ln = 12 + data[pos + 9] + (13 if data[pos + 10] & 1 else 0)
+        elif magic == 0xFE:
+            ln = 8 + data[pos + 9]
+        else:
+            raise ValueError(f"not a MAVLink frame at offset {pos + 8}")
+        yield pos, 8 + ln
+        pos += 8 + ln
+
+
+def write_log(options: VehicleOptions, out_path, *, t0_unix: float = 1.7e9) -> dict:
+    """Write the scenario as a telemetry log, as fast as possible: every scenario sample
+    in ``options.resolved_message`` (px4 HIGHRES_IMU, ardupilot RAW_IMU by default), with a
+    1 Hz HEARTBEAT of the flavour's autopilot. Faults and speed do not apply (they are the
+    live link's). Returns :func:`sim.tlog.write_tlog`'s counts plus what was written."""
+    o = options
+    sim = simulate(load_scenario(o.scenario), o.seed, duration_s=o.duration_s)
+    msg = o.resolved_message
+    if o.flavor == "ardupilot":  # write_tlog's own heartbeat is ArduPilot's
+        stats = write_tlog(out_path, sim.imu, msg, o.sysid, o.compid, t0_unix)
+    else:
+        stats = write_tlog(out_path, sim.imu, msg, o.sysid, o.compid, t0_unix, heartbeat_hz=0)
+        data = Path(out_path).read_bytes()
+        mav = mv.MAVLink(None, srcSystem=o.sysid, srcComponent=o.compid)
+        hb = mv.MAVLink_heartbeat_message(mv.MAV_TYPE_QUADROTOR, mv.MAV_AUTOPILOT_PX4, 0, 0, mv.MAV_STATE_STANDBY, 3)
+        t = sim.imu.t
+        hb_t = np.arange(0.0, t[-1] + _EPS, 1.0 / HEARTBEAT_HZ) if len(t) else np.empty(0)
+        out, k, nhb = [], 0, 0
+        for (pos, ln), tk in zip(_tlog_records(data), t.tolist()):
+            while k < len(hb_t) and hb_t[k] <= tk:
+                out.append(_TS.pack(int(round((t0_unix + hb_t[k]) * 1e6))) + hb.pack(mav))
+                k += 1
+                nhb += 1
+            out.append(data[pos:pos + ln])
+        blob = b"".join(out)
+        Path(out_path).write_bytes(blob)
+        stats = dict(stats, heartbeat=nhb, bytes=len(blob))
+    return dict(stats, message=msg, flavor=o.flavor, rate_hz=float(sim.scenario.rate_hz),
+                duration_s=float(sim.scenario.duration_s), path=str(out_path))
+
+
+# --------------------------------------------------------------------------- command line
+
+
+class _UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise _UsageError(message)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="aligner sim", description="An emulated autopilot sending a simulated scenario over MAVLink "
+                                                "(or, with --out and no --connect, its telemetry log).")
+    p.add_argument("--connect", metavar="URL", help="udpout:HOST:PORT, udpin:HOST:PORT, tcp:, tcpin: or DEVICE,BAUD")
+    p.add_argument("--scenario", required=True, metavar="NAME|FILE", help="config/scenarios/NAME.toml or a .toml path")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--speed", type=float, default=1.0, help="time factor (vehicle time / wall time)")
+    p.add_argument("--flavor", choices=FLAVORS, default="px4")
+    p.add_argument("--message", choices=("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU"),
+                   help="px4: the boot stream; ardupilot: the REQUEST_DATA_STREAM message; the log's message")
+    p.add_argument("--out", metavar="FILE.tlog", help="without --connect: write the log; with it: log what is sent")
+    p.add_argument("--drop", type=float, default=0.0, metavar="P", help="probability of dropping an IMU message")
+    p.add_argument("--duplicate", type=float, default=0.0, metavar="P", help="... of sending it twice")
+    p.add_argument("--corrupt", type=float, default=0.0, metavar="P", help="... of flipping a byte of its frame")
+    p.add_argument("--pause-at", type=float, metavar="T", help="vehicle time (s) of a silence")
+    p.add_argument("--pause-s", type=float, default=0.0, metavar="S", help="its length (vehicle s)")
+    p.add_argument("--reboot-at", type=float, metavar="T", help="vehicle time (s) at which the boot clock restarts")
+    p.add_argument("--duration-s", type=float, metavar="S", help="vehicle seconds to simulate (default the scenario's)")
+    p.add_argument("--loop", action="store_true", help="after the scenario, keep sending heartbeats until Ctrl-C")
+    p.add_argument("--sysid", type=int, default=1)
+    p.add_argument("--compid", type=int, default=1)
+    p.add_argument("--record", metavar="FILE.json", help="save what the vehicle received")
+    return p
+
+
+def _options(args) -> VehicleOptions:
+    return VehicleOptions(scenario=args.scenario, seed=args.seed, speed=args.speed, flavor=args.flavor,
+                          message=args.message, sysid=args.sysid, compid=args.compid, duration_s=args.duration_s,
+                          drop=args.drop, duplicate=args.duplicate, corrupt=args.corrupt, pause_at=args.pause_at,
+                          pause_s=args.pause_s, reboot_at=args.reboot_at, loop=args.loop)
+
+
+def _fmt_counts(d: dict) -> str:
+    return ", ".join(f"{v} {k}" for k, v in sorted(d.items())) or "nothing"
+
+
+async def _run_cli(vehicle: Vehicle, args) -> int:
+    loop = asyncio.get_running_loop()
+    installed = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, vehicle.stop)
+            installed.append(sig)
+        except (NotImplementedError, RuntimeError, ValueError):
+            pass
+    wall0 = time.monotonic()
+    try:
+        rep = await vehicle.run()
+    except AlignerError as exc:
+        print(f"aligner sim: {exc}", file=sys.stderr)
+        return getattr(exc, "exit_code", 1)
+    finally:
+        for sig in installed:
+            loop.remove_signal_handler(sig)
+    wall = time.monotonic() - wall0
+    o = vehicle.options
+    f = rep["faults"]
+    print(f"sim: scenario {rep['scenario']} ({o.flavor}, {o.speed:g}x): {rep['time_s']:.1f} s of vehicle time in "
+          f"{wall:.1f} s{' (interrupted)' if rep['interrupted'] else ''}")
+    print(f"  sent {_fmt_counts(rep['sent'])}")
+    print(f"  faults: dropped {f['dropped']}, duplicated {f['duplicated']}, corrupted {f['corrupted']}, "
+          f"paused {f['paused_s']:.1f} s, reboots {f['reboots']}")
+    s = vehicle.received.summary()
+    print(f"  received {_fmt_counts(s['counts'])}")
+    for r in s["requests"]:
+        what = r.get("message", r.get("command", ""))
+        print(f"  request at {r['t']:.1f} s: {r['kind']} {what} -> {r.get('result')}")
+    for st in s["statustext"]:
+        print(f"  STATUSTEXT: {st['text']}")
+    if args.record:
+        try:
+            vehicle.received.save_json(args.record)
+        except OSError as exc:
+            print(f"aligner sim: cannot write {args.record}: {exc.strerror}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        print(f"  recorded {len(vehicle.received)} messages in {args.record}")
+    return EXIT_INTERRUPTED if rep["interrupted"] else EXIT_OK
+
+
+def main(argv=None) -> int:
+    """``aligner sim``: returns the exit code (0 done, 4 bad arguments, 6 the link could not
+    open, 130 interrupted before the end of the scenario)."""
+    try:
+        args = build_parser().parse_args(argv)
+    except _UsageError as exc:
+        print(f"aligner sim: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+    try:
+        opts = _options(args)
+        if args.connect is None:
+            if args.out is None:
+                raise ConfigError("give --connect URL to run the vehicle on a link, or --out FILE.tlog to write its log")
+            live = [f"--{k.replace('_', '-')}" for k in ("drop", "duplicate", "corrupt", "pause_at", "reboot_at", "loop")
+                    if getattr(args, k)]
+            if live:
+                raise ConfigError(f"{', '.join(live)} act on a live link only: add --connect URL "
+                                  "(the log of --out alone is the scenario without faults)")
+            stats = write_log(opts, args.out)
+            print(f"sim: wrote {stats['path']}: {stats['imu']} {stats['message']} at {stats['rate_hz']:g} Hz "
+                  f"({stats['duration_s']:g} s, {opts.flavor}), {stats['heartbeat']} HEARTBEAT, {stats['bytes']} bytes")
+            return EXIT_OK
+        vehicle = Vehicle(args.connect, opts, tlog=args.out)
+    except AlignerError as exc:
+        print(f"aligner sim: {exc}", file=sys.stderr)
+        return getattr(exc, "exit_code", EXIT_BAD_INPUT)
+    except OSError as exc:
+        print(f"aligner sim: cannot write {args.out}: {exc.strerror}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        return asyncio.run(_run_cli(vehicle, args))
+    except KeyboardInterrupt:  # a signal before the handler was installed
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())
