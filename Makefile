@@ -1,4 +1,5 @@
-# make demo: the main job. make test: the whole suite. Both build or reuse .venv from pyproject.toml.
+# make demo: the main job (emulated vehicle + live aligner + dashboard; ARGS="--headless" for JSON lines).
+# make test: the whole suite. Both build or reuse .venv from pyproject.toml.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -18,7 +19,7 @@ test: setup
 	$(BIN)/python -m pytest -n 2 tests
 
 demo: setup
-	$(BIN)/aligner demo
+	$(BIN)/aligner demo $(ARGS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

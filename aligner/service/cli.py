@@ -115,15 +115,29 @@ def cmd_paper(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    """Offline for now: simulate a scenario, align it with both methods, show the result."""
+    """The emulated vehicle and the live aligner together (``--offline``: both methods on
+    the simulated scenario, no link)."""
+    if not args.offline:
+        from .demo import run_demo
+        from .live import exit_code
+
+        doc, live, _ = run_demo(args.scenario, args.seed, args.speed, args.flavor, args.method,
+                                headless=args.headless, json_out=args.json)
+        if not args.headless:
+            _print_result(doc)
+        return exit_code(doc, live)
+    return _demo_offline(args)
+
+
+def _demo_offline(args) -> int:
+    """Simulate a scenario, align it with both methods, show the result beside the truth."""
     from rich.table import Table
 
     from .. import units as u
     from .result import estimate_dict, fmt
 
     con = _console()
-    con.print(f"[bold]aligner {__version__}[/] demo: scenario [cyan]{args.scenario}[/], seed {args.seed} "
-              "(offline: the emulated vehicle and live dashboard come with the live service)")
+    con.print(f"[bold]aligner {__version__}[/] demo: scenario [cyan]{args.scenario}[/], seed {args.seed} (offline)")
     rows = {}
     for method in ("conventional", "proposed"):
         with con.status(f"simulating and aligning ({method})..."):
@@ -421,9 +435,15 @@ def build_parser() -> argparse.ArgumentParser:
                        add_help=False)
     m.add_argument("sim_args", nargs=argparse.REMAINDER)
     m.set_defaults(func=cmd_sim)
-    d = sub.add_parser("demo", help="simulate a scenario and align it (offline for now)")
+    d = sub.add_parser("demo", help="the emulated vehicle and the live aligner together, with the dashboard")
     d.add_argument("--scenario", default="two-position")
     d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--speed", type=float, default=10.0, help="the vehicle's time factor (default 10)")
+    d.add_argument("--flavor", choices=("px4", "ardupilot"), default="px4")
+    d.add_argument("--method", choices=("proposed", "conventional"), default="proposed")
+    d.add_argument("--headless", action="store_true", help="JSON lines instead of the dashboard")
+    d.add_argument("--json", metavar="OUT", help="write the result")
+    d.add_argument("--offline", action="store_true", help="no link: align the simulated scenario with both methods")
     d.set_defaults(func=cmd_demo)
     return ap
 

@@ -234,7 +234,8 @@ class Session:
         self.eta_s = state["eta"]
         if t >= self.fine_limit_s:
             self._end_converged(reason=f"{self.fine_limit_s:g} s of fine alignment")
-        elif self.opts.early_stop and t >= self.conv.min_fine_s and state["stop"] and t >= self._next_trial:
+        elif (self.opts.early_stop and t >= self.conv.min_fine_s and state["stop"] and t >= self._next_trial
+              and not self.moving):  # never stop in the middle of a motion
             self._try_stop(q)
 
     def _trial_backoff(self):
@@ -243,8 +244,10 @@ class Session:
         self._next_trial = self.fine_elapsed_s + self._trial_wait
 
     def _try_stop(self, running):
-        """Finalize a copy: after a turn the re-run over all the data may report larger
-        sigmas than the running first pass; stop only if it still meets the targets."""
+        """Finalize a copy: after a turn the re-run over all the data may report a larger
+        attitude sigma than the running first pass; stop only if the attitude still meets
+        its targets (or is no worse than the running value). The biases were judged on
+        the running estimate; the re-run's are the honest ones and are what is reported."""
         trial = self.aligner.snapshot()
         try:
             with _warnings.catch_warnings():
@@ -254,7 +257,10 @@ class Session:
             self._trial_backoff()
             return
         q = _quantities(self._doc("aligned", "", est))
-        for name, (sig, key, _, _) in q.items():
+        for name in ("level", "heading"):
+            if name not in q:
+                continue
+            sig, key = q[name][0], q[name][1]
             if sig > getattr(self.conv, key) and sig > (1 + self.conv.settle_tol) * running.get(name, (np.inf,))[0]:
                 self._trial_backoff()
                 return

@@ -25,7 +25,7 @@ def test_paper_json_schema_and_numbers(tmp_path):
 
 
 def test_demo_runs_offline(capsys):
-    assert main(["demo", "--scenario", "mems", "--seed", "2"]) == 0
+    assert main(["demo", "--offline", "--scenario", "mems", "--seed", "2"]) == 0
     out = capsys.readouterr().out
     assert "magnetometer" in out and "unobservable" in out
 

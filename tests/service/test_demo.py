@@ -1,0 +1,25 @@
+"""``make demo``: the emulated vehicle and the live aligner end with an aligned result."""
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_make_demo_headless_ends_aligned(tmp_path):
+    out = tmp_path / "demo.json"
+    pr = subprocess.run(["make", "-s", "demo", f"ARGS=--headless --speed 30 --json {out}"], cwd=ROOT,
+                        capture_output=True, text=True, timeout=300)
+    assert pr.returncode == 0, pr.stderr[-2000:]
+    events = [json.loads(x) for x in pr.stdout.splitlines() if x.startswith("{")]
+    phases = [e["phase"] for e in events if e["event"] == "phase"]
+    assert phases[:1] == ["waiting_for_imu"] and {"waiting_for_rest", "coarse", "fine", "result"} <= set(phases)
+    doc = json.loads(out.read_text())
+    assert doc["status"] == "aligned" and doc["attitude"]["heading_source"] == "gyrocompass"
+    # two-position: the turn makes the heading observable; the truth ends at 45 + 180 deg
+    err = (doc["attitude"]["yaw_deg"] - 225.0 + 180) % 360 - 180
+    assert abs(err) < 3 * doc["attitude"]["sigma_deg"][2] and doc["attitude"]["sigma_deg"][2] < 0.5
+    assert np.isfinite(doc["input"]["rate_hz"]) and doc["input"]["autopilot"] == "PX4"
