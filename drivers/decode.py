@@ -73,6 +73,40 @@ def decode(msg):
             np.array([msg.xmag, msg.ymag, msg.zmag], float) * INT16_MAG_LSB)
 
 
+INT16_SATURATED = 32767  # counts: a reading at the end of the int16 range is clipped
+
+
+def screen(message: str, t, gyro, accel) -> tuple[np.ndarray, int, int]:
+    """Which samples can be used: ``(keep mask, non-finite count, saturated count)``.
+
+    A sample with NaN or Inf in its time, gyro or accelerometer is dropped, and so is an
+    int16 sample at the end of its range (+-32.767 g or rad/s: the true value is beyond
+    it, and a mean over a clipped interval is wrong). Vectorized over any number of rows.
+    """
+    t = np.atleast_1d(np.asarray(t, float))
+    g = np.atleast_2d(np.asarray(gyro, float))
+    a = np.atleast_2d(np.asarray(accel, float))
+    finite = np.isfinite(t) & np.isfinite(g).all(axis=1) & np.isfinite(a).all(axis=1)
+    sat = np.zeros(len(t), bool)
+    if message in PREFERENCE and message != "HIGHRES_IMU":
+        with np.errstate(invalid="ignore"):
+            sat = ((np.abs(g) / INT16_GYRO_LSB >= INT16_SATURATED - 0.5).any(axis=1)
+                   | (np.abs(a) / INT16_ACCEL_LSB >= INT16_SATURATED - 0.5).any(axis=1)) & finite
+    keep = finite & ~sat
+    return keep, int((~finite).sum()), int(sat.sum())
+
+
+def screen_note(where: str, n_nonfinite: int, n_saturated: int, n_total: int) -> list[str]:
+    """The warnings that go with :func:`screen`'s counts."""
+    out = []
+    if n_nonfinite:
+        out.append(f"{where}: {n_nonfinite} of {n_total} samples had NaN or Inf values and were dropped")
+    if n_saturated:
+        out.append(f"{where}: {n_saturated} of {n_total} samples were at the int16 limit (beyond 32.767 g or "
+                   "rad/s: violent motion or a sensor fault) and were dropped")
+    return out
+
+
 def quantization(message: str) -> tuple[float, float]:
     """(accel LSB m/s^2, gyro LSB rad/s) of a message type (0 for floats)."""
     return (0.0, 0.0) if message == "HIGHRES_IMU" else (INT16_ACCEL_LSB, INT16_GYRO_LSB)
@@ -98,12 +132,19 @@ class StreamAssembler:
         self.reboots: dict = {}
         self.dropped: dict = {}
         self.counts: dict = {}
+        self.nonfinite: dict = {}  # samples with NaN/Inf, dropped
+        self.saturated: dict = {}  # int16 samples at the end of their range, dropped
 
     def add(self, msg) -> StreamKey | None:
         d = decode(msg)
         if d is None:
             return None
         key, t, w, a, m = d
+        keep, nf, ns = screen(key.message, t, w, a)
+        if not keep[0]:
+            self.nonfinite[key] = self.nonfinite.get(key, 0) + nf
+            self.saturated[key] = self.saturated.get(key, 0) + ns
+            return key
         off = self._offset.get(key, 0.0)
         last = self._last.get(key)
         t_u = t + off

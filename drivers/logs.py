@@ -19,7 +19,7 @@ import numpy as np
 from aligner.errors import BadInputError, NoDataError
 from aligner.imu import ImuBatch
 
-from .decode import IMU_MESSAGES, PREFERENCE, StreamKey, decode, quantization
+from .decode import IMU_MESSAGES, PREFERENCE, StreamKey, decode, quantization, screen, screen_note
 
 
 @dataclass
@@ -42,7 +42,12 @@ class LogData:
             want = " ".join(x for x in (message or "", f"from system {sysid}" if sysid is not None else "") if x)
             raise NoDataError(f"{self.source}: no IMU stream {want or ''} in the log (streams: {have})".replace("  ", " "))
         k = min(keys, key=lambda k: (PREFERENCE.get(k.message, 0), -len(self.streams[k])))
-        return k, self.streams[k]
+        b = self.streams[k]
+        keep, nf, ns = screen(k.message, b.t, b.gyro, b.accel)
+        if not keep.all():
+            self.warnings += screen_note(str(k), nf, ns, len(b))
+            b = b[keep]
+        return k, b
 
 
 def _check_file(path) -> Path:

@@ -79,9 +79,9 @@ def replay(path, site, sensor, opts: ReplayOptions | None = None, convergence: C
 
     try:
         log = read_log(path)
-        notes += log.warnings
         info["corrupt"] = log.corrupt
         key, batch = log.pick(opts.message, opts.sysid)
+        notes += log.warnings
     except BadInputError as exc:
         return fail("bad_input", str(exc))
     except NoDataError as exc:

@@ -163,10 +163,48 @@ class Session:
         return 1.0 if ph == "result" else 0.0
 
     # ------------------------------------------------------------------ input
+    @property
+    def gap_s(self) -> float:
+        """A pause in the samples longer than this is a gap: what the vehicle did meanwhile
+        is unknown, so the data on either side are not one alignment."""
+        return max(1.0, 3.0 * self.sensor.rest_window)
+
     def feed(self, batch: ImuBatch) -> dict | None:
-        """Add consecutive samples; returns the result document when the session ends."""
+        """Add consecutive samples; returns the result document when the session ends.
+
+        A gap (no samples for more than :attr:`gap_s`) ends the session with the result of
+        the data before it if the fine alignment had run ``min_fine_s``; otherwise the
+        alignment starts again after the gap."""
         if self.result is not None or len(batch) == 0:
             return self.result
+        prev = self.t_last
+        if prev is not None and batch.t[0] - prev > self.gap_s:
+            if self._gap(prev, float(batch.t[0])):
+                return self.result
+        d = np.diff(batch.t)
+        cut = np.flatnonzero(d > self.gap_s)
+        if len(cut):
+            i = int(cut[0]) + 1
+            if self.feed(batch[:i]) is not None:
+                return self.result
+            return self.feed(batch[i:])
+        return self._feed(batch)
+
+    def _gap(self, t0, t1) -> bool:
+        """Handle a gap from ``t0`` to ``t1``; True when it ended the session."""
+        what = f"no IMU data for {t1 - t0:.1f} s from t = {t0:.2f} s (a pause or a lost link: the vehicle may have moved)"
+        if self.aligner.phase == "fine" and self.fine_elapsed_s >= self.conv.min_fine_s:
+            self.notes.append(what + ": the result is from the data before it")
+            self._end_converged(reason="the data stopped")
+            return True
+        self.notes.append(what + ": alignment restarted after it")
+        self.aligner = Aligner(self.site, self.sensor, self.aligner.config, self.aiding)
+        self.history, self.eta_s, self._fine_t0, self.t_last = [], None, None, None
+        self._snapshot, self._snapshot_event, self._ring = None, None, []
+        self._next_trial, self._trial_wait, self._next_check = 0.0, 0.0, None
+        return False
+
+    def _feed(self, batch: ImuBatch) -> dict | None:
         al = self.aligner
         if al.phase == "fine" and self._snapshot is None:
             # copies from before the latest batches: the rest before a motion that the
