@@ -114,6 +114,7 @@ class Session:
         self._snapshot: Aligner | None = None
         self._snapshot_event = None
         self._ring: list = []  # (t_last, Aligner copy) before each of the latest feeds
+        self._hold: ImuBatch | None = None  # a lone first sample, until the next arrives
         self._fine_t0: float | None = None
         self._next_trial = 0.0
         self._trial_wait = 0.0
@@ -200,12 +201,20 @@ class Session:
         self.notes.append(what + ": alignment restarted after it")
         self.aligner = Aligner(self.site, self.sensor, self.aligner.config, self.aiding)
         self.history, self.eta_s, self._fine_t0, self.t_last = [], None, None, None
-        self._snapshot, self._snapshot_event, self._ring = None, None, []
+        self._snapshot, self._snapshot_event, self._ring, self._hold = None, None, [], None
         self._next_trial, self._trial_wait, self._next_check = 0.0, 0.0, None
         return False
 
     def _feed(self, batch: ImuBatch) -> dict | None:
         al = self.aligner
+        if al.detector is None:
+            # the first samples: the core needs two to know the IMU rate
+            if self._hold is not None:
+                batch = ImuBatch.concat([self._hold, batch])
+                self._hold = None
+            if len(batch) < 2:
+                self._hold = batch
+                return None
         if al.phase == "fine" and self._snapshot is None:
             # copies from before the latest batches: the rest before a motion that the
             # detector reports a window late
