@@ -76,6 +76,7 @@ class RateMeter:
 
     @property
     def rate_hz(self) -> float:
-        if len(self._t) < 2:
+        span = self._t[-1] - self._t[0] if len(self._t) >= 2 else 0.0
+        if span <= 0:  # (frames of one datagram share their arrival time)
             return 0.0
-        return (len(self._t) - 1) / (self._t[-1] - self._t[0])
+        return (len(self._t) - 1) / span

@@ -33,8 +33,10 @@ over the interval ending at its timestamp). A stream at ``r`` Hz emits on the fi
 scenario sample at or after each multiple of ``1/r`` (so non-integer ratios keep the exact
 average rate, with a jitter of one scenario sample), carrying the mean of the scenario
 samples since its last message and the timestamp of the last of them; the int16 messages
-round that mean to the nearest count. Asked for more than the scenario rate, a stream
-sends every sample.
+round that mean to the nearest count (a mean exactly half-way between two counts, as the
+mean of a quantized scenario's samples often is, goes up or down at random: always to the
+even count would bias the stream by up to a tenth of a count). Asked for more than the
+scenario rate, a stream sends every sample.
 
 Commands (answered only when addressed to our system/component, or broadcast 0)
 ----------------------------------------------------------------------------------
@@ -367,6 +369,7 @@ class Vehicle:
         else:
             self._cm = self._cn = None
         self._rng = np.random.default_rng([int(o.seed), 0xFA17])
+        self._tie_rng = np.random.default_rng([int(o.seed), 0x71E5])  # int16 rounding ties (not the faults' draws)
         self.received = Received()
         self._sent: Counter = Counter()
         self._faults = {"dropped": 0, "duplicated": 0, "corrupted": 0, "paused_s": 0.0, "reboots": 0, "silenced": 0}
@@ -515,7 +518,21 @@ class Vehicle:
         if self._silent(t):
             self._faults["silenced"] += 1
             return
+        if k > 1 and s.name in INT16_MESSAGES:
+            g, acc = self._round_ties(g, u.MRAD_S), self._round_ties(acc, u.MG)
+            mag = None if mag is None else self._round_ties(mag, u.MGAUSS_T)
         self._send_imu(imu_message(s.name, t - self._boot_offset, g, acc, mag))
+
+    def _round_ties(self, x, lsb):
+        """``x`` on the ``lsb`` grid, nearest count; a tie (a mean of quantized samples half-way
+        between two counts) up or down at random, so the stream is not biased."""
+        c = np.asarray(x, float) / lsb
+        f = np.floor(c)
+        n = np.rint(c)
+        tie = np.abs(c - f - 0.5) < 1e-6
+        if tie.any():
+            n[tie] = f[tie] + (self._tie_rng.random(int(tie.sum())) < 0.5)
+        return n * lsb
 
     def _heartbeats_until(self, t: float) -> None:
         while self._next_hb <= t + _EPS:

@@ -186,8 +186,8 @@ class LiveAligner:
             except (NotImplementedError, RuntimeError, ValueError):
                 pass
         self._set_phase("waiting_for_imu" if o.connect else "connecting")
-        tasks = [asyncio.create_task(c) for c in (self._ingest(), self._estimate_loop(), self._publish_loop(),
-                                                  self._watchdog())]
+        tasks = [asyncio.create_task(self._guard(c)) for c in (self._ingest(), self._estimate_loop(),
+                                                               self._publish_loop(), self._watchdog())]
         try:
             await self._stop.wait()
         finally:
@@ -218,6 +218,18 @@ class LiveAligner:
         self.on_event({"event": "result", "result": doc})
         return doc
 
+    async def _guard(self, coro):
+        """A pipeline task that fails ends the run with a sentence, never silently (a dead
+        publisher would leave the vehicle without heartbeats)."""
+        try:
+            await coro
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:  # a bug of ours: say which task and what
+            name = getattr(coro, "__name__", "task").lstrip("_")
+            self.warnings.append(f"internal error in the {name} task: {type(exc).__name__}: {exc}")
+            self.stop("error")
+
     def _final_doc(self) -> dict:
         """The result to hand back: the latest one, or a partial one when stopped early."""
         reason = self._stop_reason
@@ -237,7 +249,8 @@ class LiveAligner:
         if self.result is not None:
             return self.result
         status = "no_data" if self._first_imu_wall is None else "not_converged"
-        doc = self._doc(status, f"stopped ({reason}) before a result"
+        why = self.warnings[-1] if reason == "error" and self.warnings else f"stopped ({reason})"
+        doc = self._doc(status, f"{why} before a result"
                         + ("" if self._first_imu_wall is not None else ": no IMU data had arrived"))
         if reason in SIGNAL_EXIT:
             doc["interrupted"] = reason
@@ -407,6 +420,10 @@ class LiveAligner:
                 self.on_event({"event": "reboot", "stream": str(self.key)})
                 self._new_session()
                 self._monitor = None
+                # the input block describes the data after the reboot (its clock restarted)
+                self._t0_vehicle = None
+                self.input_info["samples"] = 0
+                self._request()  # a reboot forgets SET_MESSAGE_INTERVAL: ask for our rate again
             batch = self.assembler.take(self.key)
             if batch is None or len(batch) == 0:
                 continue
