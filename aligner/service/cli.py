@@ -259,7 +259,7 @@ def cmd_run(args) -> int:
         send=ln.send, component_id=ln.component_id, timeout_s=ln.timeout_s, daemon=st.daemon.enabled,
         attitude_rate_hz=st.output.attitude_rate_hz, log_tlog=st.output.log_tlog or None, key=key,
         signed_only=ln.signed_only)
-    doc, live = run_live(opts, site, sensor, conv, headless=st.output.headless, json_out=st.output.json or None)
+    doc, live, _ = run_live(opts, site, sensor, conv, headless=st.output.headless, json_out=st.output.json or None)
     if not st.output.headless:
         _print_result(doc)
     return exit_code(doc, live)

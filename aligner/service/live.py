@@ -691,14 +691,16 @@ class LiveAligner:
                       alignments=len(self.results), final_status=self.result["status"] if self.result else None)
 
 
-def run_live(opts: RunOptions, site, sensor, convergence=None, headless=False, json_out=None, console=None) -> dict:
-    """Run the service to its end in this thread (the CLI's entry); returns the result."""
-    events_out = sys.stdout
+def run_live(opts: RunOptions, site, sensor, convergence=None, headless=False, json_out=None, console=None,
+             companion=None):
+    """Run the service to its end in this thread (the CLI's entry); returns ``(result,
+    LiveAligner, companion's return)``. ``companion``: something with ``async run()`` and
+    ``stop()`` to run beside it in the same loop (the demo's emulated vehicle)."""
 
     def emit(ev):
         if headless:
-            events_out.write(json.dumps(ev, default=_json_default) + "\n")
-            events_out.flush()
+            sys.stdout.write(json.dumps(ev, default=_json_default) + "\n")
+            sys.stdout.flush()
 
     dash = keys = None
     if not headless:
@@ -719,22 +721,27 @@ def run_live(opts: RunOptions, site, sensor, convergence=None, headless=False, j
                     live.restart()
 
             live.on_status = show
-        doc = await live.run()
+        ctask = asyncio.create_task(companion.run()) if companion is not None else None
+        try:
+            doc = await live.run()
+        finally:
+            if ctask is not None:
+                companion.stop()
+        other = (await asyncio.gather(ctask, return_exceptions=True))[0] if ctask is not None else None
         if json_out:
             Path(json_out).parent.mkdir(parents=True, exist_ok=True)
             Path(json_out).write_text(json.dumps(doc, indent=2, default=_json_default) + "\n")
-        return doc, live
+        return doc, live, other
 
     if dash is not None:
         dash.start()
         keys.start()
     try:
-        doc, live = asyncio.run(main())
+        return asyncio.run(main())
     finally:
         if dash is not None:
             keys.stop()
             dash.stop()
-    return doc, live
 
 
 def _json_default(x):

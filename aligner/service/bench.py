@@ -1,0 +1,1173 @@
+"""``aligner bench``: speed and accuracy, measured and saved (issue 6).
+
+Sections (each timed in this process, on this machine, in the same run):
+
+``core``
+    The estimation core alone: :func:`aligner.fine.align` fed in 1-s batches
+    (``chunk_s=1``, as the live service feeds it), ``finalize`` included, on
+    ``self-tactical`` simulated at 1 kHz with the filter at 10 Hz; the time of the align
+    call only (not the simulation), best of a few repeats.
+``replay``
+    A HIGHRES_IMU tlog (:func:`sim.tlog.write_tlog`, 1 kHz) decoded by pymavlink alone
+    (``MAVLink.parse_buffer`` over the file's frames in 64 KiB chunks, the faster of
+    pymavlink's two paths; ``mavutil.mavlink_connection(...).recv_match`` is timed too,
+    for reference) and aligned end to end by :func:`aligner.service.replay.replay`
+    (``early_stop=False``), all messages of the file counted.
+``live``
+    A :class:`~aligner.service.live.LiveAligner` on ``udpin`` loopback fed HIGHRES_IMU at
+    1 kHz, one datagram per message, by a sender in a subprocess (so the CPU of this
+    process is the aligner's). Latency: from the link's arrival stamp of a datagram
+    (``time.monotonic()`` in ``MavLink._feed``) to the return of the ``Session.feed`` call
+    of the batch holding it, recorded from outside by :class:`_TimedLive`. The first
+    second (the stream choice waits 0.5 s) is left out. ``vehicles``: several
+    LiveAligners in this process at once, each on its own port, with their drops.
+``memory``
+    Resident size (``VmRSS``) of this process running a LiveAligner over the emulated
+    vehicle (:mod:`sim.vehicle`, in a subprocess) faster than real time, filtering the
+    whole stream (no early stop).
+``accuracy``
+    Both methods on the scenarios of ``config/scenarios``, biases drawn from the sensor
+    prior for each seed (so that NEES tests the filter, not the prior; gravity given as
+    measured: tests/aligner/test_consistency.py), streamed in 1-s batches.
+    ``rms_over_limit`` per state = RMS error over seeds / RMS of the limit of method.md
+    section 9: biases ``VRW/sqrt(T)``, ``ARW/sqrt(T)``; tilt ``VRW/(g sqrt(T))`` and,
+    while the horizontal accelerometer biases are unobservable (one orientation),
+    root-sum-square with the single-position error ``Da_h/g``; gyrocompass heading
+    ``ARW/(W cos L sqrt(T))`` and, in one orientation, root-sum-square with
+    ``Dg_E/(W cos L) - tan L Da_E/g`` (tests/aligner/_runs.py); ``T`` the scenario's
+    duration; null where section 9 gives no limit (an unobservable bias, a magnetic or
+    reference heading). ``nees``: mean over seeds of ``e^T P^-1 e`` over the states the
+    report flags observable, with the 95% chi-square interval of that mean.
+    ``converge_s``: median over seeds of the first time (from the first sample) the
+    streamed heading sigma is within 2x of its final value (the end of the data when only
+    the final second pass gets there).
+
+``--quick`` is a smoke run of a few seconds (the test suite runs it; no timing is
+asserted anywhere).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import os
+import platform
+import resource
+import socket
+import statistics
+import struct
+import sys
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+SCHEMA = "aligner.bench/1"
+METHODS = ("proposed", "conventional")
+ROOT = Path(__file__).resolve().parents[2]
+TARGETS = {
+    "core_proposed_samples_per_s": 1_000_000,
+    "core_conventional_samples_per_s": 500_000,
+    "replay_over_decode": 0.80,
+    "live_latency_ms_p99": 2.0,
+    "live_cpu_percent": 5.0,
+    "vehicles": 10,
+    "vehicles_rate_hz": 400.0,
+    "memory_growth_mb": 5.0,
+    "rms_over_limit": 1.2,
+}
+STATES = ("eps_n", "eps_e", "eps_d", "accel_x", "accel_y", "accel_z", "gyro_x", "gyro_y", "gyro_z")
+
+
+@dataclass(frozen=True)
+class Plan:
+    """How much of each section to run (``quick`` or ``full``)."""
+
+    name: str
+    core_s: float  # s of 1-kHz data for the core
+    core_repeats: int
+    replay_s: float  # s of 1-kHz tlog
+    replay_coarse_s: float
+    live_s: float  # s of 1-kHz streaming
+    live_coarse_s: float
+    live_variant_s: float  # s of the 2-ms-estimator variant (0: not run)
+    vehicles: int
+    vehicles_rate_hz: float
+    vehicles_s: float
+    memory_emulated_s: float
+    memory_speed: float
+    memory_start_s: float  # vehicle s after which the "start" RSS is read (warm-up done)
+    scenarios: tuple | None  # None: all of config/scenarios
+    seeds: int
+    accuracy_duration_s: float | None  # None: the scenario's
+    paper: bool
+    workers: int
+    profile: bool = False  # profile the core (cProfile) and keep its top functions
+
+
+def plan_for(quick: bool, seeds: int | None = None) -> Plan:
+    if quick:
+        return Plan("quick", core_s=45.0, core_repeats=1, replay_s=8.0, replay_coarse_s=2.0, live_s=2.5,
+                    live_coarse_s=1.0, live_variant_s=0.0, vehicles=2, vehicles_rate_hz=100.0, vehicles_s=2.0, memory_emulated_s=180.0,
+                    memory_speed=60.0, memory_start_s=60.0, scenarios=("self-tactical",), seeds=seeds or 2,
+                    accuracy_duration_s=120.0, paper=False, workers=1)
+    return Plan("full", core_s=300.0, core_repeats=3, replay_s=120.0, replay_coarse_s=30.0, live_s=30.0,
+                live_coarse_s=5.0, live_variant_s=10.0, vehicles=10, vehicles_rate_hz=400.0, vehicles_s=30.0, memory_emulated_s=3600.0,
+                memory_speed=100.0, memory_start_s=120.0, scenarios=None, seeds=seeds or 20,
+                accuracy_duration_s=None, paper=True, workers=max(1, os.cpu_count() or 1),
+                profile=True)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _rss_mb() -> float:
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) / 1024.0  # (peak, where /proc is missing)
+
+
+def _cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _r(x, nd=4):
+    """JSON-able, rounded, None for NaN/inf."""
+    if x is None:
+        return None
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    x = float(x)
+    if not math.isfinite(x):
+        return None
+    if x == 0:
+        return 0.0
+    return round(x, max(nd, nd - int(math.floor(math.log10(abs(x)))) - 1) if abs(x) < 1 else nd)
+
+
+def _clean(o):
+    if isinstance(o, dict):
+        return {str(k): _clean(v) for k, v in o.items() if not str(k).startswith("_")}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    if isinstance(o, (float, np.floating, np.integer, np.bool_)):
+        return _r(o, 6) if isinstance(o, (float, np.floating)) else _r(o)
+    return o
+
+
+def machine_info() -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.lower().startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    import pymavlink
+
+    from .. import __version__
+
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), "numpy": np.__version__,
+            "pymavlink": getattr(pymavlink, "__version__", None), "platform": platform.platform(),
+            "aligner": __version__}
+
+
+def _scenario_1khz(duration_s: float, rate_hz: float = 1000.0):
+    from sim.scenario import load_scenario
+
+    return replace(load_scenario("self-tactical"), rate_hz=float(rate_hz), duration_s=float(duration_s))
+
+
+# --------------------------------------------------------------------------- core
+
+
+def bench_core(plan: Plan, say=print) -> dict:
+    from ..fine import AlignConfig, Aiding, align
+    from sim.scenario import simulate
+
+    sc = _scenario_1khz(plan.core_s)
+    r = simulate(sc, 0)
+    n = len(r.imu)
+    site, sensor, aid = r.truth.site, sc.sensor_model(), Aiding(zupt=True, position=True)
+    out = {}
+    for method in METHODS:
+        cfg = AlignConfig(method=method, filter_rate_hz=10.0)
+        best, cpu_ratio = math.inf, None
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for _ in range(plan.core_repeats):
+                c0, t0 = _cpu_s(), time.perf_counter()
+                est = align(r.imu, site, sensor, cfg, aid, chunk_s=1.0)
+                dt = time.perf_counter() - t0
+                if dt < best:
+                    best, cpu_ratio = dt, (_cpu_s() - c0) / dt
+            t0 = time.perf_counter()
+            align(r.imu, site, sensor, cfg, aid)
+            whole = time.perf_counter() - t0
+        out[method] = {"samples_per_s": n / best, "imu_rate_hz": sc.rate_hz, "filter_rate_hz": cfg.filter_rate_hz,
+                       "samples": n, "seconds": best, "repeats": plan.core_repeats,
+                       "samples_per_s_one_call": n / whole, "cpu_per_wall": cpu_ratio,
+                       "heading_source": est.heading_source}
+        if plan.profile:
+            out[method]["profile"] = _profile(lambda: align(r.imu, site, sensor, cfg, aid, chunk_s=1.0))
+        say(f"core {method}: {n / best:,.0f} samples/s ({n} samples at {sc.rate_hz:g} Hz, filter 10 Hz, "
+            f"1-s batches; {n / whole:,.0f}/s in one call)")
+    return {"scenario": "self-tactical", "feed": "aligner.fine.align(chunk_s=1.0), finalize included", **out}
+
+
+def _profile(fn, top=10) -> dict:
+    """cProfile of one call: the functions with the most own time, and the share of the
+    10-Hz filter steps (``Aligner._run``) and of the Kalman corrections."""
+    import cProfile
+    import pstats
+
+    pr = cProfile.Profile()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        pr.enable()
+        fn()
+        pr.disable()
+    st = pstats.Stats(pr)
+    total = st.total_tt
+    rows = []
+    cum = {}
+    for (file, line, func), (cc, nc, tt, ct, _) in st.stats.items():
+        name = f"{Path(file).name}:{line}({func})" if line else func
+        rows.append((tt, ct, nc, name))
+        cum[func] = max(cum.get(func, 0.0), ct)
+    rows.sort(reverse=True)
+    return {"total_s_profiled": total,
+            "top_own_time": [{"function": nm, "calls": nc, "own_s": tt, "cum_s": ct, "own_share": tt / total}
+                             for tt, ct, nc, nm in rows[:top]],
+            "share_fine_filter_steps": cum.get("_run", 0.0) / total, "share_kalman_correct": cum.get("correct", 0.0) / total,
+            "share_preintegrate": cum.get("preintegrate", 0.0) / total, "share_coarse": cum.get("_do_coarse", 0.0) / total}
+
+
+# --------------------------------------------------------------------------- tlog frames
+
+
+def _split_tlog(data: bytes):
+    """A tlog's records -> [(msgid, frame bytes)] (the 8-byte timestamps dropped)."""
+    out = []
+    i, n = 0, len(data)
+    while i + 8 < n:
+        j = i + 8
+        magic = data[j]
+        if magic == 0xFD:
+            size = 12 + data[j + 1] + (13 if data[j + 2] & 1 else 0)
+            msgid = data[j + 7] | (data[j + 8] << 8) | (data[j + 9] << 16)
+        elif magic == 0xFE:
+            size = 8 + data[j + 1]
+            msgid = data[j + 5]
+        else:
+            raise ValueError(f"not a MAVLink frame at byte {j} of the tlog")
+        out.append((msgid, data[j:j + size]))
+        i = j + size
+    return out
+
+
+def _frames_file(path: Path, rate_hz: float, duration_s: float, seed: int = 3) -> dict:
+    """Simulated HIGHRES_IMU (and 1-Hz HEARTBEAT) frames for the sender: records of
+    kind (1 IMU, 0 other), uint16 length, frame."""
+    from sim.scenario import simulate
+    from sim.tlog import write_tlog
+
+    sc = _scenario_1khz(duration_s, rate_hz)
+    r = simulate(sc, seed)
+    tl = path.with_suffix(".tlog")
+    write_tlog(tl, r.imu, "HIGHRES_IMU")
+    frames = _split_tlog(tl.read_bytes())
+    tl.unlink()
+    path.write_bytes(b"".join(struct.pack("<BH", 1 if mid == 105 else 0, len(f)) + f for mid, f in frames))
+    return {"scenario": sc, "truth": r.truth, "imu": sum(1 for mid, _ in frames if mid == 105)}
+
+
+# --------------------------------------------------------------------------- replay
+
+
+def bench_replay(plan: Plan, tmp: Path, say=print) -> dict:
+    from drivers.links import mavlink2
+    from sim.scenario import simulate
+    from sim.tlog import write_tlog
+
+    from .replay import ReplayOptions, replay
+
+    sc = _scenario_1khz(plan.replay_s)
+    r = simulate(sc, 1)
+    path = tmp / "bench.tlog"
+    write_tlog(path, r.imu, "HIGHRES_IMU")
+    raw = path.read_bytes()
+    frames = _split_tlog(raw)
+    stream = b"".join(f for _, f in frames)
+    n_msgs = len(frames)
+
+    mav = mavlink2.MAVLink(None)
+    mav.robust_parsing = True
+    got = 0
+    t0 = time.perf_counter()
+    for i in range(0, len(stream), 65536):
+        for m in mav.parse_buffer(stream[i:i + 65536]) or ():
+            if m.get_type() != "BAD_DATA":
+                got += 1
+    dt_decode = time.perf_counter() - t0
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(str(path), robust_parsing=True, notimestamps=False)
+    got2 = 0
+    t0 = time.perf_counter()
+    while conn.recv_match() is not None:
+        got2 += 1
+    dt_recv = time.perf_counter() - t0
+    conn.close()
+
+    opts = ReplayOptions(early_stop=False, coarse_s=plan.replay_coarse_s)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        t0 = time.perf_counter()
+        doc = replay(path, r.truth.site, sc.sensor_model(), opts)
+        dt_replay = time.perf_counter() - t0
+    out = {
+        "file": {"messages": n_msgs, "highres_imu": len(r.imu), "rate_hz": sc.rate_hz, "duration_s": sc.duration_s,
+                 "bytes": len(raw)},
+        "msgs_per_s": n_msgs / dt_replay,
+        "decode_only_msgs_per_s": got / dt_decode,
+        "decode_only_method": "pymavlink MAVLink.parse_buffer over the file's frames (timestamps stripped before "
+                              "timing), 64 KiB chunks, robust parsing",
+        "decode_recv_match_msgs_per_s": got2 / dt_recv,
+        "replay_over_decode": (n_msgs / dt_replay) / (got / dt_decode),
+        "seconds": {"decode": dt_decode, "recv_match": dt_recv, "replay": dt_replay},
+        "status": doc.get("status"),
+        "early_stop": False,
+        "coarse_s": plan.replay_coarse_s,
+    }
+    say(f"replay: {out['msgs_per_s']:,.0f} msgs/s end to end; pymavlink parse_buffer {out['decode_only_msgs_per_s']:,.0f}"
+        f"/s, recv_match {out['decode_recv_match_msgs_per_s']:,.0f}/s ({n_msgs} messages, status {doc.get('status')})")
+    return out
+
+
+# --------------------------------------------------------------------------- live
+
+
+_SENDER = r"""
+import json, socket, struct, sys, time
+path, ports, rate, duration = sys.argv[1], [int(p) for p in sys.argv[2].split(",")], float(sys.argv[3]), float(sys.argv[4])
+blob = open(path, "rb").read()
+frames, i = [], 0
+while i < len(blob):
+    kind, n = struct.unpack_from("<BH", blob, i)
+    frames.append((kind == 1, blob[i + 3:i + 3 + n]))
+    i += 3 + n
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+dests = [("127.0.0.1", p) for p in ports]
+period = 1.0 / rate
+sent = k = 0
+late = 0.0
+t0 = time.perf_counter() + 0.02
+for imu, buf in frames:
+    if imu:
+        if k * period >= duration:
+            break
+        due = t0 + k * period
+        d = due - time.perf_counter()
+        if d > 0:
+            time.sleep(d)
+        else:
+            late = max(late, -d)
+        k += 1
+    for a in dests:
+        try:
+            s.sendto(buf, a)
+        except OSError:
+            pass
+    sent += imu
+print(json.dumps({"sent_per_port": sent, "ports": len(ports), "wall_s": time.perf_counter() - t0, "max_late_s": late}))
+"""
+
+
+def _timed_live_class():
+    from .live import LiveAligner
+
+    class _TimedLive(LiveAligner):
+        """A LiveAligner that records, from outside the service's code, each HIGHRES_IMU
+        sample's arrival stamp (the link's ``time.monotonic()``) and when the
+        ``Session.feed`` of each batch returned."""
+
+        def __init__(self, *a, **k):
+            self._bench_arrivals: list = []  # (time_usec, t_arrival)
+            self._bench_batches: list = []  # (first time_usec, last time_usec, t_done)
+            self._bench_link = None
+            self._bench_session = None
+            self._bench_feed_cpu = 0.0  # thread CPU seconds inside Session.feed (the estimator thread)
+            super().__init__(*a, **k)
+
+        @property
+        def link(self):
+            return self._bench_link
+
+        @link.setter
+        def link(self, v):
+            if v is not None:
+                orig, rec = v.messages, self._bench_arrivals
+
+                async def messages():
+                    async for t_arr, msg in orig():
+                        if msg.get_type() == "HIGHRES_IMU":
+                            rec.append((msg.time_usec, t_arr))
+                        yield t_arr, msg
+
+                v.messages = messages
+            self._bench_link = v
+
+        @property
+        def session(self):
+            return self._bench_session
+
+        @session.setter
+        def session(self, s):
+            if s is not None:
+                orig, rec = s.feed, self._bench_batches
+
+                def feed(batch):
+                    c0 = time.thread_time()
+                    doc = orig(batch)
+                    self._bench_feed_cpu += time.thread_time() - c0
+                    if len(batch):
+                        rec.append((int(round(batch.t[0] * 1e6)), int(round(batch.t[-1] * 1e6)), time.monotonic()))
+                    return doc
+
+                s.feed = feed
+            self._bench_session = s
+
+        def latencies(self, warmup_s=1.0):
+            """Arrival -> estimator latencies (s) of the fed samples after the warm-up,
+            and how many arrived samples were never fed."""
+            if not self._bench_arrivals:
+                return np.zeros(0), 0
+            a = np.array(self._bench_arrivals, dtype=float)
+            order = np.argsort(a[:, 0], kind="stable")
+            us, ta = a[order, 0], a[order, 1]
+            done = np.full(len(us), np.nan)
+            for u0, u1, td in self._bench_batches:
+                i0, i1 = np.searchsorted(us, [u0, u1 + 0.5])
+                done[i0:i1] = np.where(np.isnan(done[i0:i1]), td, done[i0:i1])
+            fed = np.isfinite(done)
+            keep = fed & (ta >= ta.min() + warmup_s)
+            return done[keep] - ta[keep], int((~fed).sum())
+
+    return _TimedLive
+
+
+async def _live_async(n, rate_hz, duration_s, coarse_s, frames_path, site, sensor, conv, estimate_every_s=None):
+    from .live import RunOptions
+    from .session import SessionOptions
+
+    cls = _timed_live_class()
+    ports = [_free_port() for _ in range(n)]
+    extra = {} if estimate_every_s is None else {"estimate_every_s": estimate_every_s}
+    lives = [cls(RunOptions(connect=f"udpin:127.0.0.1:{p}", imu_rate_hz=rate_hz, send=True, timeout_s=10.0,
+                            session=SessionOptions(coarse_s=coarse_s, early_stop=False), **extra), site, sensor, conv)
+             for p in ports]
+    tasks = [asyncio.create_task(lv.run()) for lv in lives]
+    t_open = time.monotonic()
+    while any(lv.link is None or lv.link._transport is None for lv in lives):
+        if time.monotonic() - t_open > 10 or any(t.done() for t in tasks):
+            raise RuntimeError("the live aligner did not open its link")
+        await asyncio.sleep(0.01)
+    c0, w0 = _cpu_s(), time.monotonic()
+    f0 = sum(lv._bench_feed_cpu for lv in lives)
+    proc = await asyncio.create_subprocess_exec(sys.executable, "-c", _SENDER, str(frames_path),
+                                                ",".join(map(str, ports)), repr(rate_hz), repr(duration_s),
+                                                stdout=asyncio.subprocess.PIPE)
+    out, _ = await proc.communicate()
+    sender = json.loads(out.decode().strip().splitlines()[-1])
+    await asyncio.sleep(max(0.3, 2 * lives[0].opts.estimate_every_s + 0.1))  # the last batch into the estimator
+    cpu, wall = _cpu_s() - c0, time.monotonic() - w0
+    feed_cpu = sum(lv._bench_feed_cpu for lv in lives) - f0
+    per = []
+    for lv in lives:
+        lat, unfed = lv.latencies()
+        per.append({"latencies": lat, "unfed": unfed, "arrived": len(lv._bench_arrivals), "dropped": lv._dropped(),
+                    "rate_hz": lv.input_info.get("rate_hz"), "phase": lv.phase,
+                    "estimate_every_s": lv.opts.estimate_every_s})
+    for lv in lives:
+        lv.stop("quit")
+    await asyncio.gather(*tasks, return_exceptions=True)
+    return {"per": per, "cpu_s": cpu, "feed_cpu_s": feed_cpu, "wall_s": wall, "sender": sender}
+
+
+def _live_summary(res, n, rate_hz, duration_s):
+    lat = np.concatenate([p["latencies"] for p in res["per"]]) * 1e3
+    sent = res["sender"]["sent_per_port"]
+    rates = [p["rate_hz"] for p in res["per"] if p["rate_hz"]]
+    return {
+        "count": n,
+        "rate_hz": float(np.mean(rates)) if rates else None,
+        "requested_rate_hz": rate_hz,
+        "duration_s": duration_s,
+        "latency_ms_p50": float(np.percentile(lat, 50)) if len(lat) else None,
+        "latency_ms_p99": float(np.percentile(lat, 99)) if len(lat) else None,
+        "latency_ms_max": float(lat.max()) if len(lat) else None,
+        "latency_samples": int(len(lat)),
+        "cpu_percent": 100.0 * res["cpu_s"] / res["wall_s"],
+        "cpu_percent_estimator": 100.0 * res["feed_cpu_s"] / res["wall_s"],
+        "dropped": int(sum(p["dropped"] for p in res["per"])),
+        "missing": int(sum(max(0, sent - p["arrived"]) for p in res["per"])),
+        "sent": int(sent * n),
+        "unfed": int(sum(p["unfed"] for p in res["per"])),
+        "phase_at_end": sorted({p["phase"] for p in res["per"]}),
+        "estimate_every_s": res["per"][0]["estimate_every_s"],
+        "sender_max_late_ms": 1e3 * res["sender"]["max_late_s"],
+    }
+
+
+def bench_live(plan: Plan, tmp: Path, say=print) -> dict:
+    from .config import load_convergence
+
+    conv = load_convergence("tactical")
+    runs = {}
+    todo = [("single", 1, 1000.0, plan.live_s, None),
+            ("vehicles", plan.vehicles, plan.vehicles_rate_hz, plan.vehicles_s, None)]
+    if plan.live_variant_s:
+        # not the service's setting: how far the latency comes down with the estimator
+        # handed samples every 2 ms instead of every 100 ms
+        todo.append(("estimate_every_2ms", 1, 1000.0, plan.live_variant_s, 0.002))
+    frames = {}
+    for label, n, rate, dur, every in todo:
+        if (rate, dur) not in frames:
+            fp = tmp / f"frames_{len(frames)}.bin"
+            frames[(rate, dur)] = (fp, _frames_file(fp, rate, dur + 2.0))
+        fp, fr = frames[(rate, dur)]
+        res = asyncio.run(_live_async(n, rate, dur, plan.live_coarse_s, fp, fr["truth"].site,
+                                      fr["scenario"].sensor_model(), conv, every))
+        runs[label] = s = _live_summary(res, n, rate, dur)
+        say(f"live {label}: {n} x {rate:g} Hz for {dur:g} s, estimator every {s['estimate_every_s']:g} s: latency p50 "
+            f"{_fmt(s['latency_ms_p50'], '.2f')} ms, p99 {_fmt(s['latency_ms_p99'], '.2f')} ms, CPU "
+            f"{s['cpu_percent']:.1f}% of a core ({s['cpu_percent_estimator']:.1f}% in Session.feed), "
+            f"dropped {s['dropped']}, missing {s['missing']}")
+    one, many = runs["single"], runs["vehicles"]
+    keys = ("count", "rate_hz", "requested_rate_hz", "duration_s", "dropped", "missing", "sent", "cpu_percent",
+            "cpu_percent_estimator", "latency_ms_p50", "latency_ms_p99")
+    out = {
+        "rate_hz": one["rate_hz"], "latency_ms_p50": one["latency_ms_p50"], "latency_ms_p99": one["latency_ms_p99"],
+        "latency_ms_max": one["latency_ms_max"], "cpu_percent": one["cpu_percent"],
+        "cpu_percent_estimator": one["cpu_percent_estimator"], "dropped": one["dropped"],
+        "missing": one["missing"], "duration_s": one["duration_s"], "estimate_every_s": one["estimate_every_s"],
+        "latency_samples": one["latency_samples"],
+        "vehicles": {k: many[k] for k in keys},
+        "method": "LiveAligner on udpin loopback (send on); sender: a subprocess, one datagram per HIGHRES_IMU at the "
+                  "rate (1-Hz HEARTBEAT among them); latency = Session.feed return - link arrival stamp, first second "
+                  "left out; CPU = this process's user+system time / wall time (the sender is another process); "
+                  "cpu_percent_estimator = thread CPU inside Session.feed",
+    }
+    if "estimate_every_2ms" in runs:
+        v = runs["estimate_every_2ms"]
+        out["variants"] = {"estimate_every_s=0.002": {k: v[k] for k in ("duration_s", "latency_ms_p50", "latency_ms_p99",
+                                                                         "latency_ms_max", "cpu_percent",
+                                                                         "cpu_percent_estimator", "dropped", "missing")}}
+    return out
+
+
+# --------------------------------------------------------------------------- memory
+
+
+async def _memory_async(plan: Plan, site, sensor, conv):
+    from .live import LiveAligner, RunOptions
+    from .session import SessionOptions
+
+    port = _free_port()
+    dur = plan.memory_emulated_s
+    live = LiveAligner(RunOptions(connect=f"udpin:127.0.0.1:{port}", imu_rate_hz=100.0, send=True,
+                                  timeout_s=max(10.0, 120.0 / plan.memory_speed),
+                                  session=SessionOptions(early_stop=False, fine_s=2 * dur)), site, sensor, conv)
+    task = asyncio.create_task(live.run())
+    while live.link is None or live.link._transport is None:
+        if task.done():
+            raise RuntimeError("the live aligner did not open its link")
+        await asyncio.sleep(0.01)
+    rss_before = _rss_mb()
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "sim.vehicle", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "self-tactical",
+        "--speed", repr(plan.memory_speed), "--duration-s", repr(dur), "--flavor", "ardupilot", "--message",
+        "HIGHRES_IMU", cwd=str(ROOT), env=env, stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE)
+    series = []
+    w0 = time.monotonic()
+    while True:
+        try:
+            await asyncio.wait_for(proc.wait(), 0.5)
+            break
+        except asyncio.TimeoutError:
+            pass
+        if task.done():
+            break
+        series.append((time.monotonic() - w0, live.input_info.get("duration_s") or 0.0, _rss_mb(), live.phase))
+    await asyncio.sleep(0.5)
+    series.append((time.monotonic() - w0, live.input_info.get("duration_s") or 0.0, _rss_mb(), live.phase))
+    dropped = live._dropped()
+    if proc.returncode is None:
+        proc.terminate()
+    await proc.wait()
+    err = (await proc.stderr.read()).decode(errors="replace").strip()
+    live.stop("quit")
+    await asyncio.gather(task, return_exceptions=True)
+    return {"series": series, "rss_before": rss_before, "dropped": dropped, "samples": live.input_info["samples"],
+            "vehicle_rc": proc.returncode, "vehicle_stderr": err[-500:], "phase": live.phase}
+
+
+def bench_memory(plan: Plan, say=print) -> dict:
+    from sim.scenario import load_scenario
+
+    from .config import load_convergence
+
+    sc = load_scenario("self-tactical")
+    res = asyncio.run(_memory_async(plan, sc.site.site, sc.sensor_model(), load_convergence("tactical")))
+    s = res["series"]
+    t_end = s[-1][1] if s else 0.0
+    start = next((x for x in s if x[1] >= plan.memory_start_s), s[0] if s else (0, 0, math.nan, ""))
+    out = {
+        "rss_mb_start": start[2],
+        "rss_mb_end": s[-1][2] if s else None,
+        "rss_mb_growth": (s[-1][2] - start[2]) if s else None,
+        "rss_mb_before": res["rss_before"],
+        "rss_mb_max": max(x[2] for x in s) if s else None,
+        "emulated_hours": t_end / 3600.0,
+        "emulated_s": t_end,
+        "start_at_vehicle_s": start[1],
+        "speed": plan.memory_speed,
+        "imu_rate_hz": 100.0,
+        "samples": res["samples"],
+        "dropped": res["dropped"],
+        "wall_s": s[-1][0] if s else None,
+        "run": (f"sim.vehicle (ardupilot flavour, HIGHRES_IMU on request at 100 Hz, self-tactical) in a subprocess at "
+                f"{plan.memory_speed:g}x for {plan.memory_emulated_s:g} vehicle s; a LiveAligner filtering the whole "
+                f"stream (early_stop off); start = the first reading after {plan.memory_start_s:g} vehicle s"),
+        "series": [[round(w, 2), round(tv, 1), round(m, 2)] for w, tv, m, _ in s[:: max(1, len(s) // 60)]],
+    }
+    if res["vehicle_rc"] not in (0, None):
+        out["vehicle_error"] = res["vehicle_stderr"]
+    say(f"memory: RSS {out['rss_mb_start']:.1f} -> {out['rss_mb_end']:.1f} MB over {out['emulated_hours']:.3f} emulated "
+        f"hours at {plan.memory_speed:g}x (dropped {out['dropped']})")
+    return out
+
+
+# --------------------------------------------------------------------------- accuracy
+
+
+def _aiding_for(sc, truth, reference_sigma_deg=1e-5):
+    """The aiding a scenario allows (as tests/aligner/_runs.py)."""
+    from ..fine import Aiding
+
+    ref = tuple(np.atleast_2d(truth.reference_euler_rad)[0]) if sc.aiding.reference else None
+    mag = sc.aiding.magnetometer
+    return Aiding(zupt=sc.aiding.zupt, position=sc.aiding.position, reference_rpy=ref,
+                  reference_sigma=(np.deg2rad(reference_sigma_deg),) * 3, magnetometer=mag,
+                  declination=truth.declination_rad if mag else None,
+                  mag_hard_iron=tuple(truth.hard_iron) if mag else (0.0, 0.0, 0.0))
+
+
+def _limits(est, sc, tr):
+    """The method.md section 9 limit of each state (rad, m/s^2, rad/s), None where it gives none."""
+    from ..earth import OMEGA_E
+
+    T = sc.duration_s
+    g, L = tr.site.g, tr.site.lat
+    wc = OMEGA_E * math.cos(L)
+    vrw, arw = sc.errors.vrw, sc.errors.arw
+    C = tr.C_b_n[-1]
+    Da, Dg = C @ tr.accel_bias[-1], C @ tr.gyro_bias[-1]
+    lim = [None] * 9
+    if est.heading_source != "reference":
+        one_pos = not (est.accel_bias[0].observable and est.accel_bias[1].observable)
+        nl = vrw / (g * math.sqrt(T))
+        lim[0] = math.hypot(Da[1] / g, nl) if one_pos else nl
+        lim[1] = math.hypot(Da[0] / g, nl) if one_pos else nl
+    if est.heading_source == "gyrocompass":
+        one_pos = not (est.gyro_bias[0].observable and est.gyro_bias[1].observable)
+        nh = arw / (wc * math.sqrt(T))
+        lim[2] = math.hypot(Dg[1] / wc - math.tan(L) * Da[1] / g, nh) if one_pos else nh
+    for i in range(3):
+        if est.accel_bias[i].observable:
+            lim[3 + i] = vrw / math.sqrt(T)
+        if est.gyro_bias[i].observable:
+            lim[6 + i] = arw / math.sqrt(T)
+    return lim
+
+
+def accuracy_run(name: str, method: str, seed: int, duration_s: float | None = None, every_s: float = 5.0) -> dict:
+    """One scenario, method and seed: streamed in 1-s batches, the estimate read every
+    ``every_s``; errors, limits, NEES and the heading-sigma history."""
+    from ..attitude import attitude_error
+    from ..earth import Site
+    from ..fine import AlignConfig, Aligner
+    from sim.scenario import load_scenario, simulate
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = simulate(load_scenario(name), seed, duration_s=duration_s, randomize_biases=True)
+        sc, tr, imu = r.scenario, r.truth, r.imu
+        s = tr.site.as_dict()
+        site = Site(s["lat_deg"], s["lon_deg"], s["alt_m"], gravity_m_s2=s["gravity_m_s2"])
+        al = Aligner(site, sc.sensor_model(), AlignConfig(method=method), _aiding_for(sc, tr))
+        step = max(1, int(round(sc.rate_hz)))
+        t_first = float(imu.t[0])
+        hist = []
+        next_est = every_s
+        c0 = time.process_time()
+        for i0 in range(0, len(imu), step):
+            al.feed(imu[i0:i0 + step])
+            t = float(imu.t[min(i0 + step, len(imu)) - 1]) - t_first
+            if t >= next_est:
+                next_est += every_s
+                e = al.estimate()
+                sig = e.euler_sigma[2] if e.euler_sigma is not None else math.inf
+                if e.euler[2] is not None and math.isfinite(sig):
+                    hist.append((t, float(sig)))
+        est = al.finalize()
+        cpu = time.process_time() - c0
+    eps = attitude_error(est.C_b_n, tr.C_b_n[-1])
+    ba = np.array([np.nan if a.value is None else a.value for a in est.accel_bias]) - tr.accel_bias[-1]
+    bg = np.array([np.nan if a.value is None else a.value for a in est.gyro_bias]) - tr.gyro_bias[-1]
+    err = np.concatenate([eps, ba, bg])
+    keep = [0, 1, 2] if all(est.attitude_observable) else []
+    keep += [3 + i for i in range(3) if est.accel_bias[i].observable]
+    keep += [6 + i for i in range(3) if est.gyro_bias[i].observable]
+    nees = None
+    if keep and est.P is not None:
+        x = np.nan_to_num(err[keep])
+        nees = float(x @ np.linalg.solve(est.P[np.ix_(keep, keep)], x))
+    final_sig = est.euler_sigma[2] if est.euler[2] is not None else None
+    conv_s = None
+    if final_sig is not None and math.isfinite(final_sig):
+        conv_s = next((t for t, sg in hist if sg <= 2.0 * final_sig), float(imu.t[-1]) - t_first)
+    yaw_err = None
+    if est.euler[2] is not None:
+        yaw_err = (est.euler[2] - tr.euler_rad[-1][2] + math.pi) % (2 * math.pi) - math.pi
+    return {"scenario": name, "method": method, "seed": seed, "err": err.tolist(), "limit": _limits(est, sc, tr),
+            "nees": nees, "dof": len(keep), "converge_s": conv_s, "heading_source": est.heading_source,
+            "heading_sigma": None if final_sig is None else float(final_sig), "heading_err": yaw_err,
+            "duration_s": sc.duration_s, "rate_hz": sc.rate_hz, "cpu_s": cpu,
+            "sigma": [float(x) for x in np.sqrt(np.clip(np.diag(est.P), 0, None))] if est.P is not None else None,
+            "hist": hist}
+
+
+def _summarize_accuracy(runs: list) -> dict:
+    from scipy.stats import chi2
+
+    out = {}
+    for r in runs:
+        out.setdefault(r["scenario"], {}).setdefault(r["method"], []).append(r)
+    doc = {}
+    for name, by_m in out.items():
+        doc[name] = {}
+        for method, rs in by_m.items():
+            rs = sorted(rs, key=lambda r: r["seed"])
+            ratio = {}
+            for i, st in enumerate(STATES):
+                pairs = [(r["err"][i], r["limit"][i]) for r in rs if r["limit"][i] is not None
+                         and math.isfinite(r["err"][i])]
+                ratio[st] = (math.sqrt(np.mean([e * e for e, _ in pairs])) / math.sqrt(np.mean([lm * lm for _, lm in pairs]))
+                             if pairs else None)
+            ns = [r for r in rs if r["nees"] is not None]
+            nees = float(np.mean([r["nees"] for r in ns])) if ns else None
+            dof = sum(r["dof"] for r in ns)
+            lo, hi = (chi2.ppf([0.025, 0.975], dof) / len(ns)) if ns else (None, None)
+            conv = [r["converge_s"] for r in rs if r["converge_s"] is not None]
+            he = [r["heading_err"] for r in rs if r["heading_err"] is not None]
+            hs = [r["heading_sigma"] for r in rs if r["heading_sigma"] is not None]
+            doc[name][method] = {
+                "rms_over_limit": ratio,
+                "nees": nees,
+                "nees_dof_per_seed": (dof / len(ns)) if ns else None,
+                "nees_interval_95": [float(lo), float(hi)] if ns else None,
+                "nees_inside": bool(lo <= nees <= hi) if ns else None,
+                "converge_s": statistics.median(conv) if conv else None,
+                "heading_source": rs[0]["heading_source"],
+                "heading_error_deg_rms": math.degrees(math.sqrt(np.mean(np.square(he)))) if he else None,
+                "heading_sigma_deg_mean": math.degrees(float(np.mean(hs))) if hs else None,
+                "heading_max_abs_z": max(abs(e) / s for e, s in zip(he, hs)) if he and hs else None,
+                "seeds": len(rs),
+                "duration_s": rs[0]["duration_s"],
+                "rate_hz": rs[0]["rate_hz"],
+                "_hist0": rs[0]["hist"],
+                "_nees_per_seed": [(r["seed"], r["nees"], r["dof"]) for r in rs],
+            }
+    return doc
+
+
+def bench_accuracy(plan: Plan, say=print) -> dict:
+    from sim.scenario import scenario_names
+
+    names = list(plan.scenarios or scenario_names())
+    jobs = [(n, m, s) for n in names for m in METHODS for s in range(plan.seeds)]
+    runs = []
+    t0 = time.perf_counter()
+    left = {n: len(METHODS) * plan.seeds for n in names}
+
+    def done(r):
+        runs.append(r)
+        left[r["scenario"]] -= 1
+        if left[r["scenario"]] == 0:
+            s = _summarize_accuracy([x for x in runs if x["scenario"] == r["scenario"]])[r["scenario"]]
+            parts = []
+            for m in METHODS:
+                v = s[m]
+                worst = max((x for x in v["rms_over_limit"].values() if x is not None), default=None)
+                parts.append(f"{m}: worst rms/limit {worst if worst is None else round(worst, 2)}, NEES "
+                             f"{v['nees'] if v['nees'] is None else round(v['nees'], 2)} (95% "
+                             f"{[round(float(x), 2) for x in v['nees_interval_95']] if v['nees_interval_95'] else None}), "
+                             f"converged {v['converge_s']} s")
+            say(f"accuracy {r['scenario']} ({plan.seeds} seeds, {time.perf_counter() - t0:.0f} s): " + "; ".join(parts))
+
+    if plan.workers > 1:
+        import concurrent.futures
+        import multiprocessing
+
+        with concurrent.futures.ProcessPoolExecutor(plan.workers, mp_context=multiprocessing.get_context("spawn")) as ex:
+            futs = [ex.submit(accuracy_run, n, m, s, plan.accuracy_duration_s) for n, m, s in jobs]
+            for f in concurrent.futures.as_completed(futs):
+                done(f.result())
+    else:
+        for n, m, s in jobs:
+            done(accuracy_run(n, m, s, plan.accuracy_duration_s))
+    doc = _summarize_accuracy(runs)
+    return {k: doc[k] for k in names}
+
+
+def bench_paper(say=print) -> dict:
+    """The paper scenario (its fixed biases, seed 0, gravity as measured) beside Tables 2 and 3."""
+    from ..earth import Site
+    from ..fine import AlignConfig, align
+    from sim.scenario import load_scenario, simulate
+
+    from .result import PAPER_TABLES, PAPER_TRUTH, estimate_dict
+
+    sc = load_scenario("paper")
+    r = simulate(sc, 0)
+    s = r.truth.site.as_dict()
+    site = Site(s["lat_deg"], s["lon_deg"], s["alt_m"], gravity_m_s2=s["gravity_m_s2"])
+    ours = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for m in METHODS:
+            d = estimate_dict(align(r.imu, site, sc.sensor_model(), AlignConfig(method=m), _aiding_for(sc, r.truth)))
+            ours[m] = {"accel_bias_ug": d["accel_bias"]["value_ug"], "accel_sigma_ug": d["accel_bias"]["sigma_ug"],
+                       "gyro_bias_dph": d["gyro_bias"]["value_dph"], "gyro_sigma_dph": d["gyro_bias"]["sigma_dph"]}
+    from .. import units as u
+
+    truth = {"accel_bias_ug": (r.truth.accel_bias[-1] / u.UG).tolist(), "gyro_bias_dph": (r.truth.gyro_bias[-1] / u.DPH).tolist()}
+    say("paper: scenario 'paper' seed 0 aligned with both methods beside the paper's Tables 2 and 3")
+    return {"seed": 0, "truth": truth, "paper_truth": PAPER_TRUTH, "paper": PAPER_TABLES, "ours": ours}
+
+
+# --------------------------------------------------------------------------- output
+
+
+def _fmt(x, spec=",.0f", none="-"):
+    return none if x is None else format(x, spec)
+
+
+def targets_rows(doc) -> list:
+    """(what, measured, target, met) rows."""
+    rows = []
+    c, rp, lv, mm = doc.get("core"), doc.get("replay"), doc.get("live"), doc.get("memory")
+    if c:
+        for m, key in (("proposed", "core_proposed_samples_per_s"), ("conventional", "core_conventional_samples_per_s")):
+            v = c[m]["samples_per_s"]
+            rows.append((f"core {m}, samples/s (1 kHz, filter 10 Hz)", _fmt(v), f">= {TARGETS[key]:,}", v >= TARGETS[key]))
+    if rp:
+        v = rp["replay_over_decode"]
+        rows.append(("replay / pymavlink parse_buffer decode", f"{v:.0%} ({_fmt(rp['msgs_per_s'])} vs "
+                     f"{_fmt(rp['decode_only_msgs_per_s'])} msgs/s)", ">= 80%", v >= TARGETS["replay_over_decode"]))
+    if lv:
+        p99 = lv["latency_ms_p99"]
+        rows.append(("live 1 kHz latency p99, ms", _fmt(p99, ".2f"), "<= 2", p99 is not None and p99 <= 2.0))
+        rows.append(("live 1 kHz CPU, % of a core", _fmt(lv["cpu_percent"], ".1f"), "<= 5", lv["cpu_percent"] <= 5.0))
+        vh = lv["vehicles"]
+        full = vh["count"] >= TARGETS["vehicles"] and vh["requested_rate_hz"] >= TARGETS["vehicles_rate_hz"]
+        rows.append((f"{vh['count']} vehicles x {vh['requested_rate_hz']:g} Hz, drops (+ missing)",
+                     f"{vh['dropped']} (+{vh['missing']})", "0 at 10 x 400 Hz",
+                     (vh["dropped"] + vh["missing"] == 0) if full else None))
+    if mm:
+        g = mm["rss_mb_growth"]
+        rows.append((f"memory growth over {mm['emulated_hours']:.2f} emulated h at {mm['speed']:g}x, MB",
+                     _fmt(g, "+.1f"), "within 5 MB over 1 h", (abs(g) <= 5.0) if mm["emulated_hours"] >= 0.99 else None))
+    acc = doc.get("accuracy") or {}
+    for name, by_m in acc.items():
+        for m, v in by_m.items():
+            vals = [x for x in v["rms_over_limit"].values() if x is not None]
+            worst = max(vals) if vals else None
+            ok_nees = v["nees_inside"]
+            rows.append((f"accuracy {name} {m}: worst rms/limit; NEES", f"{_fmt(worst, '.2f')}; {_fmt(v['nees'], '.2f')}",
+                         "<= 1.2; inside 95%", (worst is None or worst <= 1.2) and ok_nees is not False))
+    return rows
+
+
+def _print_tables(doc, con):
+    from rich.table import Table
+
+    t = Table(title=f"aligner bench ({doc['plan']}) on {doc['machine']['cpu']}, {doc['machine']['cores']} cores")
+    for col in ("measured", "value", "target", "met"):
+        t.add_column(col, justify="left" if col == "measured" else "right")
+    for what, val, tgt, ok in targets_rows(doc):
+        t.add_row(what, val, tgt, "-" if ok is None else ("[green]yes[/]" if ok else "[red]no[/]"))
+    con.print(t)
+    acc = doc.get("accuracy") or {}
+    if acc:
+        a = Table(title="accuracy: RMS error / method.md section 9 limit per state; NEES (95% interval); converge_s")
+        a.add_column("scenario / method")
+        for st in STATES:
+            a.add_column(st, justify="right")
+        a.add_column("NEES", justify="right")
+        a.add_column("conv. s", justify="right")
+        for name, by_m in acc.items():
+            for m, v in by_m.items():
+                iv = v["nees_interval_95"]
+                a.add_row(f"{name} / {m}", *[_fmt(v["rms_over_limit"][s], ".2f") for s in STATES],
+                          "-" if v["nees"] is None else f"{v['nees']:.2f} [{iv[0]:.1f}, {iv[1]:.1f}]",
+                          _fmt(v["converge_s"], ".0f"))
+        con.print(a)
+
+
+def write_report(doc: dict, out_dir) -> Path:
+    """A Markdown report (PNG plots when matplotlib is importable)."""
+    d = Path(out_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    m = doc["machine"]
+    L = [f"# aligner bench ({doc['plan']})", "",
+         f"{doc['created']}; {m['cpu']}, {m['cores']} cores; Python {m['python']}, numpy {m['numpy']}, "
+         f"pymavlink {m['pymavlink']}; aligner {m['aligner']}. Command: `{doc['command']}`; {doc['elapsed_s']:.0f} s.", "",
+         "## Against the targets of issue 6", "", "| measured | value | target | met |", "|---|---:|---:|:---:|"]
+    for what, val, tgt, ok in targets_rows(doc):
+        L.append(f"| {what} | {val} | {tgt} | {'-' if ok is None else ('yes' if ok else '**no**')} |")
+    c = doc.get("core")
+    if c:
+        L += ["", "## Throughput", "", f"Core: {c['feed']}, scenario {c['scenario']} at 1 kHz, filter at 10 Hz.", "",
+              "| method | samples/s (1-s batches) | samples/s (one call) | samples | CPU/wall |", "|---|---:|---:|---:|---:|"]
+        for mth in METHODS:
+            v = c[mth]
+            L.append(f"| {mth} | {v['samples_per_s']:,.0f} | {v['samples_per_s_one_call']:,.0f} | {v['samples']} | "
+                     f"{_fmt(v['cpu_per_wall'], '.2f')} |")
+    rp = doc.get("replay")
+    if rp:
+        L += ["", f"Replay of a {rp['file']['duration_s']:g}-s 1-kHz HIGHRES_IMU tlog ({rp['file']['messages']} messages): "
+              f"end to end {rp['msgs_per_s']:,.0f} msgs/s; pymavlink `parse_buffer` {rp['decode_only_msgs_per_s']:,.0f}/s; "
+              f"`mavutil` `recv_match` {rp['decode_recv_match_msgs_per_s']:,.0f}/s; result status {rp['status']}."]
+    lv = doc.get("live")
+    if lv:
+        vh = lv["vehicles"]
+        L += ["", "## Live", "", lv["method"] + ".", "",
+              "| run | rate Hz | p50 ms | p99 ms | CPU % | dropped | missing |", "|---|---:|---:|---:|---:|---:|---:|",
+              f"| 1 x 1000 Hz, {lv['duration_s']:g} s | {_fmt(lv['rate_hz'], '.1f')} | {_fmt(lv['latency_ms_p50'], '.2f')} | "
+              f"{_fmt(lv['latency_ms_p99'], '.2f')} | {lv['cpu_percent']:.1f} | {lv['dropped']} | {lv['missing']} |",
+              f"| {vh['count']} x {vh['requested_rate_hz']:g} Hz, {vh['duration_s']:g} s | {_fmt(vh['rate_hz'], '.1f')} | "
+              f"{_fmt(vh['latency_ms_p50'], '.2f')} | {_fmt(vh['latency_ms_p99'], '.2f')} | {vh['cpu_percent']:.1f} | "
+              f"{vh['dropped']} | {vh['missing']} |"]
+        for name, v in (lv.get("variants") or {}).items():
+            L.append(f"| variant {name}, 1 x 1000 Hz, {v['duration_s']:g} s | | {_fmt(v['latency_ms_p50'], '.2f')} | "
+                     f"{_fmt(v['latency_ms_p99'], '.2f')} | {v['cpu_percent']:.1f} | {v['dropped']} | {v['missing']} |")
+        L += ["", f"Of the CPU, {lv['cpu_percent_estimator']:.1f}% of a core is spent inside `Session.feed` (the estimator "
+              "thread) at 1 kHz; the rest is the event loop (datagrams, parsing, decoding, publishing).",
+              f"The service hands samples to the estimator every {lv['estimate_every_s']:g} s "
+              "(`RunOptions.estimate_every_s`), which bounds the latency from below."]
+    mm = doc.get("memory")
+    if mm:
+        L += ["", "## Memory", "", mm["run"] + ".", "",
+              f"RSS {mm['rss_mb_start']:.1f} MB at {mm['start_at_vehicle_s']:.0f} vehicle s, {mm['rss_mb_end']:.1f} MB at "
+              f"{mm['emulated_s']:.0f} vehicle s ({mm['emulated_hours']:.3f} h; growth {mm['rss_mb_growth']:+.1f} MB, "
+              f"peak {mm['rss_mb_max']:.1f} MB, {mm['dropped']} dropped)."]
+    acc = doc.get("accuracy") or {}
+    if acc:
+        L += ["", "## Accuracy", "", doc.get("accuracy_note", ""), "",
+              "| scenario | method | " + " | ".join(STATES) + " | NEES [95%] | conv. s | heading err deg (RMS) | "
+              "sigma deg | max z |", "|---|---|" + "---:|" * (len(STATES) + 5)]
+        for name, by_m in acc.items():
+            for mth, v in by_m.items():
+                iv = v["nees_interval_95"]
+                nees = "-" if v["nees"] is None else f"{v['nees']:.2f} [{iv[0]:.2f}, {iv[1]:.2f}]"
+                L.append(f"| {name} | {mth} | " + " | ".join(_fmt(v["rms_over_limit"][s], ".2f") for s in STATES)
+                         + f" | {nees} | {_fmt(v['converge_s'], '.0f')} | {_fmt(v['heading_error_deg_rms'], '.3f')} | "
+                         f"{_fmt(v['heading_sigma_deg_mean'], '.3f')} | {_fmt(v['heading_max_abs_z'], '.2f')} |")
+    pp = doc.get("paper")
+    if pp:
+        L += ["", "## The paper's Tables 2 and 3 beside ours (scenario `paper`, seed 0)", "",
+              "| bias | truth | paper conv. (T2) | paper prop. (T3) | ours conventional | ours proposed |",
+              "|---|---:|---:|---:|---:|---:|"]
+        for key, unit, sig, nd in (("accel_bias_ug", "µg", "accel_sigma_ug", 1), ("gyro_bias_dph", "deg/h", "gyro_sigma_dph", 4)):
+            for i, ax in enumerate("xyz"):
+                ours = [f"{_fmt(pp['ours'][mth][key][i], f'.{nd}f')} ± {_fmt(pp['ours'][mth][sig][i], f'.{nd}f')}"
+                        for mth in ("conventional", "proposed")]
+                L.append(f"| {key.split('_')[0]} {ax} ({unit}) | {pp['truth'][key][i]:.{nd}f} | "
+                         f"{pp['paper']['conventional'][key][i]:.{nd}f} | {pp['paper']['proposed'][key][i]:.{nd}f} | "
+                         + " | ".join(ours) + " |")
+    plots = _plots(doc, d)
+    L += ["", "## Plots", ""]
+    if plots is None:
+        L.append("matplotlib is not installed (an optional extra): no plots; the tables above hold the figures.")
+    else:
+        L += [f"![{p.stem}]({p.name})" for p in plots] or ["(nothing to plot)"]
+    path = d / "bench.md"
+    path.write_text("\n".join(L) + "\n")
+    return path
+
+
+def _plots(doc, d: Path):
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except Exception:
+        return None
+    out = []
+    acc = doc.get("accuracy") or {}
+    try:
+        if acc:
+            fig, ax = plt.subplots(figsize=(8, 5))
+            for name, by_m in acc.items():
+                for mth, v in by_m.items():
+                    h = v.get("_hist0") or []
+                    if h:
+                        ax.semilogy([t for t, _ in h], [math.degrees(s) for _, s in h], label=f"{name} {mth}")
+            ax.set_xlabel("s from the first sample (seed 0)")
+            ax.set_ylabel("heading sigma, deg")
+            ax.legend(fontsize=6)
+            p = d / "heading_sigma.png"
+            fig.savefig(p, dpi=100)
+            plt.close(fig)
+            out.append(p)
+            fig, ax = plt.subplots(figsize=(8, 5))
+            for name, by_m in acc.items():
+                for mth, v in by_m.items():
+                    pts = [(s, n / k) for s, n, k in v.get("_nees_per_seed") or [] if n is not None and k]
+                    if pts:
+                        ax.plot([s for s, _ in pts], [x for _, x in pts], ".", label=f"{name} {mth}")
+            ax.axhline(1.0, color="k", lw=0.5)
+            ax.set_xlabel("seed")
+            ax.set_ylabel("NEES / dof")
+            ax.legend(fontsize=6)
+            p = d / "nees.png"
+            fig.savefig(p, dpi=100)
+            plt.close(fig)
+            out.append(p)
+    except Exception:  # a plot must not cost the report
+        pass
+    return out
+
+
+# --------------------------------------------------------------------------- command
+
+
+def add_parser(subparsers):
+    """Register ``aligner bench`` on an argparse subparsers object."""
+    p = subparsers.add_parser("bench", help="measure speed and accuracy (issue 6); JSON aligner.bench/1",
+                              description="Benchmark the core, replay, the live service, memory and accuracy.")
+    p.add_argument("--quick", action="store_true", help="a smoke run of a few seconds (the test suite runs it)")
+    p.add_argument("--json", metavar="OUT", help="write the aligner.bench/1 JSON here")
+    p.add_argument("--report", metavar="DIR", help="write a Markdown report (and PNG plots with matplotlib) here")
+    p.add_argument("--seeds", type=int, metavar="N", help="seeds per scenario and method for the accuracy section "
+                                                           "(default 20; --quick 2)")
+    p.add_argument("--only", metavar="SECTIONS", help="comma-separated subset of core,replay,live,memory,accuracy,paper")
+    p.set_defaults(func=cmd_bench)
+    return p
+
+
+SECTIONS = ("core", "replay", "live", "memory", "accuracy", "paper")
+
+
+def run_bench(quick=False, seeds=None, only=None, say=print) -> dict:
+    plan = plan_for(quick, seeds)
+    want = set(only or SECTIONS)
+    t0 = time.perf_counter()
+    doc = {"schema": SCHEMA, "plan": plan.name, "command": "aligner bench" + (" --quick" if quick else ""),
+           "created": time.strftime("%Y-%m-%d %H:%M:%S %z"),
+           "machine": machine_info()}
+    say(f"machine: {doc['machine']['cpu']}, {doc['machine']['cores']} cores, Python {doc['machine']['python']}, "
+        f"numpy {doc['machine']['numpy']}")
+    with tempfile.TemporaryDirectory(prefix="aligner-bench-") as td:
+        tmp = Path(td)
+        if "core" in want:
+            doc["core"] = bench_core(plan, say)
+        if "replay" in want:
+            doc["replay"] = bench_replay(plan, tmp, say)
+        if "live" in want:
+            doc["live"] = bench_live(plan, tmp, say)
+    if "memory" in want:
+        doc["memory"] = bench_memory(plan, say)
+    if "accuracy" in want:
+        doc["accuracy"] = bench_accuracy(plan, say)
+        doc["accuracy_note"] = (
+            f"{plan.seeds} seeds per scenario and method, biases drawn from the sensor prior per seed, gravity as "
+            f"measured, {'durations cut to %g s' % plan.accuracy_duration_s if plan.accuracy_duration_s else 'full durations'}"
+            "; rms_over_limit = RMS error / RMS of the method.md section 9 limit (null: no limit there); NEES = mean "
+            "over seeds of e^T P^-1 e over the observable states; converge_s = median over seeds of the first time "
+            "the heading sigma is within 2x of its final value")
+    if "paper" in want and plan.paper:
+        doc["paper"] = bench_paper(say)
+    doc["elapsed_s"] = time.perf_counter() - t0
+    return doc
+
+
+def cmd_bench(args) -> int:
+    from rich.console import Console
+
+    con = Console(width=None if sys.stdout.isatty() else 150)
+    only = [s.strip() for s in args.only.split(",") if s.strip()] if getattr(args, "only", None) else None
+    if only and set(only) - set(SECTIONS):
+        print(f"aligner bench: unknown section(s) {', '.join(sorted(set(only) - set(SECTIONS)))} "
+              f"(known: {', '.join(SECTIONS)})", file=sys.stderr)
+        return 4
+    if getattr(args, "seeds", None) is not None and args.seeds < 1:
+        print("aligner bench: --seeds must be at least 1", file=sys.stderr)
+        return 4
+
+    def say(msg):
+        con.print(msg, markup=False, highlight=False)
+
+    doc = run_bench(quick=args.quick, seeds=args.seeds, only=only, say=say)
+    doc["command"] = "aligner bench" + (" --quick" if args.quick else "") + (f" --seeds {args.seeds}" if args.seeds else "") \
+        + (f" --only {args.only}" if only else "")
+    _print_tables(doc, con)
+    if args.json:
+        p = Path(args.json)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(json.dumps(_clean(doc), indent=1) + "\n")
+        con.print(f"wrote {args.json}")
+    if args.report:
+        con.print(f"wrote {write_report(doc, args.report)}")
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="aligner")
+    sub = ap.add_subparsers(dest="command", required=True)
+    add_parser(sub)
+    args = ap.parse_args(["bench", *(sys.argv[1:] if argv is None else argv)])
+    return cmd_bench(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,119 @@
+"""``aligner bench --quick``: the JSON's schema and that its numbers are positive, finite
+and structurally right. No timing thresholds: speed is measured by the benchmark, not
+asserted by tests."""
+
+import argparse
+import json
+import math
+
+import pytest
+
+from aligner.service.bench import METHODS, SCHEMA, STATES, add_parser, cmd_bench
+
+
+def _pos(x):
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0
+
+
+def _nonneg(x):
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("bench")
+    ap = argparse.ArgumentParser(prog="aligner")
+    sub = ap.add_subparsers(dest="command")
+    add_parser(sub)
+    args = ap.parse_args(["bench", "--quick", "--json", str(tmp / "bench.json"), "--report", str(tmp / "report")])
+    assert args.func is cmd_bench
+    rc = args.func(args)
+    return rc, json.loads((tmp / "bench.json").read_text()), tmp
+
+
+def test_quick_bench_runs_and_writes_the_schema(bench):
+    rc, doc, tmp = bench
+    assert rc == 0
+    assert doc["schema"] == SCHEMA == "aligner.bench/1"
+    assert doc["plan"] == "quick"
+    for key in ("machine", "core", "replay", "live", "memory", "accuracy"):
+        assert key in doc, key
+    m = doc["machine"]
+    assert isinstance(m["cpu"], str) and m["cpu"]
+    assert isinstance(m["cores"], int) and m["cores"] >= 1
+    assert m["python"].count(".") == 2 and m["numpy"]
+
+
+def test_core_and_replay_figures(bench):
+    _, doc, _ = bench
+    for method in METHODS:
+        c = doc["core"][method]
+        assert _pos(c["samples_per_s"]) and c["imu_rate_hz"] == 1000.0 and c["filter_rate_hz"] == 10.0
+        assert c["samples"] > 0
+    r = doc["replay"]
+    assert _pos(r["msgs_per_s"]) and _pos(r["decode_only_msgs_per_s"]) and _pos(r["decode_recv_match_msgs_per_s"])
+    assert r["replay_over_decode"] == pytest.approx(r["msgs_per_s"] / r["decode_only_msgs_per_s"], rel=1e-3)
+    assert r["file"]["messages"] > r["file"]["highres_imu"] > 0
+    assert r["status"] in ("aligned", "not_converged")
+
+
+def test_live_and_vehicles(bench):
+    _, doc, _ = bench
+    lv = doc["live"]
+    assert lv["rate_hz"] == pytest.approx(1000.0, rel=0.05)
+    assert _pos(lv["latency_ms_p50"]) and _pos(lv["latency_ms_p99"]) and lv["latency_ms_p99"] >= lv["latency_ms_p50"]
+    assert _pos(lv["cpu_percent"]) and _nonneg(lv["cpu_percent_estimator"])
+    assert isinstance(lv["dropped"], int) and lv["dropped"] >= 0 and lv["latency_samples"] > 0
+    v = lv["vehicles"]
+    assert v["count"] == 2 and v["requested_rate_hz"] == 100.0 and _pos(v["rate_hz"])
+    assert isinstance(v["dropped"], int) and v["dropped"] >= 0 and v["sent"] > 0
+    assert _pos(v["latency_ms_p99"]) and _pos(v["cpu_percent"])
+
+
+def test_memory(bench):
+    _, doc, _ = bench
+    mm = doc["memory"]
+    assert _pos(mm["rss_mb_start"]) and _pos(mm["rss_mb_end"]) and _pos(mm["emulated_hours"])
+    assert mm["emulated_hours"] * 3600 > mm["start_at_vehicle_s"] > 0
+    assert mm["samples"] > 0 and mm["series"]
+
+
+def test_accuracy_structure(bench):
+    _, doc, _ = bench
+    acc = doc["accuracy"]
+    assert list(acc) == ["self-tactical"]
+    for method in METHODS:
+        a = acc["self-tactical"][method]
+        assert a["seeds"] == 2
+        assert set(a["rms_over_limit"]) == set(STATES)
+        for st, v in a["rms_over_limit"].items():
+            assert v is None or _pos(v), (st, v)
+        # one orientation, gyrocompassing: tilt and heading against the single-position limit
+        for st in ("eps_n", "eps_e", "eps_d"):
+            assert _pos(a["rms_over_limit"][st])
+        assert a["rms_over_limit"]["accel_x"] is None and a["rms_over_limit"]["gyro_x"] is None  # unobservable
+        assert _nonneg(a["nees"])
+        lo, hi = a["nees_interval_95"]
+        assert 0 < lo < hi
+        assert _pos(a["converge_s"]) and a["converge_s"] <= a["duration_s"]
+        assert a["heading_source"] == "gyrocompass"
+
+
+def test_report_written_without_matplotlib(bench):
+    _, doc, tmp = bench
+    text = (tmp / "report" / "bench.md").read_text()
+    assert text.startswith("# aligner bench (quick)")
+    for section in ("## Against the targets of issue 6", "## Throughput", "## Live", "## Memory", "## Accuracy"):
+        assert section in text
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        assert "matplotlib is not installed" in text
+
+
+def test_bad_options_are_one_sentence_errors(capsys):
+    ap = argparse.ArgumentParser(prog="aligner")
+    add_parser(ap.add_subparsers(dest="command"))
+    assert cmd_bench(ap.parse_args(["bench", "--quick", "--only", "nothing"])) == 4
+    assert "unknown section" in capsys.readouterr().err
+    assert cmd_bench(ap.parse_args(["bench", "--quick", "--seeds", "0"])) == 4
