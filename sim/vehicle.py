@@ -325,6 +325,17 @@ def imu_message(name: str, t_boot: float, gyro, accel, mag=None, imu_id: int = 0
     raise ValueError(f"no encoder for {name!r}")
 
 
+#: the parameters the emulated autopilots have (the gyro offsets are applied to the stream:
+#: what is sent is the simulated gyro minus the offset, as the autopilots do)
+PARAMS = {
+    "ardupilot": {"INS_GYROFFS_X": 0.0, "INS_GYROFFS_Y": 0.0, "INS_GYROFFS_Z": 0.0, "AHRS_ORIENTATION": 0.0,
+                  "INS_GYR_CAL": 1.0},
+    "px4": {"CAL_GYRO0_XOFF": 0.0, "CAL_GYRO0_YOFF": 0.0, "CAL_GYRO0_ZOFF": 0.0, "SENS_BOARD_ROT": 0.0},
+}
+GYRO_OFFSET_PARAMS = {"ardupilot": ("INS_GYROFFS_X", "INS_GYROFFS_Y", "INS_GYROFFS_Z"),
+                      "px4": ("CAL_GYRO0_XOFF", "CAL_GYRO0_YOFF", "CAL_GYRO0_ZOFF")}
+
+
 class Vehicle:
     """The emulated autopilot on one link.
 
@@ -368,6 +379,8 @@ class Vehicle:
             self._cn = np.concatenate([[0], np.cumsum(ok)])
         else:
             self._cm = self._cn = None
+        self.params = dict(PARAMS[o.flavor])
+        self.param_writes: list = []  # (vehicle time, name, value)
         self._rng = np.random.default_rng([int(o.seed), 0xFA17])
         self._tie_rng = np.random.default_rng([int(o.seed), 0x71E5])  # int16 rounding ties (not the faults' draws)
         self.received = Received()
@@ -518,10 +531,32 @@ class Vehicle:
         if self._silent(t):
             self._faults["silenced"] += 1
             return
-        if k > 1 and s.name in INT16_MESSAGES:
+        g = g - self._gyro_offset()
+        if s.name in INT16_MESSAGES:
             g, acc = self._round_ties(g, u.MRAD_S), self._round_ties(acc, u.MG)
             mag = None if mag is None else self._round_ties(mag, u.MGAUSS_T)
         self._send_imu(imu_message(s.name, t - self._boot_offset, g, acc, mag))
+
+    def _gyro_offset(self):
+        return np.array([self.params[n] for n in GYRO_OFFSET_PARAMS[self.options.flavor]])
+
+    def _param_value(self, name):
+        names = list(self.params)
+        return mv.MAVLink_param_value_message(name.encode(), float(self.params[name]), mv.MAV_PARAM_TYPE_REAL32,
+                                              len(names), names.index(name))
+
+    def _on_param(self, msg, name):
+        """PARAM_REQUEST_READ answers with PARAM_VALUE; PARAM_SET sets and echoes it."""
+        pid = msg.param_id.decode(errors="replace") if isinstance(msg.param_id, bytes) else msg.param_id
+        pid = pid.rstrip("\x00")
+        if name == "PARAM_REQUEST_READ" and pid == "" and 0 <= msg.param_index < len(self.params):
+            pid = list(self.params)[msg.param_index]
+        if pid not in self.params:
+            return  # an autopilot stays silent about a parameter it does not have
+        if name == "PARAM_SET":
+            self.params[pid] = float(msg.param_value)
+            self.param_writes.append((self.time_s, pid, float(msg.param_value)))
+        self._send(self._param_value(pid))
 
     def _round_ties(self, x, lsb):
         """``x`` on the ``lsb`` grid, nearest count; a tie (a mean of quantized samples half-way
@@ -625,6 +660,9 @@ class Vehicle:
         tau = self.time_s
         name = msg.get_type()
         self.received.append((tau, name, _fields(msg)))
+        if name in ("PARAM_REQUEST_READ", "PARAM_SET") and self._for_us(msg) and not self._silent(tau):
+            self._on_param(msg, name)
+            return
         if name not in ("COMMAND_LONG", "REQUEST_DATA_STREAM") or not self._for_us(msg):
             return
         req = {"t": tau, "kind": name, "from": [msg.get_srcSystem(), msg.get_srcComponent()]}

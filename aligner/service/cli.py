@@ -258,7 +258,9 @@ def cmd_run(args) -> int:
         message=st.input.message or None, sysid=st.input.sysid or None, imu_rate_hz=st.input.imu_rate_hz,
         send=ln.send, component_id=ln.component_id, timeout_s=ln.timeout_s, daemon=st.daemon.enabled,
         attitude_rate_hz=st.output.attitude_rate_hz, log_tlog=st.output.log_tlog or None, key=key,
-        signed_only=ln.signed_only)
+        signed_only=ln.signed_only, write_params=args.write_params or args.dry_run, dry_run=args.dry_run)
+    if opts.write_params and not ln.send:
+        raise _UserError("--write-params needs to send: drop --no-send", EXIT_BAD_INPUT)
     doc, live, _ = run_live(opts, site, sensor, conv, headless=st.output.headless, json_out=st.output.json or None)
     if not st.output.headless:
         _print_result(doc)
@@ -352,6 +354,14 @@ def _print_result(doc):
         con.print(t)
     for w in doc["warnings"]:
         con.print(f"[yellow]warning:[/] {w}")
+    rep = doc.get("params")
+    if rep:
+        if rep.get("error"):
+            con.print(f"[red]parameters not written:[/] {rep['error']}")
+        for step in rep.get("plan", []):
+            done = any(w["name"] == step["name"] for w in rep.get("written", []))
+            con.print(f"{step['name']}: {step['current']:.6g} -> {step['new']:.6g} rad/s "
+                      + ("[green]written, confirmed[/]" if done else "[dim](dry run: not written)[/]"))
 
 
 def _write_json(path, doc):
@@ -422,6 +432,10 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing secret (file readable by its owner only)")
     n.add_argument("--signed-only", action="store_const", const=True, help="refuse unsigned or wrongly signed input")
     n.add_argument("--attitude-rate-hz", type=float, help="ATTITUDE_QUATERNION_COV rate (default 2)")
+    n.add_argument("--write-params", action="store_true",
+                   help="after a converged result, write the gyro offsets (ArduPilot INS_GYROFFS_*, PX4 CAL_GYRO0_*OFF): "
+                        "the current value plus the residual, confirmed by the echo")
+    n.add_argument("--dry-run", action="store_true", help="with --write-params: show what would be written, write nothing")
     n.set_defaults(func=cmd_run)
     o = sub.add_parser("monitor", help="watch aligners on a link (estimates nothing): the operator's dashboard")
     o.add_argument("--connect", metavar="URL", required=True)

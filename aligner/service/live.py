@@ -71,6 +71,8 @@ class RunOptions:
     estimate_every_s: float = 0.1  # wall seconds between estimator batches
     rerequest_after_s: float = 1.5  # silence before the stream is asked for again
     queue_size: int = 10000  # messages between the reader and the decoder; beyond: dropped, counted
+    write_params: bool = False  # opt-in: write the gyro offsets after a converged result
+    dry_run: bool = False  # with write_params: read and show what would be written, write nothing
 
 
 class _Tlog:
@@ -156,6 +158,8 @@ class LiveAligner:
         self._t0_vehicle: float | None = None
         self._published = None
         self.ingested = 0  # messages taken off the link's queue
+        self._params = None  # a ParamClient while parameters are being written
+        self._param_task = None
         self.kernel_dropped = 0
 
     # ------------------------------------------------------------------ control
@@ -297,6 +301,10 @@ class LiveAligner:
                 continue
             if mtype == "COMMAND_ACK":
                 self._ack(msg)
+                continue
+            if mtype == "PARAM_VALUE":
+                if self._params is not None:
+                    self._params.on_message(msg)
                 continue
             if self.opts.sysid and msg.get_srcSystem() != self.opts.sysid:
                 continue
@@ -484,12 +492,38 @@ class LiveAligner:
         self._remember(doc)
         self._set_phase("result")
         self._publish_result(doc)
+        if self.opts.write_params and self._param_task is None:
+            # opt-in: the gyro offsets, after this first converged result only
+            self._param_task = asyncio.create_task(self._write_params(doc))
+            if not self.opts.daemon:
+                self._param_task.add_done_callback(lambda _t: self.stop("result"))
         if self.opts.daemon:
             self._monitor = None
             self._monitor_moved = False
             self._set_phase("monitoring")
-        else:
+        elif self._param_task is None or self._param_task.done():
             self.stop("result")
+
+    async def _write_params(self, doc):
+        """Read the current offsets, show the plan, write (unless dry run) and confirm by
+        the echo; the report goes into the result as ``params``."""
+        from drivers.params import ParamClient, ParamError, write_gyro_offsets
+
+        sysid, compid = self._target()
+        autopilot = self.vehicle.get(sysid, {}).get("autopilot")
+        self._params = ParamClient(self._send, sysid, compid)
+        try:
+            if doc["status"] != "aligned":
+                raise ParamError(f"the result is {doc['status']}, not aligned: no parameter is written")
+            rep = await write_gyro_offsets(self._params, doc, autopilot, dry_run=self.opts.dry_run)
+        except ParamError as exc:
+            rep = {"error": str(exc), "written": []}
+        finally:
+            self._params = None
+        doc["params"] = rep
+        for w in rep.get("warnings", []):
+            doc["warnings"].append(w)
+        self.on_event({"event": "params", "params": rep})
 
     def _watch(self, batch):
         """Daemon: after a result, notice motion, and align again once the vehicle rests."""
