@@ -161,6 +161,7 @@ class VehicleOptions:
     pause_s: float = 0.0
     reboot_at: float | None = None
     loop: bool = False
+    key: bytes | None = None  # MAVLink 2 signing secret: sign what the vehicle sends
 
     def __post_init__(self):
         if self.flavor not in FLAVORS:
@@ -704,7 +705,7 @@ class Vehicle:
         if self._t0 is not None:
             raise RuntimeError("a Vehicle runs once")
         o = self.options
-        self.link = MavLink(self.url, source_system=o.sysid, source_component=o.compid)
+        self.link = MavLink(self.url, source_system=o.sysid, source_component=o.compid, key=o.key)
         await self.link.open()
         if self._tlog_path is not None:
             try:

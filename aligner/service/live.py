@@ -271,6 +271,11 @@ class LiveAligner:
         if self._first_imu_wall is None:
             who = f"vehicle {self.opts.sysid}" if self.opts.sysid else "the vehicle"
             seen = "heard" if self.vehicle else "no HEARTBEAT either"
+            refused = self.link.stats.signing_refused if self.link is not None else 0
+            if refused:
+                return (f"no IMU data from {who} on {self.opts.connect} within {t:g} s: {refused} message(s) refused "
+                        "for their signature (signed-only mode: unsigned, wrongly signed or replayed); check that the "
+                        "vehicle signs with the same key")
             return (f"no IMU data from {who} on {self.opts.connect} within {t:g} s ({seen}; stream asked for by "
                     f"{self.requested or 'nothing yet'}): check the link and that the autopilot streams IMU messages")
         return f"the IMU stream stopped: no data for {t:g} s on {self.opts.connect} (link lost)"
