@@ -281,9 +281,16 @@ class LiveAligner:
         return f"the IMU stream stopped: no data for {t:g} s on {self.opts.connect} (link lost)"
 
     def _with_counts(self, doc):
+        from drivers.decode import screen_note
+
         doc = dict(doc)
         doc["input"] = dict(doc.get("input") or {}, dropped=self._dropped(), corrupt=self._corrupt())
         doc["input"].pop("corrupt_frames", None)
+        if self.key is not None:
+            a = self.assembler
+            nf, ns = a.nonfinite.get(self.key, 0), a.saturated.get(self.key, 0)
+            notes = screen_note(str(self.key), nf, ns, a.counts.get(self.key, 0) + nf + ns)
+            doc["warnings"] = list(doc.get("warnings") or []) + [w for w in notes if w not in (doc.get("warnings") or [])]
         return doc
 
     def _remember(self, doc):

@@ -207,3 +207,73 @@ def test_a_20_khz_flood_does_not_block_the_reader_and_drops_are_counted():
     assert st.messages - 2000 <= live.ingested + live.link.dropped <= st.messages
     assert live.kernel_dropped == sent - st.messages
     assert doc["input"]["dropped"] >= live.link.dropped + live.kernel_dropped and doc["status"] == "link_lost"
+
+
+def _bad_batch(kind):
+    from aligner.imu import ImuBatch
+
+    r = simulate("mems", 0, duration_s=60.0)
+    b = r.imu
+    a, g = b.accel.copy(), b.gyro.copy()
+    if kind == "in_g":
+        a = a / 9.80665
+    elif kind == "nan":
+        g[1000:1020, 1] = np.nan
+    return ImuBatch(b.t, g, a, b.mag), r
+
+
+def test_live_accelerometers_in_g_are_refused_naming_the_mistake():
+    batch, r = _bad_batch("in_g")
+    doc, live, peer, _ = asyncio.run(_align(batch, r))
+    assert doc["status"] == "bad_input" and "looks like g units" in doc["message"] and exit_code(doc, live) == 4
+    texts = " ".join(m.text for m in peer.of("STATUSTEXT"))
+    assert "ALN bad_input" in texts  # the vehicle is told too
+
+
+def test_live_nan_samples_are_dropped_counted_and_the_alignment_goes_on():
+    batch, r = _bad_batch("nan")
+    doc, live, _, _ = asyncio.run(_align(batch, r))
+    assert doc["status"] == "aligned"
+    assert any("20 of" in w and "NaN or Inf" in w for w in doc["warnings"])
+
+
+def test_a_serial_device_that_disappears_ends_in_link_lost_without_a_traceback():
+    import threading
+
+    from pymavlink.dialects.v20 import common as mv
+
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    r = simulate("mems", 0, duration_s=30.0)
+    mav = mv.MAVLink(None, srcSystem=1, srcComponent=1)
+    b = r.imu
+
+    def feed():  # 15 s of vehicle time at 10x, then the device goes away
+        t0 = time.monotonic()
+        for k in range(0, 6000):
+            while time.monotonic() - t0 < b.t[k] / 10.0:
+                time.sleep(0.002)
+            a, g = b.accel[k], b.gyro[k]
+            try:
+                os.write(master, mv.MAVLink_highres_imu_message(int(b.t[k] * 1e6), *a, *g, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0
+                                                                ).pack(mav))
+            except OSError:
+                return
+        os.close(master)
+
+    async def scene():
+        sc = load_scenario("mems")
+        live = LiveAligner(RunOptions(connect=f"{path},115200", session=SessionOptions(coarse_s=10.0, fine_s=600.0,
+                                                                                     early_stop=False),
+                                      timeout_s=1.5, send=False), r.truth.site, sc.sensor_model(),
+                           load_convergence("industrial-mems"))
+        th = threading.Thread(target=feed)
+        th.start()
+        doc = await asyncio.wait_for(live.run(), 60)
+        th.join()
+        return doc, live
+
+    doc, live = asyncio.run(scene())
+    os.close(slave)
+    assert doc["status"] == "link_lost" and "stopped" in doc["message"] and exit_code(doc, live) == 6
+    assert doc["attitude"] is not None  # the fine alignment so far is attached
