@@ -450,12 +450,14 @@ def test_ardupilot_reboot_forgets_the_streams():
             await asyncio.sleep(0.005)
         n = len(peer.of("RAW_IMU"))
         await asyncio.sleep(0.15)
-        state["quiet"] = len(peer.of("RAW_IMU")) - n
+        # on the new boot clock (small time_usec) nothing comes until asked again; what
+        # arrives meanwhile was in flight from before the reboot
+        state["quiet"] = sum(1 for _, m in peer.of("RAW_IMU")[n:] if m.time_usec < 3_000_000)
         peer.link.send(set_message_interval(1, 1, "RAW_IMU", 20))  # the aligner asks again
 
     v, peer, _ = asyncio.run(_pair(VehicleOptions("paper", speed=10, flavor="ardupilot", duration_s=8,
                                                   reboot_at=4.0), script))
-    assert state["quiet"] <= 1  # at most one already in flight
+    assert state["quiet"] == 0
     tu = np.array([m.time_usec for _, m in peer.of("RAW_IMU")]) * 1e-6
     k = np.flatnonzero(np.diff(tu) < 0)
     assert len(k) == 1 and tu[k[0]] == pytest.approx(4.0, abs=0.06)
