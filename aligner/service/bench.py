@@ -34,10 +34,14 @@ Sections (each timed in this process, on this machine, in the same run):
     while the horizontal accelerometer biases are unobservable (one orientation),
     root-sum-square with the single-position error ``Da_h/g``; gyrocompass heading
     ``ARW/(W cos L sqrt(T))`` and, in one orientation, root-sum-square with
-    ``Dg_E/(W cos L) - tan L Da_E/g`` (tests/aligner/_runs.py); ``T`` the scenario's
+    ``Dg_E/(W cos L) - tan L Da_E/g`` (tests/aligner/_runs.py), and for the biases the
+    same attitude error carried into the body axes (``-C^T [g x] eps``, ``C^T [w_ie x]
+    eps``: what leaks into the flagged-observable axes at a tilt); ``T`` the scenario's
     duration; null where section 9 gives no limit (an unobservable bias, a magnetic or
-    reference heading). ``nees``: mean over seeds of ``e^T P^-1 e`` over the states the
-    report flags observable, with the 95% chi-square interval of that mean.
+    reference heading). ``rms_over_noise_limit``: the same against the noise terms alone;
+    ``rms_over_sigma``: RMS of error / reported sigma per state; ``seeds_beyond_10_sigma``.
+    ``nees``: mean over seeds of ``e^T P^-1 e`` over the states the report flags
+    observable, with the 95% chi-square interval of that mean.
     ``converge_s``: median over seeds of the first time (from the first sample) the
     streamed heading sigma is within 2x of its final value (the end of the data when only
     the final second pass gets there).
@@ -118,7 +122,7 @@ def plan_for(quick: bool, seeds: int | None = None) -> Plan:
                     accuracy_duration_s=120.0, paper=False, workers=1)
     return Plan("full", core_s=300.0, core_repeats=3, replay_s=120.0, replay_coarse_s=30.0, live_s=30.0,
                 live_coarse_s=5.0, live_variant_s=10.0, vehicles=10, vehicles_rate_hz=400.0, vehicles_s=30.0, memory_emulated_s=3600.0,
-                memory_speed=100.0, memory_start_s=120.0, scenarios=None, seeds=seeds or 20,
+                memory_speed=50.0, memory_start_s=120.0, scenarios=None, seeds=seeds or 20,
                 accuracy_duration_s=None, paper=True, workers=max(1, os.cpu_count() or 1),
                 profile=True)
 
@@ -416,9 +420,12 @@ def _timed_live_class():
         sample's arrival stamp (the link's ``time.monotonic()``) and when the
         ``Session.feed`` of each batch returned."""
 
-        def __init__(self, *a, **k):
+        def __init__(self, *a, record_arrivals=True, **k):
+            self._bench_record = record_arrivals  # off for long runs (the list would grow with the stream)
             self._bench_arrivals: list = []  # (time_usec, t_arrival)
-            self._bench_batches: list = []  # (first time_usec, last time_usec, t_done)
+            self._bench_batches: list = []  # (first time_usec, last time_usec, t_done, thread CPU s)
+            self._bench_last_us = None  # the latest HIGHRES_IMU time_usec that arrived
+            self._bench_fed_us = None  # ... and that the estimator has used
             self._bench_link = None
             self._bench_session = None
             self._bench_feed_cpu = 0.0  # thread CPU seconds inside Session.feed (the estimator thread)
@@ -431,12 +438,14 @@ def _timed_live_class():
         @link.setter
         def link(self, v):
             if v is not None:
-                orig, rec = v.messages, self._bench_arrivals
+                orig, rec, me = v.messages, self._bench_arrivals, self
 
                 async def messages():
                     async for t_arr, msg in orig():
                         if msg.get_type() == "HIGHRES_IMU":
-                            rec.append((msg.time_usec, t_arr))
+                            me._bench_last_us = msg.time_usec
+                            if me._bench_record:
+                                rec.append((msg.time_usec, t_arr))
                         yield t_arr, msg
 
                 v.messages = messages
@@ -454,9 +463,12 @@ def _timed_live_class():
                 def feed(batch):
                     c0 = time.thread_time()
                     doc = orig(batch)
-                    self._bench_feed_cpu += time.thread_time() - c0
+                    cpu = time.thread_time() - c0
+                    self._bench_feed_cpu += cpu
                     if len(batch):
-                        rec.append((int(round(batch.t[0] * 1e6)), int(round(batch.t[-1] * 1e6)), time.monotonic()))
+                        u1 = int(round(batch.t[-1] * 1e6))
+                        rec.append((int(round(batch.t[0] * 1e6)), u1, time.monotonic(), cpu))
+                        self._bench_fed_us = u1
                     return doc
 
                 s.feed = feed
@@ -471,7 +483,7 @@ def _timed_live_class():
             order = np.argsort(a[:, 0], kind="stable")
             us, ta = a[order, 0], a[order, 1]
             done = np.full(len(us), np.nan)
-            for u0, u1, td in self._bench_batches:
+            for u0, u1, td, _ in self._bench_batches:
                 i0, i1 = np.searchsorted(us, [u0, u1 + 0.5])
                 done[i0:i1] = np.where(np.isnan(done[i0:i1]), td, done[i0:i1])
             fed = np.isfinite(done)
@@ -595,14 +607,15 @@ def bench_live(plan: Plan, tmp: Path, say=print) -> dict:
 
 
 async def _memory_async(plan: Plan, site, sensor, conv):
-    from .live import LiveAligner, RunOptions
+    from .live import RunOptions
     from .session import SessionOptions
 
     port = _free_port()
     dur = plan.memory_emulated_s
-    live = LiveAligner(RunOptions(connect=f"udpin:127.0.0.1:{port}", imu_rate_hz=100.0, send=True,
-                                  timeout_s=max(10.0, 120.0 / plan.memory_speed),
-                                  session=SessionOptions(early_stop=False, fine_s=2 * dur)), site, sensor, conv)
+    live = _timed_live_class()(RunOptions(connect=f"udpin:127.0.0.1:{port}", imu_rate_hz=100.0, send=True,
+                                          timeout_s=max(10.0, 120.0 / plan.memory_speed),
+                                          session=SessionOptions(early_stop=False, fine_s=2 * dur)),
+                               site, sensor, conv, record_arrivals=False)
     task = asyncio.create_task(live.run())
     while live.link is None or live.link._transport is None:
         if task.done():
@@ -616,6 +629,12 @@ async def _memory_async(plan: Plan, site, sensor, conv):
         "HIGHRES_IMU", cwd=str(ROOT), env=env, stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE)
     series = []
     w0 = time.monotonic()
+
+    def sample():
+        fed = (live._bench_fed_us or 0) * 1e-6
+        arrived = (live._bench_last_us or 0) * 1e-6
+        series.append((time.monotonic() - w0, fed, arrived, _rss_mb()))
+
     while True:
         try:
             await asyncio.wait_for(proc.wait(), 0.5)
@@ -624,53 +643,91 @@ async def _memory_async(plan: Plan, site, sensor, conv):
             pass
         if task.done():
             break
-        series.append((time.monotonic() - w0, live.input_info.get("duration_s") or 0.0, _rss_mb(), live.phase))
-    await asyncio.sleep(0.5)
-    series.append((time.monotonic() - w0, live.input_info.get("duration_s") or 0.0, _rss_mb(), live.phase))
+        sample()
+    t_end = time.monotonic()
+    lag_at_end = ((live._bench_last_us or 0) - (live._bench_fed_us or 0)) * 1e-6
+    while (time.monotonic() - t_end < 120.0 and not task.done() and live._bench_last_us is not None
+           and (live._bench_fed_us or 0) < live._bench_last_us - 1.5e6):
+        await asyncio.sleep(0.25)  # the estimator catches up with what arrived
+    await asyncio.sleep(0.3)
+    sample()
     dropped = live._dropped()
     if proc.returncode is None:
         proc.terminate()
     await proc.wait()
     err = (await proc.stderr.read()).decode(errors="replace").strip()
+    batches = live._bench_batches
     live.stop("quit")
     await asyncio.gather(task, return_exceptions=True)
+    batches = [b for b in batches if b[0] * 1e-6 >= plan.memory_start_s]  # fine alignment, warmed up
+    k = max(1, len(batches) // 10)
+    feed_ms = [1e3 * sum(b[3] for b in part) / max(sum(b[1] - b[0] for b in part) * 1e-6, 1e-9)
+               for part in (batches[:k], batches[-k:])] if batches else [None, None]
     return {"series": series, "rss_before": rss_before, "dropped": dropped, "samples": live.input_info["samples"],
-            "vehicle_rc": proc.returncode, "vehicle_stderr": err[-500:], "phase": live.phase}
+            "vehicle_rc": proc.returncode, "vehicle_stderr": err[-500:], "phase": live.phase,
+            "lag_at_vehicle_end_s": lag_at_end, "catch_up_s": time.monotonic() - t_end,
+            "feed_cpu_ms_per_vehicle_s": feed_ms}
 
 
-def bench_memory(plan: Plan, say=print) -> dict:
+def memory_child(quick: bool) -> None:
+    """The memory run in this (fresh) interpreter; prints its raw result as JSON."""
     from sim.scenario import load_scenario
 
     from .config import load_convergence
 
+    plan = plan_for(quick)
     sc = load_scenario("self-tactical")
     res = asyncio.run(_memory_async(plan, sc.site.site, sc.sensor_model(), load_convergence("tactical")))
-    s = res["series"]
-    t_end = s[-1][1] if s else 0.0
-    start = next((x for x in s if x[1] >= plan.memory_start_s), s[0] if s else (0, 0, math.nan, ""))
+    print(json.dumps(res))
+
+
+def bench_memory(plan: Plan, say=print) -> dict:
+    """In a fresh interpreter, so that nothing the other sections allocated is counted
+    (or reused) there."""
+    import subprocess
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    code = f"from aligner.service.bench import memory_child; memory_child({plan.name == 'quick'})"
+    pr = subprocess.run([sys.executable, "-c", code], cwd=str(ROOT), env=env, capture_output=True, text=True,
+                        timeout=max(120.0, 4 * plan.memory_emulated_s / plan.memory_speed + 60.0))
+    if pr.returncode != 0:
+        raise RuntimeError(f"the memory run failed: {pr.stderr.strip()[-800:]}")
+    res = json.loads(pr.stdout.strip().splitlines()[-1])
+    s = res["series"]  # (wall s, fed vehicle s, arrived vehicle s, RSS MB)
+    t0 = 0.0  # vehicle time since boot
+    start = next((x for x in s if x[1] - t0 >= plan.memory_start_s), s[0] if s else (0, 0, 0, math.nan))
+    end = s[-1] if s else (0, 0, 0, math.nan)
+    fm = res["feed_cpu_ms_per_vehicle_s"]
     out = {
-        "rss_mb_start": start[2],
-        "rss_mb_end": s[-1][2] if s else None,
-        "rss_mb_growth": (s[-1][2] - start[2]) if s else None,
+        "rss_mb_start": start[3],
+        "rss_mb_end": end[3],
+        "rss_mb_growth": end[3] - start[3],
         "rss_mb_before": res["rss_before"],
-        "rss_mb_max": max(x[2] for x in s) if s else None,
-        "emulated_hours": t_end / 3600.0,
-        "emulated_s": t_end,
-        "start_at_vehicle_s": start[1],
+        "rss_mb_max": max(x[3] for x in s) if s else None,
+        "emulated_hours": (end[1] - t0) / 3600.0,
+        "emulated_s": end[1] - t0,
+        "start_at_vehicle_s": start[1] - t0,
         "speed": plan.memory_speed,
         "imu_rate_hz": 100.0,
         "samples": res["samples"],
         "dropped": res["dropped"],
-        "wall_s": s[-1][0] if s else None,
-        "run": (f"sim.vehicle (ardupilot flavour, HIGHRES_IMU on request at 100 Hz, self-tactical) in a subprocess at "
-                f"{plan.memory_speed:g}x for {plan.memory_emulated_s:g} vehicle s; a LiveAligner filtering the whole "
-                f"stream (early_stop off); start = the first reading after {plan.memory_start_s:g} vehicle s"),
-        "series": [[round(w, 2), round(tv, 1), round(m, 2)] for w, tv, m, _ in s[:: max(1, len(s) // 60)]],
+        "wall_s": end[0],
+        "lag_at_vehicle_end_s": res["lag_at_vehicle_end_s"],
+        "max_lag_s": max((x[2] - x[1] for x in s if x[1] > 0), default=None),
+        "feed_cpu_ms_per_vehicle_s_first_tenth": fm[0],  # of the run after the start reading
+        "feed_cpu_ms_per_vehicle_s_last_tenth": fm[1],
+        "run": (f"a fresh interpreter: sim.vehicle (ardupilot flavour, HIGHRES_IMU on request at 100 Hz, self-tactical) "
+                f"in a subprocess at {plan.memory_speed:g}x for {plan.memory_emulated_s:g} vehicle s; a LiveAligner "
+                f"filtering the whole stream (early_stop off); RSS read every 0.5 s wall, start = the first reading "
+                f"after {plan.memory_start_s:g} vehicle s fed; at the end the estimator is let catch up with what "
+                f"arrived"),
+        "series": [[round(w, 2), round(f - t0, 1), round(a - t0, 1), round(m, 2)] for w, f, a, m in s[:: max(1, len(s) // 60)]],
     }
     if res["vehicle_rc"] not in (0, None):
         out["vehicle_error"] = res["vehicle_stderr"]
     say(f"memory: RSS {out['rss_mb_start']:.1f} -> {out['rss_mb_end']:.1f} MB over {out['emulated_hours']:.3f} emulated "
-        f"hours at {plan.memory_speed:g}x (dropped {out['dropped']})")
+        f"hours at {plan.memory_speed:g}x (dropped {out['dropped']}; the estimator at most {_fmt(out['max_lag_s'], '.1f')} "
+        f"vehicle s behind; Session.feed {_fmt(fm[0], '.2f')} -> {_fmt(fm[1], '.2f')} ms CPU per vehicle s)")
     return out
 
 
@@ -690,8 +747,19 @@ def _aiding_for(sc, truth, reference_sigma_deg=1e-5):
 
 
 def _limits(est, sc, tr):
-    """The method.md section 9 limit of each state (rad, m/s^2, rad/s), None where it gives none."""
-    from ..earth import OMEGA_E
+    """The limit of each state (rad, m/s^2, rad/s; None where method.md gives none):
+    ``(limit, noise limit)`` lists.
+
+    Noise (section 9): tilt ``VRW/(g sqrt T)``, gyrocompass heading
+    ``ARW/(W cos L sqrt T)``, biases ``VRW/sqrt T`` and ``ARW/sqrt T``. In one orientation
+    (the horizontal accelerometer biases unobservable) the single-position error of
+    section 8 adds in root-sum-square: the attitude error ``eps = [Da_E/g, -Da_N/g,
+    Dg_E/(W cos L) - tan L Da_E/g]`` (heading term only when gyrocompassing; tests/aligner/
+    _runs.py), and through it the body-axis biases, ``b^_a - b_a = -C^T [g x] eps`` and
+    ``b^_g - b_g = C^T [w_ie x] eps`` (the unobservable horizontal parts leak into the
+    flagged-observable axes at a tilt)."""
+    from ..attitude import skew
+    from ..earth import OMEGA_E, omega_ie_n
 
     T = sc.duration_s
     g, L = tr.site.g, tr.site.lat
@@ -699,22 +767,30 @@ def _limits(est, sc, tr):
     vrw, arw = sc.errors.vrw, sc.errors.arw
     C = tr.C_b_n[-1]
     Da, Dg = C @ tr.accel_bias[-1], C @ tr.gyro_bias[-1]
-    lim = [None] * 9
+    gyrocompass = est.heading_source == "gyrocompass"
+    one_pos = est.heading_source != "reference" and not (est.accel_bias[0].observable and est.accel_bias[1].observable)
+    eps = np.zeros(3)
+    if one_pos:
+        eps[:2] = Da[1] / g, -Da[0] / g
+        if gyrocompass and not (est.gyro_bias[0].observable and est.gyro_bias[1].observable):
+            eps[2] = Dg[1] / wc - math.tan(L) * Da[1] / g
+    leak_a = -C.T @ skew(np.array([0.0, 0.0, g])) @ eps
+    leak_g = C.T @ skew(omega_ie_n(L)) @ eps
+    noise = [None] * 9
+    lead = [None] * 9
     if est.heading_source != "reference":
-        one_pos = not (est.accel_bias[0].observable and est.accel_bias[1].observable)
-        nl = vrw / (g * math.sqrt(T))
-        lim[0] = math.hypot(Da[1] / g, nl) if one_pos else nl
-        lim[1] = math.hypot(Da[0] / g, nl) if one_pos else nl
-    if est.heading_source == "gyrocompass":
-        one_pos = not (est.gyro_bias[0].observable and est.gyro_bias[1].observable)
-        nh = arw / (wc * math.sqrt(T))
-        lim[2] = math.hypot(Dg[1] / wc - math.tan(L) * Da[1] / g, nh) if one_pos else nh
+        noise[0] = noise[1] = vrw / (g * math.sqrt(T))
+        lead[0], lead[1] = eps[0], eps[1]
+    if gyrocompass:
+        noise[2] = arw / (wc * math.sqrt(T))
+        lead[2] = eps[2]
     for i in range(3):
         if est.accel_bias[i].observable:
-            lim[3 + i] = vrw / math.sqrt(T)
+            noise[3 + i], lead[3 + i] = vrw / math.sqrt(T), leak_a[i]
         if est.gyro_bias[i].observable:
-            lim[6 + i] = arw / math.sqrt(T)
-    return lim
+            noise[6 + i], lead[6 + i] = arw / math.sqrt(T), leak_g[i]
+    lim = [None if n is None else float(math.hypot(n, d)) for n, d in zip(noise, lead)]
+    return lim, noise
 
 
 def accuracy_run(name: str, method: str, seed: int, duration_s: float | None = None, every_s: float = 5.0) -> dict:
@@ -766,7 +842,8 @@ def accuracy_run(name: str, method: str, seed: int, duration_s: float | None = N
     yaw_err = None
     if est.euler[2] is not None:
         yaw_err = (est.euler[2] - tr.euler_rad[-1][2] + math.pi) % (2 * math.pi) - math.pi
-    return {"scenario": name, "method": method, "seed": seed, "err": err.tolist(), "limit": _limits(est, sc, tr),
+    lim, noise = _limits(est, sc, tr)
+    return {"scenario": name, "method": method, "seed": seed, "err": err.tolist(), "limit": lim, "noise_limit": noise,
             "nees": nees, "dof": len(keep), "converge_s": conv_s, "heading_source": est.heading_source,
             "heading_sigma": None if final_sig is None else float(final_sig), "heading_err": yaw_err,
             "duration_s": sc.duration_s, "rate_hz": sc.rate_hz, "cpu_s": cpu,
@@ -785,12 +862,18 @@ def _summarize_accuracy(runs: list) -> dict:
         doc[name] = {}
         for method, rs in by_m.items():
             rs = sorted(rs, key=lambda r: r["seed"])
-            ratio = {}
+            ratio, ratio_noise, ratio_sigma = {}, {}, {}
             for i, st in enumerate(STATES):
-                pairs = [(r["err"][i], r["limit"][i]) for r in rs if r["limit"][i] is not None
-                         and math.isfinite(r["err"][i])]
-                ratio[st] = (math.sqrt(np.mean([e * e for e, _ in pairs])) / math.sqrt(np.mean([lm * lm for _, lm in pairs]))
-                             if pairs else None)
+                for key, dst in (("limit", ratio), ("noise_limit", ratio_noise), ("sigma", ratio_sigma)):
+                    pairs = [(r["err"][i], r[key][i]) for r in rs if r[key] is not None and r[key][i] is not None
+                             and math.isfinite(r["err"][i]) and r[key][i] > 0]
+                    if key == "sigma":
+                        dst[st] = math.sqrt(np.mean([(e / sg) ** 2 for e, sg in pairs])) if pairs else None
+                    else:
+                        dst[st] = (math.sqrt(np.mean([e * e for e, _ in pairs]))
+                                   / math.sqrt(np.mean([lm * lm for _, lm in pairs]))) if pairs else None
+            zmax = [max((abs(e) / sg for e, sg in zip(r["err"], r["sigma"] or []) if math.isfinite(e) and sg > 0),
+                        default=0.0) for r in rs]
             ns = [r for r in rs if r["nees"] is not None]
             nees = float(np.mean([r["nees"] for r in ns])) if ns else None
             dof = sum(r["dof"] for r in ns)
@@ -800,6 +883,9 @@ def _summarize_accuracy(runs: list) -> dict:
             hs = [r["heading_sigma"] for r in rs if r["heading_sigma"] is not None]
             doc[name][method] = {
                 "rms_over_limit": ratio,
+                "rms_over_noise_limit": ratio_noise,
+                "rms_over_sigma": ratio_sigma,
+                "seeds_beyond_10_sigma": sum(z > 10 for z in zmax),
                 "nees": nees,
                 "nees_dof_per_seed": (dof / len(ns)) if ns else None,
                 "nees_interval_95": [float(lo), float(hi)] if ns else None,
@@ -998,7 +1084,11 @@ def write_report(doc: dict, out_dir) -> Path:
         L += ["", "## Memory", "", mm["run"] + ".", "",
               f"RSS {mm['rss_mb_start']:.1f} MB at {mm['start_at_vehicle_s']:.0f} vehicle s, {mm['rss_mb_end']:.1f} MB at "
               f"{mm['emulated_s']:.0f} vehicle s ({mm['emulated_hours']:.3f} h; growth {mm['rss_mb_growth']:+.1f} MB, "
-              f"peak {mm['rss_mb_max']:.1f} MB, {mm['dropped']} dropped)."]
+              f"peak {mm['rss_mb_max']:.1f} MB, {mm['dropped']} dropped). The estimator was at most "
+              f"{_fmt(mm['max_lag_s'], '.1f')} vehicle s behind what had arrived (a backlog waits in memory); "
+              f"`Session.feed` took {_fmt(mm['feed_cpu_ms_per_vehicle_s_first_tenth'], '.2f')} ms CPU per vehicle second "
+              f"in the first tenth of the run and {_fmt(mm['feed_cpu_ms_per_vehicle_s_last_tenth'], '.2f')} ms in the "
+              "last."]
     acc = doc.get("accuracy") or {}
     if acc:
         L += ["", "## Accuracy", "", doc.get("accuracy_note", ""), "",
@@ -1011,6 +1101,15 @@ def write_report(doc: dict, out_dir) -> Path:
                 L.append(f"| {name} | {mth} | " + " | ".join(_fmt(v["rms_over_limit"][s], ".2f") for s in STATES)
                          + f" | {nees} | {_fmt(v['converge_s'], '.0f')} | {_fmt(v['heading_error_deg_rms'], '.3f')} | "
                          f"{_fmt(v['heading_sigma_deg_mean'], '.3f')} | {_fmt(v['heading_max_abs_z'], '.2f')} |")
+    if acc:
+        for key, what in (("rms_over_noise_limit", "RMS error / the noise limit alone (section 9, no single-position term)"),
+                          ("rms_over_sigma", "RMS of error / reported sigma (1 when the sigmas are honest)")):
+            L += ["", f"{what}:", "", "| scenario | method | " + " | ".join(STATES) + " | seeds beyond 10 sigma |",
+                  "|---|---|" + "---:|" * (len(STATES) + 1)]
+            for name, by_m in acc.items():
+                for mth, v in by_m.items():
+                    L.append(f"| {name} | {mth} | " + " | ".join(_fmt(v[key][s], ".2f") for s in STATES)
+                             + f" | {v['seeds_beyond_10_sigma']} of {v['seeds']} |")
     pp = doc.get("paper")
     if pp:
         L += ["", "## The paper's Tables 2 and 3 beside ours (scenario `paper`, seed 0)", "",

@@ -445,6 +445,9 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--duration-s", type=float, help="stop after this many seconds")
     o.add_argument("--until-result", action="store_true", help="stop once every aligner seen has published a result")
     o.set_defaults(func=cmd_monitor)
+    from .bench import add_parser as _bench_parser
+
+    _bench_parser(sub)
     m = sub.add_parser("sim", help="the emulated vehicle: stream a scenario over a link, or write it as a tlog",
                        add_help=False)
     m.add_argument("sim_args", nargs=argparse.REMAINDER)
