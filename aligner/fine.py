@@ -213,6 +213,7 @@ class Aligner:
         self._mag_update_sigma = 0.0  # rad: scatter of 1-s magnetic headings seen at rest
         self._final: Estimate | None = None
         self.coarse_t_end: float | None = None  # vehicle time the coarse window ended
+        self._mag_tilt: tuple | None = None  # d(magnetic heading)/d(roll, pitch) at the last update
 
     # ------------------------------------------------------------------ input
     def _setup(self, batch: ImuBatch):
@@ -729,6 +730,13 @@ class Aligner:
         roll, pitch, yaw = dcm_to_euler(C)
         m = np.asarray(mag_b) - np.asarray(a.mag_hard_iron)
         psi_m = magnetic_heading(m, roll, pitch, a.declination)
+        # how the measured heading moves with the tilt used to level the magnetometer (about
+        # tan(dip) per radian): the report carries a tilt error, set by an unobservable
+        # accelerometer bias, into the heading with it (the filter does not: the
+        # magnetometer would then seem to tell the tilt, counting the coarse heading twice)
+        h = 1e-6
+        self._mag_tilt = (float(wrap_pi(magnetic_heading(m, roll + h, pitch, a.declination) - psi_m)) / h,
+                          float(wrap_pi(magnetic_heading(m, roll, pitch + h, a.declination) - psi_m)) / h)
         y = np.array([float(wrap_pi(yaw - psi_m))])
         d = C[0, 0] ** 2 + C[1, 0] ** 2
         H = np.zeros((1, self._n_states))
@@ -786,6 +794,7 @@ class Aligner:
             coarse=self.coarse,
             gravity_sigma=self._gravity_sigma(),
             mag_sigma=self._mag_sigma() if self.aiding.magnetometer else None,
+            mag_tilt=self._mag_tilt if self.aiding.magnetometer else None,
             method=self.config.method,
             phase="done" if final else self.phase,
             t=self._t_last,

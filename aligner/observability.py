@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import units as u
-from .attitude import dcm_to_euler, rotvec_to_dcm
+from .attitude import dcm_to_euler, euler_to_dcm, rotvec_to_dcm
 
 UNOBSERVABLE_INFO = 0.05  # data information below 5% of the prior's: unobservable
 OBSERVABLE_RATIO = 2**-0.5  # posterior sigma below 1/sqrt(2) of the prior: the data say more than the prior
@@ -138,8 +138,34 @@ class Estimate:
         return [None if a.value is None else a.value / u.DPH for a in self.gyro_bias]
 
 
+def _magnetic_heading_report(C_f, C_rep, Prep, Pn, mag_sigma, mag_tilt):
+    """A magnetic heading follows the tilt it was levelled with: ``psi_m`` moves by
+    ``a droll + b dpitch`` (``mag_tilt = (a, b)``, about tan(dip) per radian). The filter
+    levelled with its own tilt; the report's tilt is the projected one, so its heading
+    moves with it, and the tilt's uncertainty (an unobservable accelerometer bias's, in
+    one orientation) enters the heading: ``e_yaw = e_mag + a e_roll + b e_pitch``. The
+    systematic magnetometer error ``mag_sigma`` (declination model, calibration) is added
+    to the heading. Returns the attitude and the covariances (eps block, its cross terms)."""
+    a, b = mag_tilt if mag_tilt is not None else (0.0, 0.0)
+    rf, pf, yf = dcm_to_euler(C_f)
+    rr, pr, _ = dcm_to_euler(C_rep)
+    C_new = euler_to_dcm(rr, pr, yf + a * (rr - rf) + b * (pr - pf))
+    T = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [a, b, 1.0]])
+    J = euler_jacobian(C_new)
+    Ji = np.linalg.inv(J)
+    M = Ji @ T @ J  # eps -> eps with the heading carried by the tilt
+    P = Prep.copy()
+    P[0:3, :] = M @ P[0:3, :]
+    P[:, 0:3] = P[:, 0:3] @ M.T
+    P[0:3, 0:3] += Ji @ np.diag([0.0, 0.0, mag_sigma**2]) @ Ji.T
+    Q = Pn.copy()
+    Q[0:3, :] = M @ Q[0:3, :]
+    Q[:, 0:3] = Q[:, 0:3] @ M.T
+    return C_new, 0.5 * (P + P.T), Q
+
+
 def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, method, phase, t,
-           n_samples, duration, fine_rest_s, warnings, detector, nis) -> Estimate:
+           n_samples, duration, fine_rest_s, warnings, detector, nis, mag_tilt=None) -> Estimate:
     """Turn a filter's state into the honest report described in the module docstring."""
     D = prior[6:15]
     V, lam = unobservable_basis(P, prior)
@@ -177,11 +203,11 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     S = np.concatenate([np.ones(3), -np.ones(6)])
     Prep = Prep * np.outer(S, S)
 
+    if mag_sigma is not None and coarse.heading_source == "magnetometer":
+        C_rep, Prep, Pn = _magnetic_heading_report(C_b_n, C_rep, Prep, Pn, mag_sigma, mag_tilt)
     J = euler_jacobian(C_rep)
     Pe = J @ Prep[0:3, 0:3] @ J.T
     Pen = J @ Pn[0:3, 0:3] @ J.T
-    if mag_sigma is not None and coarse.heading_source == "magnetometer":
-        Pe[2, 2] += mag_sigma**2
     esig = np.sqrt(np.maximum(np.diag(Pe), 0.0))
     frac = np.diag(Pen) / np.maximum(np.diag(Pe), 1e-300)
     att_obs = [bool(frac[i] < 0.5) for i in range(3)]
