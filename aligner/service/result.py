@@ -98,5 +98,7 @@ def result_dict(*, status, message, method, aiding, site, input_info, est=None, 
         doc["accel_bias"] = d["accel_bias"]
         doc["gyro_bias"] = d["gyro_bias"]
         doc["observability"] = {"attitude": att["observable"], "unobservable_combinations": d["unobservable_combinations"]}
+        nis = getattr(est, "nis", float("nan"))
+        doc["consistency"] = {"nis": _num(nis, 3)}  # mean normalized innovation power per dof (about 1)
         doc["warnings"] = list(dict.fromkeys(list(warnings) + d["warnings"]))
     return doc

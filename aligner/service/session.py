@@ -36,6 +36,9 @@ from ..imu import ImuBatch
 from .result import result_dict
 
 
+NIS_DIVERGED = 10.0  # mean normalized innovation squared per dof beyond which the filter has diverged
+
+
 @dataclass(frozen=True)
 class Convergence:
     """When to stop filtering (datasheet units; see the module docstring)."""
@@ -399,6 +402,17 @@ class Session:
                 self.result = self._doc("bad_input", str(exc), al.estimate())
                 return self.result
             doc = self._doc("aligned", "", est)
+            nis = (doc.get("consistency") or {}).get("nis")
+            if nis is not None and nis > NIS_DIVERGED:
+                # innovations far larger than the filter's own covariance predicts: it has
+                # diverged (a wrong linearization), and its sigmas mean nothing
+                self.result = self._doc(
+                    "not_converged",
+                    f"the fine filter diverged (mean normalized innovation {nis:.3g}, about 1 expected): the attitude "
+                    "and its sigma are not trustworthy; align again at rest", est)
+                self.result["attitude"] = None
+                self.result["accel_bias"] = self.result["gyro_bias"] = None
+                return self.result
             q = _quantities(doc)
             self.history.append((self.fine_elapsed_s, {k: v[0] for k, v in q.items()}))
             state = self._judge(q, self.fine_elapsed_s)

@@ -105,3 +105,18 @@ def test_motion_soon_after_coarse_is_a_motion_status():
     g[b.t > b.t[0] + 35.0, 2] += np.deg2rad(30.0)
     doc, _, _, _ = _run("mems", seed=1, batch=ImuBatch(b.t, g, b.accel, b.mag, b.accel_lsb, b.gyro_lsb))
     assert doc["status"] == "motion" and "s of fine alignment" in doc["message"]
+
+
+def test_a_diverged_filter_prints_no_attitude():
+    # bumped with biases drawn from the prior, seed 0: the conventional filter's first pass
+    # diverges after the push (mean NIS ~6e4); the result must say so and print nothing
+    sc = load_scenario("bumped")
+    r = simulate(sc, 0, randomize_biases=True)
+    s = Session(r.truth.site, sc.sensor_model(), Aiding(), SessionOptions(method="conventional", early_stop=False),
+                load_convergence("tactical"))
+    b = r.imu
+    for i0 in range(0, len(b), 100):
+        s.feed(b[i0:i0 + 100])
+    doc = s.finish()
+    assert doc["status"] == "not_converged" and "diverged" in doc["message"]
+    assert doc["attitude"] is None and doc["consistency"]["nis"] > 100
