@@ -213,6 +213,7 @@ class Aligner:
         self._mag_update_sigma = 0.0  # rad: scatter of 1-s magnetic headings seen at rest
         self._final: Estimate | None = None
         self.coarse_t_end: float | None = None  # vehicle time the coarse window ended
+        self._fine_rest_s = 0.0  # s of rest in the stored intervals
         self._mag_tilt: tuple | None = None  # d(magnetic heading)/d(roll, pitch) at the last update
 
     # ------------------------------------------------------------------ input
@@ -488,6 +489,12 @@ class Aligner:
         rest = self._detector.rest_at(iv.t_end) & self._detector.rest_at(iv.t_end - iv.T + 1e-6)
         self._intervals.append(iv)
         self._rest.append(rest)
+        self._fine_rest_s += float(np.sum(iv.T[rest]))
+        if len(self._intervals) > 256:
+            # a few large blocks rather than thousands of small ones (the estimate no longer
+            # concatenates everything each time, so copies of this aligner share the blocks)
+            self._intervals = [Intervals.concat(self._intervals)]
+            self._rest = [np.concatenate(self._rest)]
         self._run(self._pass, iv, rest)
 
     def _t_prev_end(self):
@@ -779,8 +786,7 @@ class Aligner:
         return self.phase
 
     def _report(self, p: _Pass, final=False) -> Estimate:
-        iv, rest = self._all_intervals()
-        t_fine = float(np.sum(iv.T[rest])) if len(iv) else 0.0
+        t_fine = self._fine_rest_s
         C_est, b_a, b_g = self._totals(p)
         P = p.P
         if self.config.method == "proposed" and p.fixed_U is None and p.sum_T > 0:
