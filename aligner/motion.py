@@ -12,6 +12,7 @@ whichever is larger. Works on batches (vectorized over windows) and streams.
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -137,9 +138,13 @@ class RestDetector:
         """Rest flag of the window containing each query time (False where unknown)."""
         if not self.history_t:
             return np.zeros(np.shape(t_query), bool)
-        ht = np.asarray(self.history_t)
-        hr = np.asarray(self.history_rest)
-        i = np.searchsorted(ht, t_query - 1e-9)
+        tq = np.asarray(t_query, float)
+        # queries are recent: convert only the history from the earliest one on (the
+        # whole list each time would make a long stream quadratic)
+        i0 = bisect.bisect_left(self.history_t, float(np.min(tq)) - 1e-9) if tq.size else 0
+        ht = np.asarray(self.history_t[i0:])
+        hr = np.asarray(self.history_rest[i0:])
+        i = np.searchsorted(ht, tq - 1e-9)
         ok = i < len(ht)
         out = np.zeros(np.shape(t_query), bool)
         out[ok] = hr[i[ok]]
