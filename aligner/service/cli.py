@@ -323,13 +323,6 @@ def _status_json(st):
             "final_status": st.final_status, "results": st.alignments, "result": st.doc}
 
 
-def cmd_sim(args) -> int:
-    """The emulated vehicle (sim.vehicle)."""
-    from sim.vehicle import main as sim_main
-
-    return sim_main(args.sim_args)
-
-
 def _print_result(doc):
     from rich.table import Table
 
@@ -450,8 +443,7 @@ def build_parser() -> argparse.ArgumentParser:
     _bench_parser(sub)
     m = sub.add_parser("sim", help="the emulated vehicle: stream a scenario over a link, or write it as a tlog",
                        add_help=False)
-    m.add_argument("sim_args", nargs=argparse.REMAINDER)
-    m.set_defaults(func=cmd_sim)
+    m.add_argument("sim_args", nargs=argparse.REMAINDER)  # (main() hands these to sim.vehicle)
     d = sub.add_parser("demo", help="the emulated vehicle and the live aligner together, with the dashboard")
     d.add_argument("--scenario", default="two-position")
     d.add_argument("--seed", type=int, default=0)
@@ -466,6 +458,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["sim"]:  # the emulated vehicle parses its own options
+        from sim.vehicle import main as sim_main
+
+        return sim_main(argv[1:])
     ap = build_parser()
     args = ap.parse_args(argv)
     if not getattr(args, "func", None):

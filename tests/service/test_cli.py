@@ -53,3 +53,13 @@ def test_replay_with_a_named_site_and_bad_site_names(tmp_path):
     assert pr.returncode == 4 and "a site of config/sites.toml" in pr.stderr and "'atlantis'" in pr.stderr and "Traceback" not in pr.stderr
     pr = subprocess.run([sys.executable, "-m", "aligner", "replay", str(p)], capture_output=True, text=True)
     assert pr.returncode == 4 and "give the site" in pr.stderr
+
+
+def test_aligner_sim_writes_a_log_and_refuses_an_unknown_scenario(tmp_path):
+    out = tmp_path / "v.tlog"
+    pr = subprocess.run([sys.executable, "-m", "aligner", "sim", "--scenario", "mems", "--out", str(out),
+                         "--duration-s", "5"], capture_output=True, text=True, timeout=120)
+    assert pr.returncode == 0 and out.stat().st_size > 10000, pr.stderr
+    pr = subprocess.run([sys.executable, "-m", "aligner", "sim", "--scenario", "nonesuch", "--out", str(out)],
+                        capture_output=True, text=True, timeout=120)
+    assert pr.returncode == 4 and "nonesuch" in pr.stderr and "Traceback" not in pr.stderr
