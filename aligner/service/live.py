@@ -43,7 +43,7 @@ from .session import Convergence, Session, SessionOptions
 from .status import LinkView, Status
 
 AUTOPILOTS = {3: "ArduPilot", 12: "PX4"}  # MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
-SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143}
+SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143, "quit": 130}  # "quit": the dashboard's q
 HEADING_SOURCES = ("none", "gyrocompass", "magnetometer", "reference")
 
 
@@ -237,7 +237,7 @@ class LiveAligner:
     def _final_doc(self) -> dict:
         """The result to hand back: the latest one, or a partial one when stopped early."""
         reason = self._stop_reason
-        if self.session is not None and not self.session.done and (reason in SIGNAL_EXIT or reason == "quit"):
+        if self.session is not None and not self.session.done and reason in SIGNAL_EXIT:
             doc = self.session.finish(reason=f"interrupted by {reason}")
             doc = dict(doc, message=f"interrupted ({reason}): {doc['message']}", interrupted=reason)
             self._remember(doc)

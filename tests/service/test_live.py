@@ -26,7 +26,7 @@ def _site(r):
     return r.truth.site
 
 
-async def _align(batch, r, speed=20.0, daemon=False, run_for_s=None, **opts):
+async def _align(batch, r, speed=20.0, daemon=False, run_for_s=None, stop_reason="SIGTERM", **opts):
     port = free_port()
     events = []
     sc_sensor = load_scenario("mems")
@@ -39,7 +39,7 @@ async def _align(batch, r, speed=20.0, daemon=False, run_for_s=None, **opts):
     ptask = asyncio.create_task(peer.run())
     if run_for_s is not None:
         await asyncio.sleep(run_for_s)
-        live.stop("SIGTERM")
+        live.stop(stop_reason)
     doc = await asyncio.wait_for(run, 60)
     ptask.cancel()
     await asyncio.gather(ptask, return_exceptions=True)
@@ -90,14 +90,16 @@ def test_a_peer_at_20x_real_time_aligns_from_its_own_timestamps():
     assert doc["input"]["rate_hz"] == pytest.approx(r.imu.rate_hz, rel=0.01)  # the vehicle's clock, not ours
 
 
-def test_sigterm_in_fine_alignment_writes_a_partial_result():
+@pytest.mark.parametrize("reason, code", [("SIGTERM", 143), ("quit", 130)])
+def test_sigterm_or_q_in_fine_alignment_writes_a_partial_result(reason, code):
     r = simulate("mems", 1, duration_s=200.0)
-    doc, live, peer, events = asyncio.run(_align(r.imu, r, speed=10.0, run_for_s=3.0, early_stop=False))
-    assert live.phase == "fine" or doc.get("interrupted") == "SIGTERM"
-    assert doc["interrupted"] == "SIGTERM" and exit_code(doc, live) == 143
-    assert doc["attitude"] is not None and "interrupted (SIGTERM)" in doc["message"]
+    doc, live, peer, events = asyncio.run(_align(r.imu, r, speed=10.0, run_for_s=3.0, stop_reason=reason,
+                                                 early_stop=False))
+    assert doc["interrupted"] == reason and exit_code(doc, live) == code
+    assert doc["attitude"] is not None and f"interrupted ({reason})" in doc["message"]
+    assert any(e["event"] == "phase" and e["phase"] == "fine" for e in events)  # it was in fine alignment
     texts = " ".join(m.text for m in peer.of("STATUSTEXT"))
-    assert "stopped by SIGTERM" in texts
+    assert f"stopped by {reason}" in texts
 
 
 def test_daemon_rest_turn_rest_gives_two_results():
