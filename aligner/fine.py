@@ -282,10 +282,10 @@ class Aligner:
 
     def coarse_rest_s(self) -> float:
         """Seconds of uninterrupted rest collected towards the coarse window (coarse phase)."""
-        if self.phase != "coarse" or not self._coarse_buf:
+        parts = [b for b in self._coarse_buf if len(b)] if self.phase == "coarse" else []
+        if not parts:
             return 0.0
-        b = ImuBatch.concat(self._coarse_buf)
-        return float(b.t[-1] - b.t[0] + self._dt_nominal) if len(b) else 0.0
+        return float(parts[-1].t[-1] - parts[0].t[0] + self._dt_nominal)
 
     def _judged_until(self) -> float:
         h = self._detector.history_t

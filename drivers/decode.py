@@ -15,6 +15,7 @@ it (``LSB^2 / 12`` per sample).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,6 +75,8 @@ def decode(msg):
 
 
 INT16_SATURATED = 32767  # counts: a reading at the end of the int16 range is clipped
+_GYRO_SAT = (INT16_SATURATED - 0.5) * INT16_GYRO_LSB  # the same limits in SI, per sample (StreamAssembler)
+_ACCEL_SAT = (INT16_SATURATED - 0.5) * INT16_ACCEL_LSB
 
 
 def screen(message: str, t, gyro, accel) -> tuple[np.ndarray, int, int]:
@@ -140,10 +143,11 @@ class StreamAssembler:
         if d is None:
             return None
         key, t, w, a, m = d
-        keep, nf, ns = screen(key.message, t, w, a)
-        if not keep[0]:
-            self.nonfinite[key] = self.nonfinite.get(key, 0) + nf
-            self.saturated[key] = self.saturated.get(key, 0) + ns
+        if not (math.isfinite(t) and np.isfinite(w).all() and np.isfinite(a).all()):
+            self.nonfinite[key] = self.nonfinite.get(key, 0) + 1
+            return key
+        if key.message != "HIGHRES_IMU" and (np.abs(w).max() >= _GYRO_SAT or np.abs(a).max() >= _ACCEL_SAT):
+            self.saturated[key] = self.saturated.get(key, 0) + 1
             return key
         off = self._offset.get(key, 0.0)
         last = self._last.get(key)

@@ -24,12 +24,12 @@ import numpy as np
 
 from aligner import units as u
 from aligner.attitude import dcm_to_quat, euler_to_dcm
+from aligner.service.status import PHASES
 
 from .links import mavlink2 as mv
 
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
 FORBIDDEN = {"ODOMETRY", "ATT_POS_MOCAP", "VISION_POSITION_ESTIMATE", "VISION_SPEED_ESTIMATE", "VISION_POSITION_DELTA"}
-PHASES = ("connecting", "waiting_for_imu", "waiting_for_rest", "coarse", "fine", "result", "monitoring")
 SEVERITY = {"aligned": mv.MAV_SEVERITY_NOTICE, "not_converged": mv.MAV_SEVERITY_WARNING, "no_data": mv.MAV_SEVERITY_WARNING,
             "bad_input": mv.MAV_SEVERITY_ERROR, "motion": mv.MAV_SEVERITY_WARNING, "link_lost": mv.MAV_SEVERITY_ERROR}
 

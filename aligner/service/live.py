@@ -39,12 +39,11 @@ from ..errors import AlignerError
 from ..fine import Aiding
 from ..motion import RestDetector
 from .result import result_dict
-from .session import Convergence, Session, SessionOptions
-from .status import LinkView, Status
+from .session import Convergence, Session, SessionOptions, aiding_for
+from .status import HEADING_SOURCES, LinkView, Status
 
 AUTOPILOTS = {3: "ArduPilot", 12: "PX4"}  # MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
 SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143, "quit": 130}  # "quit": the dashboard's q
-HEADING_SOURCES = ("none", "gyrocompass", "magnetometer", "reference")
 
 
 @dataclass(frozen=True)
@@ -161,6 +160,7 @@ class LiveAligner:
         self._params = None  # a ParamClient while parameters are being written
         self._param_task = None
         self.kernel_dropped = 0
+        self._kernel_read_at = -1.0
 
     # ------------------------------------------------------------------ control
     def stop(self, reason: str = "stopped"):
@@ -284,8 +284,8 @@ class LiveAligner:
         from drivers.decode import screen_note
 
         doc = dict(doc)
+        self._kernel_read_at = -1.0  # a result: the latest count
         doc["input"] = dict(doc.get("input") or {}, dropped=self._dropped(), corrupt=self._corrupt())
-        doc["input"].pop("corrupt_frames", None)
         if self.key is not None:
             a = self.assembler
             nf, ns = a.nonfinite.get(self.key, 0), a.saturated.get(self.key, 0)
@@ -410,17 +410,7 @@ class LiveAligner:
 
     def _aiding(self, batch) -> Aiding:
         o = self.opts
-        ref = tuple(np.deg2rad(o.reference_rpy_deg)) if (o.aiding == "reference" and o.reference_rpy_deg) else None
-        has_mag = batch.mag is not None and np.isfinite(batch.mag).all(axis=1).mean() > 0.5
-        decl = None
-        if has_mag and o.aiding == "auto":
-            from ..magnetic import declination
-
-            s = self.site.as_dict()
-            decl = declination(s["lat_deg"], s["lon_deg"], s["alt_m"])
-        return Aiding(zupt=True, position=True, reference_rpy=ref,
-                      reference_sigma=(np.deg2rad(o.reference_sigma_deg),) * 3,
-                      magnetometer=decl is not None, declination=decl)
+        return aiding_for(self.site, batch, o.aiding, o.reference_rpy_deg, o.reference_sigma_deg)
 
     def _new_session(self):
         self.session = None  # made on the next batch (the aiding depends on what it holds)
@@ -481,8 +471,7 @@ class LiveAligner:
         info["duration_s"] = round(float(batch.t[-1]) - self._t0_vehicle, 3)
         if info["duration_s"] > 0:
             info["rate_hz"] = round((info["samples"] - 1) / info["duration_s"], 3)
-        info["dropped"] = self._dropped()
-        info["corrupt_frames"] = self._corrupt()
+
 
     def _track(self):
         s = self.session
@@ -684,9 +673,12 @@ class LiveAligner:
         """Overload drops (the queue to the decoder), stream repeats, and datagrams the
         kernel dropped (UDP on Linux)."""
         d = self.link.dropped if self.link is not None else 0
-        k = self.link.kernel_drops() if self.link is not None else None
-        if k is not None:
-            self.kernel_dropped = k
+        now = time.monotonic()
+        if self.link is not None and now - self._kernel_read_at >= 0.5:  # a /proc read: not at every call
+            self._kernel_read_at = now
+            k = self.link.kernel_drops()
+            if k is not None:
+                self.kernel_dropped = k
         return int(d + sum(self.assembler.dropped.values()) + self.kernel_dropped)
 
     def _corrupt(self):

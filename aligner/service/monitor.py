@@ -19,9 +19,7 @@ import numpy as np
 
 from .. import units as u
 from ..attitude import dcm_to_euler, quat_to_dcm, wrap_360
-from .status import PHASES, LinkView, Status
-
-HEADING_SOURCES = ("none", "gyrocompass", "magnetometer", "reference")
+from .status import HEADING_SOURCES, PHASES, LinkView, Status
 
 
 def _fin(x):

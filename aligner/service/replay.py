@@ -13,11 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import BadInputError, NoDataError
-from ..fine import Aiding
 from ..imu import ImuBatch
 from ..motion import RestDetector
 from .result import result_dict
-from .session import Convergence, Session, SessionOptions
+from .session import Convergence, Session, SessionOptions, aiding_for
 
 MIN_RATE_HZ = 50.0
 
@@ -103,21 +102,9 @@ def replay(path, site, sensor, opts: ReplayOptions | None = None, convergence: C
         return fail("bad_input", why)
 
     # aiding
-    ref = None
-    if opts.aiding == "reference":
-        if opts.reference_rpy_deg is None:
-            return fail("bad_input", "--aiding reference needs --reference-rpy R,P,Y (degrees)")
-        ref = tuple(np.deg2rad(opts.reference_rpy_deg))
-    has_mag = batch.mag is not None and np.isfinite(batch.mag).all(axis=1).mean() > 0.5
-    decl = None
-    if has_mag and opts.aiding == "auto":
-        from ..magnetic import declination
-
-        s = site.as_dict()
-        decl = declination(s["lat_deg"], s["lon_deg"], s["alt_m"])
-    aid = Aiding(zupt=True, position=True, reference_rpy=ref,
-                 reference_sigma=(np.deg2rad(opts.reference_sigma_deg),) * 3,
-                 magnetometer=decl is not None, declination=decl)
+    if opts.aiding == "reference" and opts.reference_rpy_deg is None:
+        return fail("bad_input", "--aiding reference needs --reference-rpy R,P,Y (degrees)")
+    aid = aiding_for(site, batch, opts.aiding, opts.reference_rpy_deg, opts.reference_sigma_deg)
     aid_names = aid.names()
 
     # arming ends the rest: spinning propellers, and a steady hover looks like rest to an IMU

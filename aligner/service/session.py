@@ -64,6 +64,22 @@ class SessionOptions:
     status_every_s: float = 1.0  # vehicle seconds between convergence checks
 
 
+def aiding_for(site, batch, aiding="auto", reference_rpy_deg=None, reference_sigma_deg=1e-5) -> Aiding:
+    """The aiding a stream allows: zero velocity and the known site always; a reference
+    attitude when asked; the magnetometer (with the WMM declination) in ``auto`` mode when
+    most samples carry one."""
+    ref = tuple(np.deg2rad(reference_rpy_deg)) if aiding == "reference" and reference_rpy_deg is not None else None
+    has_mag = batch.mag is not None and np.isfinite(batch.mag).all(axis=1).mean() > 0.5
+    decl = None
+    if has_mag and aiding == "auto":
+        from ..magnetic import declination
+
+        s = site.as_dict()
+        decl = declination(s["lat_deg"], s["lon_deg"], s["alt_m"])
+    return Aiding(zupt=True, position=True, reference_rpy=ref, reference_sigma=(np.deg2rad(reference_sigma_deg),) * 3,
+                  magnetometer=decl is not None, declination=decl)
+
+
 def _quantities(doc) -> dict:
     """name -> (sigma in threshold units, threshold key, is a gyrocompass heading, at
     its floor). An attitude angle that the data do not determine (its sigma is set by

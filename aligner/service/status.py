@@ -12,6 +12,9 @@ from dataclasses import dataclass, field
 # the phases, in order (drivers.publish.PHASES mirrors this for ALN_PHASE)
 PHASES = ("connecting", "waiting_for_imu", "waiting_for_rest", "coarse", "fine", "result", "monitoring")
 
+# ALN_HSRC's numbering
+HEADING_SOURCES = ("none", "gyrocompass", "magnetometer", "reference")
+
 PHASE_LABEL = {
     "connecting": "connecting",
     "waiting_for_imu": "waiting for IMU data (stream requested)",
