@@ -3,7 +3,6 @@
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,8 +11,9 @@ from aligner.earth import Site
 from aligner.service.config import load_sensor_profile
 from aligner.service.replay import ReplayOptions, replay
 from drivers.logs import read_log
+from sim.shared_data import shared_data
 
-DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
+DATA = shared_data()
 SITE = Site(47.4, 8.5, 400.0)  # the PX4 logs carry no position; levelling does not depend on it
 
 

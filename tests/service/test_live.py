@@ -26,7 +26,7 @@ def _site(r):
     return r.truth.site
 
 
-async def _align(batch, r, speed=20.0, daemon=False, run_for_s=None, stop_reason="SIGTERM", **opts):
+async def _align(batch, r, speed=20.0, daemon=False, run_for_s=None, stop_reason="SIGTERM", results=None, **opts):
     port = free_port()
     events = []
     sc_sensor = load_scenario("mems")
@@ -37,7 +37,12 @@ async def _align(batch, r, speed=20.0, daemon=False, run_for_s=None, stop_reason
     peer = Peer(batch, port, speed=speed)
     run = asyncio.create_task(live.run())
     ptask = asyncio.create_task(peer.run())
-    if run_for_s is not None:
+    if results is not None:  # stop once that many results are in (bounded: 60 s)
+        t_end = time.monotonic() + 60.0
+        while len(live.results) < results and time.monotonic() < t_end and not run.done():
+            await asyncio.sleep(0.05)
+        live.stop(stop_reason)
+    elif run_for_s is not None:
         await asyncio.sleep(run_for_s)
         live.stop(stop_reason)
     doc = await asyncio.wait_for(run, 60)
@@ -113,7 +118,7 @@ def test_daemon_rest_turn_rest_gives_two_results():
     turn = (b.t > b.t[0] + 70.0) & (b.t <= b.t[0] + 73.0)
     g[turn, 2] += np.deg2rad(30.0)
     batch = ImuBatch(b.t, g, b.accel, b.mag, b.accel_lsb, b.gyro_lsb)
-    doc, live, peer, events = asyncio.run(_align(batch, r, speed=25.0, daemon=True, run_for_s=7.0, fine_s=30.0))
+    doc, live, peer, events = asyncio.run(_align(batch, r, speed=25.0, daemon=True, results=2, fine_s=30.0))
     assert len(live.results) == 2, [d["message"] for d in live.results]
     first, second = live.results
     assert first["status"] == "aligned" and second["status"] == "aligned"

@@ -4,7 +4,6 @@ The data file is read in place from ``../shared/data`` (never copied into the pr
 If it is absent the tests fail, they do not skip.
 """
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,8 +13,9 @@ from aligner.attitude import euler_to_dcm, wrap_pi
 from aligner.coarse import level, magnetic_heading
 from aligner.errors import BadInputError
 from sim.broad import load_broad
+from sim.shared_data import shared_data
 
-DATA = Path(__file__).resolve().parents[3] / "shared" / "data" / "broad-02-slow-rotation.mat"
+DATA = shared_data() / "broad-02-slow-rotation.mat"
 G = 9.81
 
 
