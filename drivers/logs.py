@@ -91,12 +91,95 @@ def _monotonic(t, arrays, source, warnings):
 
 
 def read_tlog(path) -> LogData:
-    """A MAVLink telemetry log: 8-byte big-endian microsecond stamp, then the packet."""
+    """A MAVLink telemetry log: 8-byte big-endian microsecond stamp, then the packet.
+
+    A clean log is decoded vectorized (:mod:`drivers.tlogscan`, several times pymavlink's
+    rate); a damaged one by pymavlink's parser, which resynchronizes after the damage.
+    Both give the same samples."""
+    p = _check_file(path)
+    out = LogData(source=str(p))
+    with open(p, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        got = _tlog_fast(mm, out)
+    if got is None:
+        got = _tlog_slow(p, out)
+    streams, arm_log_t = got
+    for key, (t, w, a, m, log_t) in streams.items():
+        t, (w, a, m, log_t) = _monotonic(t, [w, a, m, log_t], f"{p.name} {key}", out.warnings)
+        if arm_log_t and not out.armed_at and len(t) > 1:
+            # arming seen in log time: the vehicle time of the IMU stream at that moment
+            out.armed_at = list(np.interp(arm_log_t, log_t, t))
+        la, lg = quantization(key.message)
+        out.streams[key] = ImuBatch(t, w, a, m, la, lg, {"stream": str(key)})
+    return out
+
+
+def _heartbeat(out: LogData, mav_type: int, autopilot: int, base_mode: int, log_t: float, arm_log_t: list) -> None:
+    if mav_type == 6 or autopilot == 8:  # a GCS, or MAV_AUTOPILOT_INVALID
+        return
+    out.autopilot = {3: "ardupilot", 12: "px4"}.get(autopilot, str(autopilot))
+    if base_mode & 128:  # MAV_MODE_FLAG_SAFETY_ARMED
+        arm_log_t.append(log_t)
+    else:
+        out.disarmed_seen = True
+
+
+def _tlog_fast(buf, out: LogData):
+    """{StreamKey: (t, gyro, accel, mag, log_t)} and the armed log stamps of a clean log,
+    else None (as :func:`decode.decode`, message for message)."""
+    from .decode import INT16_ACCEL_LSB, INT16_GYRO_LSB, INT16_MAG_LSB, _HR_ACC, _HR_GYRO, _HR_MAG
+    from .tlogscan import HEARTBEAT_ID, IMU_IDS, scan_tlog
+
+    sc = scan_tlog(buf)
+    if sc is None:
+        return None
+    arm_log_t: list = []
+    if HEARTBEAT_ID in sc.messages:
+        rec, _, _, log_t, _ = sc.messages[HEARTBEAT_ID]
+        for ty, ap, bm, lt in zip(rec["type"].tolist(), rec["autopilot"].tolist(), rec["base_mode"].tolist(),
+                                  log_t.tolist()):
+            _heartbeat(out, ty, ap, bm, lt, arm_log_t)
+    streams: dict = {}
+    order: list = []  # (first frame's offset, key): streams in the order they appear, as the slow path
+    for mid, name in IMU_IDS.items():
+        if mid not in sc.messages:
+            continue
+        rec, sysid, compid, log_t, pos = sc.messages[mid]
+        f = lambda *n: np.column_stack([rec[x].astype(float) for x in n])  # noqa: E731
+        w, acc, mag = f("xgyro", "ygyro", "zgyro"), f("xacc", "yacc", "zacc"), f("xmag", "ymag", "zmag")
+        if name == "HIGHRES_IMU":
+            upd = rec["fields_updated"].astype(np.int64)
+            use = ((upd & _HR_ACC) != 0) & ((upd & _HR_GYRO) != 0)
+            mag = np.where(((upd & _HR_MAG) != 0)[:, None], mag * 1e-4, np.nan)
+            t = rec["time_usec"] * 1e-6
+            inst = rec["id"].astype(np.int64)
+        else:
+            use = np.ones(len(rec), bool)
+            w, acc, mag = w * INT16_GYRO_LSB, acc * INT16_ACCEL_LSB, mag * INT16_MAG_LSB
+            if name == "RAW_IMU":
+                t, inst = rec["time_usec"] * 1e-6, rec["id"].astype(np.int64)
+            else:
+                t = rec["time_boot_ms"] * 1e-3
+                inst = np.full(len(rec), {"SCALED_IMU": 0, "SCALED_IMU2": 1, "SCALED_IMU3": 2}[name])
+        groups = np.stack([sysid, compid, inst], axis=1)[use]
+        if not len(groups):
+            continue
+        uniq, inv = np.unique(groups, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        cols = [x[use] for x in (t, w, acc, mag, log_t)]
+        pos = pos[use]
+        for g, (sy, co, ins) in enumerate(uniq.tolist()):
+            m = inv == g
+            key = StreamKey(int(sy), int(co), name, int(ins))
+            streams[key] = tuple(c[m] for c in cols)
+            order.append((int(pos[m][0]), key))
+    return {k: streams[k] for _, k in sorted(order, key=lambda x: x[0])}, arm_log_t
+
+
+def _tlog_slow(p: Path, out: LogData):
+    """pymavlink's reader, message by message (any log, damaged or not)."""
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
-    p = _check_file(path)
-    out = LogData(source=str(p))
     try:
         conn = mavutil.mavlink_connection(str(p), robust_parsing=True, notimestamps=False)
     except Exception as exc:  # pymavlink raises plain exceptions for unreadable files
@@ -119,13 +202,7 @@ def read_tlog(path) -> LogData:
             bad += 1
             continue
         if name == "HEARTBEAT":
-            if msg.type == 6 or msg.autopilot == 8:  # a GCS, or MAV_AUTOPILOT_INVALID
-                continue
-            out.autopilot = {3: "ardupilot", 12: "px4"}.get(msg.autopilot, str(msg.autopilot))
-            if msg.base_mode & 128:  # MAV_MODE_FLAG_SAFETY_ARMED
-                arm_log_t.append(getattr(msg, "_timestamp", 0.0))
-            else:
-                out.disarmed_seen = True
+            _heartbeat(out, msg.type, msg.autopilot, msg.base_mode, getattr(msg, "_timestamp", 0.0), arm_log_t)
             continue
         if name == "ATTITUDE":
             continue
@@ -136,19 +213,13 @@ def read_tlog(path) -> LogData:
         rows.setdefault(key, []).append((t, w, a, m, getattr(msg, "_timestamp", 0.0)))
     out.corrupt = bad
     conn.close()
-    for key, r in rows.items():
-        t = np.array([x[0] for x in r])
-        arrs = [np.array([x[i] for x in r]) for i in (1, 2, 3)]
-        log_t = np.array([x[4] for x in r])
-        t, (*arrs, log_t) = _monotonic(t, arrs + [log_t], f"{p.name} {key}", out.warnings)
-        if arm_log_t and not out.armed_at and len(t) > 1:
-            # arming seen in log time: the vehicle time of the IMU stream at that moment
-            out.armed_at = list(np.interp(arm_log_t, log_t, t))
-        la, lg = quantization(key.message)
-        out.streams[key] = ImuBatch(t, arrs[0], arrs[1], arrs[2], la, lg, {"stream": str(key)})
-    if not out.streams and bad and not rows:
+    if bad and not rows:
         raise BadInputError(f"{p}: no MAVLink frame could be decoded ({bad} corrupt): not a telemetry log?")
-    return out
+    streams = {}
+    for key, r in rows.items():
+        streams[key] = (np.array([x[0] for x in r]), *(np.array([x[i] for x in r]) for i in (1, 2, 3)),
+                        np.array([x[4] for x in r]))
+    return streams, arm_log_t
 
 
 def read_ulog(path) -> LogData:
