@@ -5,6 +5,8 @@ All angles in radians, heights in metres, rates in rad/s.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 R_E = 6378137.0  # m, semi-major axis (method.md section 2)
@@ -57,6 +59,13 @@ def gravity(lat, h):
     """
     s2 = np.sin(lat) ** 2
     g0 = GAMMA_E * (1.0 + _K_SOM * s2) / np.sqrt(1.0 - E2 * s2)
+    return g0 * (1.0 - 2.0 / R_E * (1.0 + _F + _M_GEO - 2.0 * _F * s2) * h + 3.0 / R_E**2 * h**2)
+
+
+def gravity_scalar(lat: float, h: float) -> float:
+    """:func:`gravity` for one point, in scalar arithmetic (the per-interval path)."""
+    s2 = math.sin(lat) ** 2
+    g0 = GAMMA_E * (1.0 + _K_SOM * s2) / math.sqrt(1.0 - E2 * s2)
     return g0 * (1.0 - 2.0 / R_E * (1.0 + _F + _M_GEO - 2.0 * _F * s2) * h + 3.0 / R_E**2 * h**2)
 
 

@@ -42,7 +42,7 @@ from .imu import ImuBatch, validate
 from .motion import RestDetector
 from .observability import Estimate, euler_jacobian, report
 from .sensor import SensorModel
-from .strapdown import Intervals, NavState, body_rotations, compensate, held_trajectory, nav_step, preintegrate
+from .strapdown import Intervals, NavState, body_rotations, compensate_rows, held_trajectory, nav_step, preintegrate
 
 METHODS = ("proposed", "conventional")
 
@@ -537,14 +537,17 @@ class Aligner:
         C_ref = euler_to_dcm(*a.reference_rpy) if a.reference_rpy is not None else None
         w_ie = earth.omega_ie_n(site.lat)
         g_n = np.array([0.0, 0.0, site.g])
-        for k in range(len(iv)):
-            T = float(iv.T[k])
+        # the intervals' rows as Python lists once (indexing numpy rows per step costs more)
+        rows = zip(iv.T.tolist(), (iv.alpha + iv.beta).tolist(), iv.c_con.tolist(), (iv.dv_sum + iv.dv_rot).tolist(),
+                   iv.s_tdv.tolist(), iv.s_thdt.tolist())
+        mstack: dict = {}  # measurement set -> (H, R, H6, R6): the same at every rest step without mag/reference
+        for k, (T, ab, cc, dd, st, sh) in enumerate(rows):
             if conv:
                 b_a, b_g = p.b_a, p.b_g
             else:
                 b_a, b_g = p.fixed_U if p.fixed_U is not None else self._proposed_means(p, g_n, w_ie, C_ref)
                 p.b_a, p.b_g = b_a, b_g
-            phi, dvb = compensate(iv, k, b_a, b_g)
+            phi, dvb = compensate_rows(T, ab, cc, dd, st, sh, b_a, b_g)
             C_prev = p.nav.C_b_n
             f_b = dvb / T
             moving = not rest[k]
@@ -560,7 +563,8 @@ class Aligner:
             # invent information about unobservable biases (the EKF inconsistency).
             C_lin = p.C_lin
             key = None if moving else (round(T, 9),)
-            if key is not None and p.cache_key == key and np.max(np.abs(p.cache_val[2] - C_lin)) < 1e-6:
+            if key is not None and p.cache_key == key and (p.cache_val[3] is C_lin
+                                                           or np.max(np.abs(p.cache_val[2] - C_lin)) < 1e-6):
                 Phi, Qd = p.cache_val[0], p.cache_val[1]
             else:
                 f_lin = f_b if moving else C_lin.T @ np.array([0.0, 0.0, -site.g])
@@ -569,7 +573,7 @@ class Aligner:
                 Phi, Qd = em.discretize(F, G @ Qc @ G.T, T)
                 if n == 18:
                     Phi, Qd = _augment(Phi, Qd, 3)
-                p.cache_key, p.cache_val = key, (Phi, Qd, C_lin.copy())
+                p.cache_key, p.cache_val = key, (Phi, Qd, C_lin.copy(), C_lin)
             p.nav = nav_step(p.nav, phi, dvb, T, g=g)
             if moving and p.C_traj is None:
                 # in motion the linearization point follows the measured rotation;
@@ -606,59 +610,72 @@ class Aligner:
                     # attitude would agree at any tilt, and the tilt would wander.
                     p.A += T * p.C_lin.T
             # -------- measurements at rest
-            Hs, ys, Rs, Rs6 = [], [], [], []  # Rs6: the 6-state filter's noise (no reference-error state)
+            ref = C_ref is not None and p.ref_valid
+            mag = a.magnetometer and iv.t_end[k] - p.last_mag_t >= 1.0 - 1e-9 and np.all(np.isfinite(iv.mag[k]))
+            if not (a.zupt or (a.position and conv) or ref or mag):
+                continue
+            ys = []  # in the order of the stacks' rows
             if a.zupt:
-                Hs.append(H_v)
-                ys.append(p.nav.v_n.copy())
-                Rs.append(R_v)
-                Rs6.append(R_v)
+                ys.append(p.nav.v_n)
             if a.position and conv:
-                Hs.append(H_r)
                 ys.append(p.nav.r - site.r)
-                Rs.append(R_pos)
-                Rs6.append(R_pos)
-            if C_ref is not None and p.ref_valid:
-                Hs.append(H_e)
+            if ref:
                 ys.append(attitude_error(p.nav.C_b_n, p.C_ref))
-                Rs.append(R_e)
-                Rs6.append(R_ref6)
-            if a.magnetometer and np.all(np.isfinite(iv.mag[k])) and iv.t_end[k] - p.last_mag_t >= 1.0 - 1e-9:
+            if mag:
                 p.last_mag_t = float(iv.t_end[k])
                 yh, Hh, Rh = self._mag_measurement(p.nav.C_b_n, iv.mag[k], int(iv.n[k]))
-                Hs.append(Hh)
                 ys.append(yh)
-                Rs.append(Rh)
-                Rs6.append(Rh)
-            if not Hs:
-                continue
-            H = np.vstack(Hs)
-            y = np.concatenate(ys)
-            R = _blockdiag(Rs)
             # the 15-state filter (conventional) or its audit covariance (proposed):
             # both positions are known, so the position rows apply to the audit too
-            if not conv and a.position:
-                H = np.vstack([H, H_r])
-                y = np.concatenate([y, p.nav.r - site.r])
-                R = _blockdiag([R, R_pos])
+            audit_pos = not conv and a.position
+            if audit_pos:
+                ys.append(p.nav.r - site.r)
+            y = np.concatenate(ys)
+            stack = None if mag else mstack.get(ref)
+            if stack is None:
+                Hs, Rs, Rs6 = [], [], []  # Rs6: the 6-state filter's noise (no reference-error state)
+                if a.zupt:
+                    Hs.append(H_v)
+                    Rs.append(R_v)
+                    Rs6.append(R_v)
+                if a.position and conv:
+                    Hs.append(H_r)
+                    Rs.append(R_pos)
+                    Rs6.append(R_pos)
+                if ref:
+                    Hs.append(H_e)
+                    Rs.append(R_e)
+                    Rs6.append(R_ref6)
+                if mag:
+                    Hs.append(Hh)
+                    Rs.append(Rh)
+                    Rs6.append(Rh)
+                m6 = sum(r_.shape[0] for r_ in Rs6)
+                if audit_pos:
+                    Hs.append(H_r)
+                    Rs.append(R_pos)
+                H = np.vstack(Hs)
+                R = _blockdiag(Rs)
+                H6 = H[:m6, 3:9]
+                keep6 = np.flatnonzero(np.any(H6 != 0, axis=1))
+                stack = (H, R, H6[keep6], _blockdiag(Rs6)[np.ix_(keep6, keep6)], keep6)
+                if not mag:
+                    mstack[ref] = stack
+            H, R, H6k, R6k, keep6 = stack
             x0 = np.zeros(n) if p.x is None else p.x
-            x, P, corr = kalman.correct(x0, p.P, y - H @ x0, H, R, gate=None)
+            x, P, corr = kalman.correct(x0, p.P, y if p.x is None else y - H @ x0, H, R, gate=None)
             p.nis_sum += corr.nis
             p.nis_n += corr.dof
+            p.P = P
             if conv:
-                p.P = P
                 if p.x is None:
                     self._feedback(p, x)
                 else:
                     p.x = x
             else:
-                p.P = P
                 # the 6-state filter of eq. 25: the dv and eps rows
-                m6 = sum(r_.shape[0] for r_ in Rs6)
-                H6 = H[:m6, 3:9]
-                R6 = _blockdiag(Rs6)
-                keep = np.any(H6 != 0, axis=1)
-                if keep.any():
-                    x6, P6, _ = kalman.correct(np.zeros(6), p.P6, y[:m6][keep], H6[keep], R6[np.ix_(keep, keep)], gate=None)
+                if len(keep6):
+                    x6, P6, _ = kalman.correct(np.zeros(6), p.P6, y[keep6], H6k, R6k, gate=None)
                     p.P6 = P6
                     p.nav.v_n = p.nav.v_n - x6[0:3]
                     p.nav.C_b_n = rot3(x6[3:6]) @ p.nav.C_b_n

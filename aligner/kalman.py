@@ -1,6 +1,6 @@
 """Kalman filter steps as plain functions (textbook names x, P, F, Q, H, R, K, S).
 
-The correction uses the Joseph form and Cholesky solves (never ``inv(S)``), and
+The correction uses the Joseph form and a Cholesky solve (never ``inv(S)``), and
 returns the normalized innovation squared so callers can gate and audit consistency.
 """
 
@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dposv as _dposv
 
 from .errors import BadInputError
 
@@ -42,6 +43,9 @@ def chi2_gate(dof: int, prob: float = 0.9999) -> float:
     return float(chi2.ppf(prob, dof))
 
 
+_EYE: dict = {}
+
+
 def correct(x, P, y, H, R, gate: float | None = None):
     """Measurement update in Joseph form.
 
@@ -57,24 +61,31 @@ def correct(x, P, y, H, R, gate: float | None = None):
     Returns
     -------
     x, P, Correction
+
+    ``S`` must be positive definite: the gain and the NIS come from a Cholesky solve of
+    ``S [a, b] = [y, H P]`` (LAPACK ``dposv``, which refuses an indefinite ``S``), never
+    from ``inv(S)``.
     """
     y = np.atleast_1d(np.asarray(y, dtype=float))
-    if not np.all(np.isfinite(y)):
+    if not np.isfinite(y).all():
         raise BadInputError("non-finite innovation: a measurement holds NaN or Inf")
     PHt = P @ H.T
     S = H @ PHt + R
-    try:
-        L = np.linalg.cholesky(S)
-    except np.linalg.LinAlgError:
+    M = np.empty((len(y), 1 + P.shape[0]))
+    M[:, 0] = y
+    M[:, 1:] = PHt.T
+    _, Z, info = _dposv(S, M, lower=1)  # Cholesky factor and solve in one LAPACK call
+    if info != 0:  # info > 0: S is not positive definite
         return x, P, Correction(False, float("inf"), len(y))
-    # S^-1 [y, H P] by two triangular solves on the Cholesky factor
-    Z = np.linalg.solve(L.T, np.linalg.solve(L, np.column_stack([y, PHt.T])))
-    Sy = Z[:, 0]
-    nis = float(y @ Sy)
+    nis = float(y @ Z[:, 0])
     if gate is not None and nis > gate:
         return x, P, Correction(False, nis, len(y))
     K = Z[:, 1:].T  # K = P H^T S^-1
     x = x + K @ y
-    IKH = np.eye(P.shape[0]) - K @ H
+    n = P.shape[0]
+    eye = _EYE.get(n)
+    if eye is None:
+        eye = _EYE[n] = np.eye(n)
+    IKH = eye - K @ H
     P = IKH @ P @ IKH.T + K @ R @ K.T
     return x, 0.5 * (P + P.T), Correction(True, nis, len(y))

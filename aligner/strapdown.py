@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from . import earth
-from .attitude import cross3, rot3
+from .attitude import rot3
 
 _FIELDS = ("t_end", "T", "alpha", "beta", "dv_sum", "dv_rot", "s_tdv", "s_thdt", "c_con", "mag", "n")
 
@@ -148,9 +148,24 @@ def compensate(iv: Intervals, k: int, b_a, b_g):
     First order in the bias (the dropped terms are ``(b T)^2``: 2.5e-7 rad for a MEMS
     gyro bias of 0.3 deg/s over 0.1 s).
     """
-    T = iv.T[k]
-    phi = iv.alpha[k] - b_g * T + iv.beta[k] - 0.5 * cross3(b_g, iv.c_con[k])
-    dvb = iv.dv_sum[k] - b_a * T + iv.dv_rot[k] - cross3(b_g, iv.s_tdv[k]) - cross3(iv.s_thdt[k], b_a)
+    return compensate_rows(float(iv.T[k]), iv.alpha[k] + iv.beta[k], iv.c_con[k], iv.dv_sum[k] + iv.dv_rot[k],
+                           iv.s_tdv[k], iv.s_thdt[k], b_a, b_g)
+
+
+def compensate_rows(T, ab, cc, dd, st, sh, b_a, b_g):
+    """:func:`compensate` on one interval's rows, given as 3-sequences: ``ab`` = alpha +
+    beta, ``cc`` = c_con, ``dd`` = dv_sum + dv_rot, ``st`` = s_tdv, ``sh`` = s_thdt."""
+    a0, a1, a2 = (float(v) for v in b_a)
+    g0, g1, g2 = (float(v) for v in b_g)
+    c0, c1, c2 = cc
+    s0, s1, s2 = st
+    h0, h1, h2 = sh
+    phi = np.array([ab[0] - g0 * T - 0.5 * (g1 * c2 - g2 * c1),
+                    ab[1] - g1 * T - 0.5 * (g2 * c0 - g0 * c2),
+                    ab[2] - g2 * T - 0.5 * (g0 * c1 - g1 * c0)])
+    dvb = np.array([dd[0] - a0 * T - (g1 * s2 - g2 * s1) - (h1 * a2 - h2 * a1),
+                    dd[1] - a1 * T - (g2 * s0 - g0 * s2) - (h2 * a0 - h0 * a2),
+                    dd[2] - a2 * T - (g0 * s1 - g1 * s0) - (h0 * a1 - h1 * a0)])
     return phi, dvb
 
 
@@ -171,26 +186,31 @@ def nav_step(nav: NavState, phi, dv_b, T, g=None) -> NavState:
 
     ``C(k+1) = exp(-[zeta x]) C(k) exp([phi x])`` with ``zeta = omega_in_n T``;
     ``v(k+1) = v + (I - [zeta x]/2) C(k) dv_b + (g_n - (2 w_ie + w_en) x v) T``.
+    (Scalar arithmetic: this runs once per filter interval.)
     """
-    lon, lat, h = nav.r
-    v = nav.v_n
+    lon, lat, h = nav.r.tolist()
+    vN, vE, vD = nav.v_n.tolist()
     sL, cL = math.sin(lat), math.cos(lat)
     d = 1.0 - earth.E2 * sL * sL
     N = earth.R_E / math.sqrt(d)
     M = earth.R_E * (1.0 - earth.E2) / (d * math.sqrt(d))
     W = earth.OMEGA_E
-    w_ie = np.array([W * cL, 0.0, -W * sL])
-    w_en = np.array([v[1] / (N + h), -v[0] / (M + h), -v[1] * sL / cL / (N + h)])
-    zeta = (w_ie + w_en) * T
+    ieN, ieD = W * cL, -W * sL
+    enN, enE, enD = vE / (N + h), -vN / (M + h), -vE * sL / cL / (N + h)
+    zN, zE, zD = (ieN + enN) * T, enE * T, (ieD + enD) * T
     C = nav.C_b_n
-    dvn = C @ dv_b
-    dvn = dvn - 0.5 * cross3(zeta, dvn)
-    gv = float(earth.gravity(lat, h)) if g is None else g
-    v_new = v + dvn + (np.array([0.0, 0.0, gv]) - cross3(2 * w_ie + w_en, v)) * T
-    C_new = rot3(-zeta) @ C @ rot3(phi)
-    vm = 0.5 * (v + v_new)
-    r_new = nav.r + np.array([vm[1] / ((N + h) * cL), vm[0] / (M + h), -vm[2]]) * T
-    return NavState(C_new, v_new, r_new)
+    a, b, c = (C @ dv_b).tolist()
+    # dvn - 0.5 zeta x dvn
+    a, b, c = a - 0.5 * (zE * c - zD * b), b - 0.5 * (zD * a - zN * c), c - 0.5 * (zN * b - zE * a)
+    gv = earth.gravity_scalar(lat, h) if g is None else g
+    wN, wE, wD = 2 * ieN + enN, enE, 2 * ieD + enD  # 2 w_ie + w_en
+    nN = vN + a - (wE * vD - wD * vE) * T
+    nE = vE + b - (wD * vN - wN * vD) * T
+    nD = vD + c + (gv - (wN * vE - wE * vN)) * T
+    C_new = rot3((-zN, -zE, -zD)) @ C @ rot3(phi)
+    mN, mE, mD = 0.5 * (vN + nN), 0.5 * (vE + nE), 0.5 * (vD + nD)
+    r_new = np.array([lon + mE / ((N + h) * cL) * T, lat + mN / (M + h) * T, h - mD * T])
+    return NavState(C_new, np.array([nN, nE, nD]), r_new)
 
 
 def carry_back(C_end, iv: Intervals, b_g, lat) -> np.ndarray:

@@ -50,3 +50,11 @@ def test_covariance_stays_symmetric_positive_definite(seed):
         _, P, _ = kalman.correct(np.zeros(n), P, rng.normal(size=m), H, R)
         assert np.allclose(P, P.T, atol=0)
         assert np.linalg.eigvalsh(P).min() > 0
+
+
+def test_an_indefinite_innovation_covariance_is_refused_not_used():
+    P = np.diag([1.0, 1.0])
+    H = np.eye(2)
+    R = np.diag([-3.0, 1.0])  # S = P + R has a negative eigenvalue
+    x, P1, c = kalman.correct(np.zeros(2), P, np.array([1.0, 0.0]), H, R)
+    assert not c.accepted and c.nis == float("inf") and P1 is P and np.all(x == 0)
