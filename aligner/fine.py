@@ -42,7 +42,8 @@ from .imu import ImuBatch, validate
 from .motion import RestDetector
 from .observability import Estimate, euler_jacobian, report
 from .sensor import SensorModel
-from .strapdown import Intervals, NavState, body_rotations, compensate_rows, held_trajectory, nav_step, preintegrate
+from .strapdown import (Intervals, NavState, body_rotations, compensate_rows, held_trajectory, merge_rest, nav_step,
+                        preintegrate)
 
 METHODS = ("proposed", "conventional")
 
@@ -490,12 +491,38 @@ class Aligner:
         self._intervals.append(iv)
         self._rest.append(rest)
         self._fine_rest_s += float(np.sum(iv.T[rest]))
-        if len(self._intervals) > 256:
-            # a few large blocks rather than thousands of small ones (the estimate no longer
-            # concatenates everything each time, so copies of this aligner share the blocks)
-            self._intervals = [Intervals.concat(self._intervals)]
-            self._rest = [np.concatenate(self._rest)]
         self._run(self._pass, iv, rest)
+        if len(self._intervals) > 256:
+            self._compact()
+
+    #: s of the newest stored intervals kept at the filter rate (the longest max_fine_s of
+    #: the sensor profiles: an alignment within them never sees a coarsened interval)
+    KEEP_FULL_S = 900.0
+    #: s, the length of a coarsened rest interval
+    MERGE_S = 1.0
+
+    def _compact(self):
+        """A few large blocks rather than thousands of small ones (copies of this aligner
+        share the blocks), and rest older than the newest :attr:`KEEP_FULL` intervals
+        merged into :attr:`MERGE_S` intervals: what a second pass needs of a long rest is
+        its sums, so memory grows with the rest's length over MERGE_S, not with the
+        filter rate (the current pass has already used every stored interval). The
+        second pass over 1-s steps is a little less efficient (the conventional filter's
+        bias sigma 3% larger on two-position with all of its rest coarsened), and says so
+        in its own sigma."""
+        iv = Intervals.concat(self._intervals)
+        rest = np.concatenate(self._rest)
+        blocks, rblocks = [iv], [rest]
+        keep = int(self.KEEP_FULL_S * self.config.filter_rate_hz)
+        if len(iv) > keep + max(256, keep // 4):
+            cut = len(iv) - keep
+            old, old_rest = merge_rest(iv.take(slice(0, cut)), rest[:cut], self.MERGE_S)
+            blocks = [old, iv.take(slice(cut, None))]
+            rblocks = [old_rest, rest[cut:]]
+            if len(old) < cut:
+                blocks = [Intervals.concat(blocks)]
+                rblocks = [np.concatenate(rblocks)]
+        self._intervals, self._rest = blocks, rblocks
 
     def _t_prev_end(self):
         for iv in reversed(self._intervals):

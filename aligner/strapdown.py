@@ -136,6 +136,68 @@ def preintegrate(t, gyro, accel, dt, starts, mag=None) -> Intervals:
     )
 
 
+def merge_rest(iv: Intervals, rest: np.ndarray, max_T: float) -> tuple[Intervals, np.ndarray]:
+    """Coarsen runs of consecutive rest intervals into intervals of at most ``max_T`` s.
+
+    The merged quantities are those :func:`preintegrate` gives over the union of the
+    samples: exact for ``T``, ``alpha``, ``beta``, ``dv_sum``, ``s_tdv``, ``s_thdt``,
+    ``c_con`` and ``n``; ``dv_rot`` is exact to first order and its second-order terms
+    assume a constant rate and specific force within each part (rest: the error is the
+    cube of the interval's rotation, 1e-10 m/s for a 0.3 deg/s MEMS gyro over 1 s).
+    Motion intervals are kept as they are. A long rest stored for a second pass then
+    costs memory in proportion to its length over ``max_T``, not to the filter rate.
+    """
+    K = len(iv)
+    if K < 2:
+        return iv, rest
+    rest = np.asarray(rest, bool)
+    # a group starts at every motion interval, after one, at a run's first interval, and
+    # wherever the run's running time crosses a multiple of max_T
+    run_start = np.concatenate([[True], ~rest[:-1] | ~rest[1:]])
+    run_id = np.cumsum(run_start) - 1
+    T = iv.T
+    cT = np.cumsum(T)
+    run_t0 = (cT - T)[run_start][run_id]
+    slot = np.floor((cT - T - run_t0) / max_T + 1e-9).astype(np.int64)
+    new = run_start | np.concatenate([[True], slot[1:] != slot[:-1]])
+    new |= ~rest
+    starts = np.flatnonzero(new)
+    if len(starts) == K:
+        return iv, rest
+    grp = np.cumsum(new) - 1
+    red = lambda a: np.add.reduceat(a, starts, axis=0)  # noqa: E731
+    # prefix sums within each group, exclusive: A_j = sum of alpha before j, S_j of T
+    ca = np.cumsum(iv.alpha, axis=0)
+    A = (ca - iv.alpha) - (ca - iv.alpha)[starts][grp]
+    S = (cT - T) - (cT - T)[starts][grp]
+    Tc = T[:, None]
+    Adv = _cross(A, iv.dv_sum)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        thm_mean = iv.s_thdt / Tc  # sum(thm dt) / T: the part's mean mid-sample angle
+    dv_rot = iv.dv_rot + Adv + 0.5 * _cross(A, Adv) + 0.5 * _cross(A, iv.dv_rot) + 0.5 * _cross(thm_mean, Adv)
+    ok = np.all(np.isfinite(iv.mag), axis=1)
+    w = np.where(ok, iv.n, 0).astype(float)
+    wsum = red(w)
+    msum = red(np.where(ok[:, None], iv.mag, 0.0) * w[:, None])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mag = np.where(wsum[:, None] > 0, msum / wsum[:, None], np.nan)
+    ends = np.append(starts[1:], K) - 1
+    out = Intervals(
+        t_end=iv.t_end[ends],
+        T=red(T),
+        alpha=red(iv.alpha),
+        beta=red(iv.beta + 0.5 * _cross(A, iv.alpha)),
+        dv_sum=red(iv.dv_sum),
+        dv_rot=red(dv_rot),
+        s_tdv=red(iv.s_tdv + S[:, None] * iv.dv_sum),
+        s_thdt=red(iv.s_thdt + A * Tc),
+        c_con=red(iv.c_con + S[:, None] * iv.alpha - A * Tc),
+        mag=mag,
+        n=red(iv.n),
+    )
+    return out, rest[starts]
+
+
 def interval_starts(t, t0, period) -> np.ndarray:
     """Indices where a new filter interval of length ``period`` begins (t in s)."""
     k = np.floor((np.asarray(t) - t0) / period + 1e-9).astype(np.int64)

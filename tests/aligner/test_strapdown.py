@@ -58,3 +58,41 @@ def test_carry_back_inverts_the_forward_attitude():
     iv, nav, _ = _run(imu, C0, site=tr.site, gyro=tr.gyro_true[i0:], accel=tr.accel_true[i0:])
     Cb = sd.carry_back(nav.C_b_n, iv, np.zeros(3), tr.site.lat)
     assert np.max(np.abs(attitude_error(Cb, C0))) < 1e-9
+
+
+def test_merged_rest_intervals_equal_preintegration_over_the_union():
+    """merge_rest of 10-Hz intervals = preintegrate at 1 s over the same samples (a MEMS
+    gyro with a large bias, so the second-order terms are not zero)."""
+    r = simulate("mems", seed=3, duration_s=40.0)
+    imu = r.imu
+    dt = imu.dt()
+    t0 = imu.t[0] - dt[0]
+    fine = sd.preintegrate(imu.t, imu.gyro + 5e-3, imu.accel, dt, sd.interval_starts(imu.t, t0, 0.1), imu.mag)
+    rest = np.ones(len(fine), bool)
+    merged, mrest = sd.merge_rest(fine, rest, 1.0)
+    assert mrest.all() and 39 <= len(merged) <= 41 and np.all(merged.T <= 1.1 + 1e-9)
+    # the same samples preintegrated directly in the merged groups
+    starts = np.concatenate([[0], np.cumsum(merged.n)[:-1]])
+    coarse = sd.preintegrate(imu.t, imu.gyro + 5e-3, imu.accel, dt, starts, imu.mag)
+    for f in ("t_end", "T", "alpha", "beta", "dv_sum", "s_tdv", "s_thdt", "c_con", "n"):
+        np.testing.assert_allclose(getattr(merged, f), getattr(coarse, f), rtol=1e-9, atol=1e-13, err_msg=f)
+    # second order, exact for constant rate and force within each part: here 1e-8 m/s per
+    # second (an accelerometer bias of 1e-3 micro-g), under the noise of a MEMS sensor
+    np.testing.assert_allclose(merged.dv_rot, coarse.dv_rot, rtol=0, atol=5e-8)
+    assert np.max(np.abs(coarse.dv_rot)) > 1e-4  # (and it is not zero)
+    np.testing.assert_allclose(merged.mag, coarse.mag, rtol=1e-9)
+
+
+def test_motion_intervals_are_never_merged():
+    r = simulate("two-position", seed=0, duration_s=330.0)
+    imu = r.imu[np.searchsorted(r.imu.t, 280.0):]
+    dt = imu.dt()
+    iv = sd.preintegrate(imu.t, imu.gyro, imu.accel, dt, sd.interval_starts(imu.t, imu.t[0] - dt[0], 0.1))
+    moving = np.array([any(a <= t <= b + 0.1 for a, b in r.truth.motion_intervals) for t in iv.t_end])
+    assert moving.sum() > 50
+    merged, mrest = sd.merge_rest(iv, ~moving, 1.0)
+    assert (~mrest).sum() == moving.sum()  # every motion interval kept as it was
+    np.testing.assert_array_equal(merged.T[~mrest], iv.T[moving])
+    assert mrest.sum() < 0.15 * (~moving).sum()  # rest in ~1-s pieces
+    np.testing.assert_allclose(merged.alpha.sum(axis=0), iv.alpha.sum(axis=0), atol=1e-12)
+    assert merged.t_end[-1] == iv.t_end[-1]

@@ -8,7 +8,9 @@ import pytest
 
 from aligner import magnetic
 from aligner.errors import BadInputError, NoDataError
+from aligner.attitude import attitude_error
 from aligner.fine import AlignConfig, Aiding, Aligner, align
+from aligner.strapdown import Intervals
 from sim.scenario import load_scenario, simulate
 
 
@@ -92,3 +94,37 @@ def test_increments_and_rates_are_the_same_input():
     assert np.allclose(inc.gyro, r.imu.gyro, rtol=1e-12) and np.allclose(inc.accel, r.imu.accel, rtol=1e-12)
     with pytest.raises(BadInputError, match="positive"):
         ImuBatch.from_increments([1.0, 1.0], np.zeros((2, 3)), np.zeros((2, 3)))
+
+
+@pytest.mark.parametrize("method", ["conventional", "proposed"])
+def test_coarsened_stored_rest_gives_the_same_second_pass(method, monkeypatch):
+    """A long stream's stored rest is merged into 1-s intervals (memory flat in the
+    stream's length); the second pass after the turn over them gives what it gives over
+    the 10-Hz intervals, to a fraction of its sigma (the 1-s filter steps over the old
+    rest see the same sums, not the same 10-Hz innovations: 0.005-0.015 deg of heading
+    at a sigma of 0.17 over seeds 0-2, either way)."""
+    sc = load_scenario("two-position")
+    r = simulate(sc, 1)
+    aid = Aiding(zupt=True, position=True)
+
+    def run(keep_s):
+        monkeypatch.setattr(Aligner, "KEEP_FULL_S", keep_s)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            a = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(method=method), aid)
+            for i in range(0, len(r.imu), 50):  # 0.5 s per feed, as a live link
+                a.feed(r.imu[i:i + 50])
+            return a, a.finalize()
+
+    a_full, full = run(1e9)
+    a_merged, merged = run(10.0)  # all but the last 10 s (the default keeps 900 s)
+    n_full, n_merged = len(Intervals.concat(a_full._intervals)), len(Intervals.concat(a_merged._intervals))
+    assert n_merged < 0.3 * n_full  # the stored rest was coarsened
+    assert any("re-run" in w for w in merged.warnings)  # and the second pass ran over it
+    d = np.rad2deg(attitude_error(merged.C_b_n, full.C_b_n))
+    sig = np.rad2deg(full.euler_sigma)
+    assert np.all(np.abs(d) < 0.3 * sig), (d, sig)  # (tilt: 0.2 sigma of 3e-4 deg, conventional)
+    for x, y in zip(merged.gyro_bias + merged.accel_bias, full.gyro_bias + full.accel_bias):
+        if y.value is not None:
+            assert abs(x.value - y.value) < 0.5 * y.sigma, (x, y)
+            assert y.sigma <= x.sigma < 1.1 * y.sigma  # a little less efficient, and it says so
