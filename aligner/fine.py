@@ -492,6 +492,8 @@ class Aligner:
         self._rest.append(rest)
         self._fine_rest_s += float(np.sum(iv.T[rest]))
         self._run(self._pass, iv, rest)
+        # the next intervals start where this one ended
+        self._detector.forget_before(float(iv.t_end[-1] - iv.T[-1]) - 2 * self.sensor.rest_window)
         if len(self._intervals) > 256:
             self._compact()
 

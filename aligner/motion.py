@@ -134,6 +134,14 @@ class RestDetector:
         self.history_rest.append(at_rest)
         return (t_end, at_rest)
 
+    def forget_before(self, t: float) -> None:
+        """Drop the verdicts of windows that ended before ``t`` (the caller will not ask
+        about them again): the history stays as long as what is still pending, not as
+        long as the stream (a copy of the detector, taken at every live feed, stays cheap)."""
+        i = bisect.bisect_left(self.history_t, t - 1e-9)
+        if i > 64:
+            del self.history_t[:i], self.history_rest[:i]
+
     def rest_at(self, t_query) -> np.ndarray:
         """Rest flag of the window containing each query time (False where unknown)."""
         if not self.history_t:
