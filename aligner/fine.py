@@ -197,8 +197,10 @@ class Aligner:
         self.phase = "coarse"
         self._coarse_buf: list[ImuBatch] = []
         self._pending: list[ImuBatch] = []  # samples awaiting a rest verdict / interval end
-        self._intervals: list[Intervals] = []
+        self._intervals: list[Intervals] = []  # blocks in time order: merged, then consolidated, then recent
         self._rest: list[np.ndarray] = []
+        self._n_merged = 0  # leading blocks of coarsened rest
+        self._n_big = 0  # leading blocks that are merged or consolidated
         self._t_last: float | None = None
         self._t0_filter: float | None = None
         self._dt_nominal: float | None = None
@@ -494,7 +496,7 @@ class Aligner:
         self._run(self._pass, iv, rest)
         # the next intervals start where this one ended
         self._detector.forget_before(float(iv.t_end[-1] - iv.T[-1]) - 2 * self.sensor.rest_window)
-        if len(self._intervals) > 256:
+        if len(self._intervals) - self._n_big > 256:
             self._compact()
 
     #: s of the newest stored intervals kept at the filter rate (the longest max_fine_s of
@@ -504,27 +506,39 @@ class Aligner:
     MERGE_S = 1.0
 
     def _compact(self):
-        """A few large blocks rather than thousands of small ones (copies of this aligner
-        share the blocks), and rest older than the newest :attr:`KEEP_FULL` intervals
-        merged into :attr:`MERGE_S` intervals: what a second pass needs of a long rest is
-        its sums, so memory grows with the rest's length over MERGE_S, not with the
-        filter rate (the current pass has already used every stored interval). The
-        second pass over 1-s steps is a little less efficient (the conventional filter's
-        bias sigma 3% larger on two-position with all of its rest coarsened), and says so
-        in its own sigma."""
-        iv = Intervals.concat(self._intervals)
-        rest = np.concatenate(self._rest)
-        blocks, rblocks = [iv], [rest]
+        """Consolidate the recent small blocks into one (copies of this aligner share the
+        blocks), and merge rest older than the newest :attr:`KEEP_FULL_S` into
+        :attr:`MERGE_S` intervals: what a second pass needs of a long rest is its sums,
+        so memory grows with the rest's length over MERGE_S, not with the filter rate
+        (the current pass has already used every stored interval). Blocks are never
+        re-concatenated, so a long stream does not churn (and fragment) the heap with
+        ever larger copies.
+
+        The second pass over 1-s steps is a little less efficient (the conventional
+        filter's bias sigma 3% larger on two-position with all of its rest coarsened),
+        and says so in its own sigma."""
+        nb = self._n_big
+        self._intervals[nb:] = [Intervals.concat(self._intervals[nb:])]
+        self._rest[nb:] = [np.concatenate(self._rest[nb:])]
+        self._n_big = nb + 1
+        nm = self._n_merged
         keep = int(self.KEEP_FULL_S * self.config.filter_rate_hz)
-        if len(iv) > keep + max(256, keep // 4):
-            cut = len(iv) - keep
-            old, old_rest = merge_rest(iv.take(slice(0, cut)), rest[:cut], self.MERGE_S)
-            blocks = [old, iv.take(slice(cut, None))]
-            rblocks = [old_rest, rest[cut:]]
-            if len(old) < cut:
-                blocks = [Intervals.concat(blocks)]
-                rblocks = [np.concatenate(rblocks)]
-        self._intervals, self._rest = blocks, rblocks
+        full = [len(b) for b in self._intervals[nm:]]
+        if sum(full) <= keep + max(256, keep // 4):
+            return
+        # the oldest full-rate blocks, as long as the newest `keep` intervals stay
+        k, left = 0, sum(full)
+        while k < len(full) - 1 and left - full[k] >= keep:
+            left -= full[k]
+            k += 1
+        if k == 0:
+            return
+        old = Intervals.concat(self._intervals[nm:nm + k])
+        merged, mrest = merge_rest(old, np.concatenate(self._rest[nm:nm + k]), self.MERGE_S)
+        self._intervals[nm:nm + k] = [merged]
+        self._rest[nm:nm + k] = [mrest]
+        self._n_merged = nm + 1
+        self._n_big -= k - 1
 
     def _t_prev_end(self):
         for iv in reversed(self._intervals):
@@ -816,6 +830,7 @@ class Aligner:
         rest = np.concatenate(self._rest) if self._rest else np.zeros(0, bool)
         self._intervals = [iv]
         self._rest = [rest]
+        self._n_merged, self._n_big = 0, 1
         return iv, rest
 
     def estimate(self) -> Estimate:

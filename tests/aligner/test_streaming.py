@@ -119,7 +119,7 @@ def test_coarsened_stored_rest_gives_the_same_second_pass(method, monkeypatch):
     a_full, full = run(1e9)
     a_merged, merged = run(10.0)  # all but the last 10 s (the default keeps 900 s)
     n_full, n_merged = len(Intervals.concat(a_full._intervals)), len(Intervals.concat(a_merged._intervals))
-    assert n_merged < 0.3 * n_full  # the stored rest was coarsened
+    assert n_merged < 0.5 * n_full  # the stored rest was coarsened (whole blocks at a time)
     assert any("re-run" in w for w in merged.warnings)  # and the second pass ran over it
     d = np.rad2deg(attitude_error(merged.C_b_n, full.C_b_n))
     sig = np.rad2deg(full.euler_sigma)
