@@ -137,6 +137,9 @@ class StreamAssembler:
         self.counts: dict = {}
         self.nonfinite: dict = {}  # samples with NaN/Inf, dropped
         self.saturated: dict = {}  # int16 samples at the end of their range, dropped
+        self.repeated: dict = {}  # samples with the previous one's timestamp (a duplicate), dropped (in ``dropped`` too)
+        self.missing: dict = {}  # samples that never came: timestamp steps of n nominal periods count n - 1
+        self._dt_nom: dict = {}
 
     def add(self, msg) -> StreamKey | None:
         d = decode(msg)
@@ -164,11 +167,26 @@ class StreamAssembler:
                 t_u = t
             else:
                 self.dropped[key] = self.dropped.get(key, 0) + 1
+                if t_u == last:
+                    self.repeated[key] = self.repeated.get(key, 0) + 1
                 return key
+        elif last is not None:
+            self._count_missing(key, t_u - last)
         self._last[key] = t_u
         self._rows.setdefault(key, []).append((t_u, w, a, m))
         self.counts[key] = self.counts.get(key, 0) + 1
         return key
+
+    def _count_missing(self, key, dt: float) -> None:
+        """The nominal period follows the shorter steps (an average of them; a step below
+        3/4 of it restarts it); a step of about n periods means n - 1 samples missing."""
+        nom = self._dt_nom.get(key)
+        if nom is None or dt < 0.75 * nom:
+            self._dt_nom[key] = dt
+        elif dt < 1.5 * nom:
+            self._dt_nom[key] = nom + 0.02 * (dt - nom)
+        else:
+            self.missing[key] = self.missing.get(key, 0) + int(round(dt / nom)) - 1
 
     def best(self, message: str | None = None, sysid: int | None = None) -> StreamKey | None:
         keys = [k for k in self.counts if (message is None or k.message == message) and (sysid is None or k.sysid == sysid)]

@@ -285,7 +285,9 @@ class LiveAligner:
 
         doc = dict(doc)
         self._kernel_read_at = -1.0  # a result: the latest count
-        doc["input"] = dict(doc.get("input") or {}, dropped=self._dropped(), corrupt=self._corrupt())
+        a = self.assembler
+        doc["input"] = dict(doc.get("input") or {}, dropped=self._dropped(), corrupt=self._corrupt(),
+                            missing=int(a.missing.get(self.key, 0)), repeated=int(a.repeated.get(self.key, 0)))
         if self.key is not None:
             a = self.assembler
             nf, ns = a.nonfinite.get(self.key, 0), a.saturated.get(self.key, 0)

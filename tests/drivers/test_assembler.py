@@ -50,3 +50,19 @@ def test_repeats_dropped_and_best_stream_picked():
     b = a.take(a.best(sysid=1))
     assert len(b) == 10 and b.accel_lsb > 0 and np.allclose(b.accel[:, 2], -9.80665)
     assert a.take(a.best(sysid=1)) is None
+
+
+def test_missing_and_repeated_samples_are_counted():
+    a = StreamAssembler()
+    rng = np.random.default_rng(0)
+    lost = {7, 8, 9, 120, 300}  # a run of three and two single ones
+    for k in range(400):
+        if k in lost:
+            continue
+        us = 10_000 * k + int(rng.integers(-300, 300))  # 100 Hz with 3 % jitter
+        key = a.add(_highres(us))
+        if k in (50, 51, 200):
+            a.add(_highres(us))  # a duplicate
+    assert a.missing[key] == len(lost)
+    assert a.repeated[key] == 3 and a.dropped[key] == 3
+    assert len(a.take(key)) == 400 - len(lost)

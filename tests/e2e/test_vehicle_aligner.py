@@ -210,6 +210,10 @@ def test_drop_and_duplicate_are_counted_and_harmless():
     # less: the px4 boot rate of 50 Hz until the request, a vehicle second after the connect)
     assert 88.0 <= inp["rate_hz"] <= 97.5, inp
     assert inp["corrupt"] == 0
+    # and counted: each drop is a missing sample (a drop next to the 50 -> 100 Hz switch may
+    # hide in the rate change), each duplicate a repeated one
+    assert 0.8 * f["dropped"] <= inp["missing"] <= f["dropped"] + 2, (inp, f)
+    assert inp["repeated"] == inp["dropped"], inp
 
 
 def test_corrupt_frames_are_skipped_and_counted():
@@ -222,6 +226,7 @@ def test_corrupt_frames_are_skipped_and_counted():
     assert 0 < inp["corrupt"] <= 3 * f["corrupted"], (inp, f)
     assert inp["rate_hz"] < 99.0  # the refused frames are missing from the data
     assert inp["dropped"] == 0
+    assert 0.5 * inp["corrupt"] <= inp["missing"] <= 2 * f["corrupted"], (inp, f)  # and counted as missing samples
 
 
 def test_a_pause_shorter_than_the_timeout_is_waited_out():
