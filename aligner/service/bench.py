@@ -111,6 +111,9 @@ class Plan:
     accuracy_duration_s: float | None  # None: the scenario's
     paper: bool
     workers: int
+    soak_emulated_s: float = 3600.0  # vehicle s of the soak (daemon, turns every soak_period_s, faults on)
+    soak_speed: float = 50.0
+    soak_period_s: float = 300.0
     profile: bool = False  # profile the core (cProfile) and keep its top functions
 
 
@@ -119,7 +122,7 @@ def plan_for(quick: bool, seeds: int | None = None) -> Plan:
         return Plan("quick", core_s=45.0, core_repeats=1, replay_s=8.0, replay_coarse_s=2.0, live_s=2.5,
                     live_coarse_s=1.0, live_variant_s=0.0, vehicles=2, vehicles_rate_hz=100.0, vehicles_s=2.0, memory_emulated_s=180.0,
                     memory_speed=60.0, memory_start_s=60.0, scenarios=("self-tactical",), seeds=seeds or 2,
-                    accuracy_duration_s=120.0, paper=False, workers=1)
+                    accuracy_duration_s=120.0, paper=False, workers=1, soak_emulated_s=600.0, soak_speed=60.0)
     return Plan("full", core_s=300.0, core_repeats=3, replay_s=120.0, replay_coarse_s=30.0, live_s=30.0,
                 live_coarse_s=5.0, live_variant_s=10.0, vehicles=10, vehicles_rate_hz=400.0, vehicles_s=30.0, memory_emulated_s=3600.0,
                 memory_speed=50.0, memory_start_s=120.0, scenarios=None, seeds=seeds or 20,
@@ -731,6 +734,181 @@ def bench_memory(plan: Plan, say=print) -> dict:
     return out
 
 
+# --------------------------------------------------------------------------- soak
+
+SOAK_FINE_S = 90.0
+SOAK_FAULTS = {"drop": 0.002, "duplicate": 0.002, "corrupt": 0.002}
+
+
+def _soak_schedule(plan: Plan):
+    """Turn times (vehicle s), the pause and the reboot (each a few s into a rest, with time
+    left for a whole alignment after it), and the rest segments that must give a result."""
+    P, dur = plan.soak_period_s, plan.soak_emulated_s
+    turns = [P * k for k in range(1, int(dur // P) + 1) if P * k + 11.0 < dur]
+    edges = [0.0] + [t + 10.5 for t in turns]
+    ends = turns + [dur]
+    segs = list(zip(edges, ends))
+    pause_at = segs[min(1, len(segs) - 1)][0] + 40.0  # in the second rest's coarse or fine phase
+    # (after a reboot an ArduPilot forgets the stream: the aligner asks again after 1.5 s of
+    # wall-clock silence, 75 vehicle s at 50x)
+    reboot_at = segs[len(segs) // 2][0] + 2.0 if len(segs) > 2 else None
+    return turns, segs, pause_at, reboot_at
+
+
+def _soak_scenario(path: Path, plan: Plan, turns) -> Path:
+    base = (ROOT / "config" / "scenarios" / "self-tactical.toml").read_text()
+    base = base.replace('name = "self-tactical"', 'name = "soak"').replace(
+        "duration_s = 600.0", f"duration_s = {plan.soak_emulated_s!r}")
+    for k, t in enumerate(turns):
+        base += (f"\n[[motion]]\nkind = \"yaw_turn\"\nstart_s = {t!r}\nangle_deg = {90.0 if k % 2 == 0 else -90.0}\n"
+                 f"rate_deg_s = 9.0\nramp_s = 0.5\n")
+    path.write_text(base)
+    return path
+
+
+async def _soak_async(plan: Plan, scenario: Path, pause_at, reboot_at):
+    from sim.scenario import load_scenario
+
+    from .config import load_convergence
+    from .live import LiveAligner, RunOptions
+    from .session import SessionOptions
+
+    sc = load_scenario(str(scenario))
+    port = _free_port()
+    events: list = []
+    live = LiveAligner(RunOptions(connect=f"udpin:127.0.0.1:{port}", imu_rate_hz=100.0, send=True, daemon=True,
+                                  timeout_s=max(10.0, 120.0 / plan.soak_speed),
+                                  session=SessionOptions(fine_s=SOAK_FINE_S)),
+                       sc.site.site, sc.sensor_model(), load_convergence("tactical"),
+                       on_event=lambda ev: events.append(ev.get("event")) if ev.get("event") in ("reboot", "motion") else None)
+    task = asyncio.create_task(live.run())
+    while live.link is None or live.link._transport is None:
+        if task.done():
+            raise RuntimeError("the live aligner did not open its link")
+        await asyncio.sleep(0.01)
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    args = [sys.executable, "-m", "sim.vehicle", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", str(scenario),
+            "--speed", repr(plan.soak_speed), "--flavor", "ardupilot", "--message", "HIGHRES_IMU", "--seed", "5",
+            "--pause-at", repr(pause_at), "--pause-s", "3"]
+    for k, v in SOAK_FAULTS.items():
+        args += [f"--{k}", repr(v)]
+    if reboot_at is not None:
+        args += ["--reboot-at", repr(reboot_at)]
+    proc = await asyncio.create_subprocess_exec(*args, cwd=str(ROOT), env=env, stdout=asyncio.subprocess.PIPE,
+                                                stderr=asyncio.subprocess.PIPE)
+    series = []
+    w0 = time.monotonic()
+    while True:
+        try:
+            await asyncio.wait_for(proc.wait(), 0.5)
+            break
+        except asyncio.TimeoutError:
+            pass
+        if task.done():
+            break
+        s = live.session
+        series.append((time.monotonic() - w0, None if s is None or s.t_last is None else s.t_last, _rss_mb(),
+                       len(live.results)))
+    t_end = time.monotonic()
+    while time.monotonic() - t_end < 60.0 and not task.done() and live._busy:
+        await asyncio.sleep(0.1)
+    await asyncio.sleep(0.5)
+    series.append((time.monotonic() - w0, None, _rss_mb(), len(live.results)))
+    if proc.returncode is None:
+        proc.terminate()
+    await proc.wait()
+    out = (await proc.stdout.read()).decode(errors="replace")
+    err = (await proc.stderr.read()).decode(errors="replace").strip()
+    a = live.assembler
+    key = live.key
+    counts = {"dropped": live._dropped(), "corrupt": live._corrupt(),
+              "missing": int(a.missing.get(key, 0)), "repeated": int(a.repeated.get(key, 0)),
+              "reboots": int(a.reboots.get(key, 0)), "reboot_events": events.count("reboot"),
+              "motion_events": events.count("motion"), "samples": int(a.counts.get(key, 0)),
+              "kernel_dropped": int(live.kernel_dropped), "queue_dropped": int(live.link.dropped if live.link else 0)}
+    results = [{"status": d.get("status"), "t_end": (d.get("input") or {}).get("duration_s"),
+                "fine_s": (d.get("input") or {}).get("fine_s"), "message": d.get("message")} for d in live.results]
+    live.stop("quit")
+    await asyncio.gather(task, return_exceptions=True)
+    return {"series": series, "counts": counts, "results": results, "vehicle_stdout": out[-1500:],
+            "vehicle_rc": proc.returncode, "vehicle_stderr": err[-500:]}
+
+
+def soak_child(quick: bool, scenario: str, pause_at: float, reboot_at) -> None:
+    plan = plan_for(quick)
+    res = asyncio.run(_soak_async(plan, Path(scenario), pause_at, reboot_at))
+    print(json.dumps(res))
+
+
+def _vehicle_faults(stdout: str) -> dict | None:
+    import re
+
+    m = re.search(r"faults: dropped (\d+), duplicated (\d+), corrupted (\d+), paused ([\d.]+) s, reboots (\d+)", stdout)
+    if not m:
+        return None
+    return {"dropped": int(m[1]), "duplicated": int(m[2]), "corrupted": int(m[3]), "paused_s": float(m[4]),
+            "reboots": int(m[5])}
+
+
+def bench_soak(plan: Plan, tmp: Path, say=print) -> dict:
+    """The daemon for an emulated hour (fresh interpreter): a 90-degree turn every
+    ``soak_period_s``, drops, duplicates and corrupted frames, a 3-s link pause and a
+    reboot. Checks: one result per rest, every fault counted, memory flat."""
+    import subprocess
+
+    turns, segs, pause_at, reboot_at = _soak_schedule(plan)
+    scen = _soak_scenario(tmp / "soak.toml", plan, turns)
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    code = (f"from aligner.service.bench import soak_child; soak_child({plan.name == 'quick'}, {str(scen)!r}, "
+            f"{pause_at!r}, {reboot_at!r})")
+    pr = subprocess.run([sys.executable, "-c", code], cwd=str(ROOT), env=env, capture_output=True, text=True,
+                        timeout=max(120.0, 4 * plan.soak_emulated_s / plan.soak_speed + 90.0))
+    if pr.returncode != 0:
+        raise RuntimeError(f"the soak run failed: {pr.stderr.strip()[-800:]}")
+    res = json.loads(pr.stdout.strip().splitlines()[-1])
+    vf = _vehicle_faults(res["vehicle_stdout"]) or {}
+    c = res["counts"]
+    s = res["series"]
+    # warm-up: the first result (every allocation of a whole alignment has happened once)
+    first = next((x for x in s if x[3] >= 1), None)
+    rss0, rss1 = (first[2] if first else math.nan), (s[-1][2] if s else math.nan)
+    need = sum(1 for a, b in segs if b - a >= 30.0 + SOAK_FINE_S + 15.0)
+    rate = 100.0
+    # what the vehicle did not send or damaged, its pause, and what the host lost (also counted)
+    expect_missing = (vf.get("dropped", 0) + vf.get("corrupted", 0) + vf.get("paused_s", 0.0) * rate
+                      + c["kernel_dropped"] + c["queue_dropped"])
+    checks = {
+        "one_result_per_rest": len(res["results"]) == need,
+        # (a duplicate of a frame whose first copy was corrupted arrives as the original)
+        "duplicates_counted": vf.get("duplicated", 0) - 2 - 0.02 * vf.get("duplicated", 0) <= c["repeated"]
+        <= vf.get("duplicated", 0),
+        "corrupt_counted": 0 < c["corrupt"] <= 2 * vf.get("corrupted", 0) if vf.get("corrupted") else c["corrupt"] == 0,
+        "missing_counted": abs(c["missing"] - expect_missing) <= 3 + 0.02 * expect_missing,
+        "reboot_counted": c["reboots"] == vf.get("reboots") == (1 if reboot_at is not None else 0),
+        "memory_flat_5mb": abs(rss1 - rss0) <= 5.0,
+    }
+    out = {
+        "emulated_s": plan.soak_emulated_s, "speed": plan.soak_speed, "turns": len(turns), "rests": len(segs),
+        "results_expected": need, "results": len(res["results"]),
+        "statuses": {k: sum(1 for r in res["results"] if r["status"] == k) for k in {r["status"] for r in res["results"]}},
+        "vehicle_faults": vf, "aligner_counts": c, "expected_missing": expect_missing,
+        "rss_mb_after_first_result": rss0, "rss_mb_end": rss1, "rss_mb_growth": rss1 - rss0,
+        "checks": checks, "all_ok": all(checks.values()),
+        "run": (f"sim.vehicle ardupilot HIGHRES_IMU 100 Hz, self-tactical with a 90-deg turn every "
+                f"{plan.soak_period_s:g} s, drop/duplicate/corrupt {SOAK_FAULTS['drop']:g} each, a 3-s pause at "
+                f"{pause_at:g} s, reboot at {reboot_at} s, {plan.soak_speed:g}x; aligner run --daemon, fine "
+                f"{SOAK_FINE_S:g} s per alignment"),
+        "result_list": res["results"],
+        "series": [[round(w, 1), None if t is None else round(t, 1), round(m, 2), n] for w, t, m, n in s[:: max(1, len(s) // 60)]],
+    }
+    if res["vehicle_rc"] not in (0, None):
+        out["vehicle_error"] = res["vehicle_stderr"]
+    say(f"soak: {out['results']}/{need} results over {plan.soak_emulated_s / 3600:.2f} emulated h at {plan.soak_speed:g}x "
+        f"({out['statuses']}); faults sent {vf} -> counted {c}; RSS {rss0:.1f} -> {rss1:.1f} MB; "
+        f"{'all checks passed' if out['all_ok'] else 'FAILED: ' + ', '.join(k for k, v in checks.items() if not v)}")
+    return out
+
+
 # --------------------------------------------------------------------------- accuracy
 
 
@@ -1001,6 +1179,12 @@ def targets_rows(doc) -> list:
         g = mm["rss_mb_growth"]
         rows.append((f"memory growth over {mm['emulated_hours']:.2f} emulated h at {mm['speed']:g}x, MB",
                      _fmt(g, "+.1f"), "within 5 MB over 1 h", (abs(g) <= 5.0) if mm["emulated_hours"] >= 0.99 else None))
+    sk = doc.get("soak")
+    if sk:
+        bad = [k for k, v in sk["checks"].items() if not v]
+        rows.append((f"soak {sk['emulated_s'] / 3600:.2f} h at {sk['speed']:g}x with faults: results; RSS growth, MB",
+                     f"{sk['results']}/{sk['results_expected']}; {_fmt(sk['rss_mb_growth'], '+.1f')}",
+                     "all; every fault counted; within 5 MB", not bad if sk["emulated_s"] >= 3599 else None))
     acc = doc.get("accuracy") or {}
     for name, by_m in acc.items():
         for m, v in by_m.items():
@@ -1194,7 +1378,7 @@ def add_parser(subparsers):
     return p
 
 
-SECTIONS = ("core", "replay", "live", "memory", "accuracy", "paper")
+SECTIONS = ("core", "replay", "live", "memory", "soak", "accuracy", "paper")
 
 
 def run_bench(quick=False, seeds=None, only=None, say=print) -> dict:
@@ -1216,6 +1400,9 @@ def run_bench(quick=False, seeds=None, only=None, say=print) -> dict:
             doc["live"] = bench_live(plan, tmp, say)
     if "memory" in want:
         doc["memory"] = bench_memory(plan, say)
+    if "soak" in want:
+        with tempfile.TemporaryDirectory(prefix="aligner-soak-") as td:
+            doc["soak"] = bench_soak(plan, Path(td), say)
     if "accuracy" in want:
         doc["accuracy"] = bench_accuracy(plan, say)
         doc["accuracy_note"] = (

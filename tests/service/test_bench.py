@@ -78,6 +78,20 @@ def test_memory(bench):
     assert mm["samples"] > 0 and mm["series"]
 
 
+def test_soak_gives_every_result_and_counts_every_fault(bench):
+    _, doc, _ = bench
+    sk = doc["soak"]
+    assert sk["results_expected"] == 2 and sk["turns"] == 1
+    vf, c = sk["vehicle_faults"], sk["aligner_counts"]
+    assert vf["dropped"] > 0 and vf["duplicated"] > 0 and vf["corrupted"] > 0 and vf["paused_s"] == 3.0
+    assert c["motion_events"] >= 1
+    ck = sk["checks"]
+    # behaviour, not timing: each rest gave its result and each kind of fault was counted
+    for k in ("one_result_per_rest", "duplicates_counted", "corrupt_counted", "missing_counted", "reboot_counted"):
+        assert ck[k], (k, sk)
+    assert set(sk["statuses"]) <= {"aligned", "not_converged"}
+
+
 def test_accuracy_structure(bench):
     _, doc, _ = bench
     acc = doc["accuracy"]
