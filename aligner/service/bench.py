@@ -830,7 +830,8 @@ async def _soak_async(plan: Plan, scenario: Path, pause_at, reboot_at):
                 "fine_s": (d.get("input") or {}).get("fine_s"), "message": d.get("message")} for d in live.results]
     live.stop("quit")
     await asyncio.gather(task, return_exceptions=True)
-    return {"series": series, "counts": counts, "results": results, "vehicle_stdout": out[-1500:],
+    return {"series": series, "counts": counts, "results": results, "vehicle_faults": _vehicle_faults(out),
+            "vehicle_stdout": out[-1500:],
             "vehicle_rc": proc.returncode, "vehicle_stderr": err[-500:]}
 
 
@@ -866,7 +867,7 @@ def bench_soak(plan: Plan, tmp: Path, say=print) -> dict:
     if pr.returncode != 0:
         raise RuntimeError(f"the soak run failed: {pr.stderr.strip()[-800:]}")
     res = json.loads(pr.stdout.strip().splitlines()[-1])
-    vf = _vehicle_faults(res["vehicle_stdout"]) or {}
+    vf = res["vehicle_faults"] or {}
     c = res["counts"]
     s = res["series"]
     # warm-up: the first result (every allocation of a whole alignment has happened once)
