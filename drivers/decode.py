@@ -16,7 +16,7 @@ it (``LSB^2 / 12`` per sample).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -33,9 +33,9 @@ _HR_GYRO = 0b000111000
 _HR_MAG = 0b111000000
 
 
-@dataclass(frozen=True)
-class StreamKey:
-    """One IMU stream: (system, component, message, IMU instance)."""
+class StreamKey(NamedTuple):
+    """One IMU stream: (system, component, message, IMU instance). (A named tuple: it is
+    hashed for every live message.)"""
 
     sysid: int
     compid: int
@@ -46,13 +46,11 @@ class StreamKey:
         return f"{self.message}[{self.instance}] from {self.sysid}/{self.compid}"
 
 
-def decode(msg):
-    """Decode one pymavlink IMU message.
+_NAN3 = (math.nan, math.nan, math.nan)
 
-    Returns ``(StreamKey, t_s, gyro (3,), accel (3,), mag (3,))`` in SI (rad/s, m/s^2,
-    tesla; mag NaN where absent), with the vehicle's own timestamp in seconds, or None
-    for other messages and for HIGHRES_IMU without accelerometer and gyro fields.
-    """
+
+def decode_fields(msg):
+    """:func:`decode` with plain float tuples instead of arrays (the per-message path)."""
     name = msg.get_type()
     if name not in PREFERENCE:
         return None
@@ -61,17 +59,30 @@ def decode(msg):
         upd = getattr(msg, "fields_updated", 0xFFFF)
         if not (upd & _HR_ACC) or not (upd & _HR_GYRO):
             return None
-        mag = np.array([msg.xmag, msg.ymag, msg.zmag]) * 1e-4 if upd & _HR_MAG else np.full(3, np.nan)
+        mag = (msg.xmag * 1e-4, msg.ymag * 1e-4, msg.zmag * 1e-4) if upd & _HR_MAG else _NAN3
         key = StreamKey(sysid, compid, name, int(getattr(msg, "id", 0) or 0))
-        return (key, msg.time_usec * 1e-6, np.array([msg.xgyro, msg.ygyro, msg.zgyro], float),
-                np.array([msg.xacc, msg.yacc, msg.zacc], float), mag)
+        return (key, msg.time_usec * 1e-6, (float(msg.xgyro), float(msg.ygyro), float(msg.zgyro)),
+                (float(msg.xacc), float(msg.yacc), float(msg.zacc)), mag)
     t = msg.time_usec * 1e-6 if name == "RAW_IMU" else msg.time_boot_ms * 1e-3
     inst = int(getattr(msg, "id", 0) or 0) if name == "RAW_IMU" else {"SCALED_IMU": 0, "SCALED_IMU2": 1, "SCALED_IMU3": 2}[name]
     key = StreamKey(sysid, compid, name, inst)
-    return (key, t,
-            np.array([msg.xgyro, msg.ygyro, msg.zgyro], float) * INT16_GYRO_LSB,
-            np.array([msg.xacc, msg.yacc, msg.zacc], float) * INT16_ACCEL_LSB,
-            np.array([msg.xmag, msg.ymag, msg.zmag], float) * INT16_MAG_LSB)
+    G, A, M = INT16_GYRO_LSB, INT16_ACCEL_LSB, INT16_MAG_LSB
+    return (key, t, (msg.xgyro * G, msg.ygyro * G, msg.zgyro * G), (msg.xacc * A, msg.yacc * A, msg.zacc * A),
+            (msg.xmag * M, msg.ymag * M, msg.zmag * M))
+
+
+def decode(msg):
+    """Decode one pymavlink IMU message.
+
+    Returns ``(StreamKey, t_s, gyro (3,), accel (3,), mag (3,))`` in SI (rad/s, m/s^2,
+    tesla; mag NaN where absent), with the vehicle's own timestamp in seconds, or None
+    for other messages and for HIGHRES_IMU without accelerometer and gyro fields.
+    """
+    d = decode_fields(msg)
+    if d is None:
+        return None
+    key, t, w, a, m = d
+    return key, t, np.array(w, float), np.array(a, float), np.array(m, float)
 
 
 INT16_SATURATED = 32767  # counts: a reading at the end of the int16 range is clipped
@@ -142,14 +153,16 @@ class StreamAssembler:
         self._dt_nom: dict = {}
 
     def add(self, msg) -> StreamKey | None:
-        d = decode(msg)
+        d = decode_fields(msg)
         if d is None:
             return None
         key, t, w, a, m = d
-        if not (math.isfinite(t) and np.isfinite(w).all() and np.isfinite(a).all()):
+        fin = math.isfinite
+        if not (fin(t) and fin(w[0]) and fin(w[1]) and fin(w[2]) and fin(a[0]) and fin(a[1]) and fin(a[2])):
             self.nonfinite[key] = self.nonfinite.get(key, 0) + 1
             return key
-        if key.message != "HIGHRES_IMU" and (np.abs(w).max() >= _GYRO_SAT or np.abs(a).max() >= _ACCEL_SAT):
+        if key.message != "HIGHRES_IMU" and (max(abs(w[0]), abs(w[1]), abs(w[2])) >= _GYRO_SAT
+                                             or max(abs(a[0]), abs(a[1]), abs(a[2])) >= _ACCEL_SAT):
             self.saturated[key] = self.saturated.get(key, 0) + 1
             return key
         off = self._offset.get(key, 0.0)
