@@ -125,7 +125,7 @@ def plan_for(quick: bool, seeds: int | None = None) -> Plan:
                     accuracy_duration_s=120.0, paper=False, workers=1, soak_emulated_s=600.0, soak_speed=60.0)
     return Plan("full", core_s=300.0, core_repeats=3, replay_s=120.0, replay_coarse_s=30.0, live_s=30.0,
                 live_coarse_s=5.0, live_variant_s=10.0, vehicles=10, vehicles_rate_hz=400.0, vehicles_s=30.0, memory_emulated_s=3600.0,
-                memory_speed=50.0, memory_start_s=120.0, scenarios=None, seeds=seeds or 20,
+                memory_speed=50.0, memory_start_s=120.0, scenarios=None, seeds=seeds or 50,
                 accuracy_duration_s=None, paper=True, workers=max(1, os.cpu_count() or 1),
                 profile=True)
 
