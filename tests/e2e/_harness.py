@@ -172,7 +172,7 @@ def _final_heartbeat_seen(vehicle) -> bool:
     return False
 
 
-async def _pair(vurl, aurl, vehicle, ropts, site, sensor, conv, limit_s):
+async def _pair(vurl, aurl, vehicle, ropts, site, sensor, conv, limit_s, during=None):
     events: list = []
     live = LiveAligner(ropts, site, sensor, conv, on_event=events.append)
     run = asyncio.create_task(asyncio.wait_for(live.run(), limit_s))
@@ -180,8 +180,11 @@ async def _pair(vurl, aurl, vehicle, ropts, site, sensor, conv, limit_s):
     while live.phase == "connecting" and not run.done() and time.monotonic() < deadline:
         await asyncio.sleep(0.005)
     vtask = asyncio.create_task(vehicle.run())
+    side = asyncio.create_task(during(live, vehicle)) if during is not None else None
     try:
         doc = await run
+        if side is not None:
+            await asyncio.wait_for(side, 5.0)  # (its exception, if any, is the test's)
         deadline = time.monotonic() + 3.0  # bounded: the vehicle reads what was sent last
         while not _final_heartbeat_seen(vehicle) and time.monotonic() < deadline and not vtask.done():
             await asyncio.sleep(0.02)
@@ -196,13 +199,14 @@ async def _pair(vurl, aurl, vehicle, ropts, site, sensor, conv, limit_s):
 def run_pair(scenario: str, *, transport: str = "udp", flavor: str = "px4", speed: float = 20.0, seed: int = 0,
              duration_s: float | None = None, boot_message: str | None = None, session: SessionOptions | None = None,
              limit_s: float = 60.0, reference: bool = False, measured_gravity: bool = False,
-             vehicle_kw: dict | None = None, **run_kw) -> Outcome:
+             vehicle_kw: dict | None = None, during=None, **run_kw) -> Outcome:
     """Run the vehicle (scenario, flavour, faults in ``vehicle_kw``; ``boot_message`` its
     VehicleOptions.message) and the aligner (``RunOptions`` fields in ``run_kw``) on
     ``transport`` until the aligner's result. ``reference``: aiding by the true initial
     attitude (the paper's setting); ``measured_gravity``: the site with the simulator's
     true local gravity (else the normal-gravity model's ~30 micro-g floor is in the
-    vertical accelerometer bias)."""
+    vertical accelerometer bias). ``during``: ``async f(live, vehicle)`` run beside them
+    (a fault in the middle of the run)."""
     vurl, aurl, cleanup = endpoints(transport)
     try:
         vopts = VehicleOptions(scenario, seed=seed, speed=speed, flavor=flavor, message=boot_message, duration_s=duration_s,
@@ -220,7 +224,7 @@ def run_pair(scenario: str, *, transport: str = "udp", flavor: str = "px4", spee
             site = Site(d["lat_deg"], d["lon_deg"], d["alt_m"], gravity_m_s2=d["gravity_m_s2"])
         t0 = time.monotonic()
         doc, live, events = asyncio.run(_pair(vurl, aurl, vehicle, ropts, site, sc.sensor_model(),
-                                              load_convergence(sc.sensor), limit_s))
+                                              load_convergence(sc.sensor), limit_s, during))
         wall = time.monotonic() - t0
     finally:
         cleanup()

@@ -315,3 +315,38 @@ def test_status_with_the_arrivals_of_one_datagram_does_not_kill_the_publish_loop
     live.rate.add(5.1)
     assert live.status().link.rate_hz == pytest.approx(120.0)
     live._pool.shutdown()
+
+
+async def _reset_tcp_in_fine(live, vehicle):
+    """When the aligner is in fine alignment, the vehicle's end of the TCP connection is
+    reset (SO_LINGER 0, then close: the kernel sends RST, not FIN)."""
+    import asyncio
+    import socket
+    import struct
+    import time
+
+    deadline = time.monotonic() + 30.0
+    while live.phase != "fine" and time.monotonic() < deadline:
+        await asyncio.sleep(0.01)
+    assert live.phase == "fine", live.phase
+    await asyncio.sleep(0.3)  # some way into it
+    tr = vehicle.link._transport
+    sock = tr.get_extra_info("socket")
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+    live._reset_at_fine_s = live.session.fine_elapsed_s
+    tr.abort()
+
+
+def test_tcp_peer_reset_in_fine_alignment_reconnects_and_aligns():
+    # the vehicle is the TCP server; the aligner, its client, reconnects after the RST
+    out = run_pair("mems", transport="tcp-reverse", flavor="px4", speed=10.0, duration_s=100.0,
+                   session=SessionOptions(coarse_s=10.0), during=_reset_tcp_in_fine)
+    _report(out, "TCP reset in fine alignment")
+    _mems_ok(out)
+    assert out.live.link.stats.reconnects >= 2  # the first connection and the one after the reset
+    assert out.live._reset_at_fine_s > 0
+    # nothing lost that had come: the samples up to the reset are in, the gap is counted as missing
+    # (or, if longer than the gap limit, the alignment restarted and says so)
+    inp = out.doc["input"]
+    restarted = any("restart" in w for w in out.doc["warnings"])
+    assert inp["missing"] > 0 or restarted, (inp, out.doc["warnings"])
