@@ -972,9 +972,11 @@ def _limits(est, sc, tr):
     return lim, noise
 
 
-def accuracy_run(name: str, method: str, seed: int, duration_s: float | None = None, every_s: float = 5.0) -> dict:
+def accuracy_run(name: str, method: str, seed: int, duration_s: float | None = None, every_s: float = 5.0,
+                 trace: bool = False) -> dict:
     """One scenario, method and seed: streamed in 1-s batches, the estimate read every
-    ``every_s``; errors, limits, NEES and the heading-sigma history."""
+    ``every_s``; errors, limits, NEES and the heading-sigma history (``trace``: also the
+    error and sigma of every state at each reading, for the report's plots)."""
     from ..attitude import attitude_error
     from ..earth import Site
     from ..fine import AlignConfig, Aligner
@@ -989,7 +991,7 @@ def accuracy_run(name: str, method: str, seed: int, duration_s: float | None = N
         al = Aligner(site, sc.sensor_model(), AlignConfig(method=method), _aiding_for(sc, tr))
         step = max(1, int(round(sc.rate_hz)))
         t_first = float(imu.t[0])
-        hist = []
+        hist, traces = [], []
         next_est = every_s
         c0 = time.process_time()
         for i0 in range(0, len(imu), step):
@@ -1001,6 +1003,16 @@ def accuracy_run(name: str, method: str, seed: int, duration_s: float | None = N
                 sig = e.euler_sigma[2] if e.euler_sigma is not None else math.inf
                 if e.euler[2] is not None and math.isfinite(sig):
                     hist.append((t, float(sig)))
+                if trace and e.C_b_n is not None and e.P is not None:
+                    k = min(int(np.searchsorted(tr.t, t + t_first)), len(tr.t) - 1)
+                    er = np.concatenate([attitude_error(e.C_b_n, tr.C_b_n[k]),
+                                         [np.nan if a.value is None else a.value - tr.accel_bias[k][i]
+                                          for i, a in enumerate(e.accel_bias)],
+                                         [np.nan if a.value is None else a.value - tr.gyro_bias[k][i]
+                                          for i, a in enumerate(e.gyro_bias)]])
+                    sg = np.sqrt(np.clip(np.diag(e.P), 0, None))
+                    traces.append([t] + [None if not math.isfinite(x) else float(x) for x in er]
+                                  + [float(x) for x in sg])
         est = al.finalize()
         cpu = time.process_time() - c0
     eps = attitude_error(est.C_b_n, tr.C_b_n[-1])
@@ -1027,7 +1039,7 @@ def accuracy_run(name: str, method: str, seed: int, duration_s: float | None = N
             "heading_sigma": None if final_sig is None else float(final_sig), "heading_err": yaw_err,
             "duration_s": sc.duration_s, "rate_hz": sc.rate_hz, "cpu_s": cpu,
             "sigma": [float(x) for x in np.sqrt(np.clip(np.diag(est.P), 0, None))] if est.P is not None else None,
-            "hist": hist}
+            "hist": hist, "trace": traces if trace else None}
 
 
 def _summarize_accuracy(runs: list) -> dict:
@@ -1078,6 +1090,7 @@ def _summarize_accuracy(runs: list) -> dict:
                 "duration_s": rs[0]["duration_s"],
                 "rate_hz": rs[0]["rate_hz"],
                 "_hist0": rs[0]["hist"],
+                "_trace0": rs[0].get("trace"),  # seed 0: [t, err x9, sigma x9] per reading
                 "_nees_per_seed": [(r["seed"], r["nees"], r["dof"]) for r in rs],
             }
     return doc
@@ -1112,12 +1125,12 @@ def bench_accuracy(plan: Plan, say=print) -> dict:
         import multiprocessing
 
         with concurrent.futures.ProcessPoolExecutor(plan.workers, mp_context=multiprocessing.get_context("spawn")) as ex:
-            futs = [ex.submit(accuracy_run, n, m, s, plan.accuracy_duration_s) for n, m, s in jobs]
+            futs = [ex.submit(accuracy_run, n, m, s, plan.accuracy_duration_s, 5.0, s == 0) for n, m, s in jobs]
             for f in concurrent.futures.as_completed(futs):
                 done(f.result())
     else:
         for n, m, s in jobs:
-            done(accuracy_run(n, m, s, plan.accuracy_duration_s))
+            done(accuracy_run(n, m, s, plan.accuracy_duration_s, 5.0, s == 0))
     doc = _summarize_accuracy(runs)
     return {k: doc[k] for k in names}
 
@@ -1357,6 +1370,36 @@ def _plots(doc, d: Path):
             fig.savefig(p, dpi=100)
             plt.close(fig)
             out.append(p)
+            units = [("deg", math.degrees(1.0))] * 3 + [("micro-g", 1e6 / 9.80665)] * 3 + [("deg/h", math.degrees(3600.0))] * 3
+            for name, by_m in acc.items():
+                for mth, v in by_m.items():
+                    tr = v.get("_trace0") or []
+                    if not tr:
+                        continue
+                    fig, axes = plt.subplots(3, 3, figsize=(12, 8), sharex=True)
+                    t = [r[0] for r in tr]
+                    for i, st in enumerate(STATES):
+                        ax = axes[i // 3][i % 3]
+                        unit, f = units[i]
+                        e = [np.nan if r[1 + i] is None else r[1 + i] * f for r in tr]
+                        sg = [3 * r[10 + i] * f for r in tr]
+                        ax.plot(t, e, lw=0.8, label="error")
+                        ax.plot(t, sg, "k--", lw=0.6, label="+-3 sigma")
+                        ax.plot(t, [-x for x in sg], "k--", lw=0.6)
+                        late = [x for x in sg[len(sg) // 2:] if math.isfinite(x)]
+                        lim = max(max((abs(x) for x in e if math.isfinite(x)), default=0.0), max(late, default=0.0))
+                        if lim > 0:
+                            ax.set_ylim(-1.3 * lim, 1.3 * lim)
+                        ax.set_title(f"{st} ({unit})", fontsize=8)
+                        ax.tick_params(labelsize=7)
+                    axes[2][1].set_xlabel("s from the first sample (seed 0)")
+                    axes[0][0].legend(fontsize=6)
+                    fig.suptitle(f"{name}, {mth}: error and +-3 sigma (NaN: not reported, unobservable)", fontsize=9)
+                    fig.tight_layout()
+                    p = d / f"error_{name}_{mth}.png"
+                    fig.savefig(p, dpi=90)
+                    plt.close(fig)
+                    out.append(p)
     except Exception:  # a plot must not cost the report
         pass
     return out
