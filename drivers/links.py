@@ -5,8 +5,9 @@ to a peer), ``tcp:HOST:PORT`` (client, reconnects with backoff), ``tcpin:HOST:PO
 (server, one peer at a time), and serial as ``DEVICE[,BAUD]`` (pyserial, read through the
 event loop's file-descriptor watcher, reopened with backoff when the device goes away).
 
-Bytes go into a pymavlink ``MAVLink`` parser with robust parsing; every message is
-stamped with a monotonic arrival time. Nothing blocks the event loop. MAVLink 2 signing:
+Bytes go through :class:`drivers.framer.Framer` (which, unlike pymavlink's own parser,
+loses no good frame to a false header in line noise) into pymavlink's ``decode``; every
+message is stamped with a monotonic arrival time. Nothing blocks the event loop. MAVLink 2 signing:
 a 32-byte secret (or a passphrase, hashed with SHA-256) signs outgoing messages, and in
 signed-only mode unsigned or wrongly signed input is refused and counted.
 """
@@ -24,6 +25,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from aligner.errors import ConfigError, LinkError  # noqa: E402
+
+from .framer import BAD, OK, REFUSED, Framer  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -124,6 +127,7 @@ class MavLink:
             raise ConfigError("signed-only mode needs a signing key")
         self.mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True
+        self._framer = Framer(self._decode, mavlink2.mavlink_map)
         self.stats = LinkStats()
         if key is not None:
             self.mav.signing.secret_key = key
@@ -141,24 +145,23 @@ class MavLink:
         self._task = None
 
     # ----------------------------------------------------------------- input
+    def _decode(self, frame: bytearray):
+        """One candidate frame for the :class:`drivers.framer.Framer`: pymavlink's decode
+        (CRC, then signature: a refused signature is counted in ``reject_count``)."""
+        r0 = self.mav.signing.reject_count
+        try:
+            return OK, self.mav.decode(frame)
+        except Exception:  # MAVError, or struct errors on malformed payloads
+            return (REFUSED if self.mav.signing.reject_count > r0 else BAD), None
+
     def _feed(self, data: bytes):
         now = time.monotonic()
         self.stats.bytes_in += len(data)
-        rejected0 = self.mav.signing.reject_count
-        try:
-            msgs = self.mav.parse_buffer(data) or []
-        except Exception:  # robust parsing still raises on some malformed input
-            self.stats.corrupt += 1
-            msgs = []
-        refused = self.mav.signing.reject_count - rejected0  # pymavlink returns these as BAD_DATA too
+        # a datagram holds whole frames; a stream (TCP, serial) may split them
+        msgs, corrupt, refused = self._framer.feed(data, final=self.endpoint.kind in ("udpin", "udpout"))
+        self.stats.corrupt += corrupt
         self.stats.signing_refused += refused
         for m in msgs:
-            if m.get_type() == "BAD_DATA":
-                if refused > 0:
-                    refused -= 1
-                else:
-                    self.stats.corrupt += 1
-                continue
             self.stats.messages += 1
             self.stats.last_rx = now
             try:

@@ -289,7 +289,6 @@ class LiveAligner:
         doc["input"] = dict(doc.get("input") or {}, dropped=self._dropped(), corrupt=self._corrupt(),
                             missing=int(a.missing.get(self.key, 0)), repeated=int(a.repeated.get(self.key, 0)))
         if self.key is not None:
-            a = self.assembler
             nf, ns = a.nonfinite.get(self.key, 0), a.saturated.get(self.key, 0)
             notes = screen_note(str(self.key), nf, ns, a.counts.get(self.key, 0) + nf + ns)
             doc["warnings"] = list(doc.get("warnings") or []) + [w for w in notes if w not in (doc.get("warnings") or [])]
@@ -557,7 +556,10 @@ class LiveAligner:
             now = time.monotonic()
             last = self._last_imu_wall if self._last_imu_wall is not None else self._start_wall
             silent = now - last
-            if silent > self.opts.timeout_s and not self._busy:
+            # lost: silent for the timeout, and everything that came has been used (a
+            # loaded host may still be working through a backlog of what arrived)
+            backlog = self.link is not None and not self.link._queue.empty()
+            if silent > self.opts.timeout_s and not self._busy and not backlog:
                 self.stop("link_lost")
                 return
             if (self.opts.send and self._last_request_wall is not None and silent > self.opts.rerequest_after_s

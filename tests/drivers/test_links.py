@@ -192,3 +192,63 @@ def test_key_file_permissions_and_formats(tmp_path):
 def test_bad_connection_strings_name_themselves(bad):
     with pytest.raises(ConfigError):
         parse_url(bad)
+
+
+def _imu_frames(n, enc=None):
+    enc = enc or mavlink2.MAVLink(None, 1, 1)
+    out = []
+    for k in range(n):
+        out.append(mavlink2.MAVLink_highres_imu_message(1000 * k, 0, 0, -9.8, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x1FF, 0)
+                   .pack(enc))
+        enc.seq = (enc.seq + 1) % 256
+    return out
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 4096])
+def test_a_false_header_in_line_noise_swallows_no_good_frame(chunk):
+    """0xFD and a length of 240 in the noise: pymavlink's parser takes the next 250 bytes as
+    that frame and drops the good ones in them; the link's framer loses none."""
+    frames = _imu_frames(10)
+    noise = bytes([0xFD, 0xF0, 0, 0, 0, 1, 1, 105, 0, 0])
+    stream = frames[0] + noise + b"".join(frames[1:])
+    dec = mavlink2.MAVLink(None)
+    dec.robust_parsing = True
+    assert len([m for m in dec.parse_buffer(stream) if m.get_type() != "BAD_DATA"]) < 10  # (pymavlink's loss)
+    link = MavLink("/dev/null,115200")  # a stream link, never opened: only its input path is used
+    for i in range(0, len(stream), chunk):
+        link._feed(stream[i:i + chunk])
+    got = []
+    while not link._queue.empty():
+        got.append(link._queue.get_nowait()[1])
+    assert [m.time_usec for m in got] == [1000 * k for k in range(10)]
+    assert link.stats.corrupt == 1 and link.stats.messages == 10
+
+
+def test_random_bytes_between_frames_and_a_corrupted_frame_lose_only_that_frame():
+    rng = np.random.default_rng(3)
+    frames = _imu_frames(200)
+    bad = bytearray(frames[50])
+    bad[20] ^= 0x55  # its CRC fails
+    parts = []
+    for k, f in enumerate(frames):
+        parts.append(bytes(bad) if k == 50 else f)
+        if k % 20 == 7:
+            parts.append(bytes(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8)))
+    link = MavLink("/dev/null,115200")
+    blob = b"".join(parts)
+    for i in range(0, len(blob), 64):
+        link._feed(blob[i:i + 64])
+    got = []
+    while not link._queue.empty():
+        got.append(link._queue.get_nowait()[1].time_usec)
+    assert got == [1000 * k for k in range(200) if k != 50]
+    assert 1 <= link.stats.corrupt <= 11  # one per damaged stretch: ten runs of noise and the frame
+
+
+def test_datagram_ends_a_partial_frame():
+    frames = _imu_frames(3)
+    link = MavLink("udpin:127.0.0.1:1")  # never opened
+    link._feed(frames[0] + frames[1][:20])  # a datagram cut short
+    link._feed(frames[2])
+    got = [link._queue.get_nowait()[1].time_usec for _ in range(link._queue.qsize())]
+    assert got == [0, 2000] and link.stats.corrupt == 1

@@ -118,7 +118,9 @@ def test_daemon_rest_turn_rest_gives_two_results():
     turn = (b.t > b.t[0] + 70.0) & (b.t <= b.t[0] + 73.0)
     g[turn, 2] += np.deg2rad(30.0)
     batch = ImuBatch(b.t, g, b.accel, b.mag, b.accel_lsb, b.gyro_lsb)
-    doc, live, peer, events = asyncio.run(_align(batch, r, speed=25.0, daemon=True, results=2, fine_s=30.0))
+    # (12x: at 25x a host loaded by the rest of the suite drops datagrams by the thousand, and the
+    # second rest then ends in link_lost, correctly, but not what this test is about)
+    doc, live, peer, events = asyncio.run(_align(batch, r, speed=12.0, daemon=True, results=2, fine_s=30.0))
     assert len(live.results) == 2, [d["message"] for d in live.results]
     first, second = live.results
     assert first["status"] == "aligned" and second["status"] == "aligned"
