@@ -127,10 +127,12 @@ def scan_tlog(buf: bytes) -> Scan | None:
     plen = a[starts + 1].astype(np.int64)
     if not np.all(sizes[v2] >= 12 + plen[v2]):
         return None
+    if np.any(a[starts[v2] + 2] & 0xFE):  # an incompatibility flag other than "signed": pymavlink refuses it
+        return None
     try:
         extra = np.array([_EXTRA[int(m)] for m in ids], dtype=np.uint8)
     except KeyError:
-        return None  # a message id the dialect does not know: pymavlink says BAD_DATA
+        return None  # a message id the dialect does not know (its CRC cannot be checked): pymavlink's reader
     if not _crc_ok(a, starts, v2, plen, extra).all():
         return None
     out = Scan()
