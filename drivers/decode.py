@@ -25,6 +25,8 @@ from aligner import units as u
 IMU_MESSAGES = ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU")
 #: the default pick: float SI first, then the int16 messages
 PREFERENCE = {name: i for i, name in enumerate(IMU_MESSAGES)}
+#: the IMU instance of the SCALED_IMU messages (RAW_IMU and HIGHRES_IMU carry an ``id``)
+SCALED_INSTANCE = {"SCALED_IMU": 0, "SCALED_IMU2": 1, "SCALED_IMU3": 2}
 INT16_ACCEL_LSB = u.MG  # m/s^2
 INT16_GYRO_LSB = u.MRAD_S  # rad/s
 INT16_MAG_LSB = u.MGAUSS_T  # tesla
@@ -64,7 +66,7 @@ def decode_fields(msg):
         return (key, msg.time_usec * 1e-6, (float(msg.xgyro), float(msg.ygyro), float(msg.zgyro)),
                 (float(msg.xacc), float(msg.yacc), float(msg.zacc)), mag)
     t = msg.time_usec * 1e-6 if name == "RAW_IMU" else msg.time_boot_ms * 1e-3
-    inst = int(getattr(msg, "id", 0) or 0) if name == "RAW_IMU" else {"SCALED_IMU": 0, "SCALED_IMU2": 1, "SCALED_IMU3": 2}[name]
+    inst = int(getattr(msg, "id", 0) or 0) if name == "RAW_IMU" else SCALED_INSTANCE[name]
     key = StreamKey(sysid, compid, name, inst)
     G, A, M = INT16_GYRO_LSB, INT16_ACCEL_LSB, INT16_MAG_LSB
     return (key, t, (msg.xgyro * G, msg.ygyro * G, msg.zgyro * G), (msg.xacc * A, msg.yacc * A, msg.zacc * A),

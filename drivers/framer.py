@@ -12,7 +12,6 @@ are passed over the same way (nothing here uses them).
 
 from __future__ import annotations
 
-MAX_FRAME = 12 + 255 + 13
 OK, REFUSED, BAD = "ok", "refused", "bad"
 
 

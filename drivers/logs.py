@@ -126,7 +126,7 @@ def _heartbeat(out: LogData, mav_type: int, autopilot: int, base_mode: int, log_
 def _tlog_fast(buf, out: LogData):
     """{StreamKey: (t, gyro, accel, mag, log_t)} and the armed log stamps of a clean log,
     else None (as :func:`decode.decode`, message for message)."""
-    from .decode import INT16_ACCEL_LSB, INT16_GYRO_LSB, INT16_MAG_LSB, _HR_ACC, _HR_GYRO, _HR_MAG
+    from .decode import INT16_ACCEL_LSB, INT16_GYRO_LSB, INT16_MAG_LSB, SCALED_INSTANCE, _HR_ACC, _HR_GYRO, _HR_MAG
     from .tlogscan import HEARTBEAT_ID, IMU_IDS, scan_tlog
 
     sc = scan_tlog(buf)
@@ -159,7 +159,7 @@ def _tlog_fast(buf, out: LogData):
                 t, inst = rec["time_usec"] * 1e-6, rec["id"].astype(np.int64)
             else:
                 t = rec["time_boot_ms"] * 1e-3
-                inst = np.full(len(rec), {"SCALED_IMU": 0, "SCALED_IMU2": 1, "SCALED_IMU3": 2}[name])
+                inst = np.full(len(rec), SCALED_INSTANCE[name])
         groups = np.stack([sysid, compid, inst], axis=1)[use]
         if not len(groups):
             continue

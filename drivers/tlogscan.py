@@ -54,7 +54,7 @@ class Scan:
         self.frames = 0
 
 
-def _walk(buf: bytes):
+def walk_records(buf: bytes):
     """Record offsets of a tlog: (frame starts, msgids, frame sizes) or None when the
     records do not tile the file exactly."""
     n = len(buf)
@@ -118,7 +118,7 @@ def _crc_block(a, s, m, extra):
 
 def scan_tlog(buf: bytes) -> Scan | None:
     """Decode a clean tlog, or None (see the module's docstring)."""
-    w = _walk(buf)
+    w = walk_records(buf)
     if w is None or not len(w[0]):
         return None
     starts, ids, sizes = w

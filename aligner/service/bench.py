@@ -133,6 +133,19 @@ def plan_for(quick: bool, seeds: int | None = None) -> Plan:
 # --------------------------------------------------------------------------- helpers
 
 
+def _child_env() -> dict:
+    """The environment for a child interpreter that imports this checkout."""
+    return dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+
+
+async def _link_open(live, task) -> None:
+    """Wait until a LiveAligner's link is open (a UDP listener is then bound)."""
+    while live.link is None or live.link._transport is None:
+        if task.done():
+            raise RuntimeError("the live aligner did not open its link")
+        await asyncio.sleep(0.01)
+
+
 def _rss_mb() -> float:
     try:
         with open("/proc/self/status") as fh:
@@ -276,22 +289,12 @@ def _profile(fn, top=10) -> dict:
 
 def _split_tlog(data: bytes):
     """A tlog's records -> [(msgid, frame bytes)] (the 8-byte timestamps dropped)."""
-    out = []
-    i, n = 0, len(data)
-    while i + 8 < n:
-        j = i + 8
-        magic = data[j]
-        if magic == 0xFD:
-            size = 12 + data[j + 1] + (13 if data[j + 2] & 1 else 0)
-            msgid = data[j + 7] | (data[j + 8] << 8) | (data[j + 9] << 16)
-        elif magic == 0xFE:
-            size = 8 + data[j + 1]
-            msgid = data[j + 5]
-        else:
-            raise ValueError(f"not a MAVLink frame at byte {j} of the tlog")
-        out.append((msgid, data[j:j + size]))
-        i = j + size
-    return out
+    from drivers.tlogscan import walk_records
+
+    w = walk_records(data)
+    if w is None:
+        raise ValueError("not a clean MAVLink telemetry log")
+    return [(int(m), data[a:a + n]) for a, m, n in zip(*(x.tolist() for x in w))]
 
 
 def _frames_file(path: Path, rate_hz: float, duration_s: float, seed: int = 3) -> dict:
@@ -620,12 +623,9 @@ async def _memory_async(plan: Plan, site, sensor, conv):
                                           session=SessionOptions(early_stop=False, fine_s=2 * dur)),
                                site, sensor, conv, record_arrivals=False)
     task = asyncio.create_task(live.run())
-    while live.link is None or live.link._transport is None:
-        if task.done():
-            raise RuntimeError("the live aligner did not open its link")
-        await asyncio.sleep(0.01)
+    await _link_open(live, task)
     rss_before = _rss_mb()
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = _child_env()
     proc = await asyncio.create_subprocess_exec(
         sys.executable, "-m", "sim.vehicle", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "self-tactical",
         "--speed", repr(plan.memory_speed), "--duration-s", repr(dur), "--flavor", "ardupilot", "--message",
@@ -689,7 +689,7 @@ def bench_memory(plan: Plan, say=print) -> dict:
     (or reused) there."""
     import subprocess
 
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = _child_env()
     code = f"from aligner.service.bench import memory_child; memory_child({plan.name == 'quick'})"
     pr = subprocess.run([sys.executable, "-c", code], cwd=str(ROOT), env=env, capture_output=True, text=True,
                         timeout=max(120.0, 4 * plan.memory_emulated_s / plan.memory_speed + 60.0))
@@ -782,11 +782,8 @@ async def _soak_async(plan: Plan, scenario: Path, pause_at, reboot_at):
                        sc.site.site, sc.sensor_model(), load_convergence("tactical"),
                        on_event=lambda ev: events.append(ev.get("event")) if ev.get("event") in ("reboot", "motion") else None)
     task = asyncio.create_task(live.run())
-    while live.link is None or live.link._transport is None:
-        if task.done():
-            raise RuntimeError("the live aligner did not open its link")
-        await asyncio.sleep(0.01)
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    await _link_open(live, task)
+    env = _child_env()
     args = [sys.executable, "-m", "sim.vehicle", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", str(scenario),
             "--speed", repr(plan.soak_speed), "--flavor", "ardupilot", "--message", "HIGHRES_IMU", "--seed", "5",
             "--pause-at", repr(pause_at), "--pause-s", "3"]
@@ -859,7 +856,7 @@ def bench_soak(plan: Plan, tmp: Path, say=print) -> dict:
 
     turns, segs, pause_at, reboot_at = _soak_schedule(plan)
     scen = _soak_scenario(tmp / "soak.toml", plan, turns)
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env = _child_env()
     code = (f"from aligner.service.bench import soak_child; soak_child({plan.name == 'quick'}, {str(scen)!r}, "
             f"{pause_at!r}, {reboot_at!r})")
     pr = subprocess.run([sys.executable, "-c", code], cwd=str(ROOT), env=env, capture_output=True, text=True,
