@@ -82,7 +82,10 @@ class HeadingCheck:
     reason: str
 
 
-def heading_check(lat, T, gyro_bias_sigma, arw, *, max_sigma=np.deg2rad(20.0), w_h_measured=None) -> HeadingCheck:
+MAX_HEADING_SIGMA = np.deg2rad(20.0)  # a gyrocompass heading with a larger sigma is not printed
+
+
+def heading_check(lat, T, gyro_bias_sigma, arw, *, max_sigma=None, w_h_measured=None) -> HeadingCheck:
     """Can a gyrocompass find heading over a window of ``T`` s?
 
     The horizontal gyro uncertainty is the bias prior and the noise over the window,
@@ -91,6 +94,7 @@ def heading_check(lat, T, gyro_bias_sigma, arw, *, max_sigma=np.deg2rad(20.0), w
     horizontal rate far above ``W cos L`` (more than 3 s) also says the gyro bias
     swamps Earth rate.
     """
+    max_sigma = MAX_HEADING_SIGMA if max_sigma is None else max_sigma
     Wn = earth.OMEGA_E * abs(np.cos(lat))
     s = float(np.hypot(gyro_bias_sigma, arw / np.sqrt(max(T, 1e-9))))
     if abs(np.rad2deg(lat)) > 89.0:

@@ -871,6 +871,7 @@ class Aligner:
             warnings=list(self.warnings),
             detector=self._detector,
             nis=(p.nis_sum / p.nis_n) if p.nis_n else float("nan"),
+            w_ie_n=earth.omega_ie_n(self.site.lat),
         )
         return est
 

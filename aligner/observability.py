@@ -30,6 +30,7 @@ import numpy as np
 
 from . import units as u
 from .attitude import dcm_to_euler, euler_to_dcm, rotvec_to_dcm
+from .coarse import MAX_HEADING_SIGMA
 
 UNOBSERVABLE_INFO = 0.05  # data information below 5% of the prior's: unobservable
 OBSERVABLE_RATIO = 2**-0.5  # posterior sigma below 1/sqrt(2) of the prior: the data say more than the prior
@@ -164,8 +165,79 @@ def _magnetic_heading_report(C_f, C_rep, Prep, Pn, mag_sigma, mag_tilt):
     return C_new, 0.5 * (P + P.T), Q
 
 
+def _fiber_errors(C, w_ie_n, delta):
+    """Report errors ``[eps, b^_a - b_a, b^_g - b_g]`` (N, 9) if the truth is the report
+    turned by ``delta`` (N,) about the down axis, ``C_true = R_z(delta) C``, with the same
+    mean gyro reading: then ``eps = delta e_D`` exactly, the accelerometers see the same
+    gravity, and ``b^_g - b_g = C^T (R_z(delta)^T - I) w_ie`` with
+    ``(R_z^T - I) w_ie = W cos L [cos delta - 1, -sin delta, 0]``."""
+    wc = float(w_ie_n[0])
+    d = np.asarray(delta, dtype=float)
+    e = np.zeros((d.size, 9))
+    e[:, 2] = d
+    e[:, 6:9] = np.column_stack([wc * (np.cos(d) - 1.0), -wc * np.sin(d), np.zeros(d.size)]) @ C
+    return e
+
+
+def _gyrocompass_heading(C_rep, omega_b, Prep, sigma_g, w_ie_n):
+    """The one-orientation gyrocompass without the small-angle approximation.
+
+    In one orientation the data fix the mean gyro reading ``omega_b = C^T w_ie + b_g``
+    and leave the heading ``delta`` about the down axis free: every heading has its own
+    gyro bias ``b_g(delta) = omega_b - (R_z(delta) C)^T w_ie``, and the bias prior alone
+    weighs them, ``p(delta) ~ exp(-1/2 |b_g(delta)|^2_prior)``. For an isotropic prior
+    that is a von Mises density with ``kappa = W cos L |w_h| / sigma_bg^2`` (``w_h`` the
+    measured horizontal rate): a gyro bias that cancels part of Earth rate widens it. A
+    linearized filter maps the prior through the tangent instead (``sigma = sigma_bg /
+    (W cos L)``, whatever was measured), and misses how the body-axis gyro biases bend
+    with a large heading error (``W cos L (1 - cos delta)``). With a 3 deg/h prior those
+    are tens of degrees and several deg/h, far beyond the linear covariance.
+
+    Returns the report turned to the density's mode (where ``Dg_E = 0`` exactly), its
+    gyro bias from ``omega_b``, the covariance with the linear heading share replaced by
+    the density's own second moment of the errors about the mode (so that ``E[e e^T |
+    data]`` is what the report claims), and the density's heading sigma.
+    """
+    sg = np.asarray(sigma_g, dtype=float)
+
+    def logw(C, d):  # b_g(delta) = omega_b - C^T w_ie - (b^_g - b_g)(delta)
+        b = (omega_b - C.T @ w_ie_n) - _fiber_errors(C, w_ie_n, d)[:, 6:9]
+        return -0.5 * np.sum((b / sg) ** 2, axis=1)
+
+    # mode: a grid over the circle, then a parabola through the best three points
+    grid = np.linspace(-np.pi, np.pi, 3601)[:-1]
+    lw = logw(C_rep, grid)
+    k = int(np.argmax(lw))
+    h = grid[1] - grid[0]
+    y0, y1, y2 = lw[k - 1], lw[k], lw[(k + 1) % grid.size]
+    den = y0 - 2 * y1 + y2
+    d0 = grid[k] + (0.5 * h * (y0 - y2) / den if den < 0 else 0.0)
+    C = rotvec_to_dcm(np.array([0.0, 0.0, d0])) @ C_rep
+    b_g = omega_b - C.T @ w_ie_n
+    # the density about the new report: on the whole circle, or +-12 Laplace sigmas
+    t = _fiber_errors(C, w_ie_n, [1e-6])[0] / 1e-6  # the tangent
+    V_lin = 1.0 / float(np.sum((t[6:9] / sg) ** 2))  # what a linear mapping of the prior gives
+    hh = 1e-4
+    curv = -(logw(C, [hh])[0] - 2 * logw(C, [0.0])[0] + logw(C, [-hh])[0]) / hh**2
+    span = np.pi if curv <= 0 else min(np.pi, 12.0 / np.sqrt(curv))
+    d = np.linspace(-span, span, 2401)
+    lw = logw(C, d)
+    w = np.exp(lw - lw.max())
+    w /= w.sum()
+    E = _fiber_errors(C, w_ie_n, d)
+    M = (E * w[:, None]).T @ E
+    # take out all that Prep ties to the heading (its Schur complement stays >= 0), give
+    # back the heading's share that is not the prior's tangent (noise, sway) along the
+    # same regression, and add the density's moments
+    P22 = float(Prep[2, 2])
+    r = Prep[:, 2] / P22
+    P = Prep - P22 * np.outer(r, r) + max(P22 - V_lin, 0.0) * np.outer(r, r) + M
+    return C, b_g, 0.5 * (P + P.T), float(np.sqrt(M[2, 2]))
+
+
 def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, method, phase, t,
-           n_samples, duration, fine_rest_s, warnings, detector, nis, mag_tilt=None) -> Estimate:
+           n_samples, duration, fine_rest_s, warnings, detector, nis, mag_tilt=None,
+           w_ie_n=None) -> Estimate:
     """Turn a filter's state into the honest report described in the module docstring."""
     D = prior[6:15]
     V, lam = unobservable_basis(P, prior)
@@ -208,11 +280,25 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     J = euler_jacobian(C_rep)
     Pe = J @ Prep[0:3, 0:3] @ J.T
     Pen = J @ Pn[0:3, 0:3] @ J.T
-    esig = np.sqrt(np.maximum(np.diag(Pe), 0.0))
     frac = np.diag(Pen) / np.maximum(np.diag(Pe), 1e-300)
     att_obs = [bool(frac[i] < 0.5) for i in range(3)]
-    roll, pitch, yaw = (float(x) for x in dcm_to_euler(C_rep))
     heading_source = coarse.heading_source
+    warnings = list(warnings)
+    if heading_source == "gyrocompass" and not att_obs[2] and w_ie_n is not None:
+        # heading along an unobservable direction: weigh every heading, not the tangent
+        omega_b = C_b_n.T @ w_ie_n + np.asarray(b_g, dtype=float)
+        C_rep, b_g_new, Prep, _ = _gyrocompass_heading(C_rep, omega_b, Prep, prior[12:15], w_ie_n)
+        b_rep = np.concatenate([b_rep[:3], b_g_new])
+        J = euler_jacobian(C_rep)
+        Pe = J @ Prep[0:3, 0:3] @ J.T
+    esig = np.sqrt(np.maximum(np.diag(Pe), 0.0))
+    roll, pitch, yaw = (float(x) for x in dcm_to_euler(C_rep))
+    if heading_source == "gyrocompass" and esig[2] > MAX_HEADING_SIGMA:
+        warnings.append(
+            f"heading not resolved: the gyrocompass heading sigma is {np.rad2deg(esig[2]):.0f} deg (above "
+            f"{np.rad2deg(MAX_HEADING_SIGMA):.0f}); the measured horizontal rate is too small against the gyro bias prior"
+        )
+        heading_source = "none"
     if heading_source == "none":
         yaw_out = None
         esig[2] = np.inf

@@ -933,7 +933,9 @@ def _limits(est, sc, tr):
     Dg_E/(W cos L) - tan L Da_E/g]`` (heading term only when gyrocompassing; tests/aligner/
     _runs.py), and through it the body-axis biases, ``b^_a - b_a = -C^T [g x] eps`` and
     ``b^_g - b_g = C^T [w_ie x] eps`` (the unobservable horizontal parts leak into the
-    flagged-observable axes at a tilt)."""
+    flagged-observable axes at a tilt). The heading term is taken without the small
+    angle: ``atan2(Dg_E, W cos L + Dg_N) - tan L Da_E/g`` (as tests/aligner/_runs.py), and its gyro leak
+    ``C^T (I - R_z(eps_D)) w_ie`` (a 3 deg/h tactical bias turns it by tens of degrees)."""
     from ..attitude import skew
     from ..earth import OMEGA_E, omega_ie_n
 
@@ -948,10 +950,14 @@ def _limits(est, sc, tr):
     eps = np.zeros(3)
     if one_pos:
         eps[:2] = Da[1] / g, -Da[0] / g
-        if gyrocompass and not (est.gyro_bias[0].observable and est.gyro_bias[1].observable):
-            eps[2] = Dg[1] / wc - math.tan(L) * Da[1] / g
     leak_a = -C.T @ skew(np.array([0.0, 0.0, g])) @ eps
     leak_g = C.T @ skew(omega_ie_n(L)) @ eps
+    if one_pos and gyrocompass and not (est.gyro_bias[0].observable and est.gyro_bias[1].observable):
+        # the gyrocompass exactly: north along the measured horizontal rate, so the
+        # heading is off by the angle the bias turns it (and the tilt, linearly), and
+        # the body gyro biases by what that turn does to Earth rate, C^T (I - R_z) w_ie
+        eps[2] = math.atan2(Dg[1], wc + Dg[0]) - math.tan(L) * Da[1] / g
+        leak_g = leak_g + C.T @ np.array([wc * (1.0 - math.cos(eps[2])), -wc * math.sin(eps[2]), 0.0])
     noise = [None] * 9
     lead = [None] * 9
     if est.heading_source != "reference":

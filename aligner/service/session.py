@@ -442,8 +442,8 @@ class Session:
             if status == "aligned" and gyro_heading[2] and gyro_heading[0] > self.conv.heading_sigma_deg:
                 self.notes.append(
                     f"heading sigma {gyro_heading[0]:.3g} deg is above the {self.conv.heading_sigma_deg:g} deg target: "
-                    "one orientation cannot separate the accelerometer biases from the tilt, which limits "
-                    "gyrocompassing; turn the vehicle by 90 deg or more and let it rest again, or give a reference"
+                    "one orientation cannot separate the east gyro bias from the heading (nor the horizontal "
+                    "accelerometer biases from the tilt); turn the vehicle by 90 deg or more and let it rest again, or give a reference"
                 )
             yaw = est.euler[2]
             head = (f"aligned ({self.opts.method}): roll {np.rad2deg(est.euler[0]):.3f}, pitch "
