@@ -42,7 +42,7 @@ from .imu import ImuBatch, validate
 from .motion import RestDetector
 from .observability import Estimate, euler_jacobian, report
 from .sensor import SensorModel
-from .strapdown import (Intervals, NavState, body_rotations, compensate_rows, held_trajectory, merge_rest, nav_step,
+from .strapdown import (Intervals, NavState, compensate_rows, forward_trajectory, held_trajectory, merge_rest, nav_step,
                         preintegrate)
 
 METHODS = ("proposed", "conventional")
@@ -97,6 +97,12 @@ class Aiding:
         if self.magnetometer:
             out.append("magnetometer")
         return out
+
+
+#: re-linearize a conventional rest segment once its estimate is this far (rad) from the
+#: attitude it is linearized at (as ``tr(C C_lin^T) = 1 + 2 cos angle``)
+RELINEARIZE_RAD = np.deg2rad(1.0)
+RELINEARIZE_TRACE = 1.0 + 2.0 * np.cos(RELINEARIZE_RAD)
 
 
 @dataclass(frozen=True)
@@ -161,6 +167,8 @@ class _Pass:
     x: np.ndarray | None = None  # iterated pass: the whole error state, open loop (no feedback)
     C_traj: np.ndarray | None = None  # iterated pass: linearize along the previous pass's trajectory
     was_moving: bool = False
+    segments: int = 0  # rest segments begun after a motion
+    relinearized: int = 0  # conventional: rest steps re-linearized (the estimate moved > RELINEARIZE_RAD)
     k: int = 0  # next interval index
     nis_sum: float = 0.0
     nis_n: int = 0
@@ -599,6 +607,16 @@ class Aligner:
             elif p.was_moving and not moving:
                 # a new rest segment: linearize at its first estimate from here on
                 p.C_lin = C_prev.copy()
+                p.segments += 1
+            elif conv and p.segments and not moving and float(np.sum(C_prev * p.C_lin)) < RELINEARIZE_TRACE:
+                # after a turn, the closed-loop estimate has moved far from the segment's
+                # first estimate (even a 5 deg push makes the heading partly observable,
+                # and it moves by tens of degrees): F frozen there would project the biases
+                # along the wrong axes, and the feedback would run away with them. (Not in
+                # the first orientation: there the heading is unobservable, and moving the
+                # linearization with it would invent information, point 4 of the README.)
+                p.C_lin = C_prev.copy()
+                p.relinearized += 1
             p.was_moving = moving
             # First-estimate Jacobians: within a rest segment F is evaluated at a fixed
             # attitude (carried only by the measured motion), never at the corrected one.
@@ -739,6 +757,18 @@ class Aligner:
         b_g = (p.sum_w - Cn_b @ w_ie) / p.sum_T
         return b_a, b_g
 
+    def _joint_start(self, iv: Intervals, rest, steps=6, tol=np.deg2rad(1e-4)):
+        """Start attitude and biases from :meth:`_multiposition_means` iterated from the
+        coarse attitude (Gauss-Newton on the attitude correction)."""
+        C0, b_g = self.coarse.C_b_n, np.zeros(3)
+        b_a = np.zeros(3)
+        for _ in range(steps):
+            b_a, b_g, e, _ = self._multiposition_means(C0, iv, rest, b_g)
+            C0 = rot3(e) @ C0
+            if np.linalg.norm(e) < tol:
+                break
+        return C0, b_a, b_g
+
     def _multiposition_means(self, C0, iv: Intervals, rest, b_g):
         """Eq. 23 at every rest interval k along the trajectory ``C_k`` that starts at
         ``C0`` and follows the recorded gyros, with the true attitude
@@ -751,13 +781,7 @@ class Aligner:
         idx = np.flatnonzero(rest)
         # the trajectory held through rest (the true attitude is constant there) and
         # carried by the gyros through motion
-        Cs = np.empty((len(iv), 3, 3))
-        C = C0
-        phis = body_rotations(iv, b_g)
-        for k in range(len(iv)):
-            if not rest[k]:
-                C = rot3(-w_ie * iv.T[k]) @ C @ rot3(phis[k])
-            Cs[k] = C
+        Cs = forward_trajectory(C0, iv, rest, b_g, self.site.lat)
         Ct = np.transpose(Cs[idx], (0, 2, 1))  # C_k^T
         T = iv.T[idx]
         ya = iv.dv_sum[idx] / T[:, None] + Ct @ g_n
@@ -949,13 +973,21 @@ class Aligner:
             )
         if turned and self.config.second_pass and len(iv):
             if self.config.method == "conventional":
-                # re-run from the carried-back attitude until the linearization point
-                # settles (the first pass may start tens of degrees off in heading)
+                # re-run until the linearization point settles. The first linearization: eq. 23 over every rest interval, solved jointly
+                # for the biases and one attitude correction (as the proposed method's
+                # second pass), Gauss-Newton from the coarse attitude. The streamed pass's
+                # own end will not do as a start: one orientation leaves its heading up to
+                # tens of degrees off, and closed loop through a turn it can run away
+                # (bumped, prior-drawn biases: headings 30-160 deg off). The joint solve
+                # converges from 50 deg in 3-4 steps.
+                C0, b_a_tot, b_g_tot = self._joint_start(iv, rest)
+                traj = forward_trajectory(C0, iv, rest, b_g_tot, self.site.lat)
                 C_start = None
-                for _ in range(self.config.max_passes):
-                    C_end, b_a_tot, b_g_tot = self._totals(p)
-                    # the previous pass's trajectory: its final attitude carried back
-                    traj = held_trajectory(C_end, iv, rest, b_g_tot, self.site.lat)
+                for i in range(self.config.max_passes):
+                    if i:
+                        C_end, b_a_tot, b_g_tot = self._totals(p)
+                        # the previous pass's trajectory: its final attitude carried back
+                        traj = held_trajectory(C_end, iv, rest, b_g_tot, self.site.lat)
                     C0 = traj[0]
                     # Iterated pass, open loop (a linearized filter, Gauss-Newton style): the
                     # nominal is mechanized from the previous pass's start attitude and

@@ -303,6 +303,21 @@ def held_trajectory(C_end, iv: Intervals, rest, b_g, lat) -> np.ndarray:
     return out
 
 
+def forward_trajectory(C0, iv: Intervals, rest, b_g, lat) -> np.ndarray:
+    """:func:`held_trajectory` the other way: the attitude at the start of every interval
+    from ``C0`` at the start of the first (held through rest, carried by the gyros with
+    ``b_g`` removed through motion). Returns (K, 3, 3)."""
+    w_ie = earth.omega_ie_n(lat)
+    phis = body_rotations(iv, b_g)
+    out = np.empty((len(iv), 3, 3))
+    C = C0
+    for k in range(len(iv)):
+        out[k] = C
+        if not rest[k]:
+            C = rot3(-w_ie * iv.T[k]) @ C @ rot3(phis[k])
+    return out
+
+
 def body_rotations(iv: Intervals, b_g) -> np.ndarray:
     """(K, 3) bias-compensated rotation vectors of every interval (vectorized)."""
     b = np.asarray(b_g, dtype=float)

@@ -133,3 +133,19 @@ def test_bumped_flags_the_push_and_reports_the_attitude_after_it(method, seed):
     assert np.all(e[:2] <= 2 * r[:2] + np.deg2rad(0.005))
     assert e[2] <= 1.1 * r[2]
     assert abs(np.rad2deg(est.euler[2]) - 50.0) < 12.0  # 45 + 5 deg push, within the gyrocompass limit
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_bumped_conventional_follows_the_heading_that_the_push_reveals(seed):
+    """Biases drawn from the prior (seeds 0 and 2 put the first orientation's heading 7
+    and 10 deg off): the 5 deg push makes the heading partly observable, and the closed-
+    loop estimate then moves by tens of degrees within the new rest. With F frozen at the
+    segment's first estimate the filter projected the biases along the wrong axes and
+    ran away (heading 31 and 29 deg off at a printed sigma of 0.08, vertical gyro bias
+    thousands of deg/h off); it re-linearizes once the estimate is 1 deg away."""
+    est, tr, _ = run("bumped", "conventional", seed, randomize=True, measured_gravity=True)
+    eps, ba, bg = errors(est, tr)
+    sig = np.sqrt(np.diag(est.P))
+    z = np.concatenate([eps, ba, bg]) / sig
+    assert np.all(np.abs(z[np.isfinite(z)]) < 4.0), np.round(z, 1)
+    assert 0.5 < np.rad2deg(est.euler_sigma[2]) < 3.0  # partly observable: 1.4 deg, not 0.08
