@@ -136,6 +136,10 @@ class MavLink:
             self.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
             self.mav.signing.allow_unsigned_callback = (lambda mav, msgid: False) if signed_only else (lambda mav, msgid: True)
         self._queue: asyncio.Queue = asyncio.Queue(queue_size)
+        #: ``sink(t_arrival, msg)``, when set, takes each message in the reader's own
+        #: callback instead of the queue: one event-loop wake per datagram, not two (the
+        #: queue then carries only the end-of-link sentinel). It must not raise.
+        self.sink = None
         self.dropped = 0
         self._transport = None
         self._peer = None
@@ -161,9 +165,13 @@ class MavLink:
         msgs, corrupt, refused = self._framer.feed(data, final=self.endpoint.kind in ("udpin", "udpout"))
         self.stats.corrupt += corrupt
         self.stats.signing_refused += refused
+        sink = self.sink
         for m in msgs:
             self.stats.messages += 1
             self.stats.last_rx = now
+            if sink is not None:
+                sink(now, m)
+                continue
             try:
                 self._queue.put_nowait((now, m))
             except asyncio.QueueFull:

@@ -432,30 +432,16 @@ def _timed_live_class():
             self._bench_batches: list = []  # (first time_usec, last time_usec, t_done, thread CPU s)
             self._bench_last_us = None  # the latest HIGHRES_IMU time_usec that arrived
             self._bench_fed_us = None  # ... and that the estimator has used
-            self._bench_link = None
             self._bench_session = None
             self._bench_feed_cpu = 0.0  # thread CPU seconds inside Session.feed (the estimator thread)
             super().__init__(*a, **k)
 
-        @property
-        def link(self):
-            return self._bench_link
-
-        @link.setter
-        def link(self, v):
-            if v is not None:
-                orig, rec, me = v.messages, self._bench_arrivals, self
-
-                async def messages():
-                    async for t_arr, msg in orig():
-                        if msg.get_type() == "HIGHRES_IMU":
-                            me._bench_last_us = msg.time_usec
-                            if me._bench_record:
-                                rec.append((msg.time_usec, t_arr))
-                        yield t_arr, msg
-
-                v.messages = messages
-            self._bench_link = v
+        def _on_message(self, t_arr, msg):
+            if msg.get_type() == "HIGHRES_IMU":
+                self._bench_last_us = msg.time_usec
+                if self._bench_record:
+                    self._bench_arrivals.append((msg.time_usec, t_arr))
+            super()._on_message(t_arr, msg)
 
         @property
         def session(self):
@@ -1075,6 +1061,8 @@ def _summarize_accuracy(runs: list) -> dict:
             conv = [r["converge_s"] for r in rs if r["converge_s"] is not None]
             he = [r["heading_err"] for r in rs if r["heading_err"] is not None]
             hs = [r["heading_sigma"] for r in rs if r["heading_sigma"] is not None]
+            hz = [(r["heading_err"], r["heading_sigma"]) for r in rs
+                  if r["heading_err"] is not None and r["heading_sigma"] and r["heading_sigma"] > 0]
             doc[name][method] = {
                 "rms_over_limit": ratio,
                 "rms_over_noise_limit": ratio_noise,
@@ -1085,10 +1073,17 @@ def _summarize_accuracy(runs: list) -> dict:
                 "nees_interval_95": [float(lo), float(hi)] if ns else None,
                 "nees_inside": bool(lo <= nees <= hi) if ns else None,
                 "converge_s": statistics.median(conv) if conv else None,
-                "heading_source": rs[0]["heading_source"],
+                "heading_source": statistics.mode(r["heading_source"] for r in rs),
                 "heading_error_deg_rms": math.degrees(math.sqrt(np.mean(np.square(he)))) if he else None,
                 "heading_sigma_deg_mean": math.degrees(float(np.mean(hs))) if hs else None,
                 "heading_max_abs_z": max(abs(e) / s for e, s in zip(he, hs)) if he and hs else None,
+                # the printed heading's own test (in one orientation it is not in ``nees``):
+                # mean z^2 over the seeds that printed one, with its 95% chi-square interval
+                "heading_nees": float(np.mean([(e / s) ** 2 for e, s in hz])) if hz else None,
+                "heading_nees_interval_95": ([float(x) for x in chi2.ppf([0.025, 0.975], len(hz)) / len(hz)]
+                                             if hz else None),
+                "heading_withheld": (sum(r["heading_err"] is None for r in rs)
+                                     if any(r["heading_source"] == "gyrocompass" for r in rs) else 0),
                 "seeds": len(rs),
                 "duration_s": rs[0]["duration_s"],
                 "rate_hz": rs[0]["rate_hz"],
@@ -1294,14 +1289,17 @@ def write_report(doc: dict, out_dir) -> Path:
     if acc:
         L += ["", "## Accuracy", "", doc.get("accuracy_note", ""), "",
               "| scenario | method | " + " | ".join(STATES) + " | NEES [95%] | conv. s | heading err deg (RMS) | "
-              "sigma deg | max z |", "|---|---|" + "---:|" * (len(STATES) + 5)]
+              "sigma deg | max z | heading z^2 [95%] (withheld) |", "|---|---|" + "---:|" * (len(STATES) + 6)]
         for name, by_m in acc.items():
             for mth, v in by_m.items():
                 iv = v["nees_interval_95"]
                 nees = "-" if v["nees"] is None else f"{v['nees']:.2f} [{iv[0]:.2f}, {iv[1]:.2f}]"
                 L.append(f"| {name} | {mth} | " + " | ".join(_fmt(v["rms_over_limit"][s], ".2f") for s in STATES)
                          + f" | {nees} | {_fmt(v['converge_s'], '.0f')} | {_fmt(v['heading_error_deg_rms'], '.3f')} | "
-                         f"{_fmt(v['heading_sigma_deg_mean'], '.3f')} | {_fmt(v['heading_max_abs_z'], '.2f')} |")
+                         f"{_fmt(v['heading_sigma_deg_mean'], '.3f')} | {_fmt(v['heading_max_abs_z'], '.2f')} | "
+                         + ("-" if v.get("heading_nees") is None else
+                            f"{v['heading_nees']:.2f} [{v['heading_nees_interval_95'][0]:.2f}, "
+                            f"{v['heading_nees_interval_95'][1]:.2f}] ({v.get('heading_withheld', 0)})") + " |")
     if acc:
         for key, what in (("rms_over_noise_limit", "RMS error / the noise limit alone (section 9, no single-position term)"),
                           ("rms_over_sigma", "RMS of error / reported sigma (1 when the sigmas are honest)")):

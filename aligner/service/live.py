@@ -300,40 +300,68 @@ class LiveAligner:
 
     # ------------------------------------------------------------------ ingest
     async def _ingest(self):
+        """Messages from the link: taken in the link's reader callback (its ``sink``), so
+        a datagram costs one event-loop wake; what was queued before, and the link's end,
+        come through its queue. An error in the handling ends this task as it would
+        have in the loop (the reader itself must not raise)."""
         link = self.link
-        async for t_arr, msg in link.messages():
-            self.ingested += 1
-            if self._tlog:
-                try:
-                    self._tlog.write(msg.get_msgbuf())
-                except (OSError, ValueError):
-                    pass
-            mtype = msg.get_type()
-            if mtype == "HEARTBEAT":
-                self._heartbeat(msg)
-                continue
-            if mtype == "COMMAND_ACK":
-                self._ack(msg)
-                continue
-            if mtype == "PARAM_VALUE":
-                if self._params is not None:
-                    self._params.on_message(msg)
-                continue
-            if self.opts.sysid and msg.get_srcSystem() != self.opts.sysid:
-                continue
+        failed: list = []
+
+        def sink(t_arr, msg):
             try:
-                key = self.assembler.add(msg)
-            except (ValueError, TypeError, OverflowError):
-                self.input_info["corrupt"] += 1
-                continue
-            if key is None:
-                continue
-            if self.key is None or key == self.key:
-                self._last_imu_wall = t_arr
-                if self._first_imu_wall is None:
-                    self._first_imu_wall = t_arr
-                if key == self.key:
-                    self.rate.add(t_arr)
+                self._on_message(t_arr, msg)
+            except Exception as exc:  # noqa: BLE001 - re-raised below, in this task
+                link.sink = None
+                failed.append(exc)
+                try:
+                    link._queue.put_nowait(None)
+                except asyncio.QueueFull:
+                    pass
+
+        link.sink = sink
+        try:
+            async for t_arr, msg in link.messages():
+                self._on_message(t_arr, msg)
+        finally:
+            if link.sink is sink:
+                link.sink = None
+        if failed:
+            raise failed[0]
+
+    def _on_message(self, t_arr, msg):
+        """One message off the link (the ingest path; no awaiting)."""
+        self.ingested += 1
+        if self._tlog:
+            try:
+                self._tlog.write(msg.get_msgbuf())
+            except (OSError, ValueError):
+                pass
+        mtype = msg.get_type()
+        if mtype == "HEARTBEAT":
+            self._heartbeat(msg)
+            return
+        if mtype == "COMMAND_ACK":
+            self._ack(msg)
+            return
+        if mtype == "PARAM_VALUE":
+            if self._params is not None:
+                self._params.on_message(msg)
+            return
+        if self.opts.sysid and msg.get_srcSystem() != self.opts.sysid:
+            return
+        try:
+            key = self.assembler.add(msg)
+        except (ValueError, TypeError, OverflowError):
+            self.input_info["corrupt"] += 1
+            return
+        if key is None:
+            return
+        if self.key is None or key == self.key:
+            self._last_imu_wall = t_arr
+            if self._first_imu_wall is None:
+                self._first_imu_wall = t_arr
+            if key == self.key:
+                self.rate.add(t_arr)
 
     def _heartbeat(self, msg):
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()

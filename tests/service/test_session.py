@@ -5,7 +5,7 @@ import pytest
 
 from aligner.fine import Aiding
 from aligner.imu import ImuBatch
-from aligner.service.config import load_convergence
+from aligner.service.config import load_convergence, load_sensor_profile
 from aligner.service.session import Session, SessionOptions
 from sim.scenario import load_scenario, simulate
 
@@ -108,12 +108,14 @@ def test_motion_soon_after_coarse_is_a_motion_status():
 
 
 def test_a_diverged_filter_prints_no_attitude():
-    # bumped with biases drawn from the prior, seed 0: the conventional filter's first pass
-    # diverges after the push (mean NIS ~6e4); the result must say so and print nothing
-    sc = load_scenario("bumped")
-    r = simulate(sc, 0, randomize_biases=True)
-    s = Session(r.truth.site, sc.sensor_model(), Aiding(), SessionOptions(method="conventional", early_stop=False),
-                load_convergence("tactical"))
+    # a MEMS IMU aligned with the navigation-grade profile (the wrong --sensor): the
+    # filter's noise is thousands of times too small and it diverges (mean NIS ~2e6);
+    # the result must say so and print nothing. (Until the conventional filter learnt to
+    # follow the heading a push reveals, bumped with prior-drawn biases did this too.)
+    sc = load_scenario("mems")
+    r = simulate(sc, 0, duration_s=200.0)
+    s = Session(r.truth.site, load_sensor_profile("navigation"), Aiding(),
+                SessionOptions(method="conventional", early_stop=False), load_convergence("tactical"))
     b = r.imu
     for i0 in range(0, len(b), 100):
         s.feed(b[i0:i0 + 100])
