@@ -27,7 +27,7 @@ from __future__ import annotations
 import copy
 
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -226,6 +226,7 @@ class Aligner:
         self.coarse_t_end: float | None = None  # vehicle time the coarse window ended
         self._fine_rest_s = 0.0  # s of rest in the stored intervals
         self._mag_tilt: tuple | None = None  # d(magnetic heading)/d(roll, pitch) at the last update
+        self._rerun: tuple | None = None  # (turn end, rest since it, Estimate): the last re-run after a turn
 
     # ------------------------------------------------------------------ input
     def _setup(self, batch: ImuBatch):
@@ -857,13 +858,59 @@ class Aligner:
         self._n_merged, self._n_big = 0, 1
         return iv, rest
 
+    #: after a turn, the running estimate is the re-run over the stored data, done again
+    #: each time the rest since the turn has doubled (from RERUN_FIRST_S)
+    RERUN_FIRST_S = 5.0
+
     def estimate(self) -> Estimate:
-        """The current estimate (coarse until the fine filter has run)."""
+        """The current estimate (coarse until the fine filter has run).
+
+        After a turn, at rest again, it is the re-run over the stored data that
+        :meth:`finalize` does (on a copy), not the streamed pass: that pass went through
+        the turn closed loop, linearized degrees from the truth, and its sigmas after it
+        are several times too small (two-position: attitude z-scores of RMS 5-27). The
+        re-run is repeated each time the rest since the turn has doubled; in between the
+        last one stands (its sigma from less data: larger, not smaller, than it could be).
+        """
         if self._final is not None:
             return self._final
         if self.coarse is None or self._pass is None:
             return Estimate.empty(self._status_phase(), self.warnings, self._detector)
-        return self._report(self._pass)
+        turn_end = self._turn_end() if self.config.second_pass else None
+        if turn_end is None or self._t_last is None:
+            return self._report(self._pass)
+        since = self._t_last - turn_end
+        cached = self._rerun if self._rerun is not None and self._rerun[0] == turn_end else None
+        if since >= self.RERUN_FIRST_S and (cached is None or since >= 2.0 * cached[1]):
+            trial = self.snapshot()
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    est = trial.finalize()
+            except (NoDataError, BadInputError):
+                est = None
+            if est is not None:
+                cached = self._rerun = (turn_end, since, est)
+        if cached is None:
+            return self._report(self._pass)
+        est = cached[2]
+        note = (f"after the turn ending at t = {turn_end:.2f} s: the re-run over the stored data up to "
+                f"t = {est.t:.2f} s (repeated as the rest since the turn doubles)")
+        return replace(est, phase=self.phase, warnings=tuple(self.warnings) + (note,),
+                       motion_events=tuple(self._detector.events), moving=bool(self._detector.moving),
+                       n_samples=self.n_samples)
+
+    def _turn_end(self) -> float | None:
+        """End time of the latest turn (> 2 deg) inside the fine data when the vehicle is at
+        rest again, else None."""
+        d = self._detector
+        if d is None or d.moving or not self._intervals:
+            return None
+        first = self._intervals[0]
+        t_fine0 = float(first.t_end[0] - first.T[0]) if len(first) else np.inf
+        ends = [e.t_end for e in d.events
+                if e.t_end is not None and e.t_end > t_fine0 + self.sensor.rest_window and e.max_rotation_deg > 2.0]
+        return max(ends) if ends else None
 
     def _status_phase(self):
         if self._detector is None:

@@ -128,3 +128,31 @@ def test_coarsened_stored_rest_gives_the_same_second_pass(method, monkeypatch):
         if y.value is not None:
             assert abs(x.value - y.value) < 0.5 * y.sigma, (x, y)
             assert y.sigma <= x.sigma < 1.1 * y.sigma  # a little less efficient, and it says so
+
+
+@pytest.mark.parametrize("method", ["conventional", "proposed"])
+def test_the_running_estimate_after_a_turn_is_the_honest_re_run(method):
+    """two-position with prior-drawn biases (seeds 22 and 48: the first orientation's
+    heading 56 and 41 deg off): the streamed pass goes through the turn closed loop, far
+    from the truth, and its attitude sigmas afterwards were 5-27 times too small. The
+    running estimate at rest after the turn is the re-run over the stored data instead."""
+    sc = load_scenario("two-position")
+    z = []
+    for seed in (22, 48):
+        r = simulate(sc, seed, duration_s=450.0, randomize_biases=True)
+        al = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(method=method), Aiding())
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for i0 in range(0, len(r.imu), 1000):
+                al.feed(r.imu[i0:i0 + 1000])
+                if 310.0 < r.imu.t[min(i0 + 999, len(r.imu) - 1)] < 330.0:
+                    al.estimate()  # read during the new rest: the re-runs start
+            est = al.estimate()
+            streamed = al._report(al._pass)
+        assert est.phase == "fine" and any("re-run over the stored data" in w for w in est.warnings)
+        e = attitude_error(est.C_b_n, r.truth.C_b_n[-1])
+        z.append(e / np.sqrt(np.diag(est.P)[:3]))
+        es = attitude_error(streamed.C_b_n, r.truth.C_b_n[-1])
+        zs = es / np.sqrt(np.diag(streamed.P)[:3])
+        assert np.max(np.abs(zs)) > 5.0  # what it replaces: the streamed pass is not honest here
+    assert np.max(np.abs(z)) < 3.5, np.round(z, 2)
