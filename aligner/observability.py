@@ -198,34 +198,57 @@ def _gyrocompass_heading(C_rep, omega_b, Prep, sigma_g, w_ie_n):
     the density's own second moment of the errors about the mode (so that ``E[e e^T |
     data]`` is what the report claims), and the density's heading sigma.
     """
-    sg = np.asarray(sigma_g, dtype=float)
+    lam = 1.0 / np.asarray(sigma_g, dtype=float) ** 2
+    wc = float(w_ie_n[0])
 
-    def logw(C, d):  # b_g(delta) = omega_b - C^T w_ie - (b^_g - b_g)(delta)
-        b = (omega_b - C.T @ w_ie_n) - _fiber_errors(C, w_ie_n, d)[:, 6:9]
-        return -0.5 * np.sum((b / sg) ** 2, axis=1)
+    def terms(C):
+        # b_g(delta) = b0 + W cos L ((1 - cos) u + sin v), u and v the body axes of north
+        # and east: its prior norm is a quadratic in (1 - cos, sin) with these weights
+        b0 = omega_b - C.T @ w_ie_n
+        u, v = C[0], C[1]
+        return b0, u, v, (float(lam @ (b0 * u)), float(lam @ (b0 * v)), float(lam @ (u * u)),
+                          float(lam @ (v * v)), float(lam @ (u * v)))
 
-    # mode: a grid over the circle, then a parabola through the best three points
-    grid = np.linspace(-np.pi, np.pi, 3601)[:-1]
-    lw = logw(C_rep, grid)
+    def logw(k, d):
+        Au, Av, Uu, Vv, Uv = k
+        p, q = 1.0 - np.cos(d), np.sin(d)
+        return -(wc * (p * Au + q * Av) + 0.5 * wc * wc * (p * p * Uu + q * q * Vv + 2.0 * p * q * Uv))
+
+    # mode: a grid over the circle, a parabola through the best three points, and two
+    # Newton steps (the log density is a trigonometric polynomial: smooth at any width)
+    k0 = terms(C_rep)[3]
+    grid = np.linspace(-np.pi, np.pi, 721)[:-1]
+    lw = logw(k0, grid)
     k = int(np.argmax(lw))
     h = grid[1] - grid[0]
     y0, y1, y2 = lw[k - 1], lw[k], lw[(k + 1) % grid.size]
     den = y0 - 2 * y1 + y2
     d0 = grid[k] + (0.5 * h * (y0 - y2) / den if den < 0 else 0.0)
+    for _ in range(2):
+        e = 1e-5
+        ym, y, yp = logw(k0, np.array([d0 - e, d0, d0 + e]))
+        dd = (yp - 2 * y + ym) / e**2
+        if dd < 0:
+            d0 -= 0.5 * (yp - ym) / e / dd
     C = rotvec_to_dcm(np.array([0.0, 0.0, d0])) @ C_rep
-    b_g = omega_b - C.T @ w_ie_n
+    b_g, u, v, kk = terms(C)
     # the density about the new report: on the whole circle, or +-12 Laplace sigmas
-    t = _fiber_errors(C, w_ie_n, [1e-6])[0] / 1e-6  # the tangent
-    V_lin = 1.0 / float(np.sum((t[6:9] / sg) ** 2))  # what a linear mapping of the prior gives
-    hh = 1e-4
-    curv = -(logw(C, [hh])[0] - 2 * logw(C, [0.0])[0] + logw(C, [-hh])[0]) / hh**2
+    t = np.zeros(9)
+    t[2], t[6:9] = 1.0, -wc * v  # the tangent, d e / d delta at 0
+    V_lin = 1.0 / (wc * wc * kk[3])  # what a linear mapping of the prior gives
+    curv = wc * kk[0] + wc * wc * kk[3]  # -d^2 log p / d delta^2 at the mode
     span = np.pi if curv <= 0 else min(np.pi, 12.0 / np.sqrt(curv))
-    d = np.linspace(-span, span, 2401)
-    lw = logw(C, d)
+    d = np.linspace(-span, span, 801)
+    lw = logw(kk, d)
     w = np.exp(lw - lw.max())
     w /= w.sum()
-    E = _fiber_errors(C, w_ie_n, d)
-    M = (E * w[:, None]).T @ E
+    p, q = 1.0 - np.cos(d), np.sin(d)
+    # e(delta) = [0, 0, delta, 0, 0, 0, -W cos L (p u + q v)]: its second moments
+    Edd, Edp, Edq, Epp, Eqq, Epq = (float(w @ x) for x in (d * d, d * p, d * q, p * p, q * q, p * q))
+    M = np.zeros((9, 9))
+    M[2, 2] = Edd
+    M[2, 6:9] = M[6:9, 2] = -wc * (Edp * u + Edq * v)
+    M[6:9, 6:9] = wc * wc * (Epp * np.outer(u, u) + Eqq * np.outer(v, v) + Epq * (np.outer(u, v) + np.outer(v, u)))
     # take out all that Prep ties to the heading (its Schur complement stays >= 0), give
     # back the heading's share that is not the prior's tangent (noise, sway) along the
     # same regression, and add the density's moments
