@@ -255,7 +255,11 @@ def _gyrocompass_heading(C_rep, omega_b, Prep, sigma_g, w_ie_n):
     P22 = float(Prep[2, 2])
     r = Prep[:, 2] / P22
     P = Prep - P22 * np.outer(r, r) + max(P22 - V_lin, 0.0) * np.outer(r, r) + M
-    return C, b_g, 0.5 * (P + P.T), float(np.sqrt(M[2, 2]))
+    P = 0.5 * (P + P.T)
+    # each body gyro axis's variance from the bend alone, W cos L (1 - cos delta) along
+    # north: one-signed and quadratic in a prior-limited heading
+    bend = wc * wc * Epp * u * u / np.maximum(np.diag(P)[6:9], 1e-300)
+    return C, b_g, P, float(np.sqrt(M[2, 2])), bend
 
 
 def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, method, phase, t,
@@ -307,10 +311,12 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     att_obs = [bool(frac[i] < 0.5) for i in range(3)]
     heading_source = coarse.heading_source
     warnings = list(warnings)
+    bent = np.zeros(6)  # share of each bias's variance from the gyrocompass heading's bend
     if heading_source == "gyrocompass" and not att_obs[2] and w_ie_n is not None:
         # heading along an unobservable direction: weigh every heading, not the tangent
         omega_b = C_b_n.T @ w_ie_n + np.asarray(b_g, dtype=float)
-        C_rep, b_g_new, Prep, _ = _gyrocompass_heading(C_rep, omega_b, Prep, prior[12:15], w_ie_n)
+        C_rep, b_g_new, Prep, _, bend = _gyrocompass_heading(C_rep, omega_b, Prep, prior[12:15], w_ie_n)
+        bent = np.concatenate([np.zeros(3), bend])
         b_rep = np.concatenate([b_rep[:3], b_g_new])
         J = euler_jacobian(C_rep)
         Pe = J @ Prep[0:3, 0:3] @ J.T
@@ -333,7 +339,7 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     along = np.diag(proj_b)
     axes = []
     for i in range(6):
-        obs = bool(bsig[i] < OBSERVABLE_RATIO * bprior[i] and along[i] < ALONG_UNOBSERVABLE)
+        obs = bool(bsig[i] < OBSERVABLE_RATIO * bprior[i] and along[i] < ALONG_UNOBSERVABLE and bent[i] < 0.5)
         axes.append(AxisReport(float(b_rep[i]) if obs else None, float(bsig[i]), obs))
     cr, cp, cy = (float(x) for x in dcm_to_euler(coarse.C_b_n))
     return Estimate(

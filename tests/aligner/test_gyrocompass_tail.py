@@ -39,7 +39,7 @@ def test_the_heading_is_the_exact_gyrocompass_relation_and_the_bias_follows_it()
     rng = np.random.default_rng(7)
     for _ in range(20):
         C_true, b, omega_b, C_rep, P = _case(rng)
-        C, b_g, _, _ = _gyrocompass_heading(C_rep, omega_b, P, np.full(3, SIG_G), W)
+        C, b_g, _, _, _ = _gyrocompass_heading(C_rep, omega_b, P, np.full(3, SIG_G), W)
         Dg = C_true @ b
         exact = np.arctan2(Dg[1], W[0] + Dg[0])  # north along the measured horizontal rate
         eps = attitude_error(C, C_true)
@@ -54,7 +54,7 @@ def test_printed_covariance_is_the_error_made_over_the_prior():
     z2, nees, lin_z2 = [], [], []
     for _ in range(1500):
         C_true, b, omega_b, C_rep, P = _case(rng)
-        C, b_g, Pn, _ = _gyrocompass_heading(C_rep, omega_b, P, np.full(3, SIG_G), W)
+        C, b_g, Pn, _, _ = _gyrocompass_heading(C_rep, omega_b, P, np.full(3, SIG_G), W)
         e = np.r_[attitude_error(C, C_true), np.zeros(3), b_g - b]
         z2.append(e[2] ** 2 / Pn[2, 2])
         lin_z2.append(e[2] ** 2 / (SIG_G / W[0]) ** 2)
@@ -77,7 +77,7 @@ def test_a_narrow_prior_leaves_the_linear_report_unchanged():
     t = _fiber_errors(C_true, W, [1e-6])[0] / 1e-6
     P = np.diag(np.r_[np.full(3, 1e-10), np.full(3, 1e-8), np.full(3, (0.001 * u.DPH) ** 2)])
     P += np.outer(t, t) / np.sum((t[6:9] / sg) ** 2)
-    C, _, Pn, s = _gyrocompass_heading(C_true, omega_b, P, np.full(3, sg), W)
+    C, _, Pn, s, _ = _gyrocompass_heading(C_true, omega_b, P, np.full(3, sg), W)
     assert np.allclose(Pn, P, rtol=2e-3, atol=1e-22)
     assert abs(s - sg / W[0]) < 2e-3 * s
 
@@ -124,3 +124,19 @@ def test_a_bias_that_adds_to_earth_rate_narrows_the_heading():
     for est, dn in ((lo, -5.0), (hi, 5.0)):
         err = attitude_error(est.C_b_n, tr.C_b_n[-1])[2]
         assert abs(err - np.arctan2(2.0, W[0] / u.DPH + dn)) < np.deg2rad(0.5)
+
+
+def test_a_gyro_axis_that_only_bends_with_the_heading_is_not_reported():
+    """Body y along north: its bias error is W cos L (1 - cos delta), one-signed and
+    quadratic in a heading the prior limits (self-tactical seeds 22 and 48 reported it
+    3.4-3.6 deg/h off at a sigma of about 1). It is null, as the unobservable ones are."""
+    rng = np.random.default_rng(2)
+    C_true = euler_to_dcm(np.deg2rad(1.0), np.deg2rad(-1.0), np.deg2rad(90.0))  # body y points south
+    b = rng.standard_normal(3) * SIG_G
+    omega_b = C_true.T @ W + b
+    t = _fiber_errors(C_true, W, [1e-6])[0] / 1e-6
+    P = np.diag(np.r_[np.full(3, 1e-10), np.full(3, 1e-8), np.full(3, (0.01 * u.DPH) ** 2)])
+    P += np.outer(t, t) / np.sum((t[6:9] / SIG_G) ** 2)
+    _, _, Pn, _, bend = _gyrocompass_heading(C_true, omega_b, P, np.full(3, SIG_G), W)
+    assert bend[1] > 0.9 and bend[0] < 0.1 and bend[2] < 0.5, bend
+    assert np.sqrt(Pn[7, 7]) < 0.7 * SIG_G  # the ratio test alone would call it observable
