@@ -16,10 +16,14 @@ so its raw output depends on a prior the data never tested. The report instead:
    navigator started from it will best hold, and the single-position prediction;
 3. gives that attitude the covariance of the observable part plus the priors mapped
    through the same directions (tilt sigma about ``sigma_ba / g``, heading sigma about
-   ``sigma_bg / (W cos L)``);
+   ``sigma_bg / (W cos L)``); a gyrocompass heading left free by one orientation is then
+   taken without the small angle (:func:`_gyrocompass_heading`): its density over the
+   bias prior sets the heading, its sigma and the gyro biases' covariance, and a heading
+   wider than ``MAX_HEADING_SIGMA`` is not printed;
 4. flags each body-axis bias observable only when its sigma is below
-   ``OBSERVABLE_RATIO`` of its prior and it does not lie along the unobservable
-   directions; an unobservable bias is reported as ``None`` (``null``), not a number.
+   ``OBSERVABLE_RATIO`` of its prior, it does not lie along the unobservable
+   directions, and (gyro) its variance is not mostly the gyrocompass heading's bend; an
+   unobservable bias is reported as ``None`` (``null``), not a number.
 """
 
 from __future__ import annotations
@@ -196,7 +200,11 @@ def _gyrocompass_heading(C_rep, omega_b, Prep, sigma_g, w_ie_n):
     Returns the report turned to the density's mode (where ``Dg_E = 0`` exactly), its
     gyro bias from ``omega_b``, the covariance with the linear heading share replaced by
     the density's own second moment of the errors about the mode (so that ``E[e e^T |
-    data]`` is what the report claims), and the density's heading sigma.
+    data]`` is what the report claims), the density's heading sigma, and the share of
+    each body gyro axis's variance that is the bend ``W cos L (1 - cos delta)`` (one-signed:
+    an axis along north is set by the prior-limited heading, not by the data).
+    :func:`_fiber_errors` is the same error curve, point by point (the tests check the
+    closed form against it).
     """
     lam = 1.0 / np.asarray(sigma_g, dtype=float) ** 2
     wc = float(w_ie_n[0])
