@@ -896,7 +896,8 @@ class Aligner:
         est = cached[2]
         note = (f"after the turn ending at t = {turn_end:.2f} s: the re-run over the stored data up to "
                 f"t = {est.t:.2f} s (repeated as the rest since the turn doubles)")
-        return replace(est, phase=self.phase, warnings=tuple(self.warnings) + (note,),
+        extra = tuple(w for w in est.warnings if w not in self.warnings)  # the re-run's own (heading not resolved, ...)
+        return replace(est, phase=self.phase, warnings=tuple(self.warnings) + extra + (note,),
                        motion_events=tuple(self._detector.events), moving=bool(self._detector.moving),
                        n_samples=self.n_samples)
 
