@@ -99,6 +99,9 @@ class Aiding:
         return out
 
 
+#: a motion inside the fine data that turned the vehicle more than this (deg) is a new
+#: orientation: the fine filter is re-run over the stored data
+TURN_DEG = 2.0
 #: re-linearize a conventional rest segment once its estimate is this far (rad) from the
 #: attitude it is linearized at (as ``tr(C C_lin^T) = 1 + 2 cos angle``)
 RELINEARIZE_RAD = np.deg2rad(1.0)
@@ -168,7 +171,6 @@ class _Pass:
     C_traj: np.ndarray | None = None  # iterated pass: linearize along the previous pass's trajectory
     was_moving: bool = False
     segments: int = 0  # rest segments begun after a motion
-    relinearized: int = 0  # conventional: rest steps re-linearized (the estimate moved > RELINEARIZE_RAD)
     k: int = 0  # next interval index
     nis_sum: float = 0.0
     nis_n: int = 0
@@ -617,7 +619,6 @@ class Aligner:
                 # the first orientation: there the heading is unobservable, and moving the
                 # linearization with it would invent information, point 4 of the README.)
                 p.C_lin = C_prev.copy()
-                p.relinearized += 1
             p.was_moving = moving
             # First-estimate Jacobians: within a rest segment F is evaluated at a fixed
             # attitude (carried only by the measured motion), never at the corrected one.
@@ -758,10 +759,10 @@ class Aligner:
         b_g = (p.sum_w - Cn_b @ w_ie) / p.sum_T
         return b_a, b_g
 
-    def _joint_start(self, iv: Intervals, rest, steps=6, tol=np.deg2rad(1e-4)):
-        """Start attitude and biases from :meth:`_multiposition_means` iterated from the
-        coarse attitude (Gauss-Newton on the attitude correction)."""
-        C0, b_g = self.coarse.C_b_n, np.zeros(3)
+    def _joint_solve(self, iv: Intervals, rest, C0, b_g, steps, tol=0.0):
+        """Start attitude and biases from :meth:`_multiposition_means` iterated from
+        ``C0`` (Gauss-Newton on the attitude correction; it stops early once a step is
+        below ``tol`` rad)."""
         b_a = np.zeros(3)
         for _ in range(steps):
             b_a, b_g, e, _ = self._multiposition_means(C0, iv, rest, b_g)
@@ -901,16 +902,22 @@ class Aligner:
                        motion_events=tuple(self._detector.events), moving=bool(self._detector.moving),
                        n_samples=self.n_samples)
 
+    def _fine_motion(self) -> list:
+        """The motion events inside the fine filter's data (motion before the coarse
+        window, such as handling at power-up, is simply not part of it)."""
+        if self._detector is None:
+            return []
+        first = self._intervals[0] if self._intervals else None
+        t_fine0 = float(first.t_end[0] - first.T[0]) if first is not None and len(first) else np.inf
+        margin = self.sensor.rest_window
+        return [e for e in self._detector.events if e.t_end is None or e.t_end > t_fine0 + margin]
+
     def _turn_end(self) -> float | None:
-        """End time of the latest turn (> 2 deg) inside the fine data when the vehicle is at
-        rest again, else None."""
-        d = self._detector
-        if d is None or d.moving or not self._intervals:
+        """End time of the latest turn inside the fine data when the vehicle is at rest
+        again, else None."""
+        if self._detector is None or self._detector.moving:
             return None
-        first = self._intervals[0]
-        t_fine0 = float(first.t_end[0] - first.T[0]) if len(first) else np.inf
-        ends = [e.t_end for e in d.events
-                if e.t_end is not None and e.t_end > t_fine0 + self.sensor.rest_window and e.max_rotation_deg > 2.0]
+        ends = [e.t_end for e in self._fine_motion() if e.t_end is not None and e.max_rotation_deg > TURN_DEG]
         return max(ends) if ends else None
 
     def _status_phase(self):
@@ -1003,13 +1010,9 @@ class Aligner:
             self._fine_step()
         iv, rest = self._all_intervals()
         p = self._pass
-        ev = self._detector.events if self._detector else []
-        # only motion inside the fine filter's data changes what it saw (motion before
-        # the coarse window, such as handling at power-up, is simply not part of it)
-        t_fine0 = float(iv.t_end[0] - iv.T[0]) if len(iv) else np.inf
-        margin = self.sensor.rest_window
-        ev = [e for e in ev if e.t_end is None or e.t_end > t_fine0 + margin]
-        turned = any(e.max_rotation_deg > 2.0 for e in ev)
+        # only motion inside the fine filter's data changes what it saw
+        ev = self._fine_motion()
+        turned = any(e.max_rotation_deg > TURN_DEG for e in ev)
         if ev:
             self.warnings.append(
                 "; ".join(
@@ -1021,14 +1024,14 @@ class Aligner:
             )
         if turned and self.config.second_pass and len(iv):
             if self.config.method == "conventional":
-                # re-run until the linearization point settles. The first linearization: eq. 23 over every rest interval, solved jointly
-                # for the biases and one attitude correction (as the proposed method's
-                # second pass), Gauss-Newton from the coarse attitude. The streamed pass's
-                # own end will not do as a start: one orientation leaves its heading up to
-                # tens of degrees off, and closed loop through a turn it can run away
-                # (bumped, prior-drawn biases: headings 30-160 deg off). The joint solve
-                # converges from 50 deg in 3-4 steps.
-                C0, b_a_tot, b_g_tot = self._joint_start(iv, rest)
+                # re-run until the linearization point settles. The first linearization:
+                # eq. 23 over every rest interval, solved jointly for the biases and one
+                # attitude correction (as the proposed method's second pass), Gauss-Newton
+                # from the coarse attitude. The streamed pass's own end will not do as a
+                # start: one orientation leaves its heading up to tens of degrees off, and
+                # closed loop through a turn it can run away (bumped, prior-drawn biases:
+                # headings 30-160 deg off). The joint solve converges from 50 deg in 3-4 steps.
+                C0, b_a_tot, b_g_tot = self._joint_solve(iv, rest, self.coarse.C_b_n, np.zeros(3), 6, np.deg2rad(1e-4))
                 traj = forward_trajectory(C0, iv, rest, b_g_tot, self.site.lat)
                 C_start = None
                 for i in range(self.config.max_passes):
@@ -1060,10 +1063,7 @@ class Aligner:
                 # for the biases and one attitude correction of the carried-back
                 # trajectory; then the 6-state filter once with those means fixed
                 C0 = held_trajectory(p.nav.C_b_n, iv, rest, p.b_g, self.site.lat)[0]
-                b_g = p.b_g
-                for _ in range(3):
-                    b_a, b_g, e, cov = self._multiposition_means(C0, iv, rest, b_g)
-                    C0 = rot3(e) @ C0
+                C0, b_a, b_g = self._joint_solve(iv, rest, C0, p.b_g, 3)
                 p2 = self._new_pass(C0, b_a, b_g)
                 p2.fixed_U = (b_a, b_g)
                 self._run(p2, iv, rest)

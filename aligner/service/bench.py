@@ -1076,7 +1076,7 @@ def _summarize_accuracy(runs: list) -> dict:
                 "heading_source": statistics.mode(r["heading_source"] for r in rs),
                 "heading_error_deg_rms": math.degrees(math.sqrt(np.mean(np.square(he)))) if he else None,
                 "heading_sigma_deg_mean": math.degrees(float(np.mean(hs))) if hs else None,
-                "heading_max_abs_z": max(abs(e) / s for e, s in zip(he, hs)) if he and hs else None,
+                "heading_max_abs_z": max(abs(e) / s for e, s in hz) if hz else None,
                 # the printed heading's own test (in one orientation it is not in ``nees``):
                 # mean z^2 over the seeds that printed one, with its 95% chi-square interval
                 "heading_nees": float(np.mean([(e / s) ** 2 for e, s in hz])) if hz else None,
