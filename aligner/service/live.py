@@ -40,7 +40,7 @@ from ..fine import Aiding
 from ..motion import RestDetector
 from .result import result_dict
 from .session import Convergence, Session, SessionOptions, aiding_for
-from .status import HEADING_SOURCES, LinkView, Status
+from .status import HEADING_SOURCES, PHASES, LinkView, Status
 
 AUTOPILOTS = {3: "ArduPilot", 12: "PX4"}  # MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
 SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143, "quit": 130}  # "quit": the dashboard's q
@@ -642,6 +642,17 @@ class LiveAligner:
                     "monitoring": "ALN monitoring"}.get(phase, f"ALN {phase}")
             for m in statustext(text, 6, self._next_msg_id()):  # MAV_SEVERITY_INFO
                 self._send(m)
+        # the phase value itself goes out now, not at the next 1 Hz status: a phase shorter
+        # than a second (a fast convergence, a replayed backlog) is still seen by a monitor
+        # (with a heartbeat first: its system state follows the phase, and a monitor that
+        # has not heard one yet does not know this component is an aligner)
+        from drivers.links import mavlink2 as mv
+        from drivers.publish import heartbeat
+
+        self._send(heartbeat(phase not in ("result", "monitoring")))
+        if phase in PHASES:
+            self._send(mv.MAVLink_named_value_float_message(self._time_usec() // 1000, b"ALN_PHASE",
+                                                            float(PHASES.index(phase))))
 
     def _publish_result(self, doc):
         from drivers.publish import result_messages

@@ -35,6 +35,7 @@ class RemoteAligner:
         self.att = None  # (roll, pitch, yaw deg, sigma deg [3])
         self.vec: dict = {}
         self.texts: list[str] = []
+        self.phases: list[str] = []
         self._chunks: dict = {}
         self.final_status: str | None = None
         self.message: str | None = None
@@ -49,7 +50,13 @@ class RemoteAligner:
         t = m.get_type()
         if t == "NAMED_VALUE_FLOAT":
             name = m.name.decode() if isinstance(m.name, bytes) else m.name
-            self.values[name.rstrip("\x00")] = m.value
+            name = name.rstrip("\x00")
+            self.values[name] = m.value
+            if name == "ALN_PHASE" and 0 <= int(m.value) < len(PHASES):
+                ph = PHASES[int(m.value)]
+                if not self.phases or self.phases[-1] != ph:
+                    self.phases.append(ph)  # every phase published, however short
+                    del self.phases[:-50]
         elif t == "ATTITUDE_QUATERNION_COV":
             C = quat_to_dcm(np.array(m.q, float))
             r, p, y = np.rad2deg(dcm_to_euler(C))

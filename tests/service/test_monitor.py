@@ -21,18 +21,12 @@ async def _scene():
     relay = Relay(p_relay, p_aligner, p_monitor)
     await relay.start()
     mon = Monitor(f"udpin:127.0.0.1:{p_monitor}")
-    phases = []
-
-    def seen(m):
-        for st in m.statuses():
-            if not phases or phases[-1] != st.phase:
-                phases.append(st.phase)
-
-    mtask = asyncio.create_task(mon.run(on_update=seen, until=lambda m: any(a.final_status for a in m.aligners.values()),
+    events = []
+    mtask = asyncio.create_task(mon.run(until=lambda m: any(a.final_status for a in m.aligners.values()),
                                         duration_s=40))
     live = LiveAligner(RunOptions(connect=f"udpin:127.0.0.1:{p_aligner}", session=SessionOptions(coarse_s=10.0),
                                   timeout_s=3.0), r.truth.site, load_scenario("mems").sensor_model(),
-                       load_convergence("industrial-mems"))
+                       load_convergence("industrial-mems"), on_event=events.append)
     peer = Peer(r.imu, p_relay, speed=20.0)
     run = asyncio.create_task(live.run())
     ptask = asyncio.create_task(peer.run())
@@ -41,7 +35,7 @@ async def _scene():
     ptask.cancel()
     await asyncio.gather(ptask, return_exceptions=True)
     relay.close()
-    return doc, mon, phases
+    return doc, mon, [e["phase"] for e in events if e["event"] == "phase"]
 
 
 def test_monitor_shows_what_the_aligner_published():
@@ -52,7 +46,10 @@ def test_monitor_shows_what_the_aligner_published():
     st = ra.status("test")
     seen = st.doc
     assert st.final_status == "aligned" and st.phase == "result"
-    assert "fine" in phases and phases.index("fine") < phases.index("result")
+    # every phase the aligner went through from the first data on reached the monitor, in
+    # order, however short (a converged fine phase can last under the 1 Hz status period)
+    assert phases[phases.index("coarse"):] == ["coarse", "fine", "result"], phases
+    assert ra.phases[-3:] == ["coarse", "fine", "result"], ra.phases
     a, b = doc["attitude"], seen["attitude"]
     for k in ("roll_deg", "pitch_deg", "yaw_deg"):
         assert b[k] == pytest.approx(a[k], abs=2e-4)
