@@ -860,7 +860,7 @@ class Aligner:
         return iv, rest
 
     #: after a turn, the running estimate is the re-run over the stored data, done again
-    #: each time the rest since the turn has doubled (from RERUN_FIRST_S)
+    #: each time the rest since the turn has doubled (at RERUN_FIRST_S x 2^k)
     RERUN_FIRST_S = 5.0
 
     def estimate(self) -> Estimate:
@@ -882,7 +882,11 @@ class Aligner:
             return self._report(self._pass)
         since = self._t_last - turn_end
         cached = self._rerun if self._rerun is not None and self._rerun[0] == turn_end else None
-        if since >= self.RERUN_FIRST_S and (cached is None or since >= 2.0 * cached[1]):
+        # at fixed rests since the turn (RERUN_FIRST_S x 2^k), however the samples were
+        # batched: a schedule doubling from each re-run's own late start would drift
+        due = self.RERUN_FIRST_S if cached is None else \
+            self.RERUN_FIRST_S * 2.0 ** (np.floor(np.log2(max(cached[1], self.RERUN_FIRST_S) / self.RERUN_FIRST_S)) + 1)
+        if since >= due:
             trial = self.snapshot()
             try:
                 with warnings.catch_warnings():

@@ -127,7 +127,7 @@ class Session:
                                                          filter_rate_hz=self.opts.filter_rate_hz), aiding)
         self.result: dict | None = None
         self.doc: dict | None = None  # the running estimate as a result document
-        self.history: list = []  # (t_fine, {quantity: sigma})
+        self.history: list = []  # (t_fine of the estimate's data, {quantity: sigma})
         self.eta_s: float | None = None
         self._next_check: float | None = None
         self._snapshot: Aligner | None = None
@@ -294,7 +294,10 @@ class Session:
         self.doc = self._doc("running", "aligning", est)
         q = _quantities(self.doc)
         t = self.fine_elapsed_s
-        self.history.append((t, {k: v[0] for k, v in q.items()}))
+        # the history is kept by the time of the data each estimate is from: after a turn
+        # the running estimate is a re-run repeated as the rest doubles, and a value that
+        # stands between re-runs is one estimate, not a flat trend
+        self._record(est, q)
         self._trim_history()
         state = self._judge(q, t)
         self.eta_s = state["eta"]
@@ -333,17 +336,33 @@ class Session:
         self.aligner = trial
         self._end_converged(reason="converged")
 
+    def _record(self, est, q):
+        t = self.fine_elapsed_s
+        t_est = t if est.t is None or self._fine_t0 is None else min(float(est.t) - self._fine_t0, t)
+        vals = {k: v[0] for k, v in q.items()}
+        if self.history and self.history[-1][0] >= t_est - 1e-9:
+            self.history[-1] = (self.history[-1][0], vals)  # the same estimate again
+        else:
+            self.history.append((t_est, vals))
+
     def _trim_history(self):
         keep_from = self.fine_elapsed_s - 2 * self.conv.settle_s
         while len(self.history) > 2 and self.history[1][0] < keep_from:
             self.history.pop(0)
 
     def _past(self, name, dt):
-        """A quantity's sigma ``dt`` seconds ago (None when the history is shorter)."""
+        """The reference for a quantity's trend: ``(seconds before the newest estimate,
+        sigma then)``, from the newest estimate at least ``dt`` older, or from the one just
+        before the newest when that is already ``dt / 2`` older (re-runs after a turn come
+        as the rest doubles: the last two are the local trend). None when the history is
+        shorter."""
         t_now = self.history[-1][0]
+        if len(self.history) >= 2 and t_now - self.history[-2][0] >= dt / 2 - 1e-6:
+            t, vals = self.history[-2]
+            return (t_now - t, vals[name]) if vals.get(name) is not None else None
         for t, vals in reversed(self.history):
             if t_now - t >= dt - 1e-6:
-                return vals.get(name)
+                return (t_now - t, vals[name]) if vals.get(name) is not None else None
         return None
 
     def _judge(self, q, t):
@@ -357,11 +376,11 @@ class Session:
         for name, (sig, key, gyro_heading, floor) in q.items():
             thr = getattr(c, key)
             below = sig <= thr
-            old = self._past(name, span) if span >= 5.0 else None
+            ref = self._past(name, span) if span >= 5.0 else None
             # settled: at its floor, or improving by less than settle_tol per settle_s
             # after min_fine_s
-            settled = floor or (t >= c.min_fine_s and old is not None and old > 0
-                                and (old - sig) / old < c.settle_tol * span / c.settle_s)
+            settled = floor or (t >= c.min_fine_s and ref is not None and ref[1] > 0
+                                and (ref[1] - sig) / ref[1] < c.settle_tol * ref[0] / c.settle_s)
             if not (below or settled):
                 unmet.append((name, sig, thr))
                 if name in ("level", "heading"):
@@ -381,11 +400,11 @@ class Session:
         """Time until ``sig`` reaches ``thr`` on its recent trend ``sigma ~ t^k`` (inf
         when flat: a gyrocompass heading at its one-orientation floor); a quantity that
         is flat but not yet settled settles within ``settle_s``."""
-        dt = min(self.conv.settle_s, t / 2)
-        old = self._past(name, dt) if t > 2 else None
-        if old is None or not old > sig > 0:
+        ref = self._past(name, min(self.conv.settle_s, t / 2)) if t > 2 else None
+        t_est = self.history[-1][0] if self.history else t
+        if ref is None or not ref[1] > sig > 0 or not 0 < ref[0] < t_est:
             return np.inf if gyro_heading else self.conv.settle_s
-        k = np.log(sig / old) / np.log(t / (t - dt))
+        k = np.log(sig / ref[1]) / np.log(t_est / (t_est - ref[0]))
         if k < -0.02:
             return t * (thr / sig) ** (1.0 / k) - t
         return np.inf if gyro_heading else self.conv.settle_s
@@ -430,7 +449,7 @@ class Session:
                 self.result["accel_bias"] = self.result["gyro_bias"] = None
                 return self.result
             q = _quantities(doc)
-            self.history.append((self.fine_elapsed_s, {k: v[0] for k, v in q.items()}))
+            self._record(est, q)
             state = self._judge(q, self.fine_elapsed_s)
             status = "aligned" if state["done"] else "not_converged"
             unmet = state["unmet"]

@@ -122,3 +122,29 @@ def test_a_diverged_filter_prints_no_attitude():
     doc = s.finish()
     assert doc["status"] == "not_converged" and "diverged" in doc["message"]
     assert doc["attitude"] is None and doc["consistency"]["nis"] > 100
+
+
+def test_the_stop_after_a_turn_does_not_depend_on_how_the_samples_were_batched():
+    # after the turn the running estimate is a re-run at fixed rests (5 s x 2^k); the
+    # trend that decides "settled" is taken between estimates, not between checks, so a
+    # live link's uneven batches stop the session where a steady replay does. (Before:
+    # one batching stopped 66 s after the turn, another never, on the same data.)
+    sc = load_scenario("two-position")
+    r = simulate(sc, 0, duration_s=420.0)
+    stops = []
+    for sizes in ([100], [1, 5, 20, 100], [3, 40, 100]):
+        rng = np.random.default_rng(len(sizes))
+        s = Session(r.truth.site, sc.sensor_model(), _aiding(sc, r), SessionOptions(coarse_s=30.0),
+                    load_convergence("tactical"))
+        i, doc = 0, None
+        while i < len(r.imu) and doc is None:
+            k = int(rng.choice(sizes))
+            doc = s.feed(r.imu[i:i + k])
+            i += k
+        assert doc is not None, "ran to the end of the data without stopping"
+        assert doc["status"] == "aligned" and "converged" in doc["message"], doc["message"]
+        assert any("changed orientation" in w for w in doc["warnings"])
+        stops.append(doc["input"]["aligned_s"])
+    turn_end = 300.0 + 10.0
+    assert all(turn_end + 60.0 < t < 410.0 for t in stops), stops  # the re-run at 80 s of rest settled it
+    assert max(stops) - min(stops) < 3.0, stops
