@@ -686,7 +686,7 @@ class Aligner:
                 ys.append(attitude_error(p.nav.C_b_n, p.C_ref))
             if mag:
                 p.last_mag_t = float(iv.t_end[k])
-                yh, Hh, Rh = self._mag_measurement(p.nav.C_b_n, iv.mag[k], int(iv.n[k]))
+                yh, Hh, Rh = self._mag_measurement(p.nav.C_b_n, iv.mag[k], int(iv.n[k]), C_level=p.C_lin)
                 ys.append(yh)
             # the 15-state filter (conventional) or its audit covariance (proposed):
             # both positions are known, so the position rows apply to the audit too
@@ -814,13 +814,24 @@ class Aligner:
         order = [6, 7, 8, 0, 1, 2, 3, 4, 5]
         return x[0:3], x[3:6], x[6:9], cov[np.ix_(order, order)]
 
-    def _mag_measurement(self, C, mag_b, n):
-        """Magnetic heading update: innovation, H (1x15), R (1x1)."""
+    def _mag_measurement(self, C, mag_b, n, C_level=None):
+        """Magnetic heading update: innovation, H (1x15), R (1x1).
+
+        The magnetometer is levelled with the tilt of ``C_level`` (the rest segment's
+        linearization attitude), not with the filter's current tilt: the current tilt
+        moves as the filter converges, by ``tan(dip)`` per radian in the measured heading,
+        and a moving offset in the measured heading reads as vertical gyro drift
+        (conventional filter, mems, 50 seeds: gyro z error RMS 1.42 sigma, NEES 5.87 for
+        4 dof; levelled with the fixed tilt, 0.90 sigma and 4.53). A fixed tilt error is a
+        constant heading offset, which the systematic heading variance already carries.
+        """
         from .attitude import dcm_to_euler
         from .coarse import magnetic_heading
 
         a = self.aiding
         roll, pitch, yaw = dcm_to_euler(C)
+        if C_level is not None:
+            roll, pitch, _ = dcm_to_euler(C_level)
         m = np.asarray(mag_b) - np.asarray(a.mag_hard_iron)
         psi_m = magnetic_heading(m, roll, pitch, a.declination)
         # how the measured heading moves with the tilt used to level the magnetometer (about

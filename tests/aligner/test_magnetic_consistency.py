@@ -1,4 +1,5 @@
-"""A magnetic heading is levelled with the estimated tilt, so a tilt error (set, in one
+"""A magnetic heading is levelled with the estimated tilt (the rest segment's fixed
+linearization tilt), so a tilt error (set, in one
 orientation, by an unobservable accelerometer bias) moves it by about tan(dip) per
 radian. The report carries that into the heading and its covariance: over biases drawn
 from the prior, the attitude NEES is chi-square with 3 degrees of freedom."""
@@ -32,3 +33,19 @@ def test_magnetic_heading_covariance_follows_the_tilt():
     # simulated compass does not have. Without the tilt term the mean is about 10^4.
     assert 1.0 < np.mean(nees) < 3.9, np.mean(nees)
     assert np.max(np.abs(z)) < 3.5 and np.sqrt(np.mean(np.square(z))) < 1.5
+
+
+def test_the_conventional_vertical_gyro_bias_is_not_pulled_by_the_moving_tilt():
+    # the 15-state filter's tilt converges during the run; a magnetometer levelled with that
+    # moving tilt moves the measured heading by tan(dip) per radian of it, which reads as
+    # vertical gyro drift. Levelled with the segment's fixed linearization tilt, the
+    # estimate of b_gz is consistent. Seeds 19-28 hold the worst tails of 50 (before:
+    # z -4.7 on seed 24, -3.1 on seed 19; RMS z 2.0 over these ten).
+    from aligner.service.bench import accuracy_run
+
+    z = []
+    for seed in range(19, 29):
+        r = accuracy_run("mems", "conventional", seed)
+        z.append(r["err"][8] / r["sigma"][8])
+    z = np.array(z)
+    assert np.max(np.abs(z)) < 3.0 and np.sqrt(np.mean(z**2)) < 1.4, np.round(z, 2)
