@@ -270,6 +270,32 @@ def _gyrocompass_heading(C_rep, omega_b, Prep, sigma_g, w_ie_n):
     return C, b_g, P, float(np.sqrt(M[2, 2])), bend
 
 
+def _unknown_heading(C_rep, Prep, sigma_g, w_ie_n):
+    """The report's covariance when no heading could be had (the coarse check refused
+    it: a measured horizontal rate beyond Earth rate, from a gyro bias or motion): every
+    heading about the down axis is possible, and each has its own gyro bias
+    ``b_g(delta) = b_g + W cos L ((1 - cos delta) u + sin delta v)`` (as in
+    :func:`_gyrocompass_heading`). The heading's share of ``Prep`` is replaced by the
+    second moments of the errors for a heading uniform on the circle about the report
+    (``E[(1 - cos)^2] = 3/2``, ``E[sin^2] = 1/2``, ``E[delta sin] = 1``, the rest 0).
+    Returns the covariance. A gyro axis is then observable only if its sigma, the
+    missing heading included, is still well below its prior (a MEMS gyro's bias is
+    known to about Earth rate, far better than its prior; a tactical gyro's horizontal
+    biases are not)."""
+    wc = float(w_ie_n[0])
+    u, v = C_rep[0], C_rep[1]
+    lam = 1.0 / np.asarray(sigma_g, dtype=float) ** 2
+    V_lin = 1.0 / max(wc * wc * float(lam @ (v * v)), 1e-300)
+    M = np.zeros((9, 9))
+    M[2, 2] = np.pi**2 / 3.0
+    M[2, 6:9] = M[6:9, 2] = -wc * v
+    M[6:9, 6:9] = wc * wc * (1.5 * np.outer(u, u) + 0.5 * np.outer(v, v))
+    P22 = float(Prep[2, 2])
+    r = Prep[:, 2] / P22 if P22 > 0 else np.zeros(9)
+    P = Prep - P22 * np.outer(r, r) + max(P22 - V_lin, 0.0) * np.outer(r, r) + M
+    return 0.5 * (P + P.T)
+
+
 def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, method, phase, t,
            n_samples, duration, fine_rest_s, warnings, detector, nis, mag_tilt=None,
            w_ie_n=None) -> Estimate:
@@ -319,13 +345,20 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     att_obs = [bool(frac[i] < 0.5) for i in range(3)]
     heading_source = coarse.heading_source
     warnings = list(warnings)
-    bent = np.zeros(6)  # share of each bias's variance from the gyrocompass heading's bend
+    bent = np.zeros(6)  # share of each bias's variance from the gyrocompass heading's bend (or from no heading)
     if heading_source == "gyrocompass" and not att_obs[2] and w_ie_n is not None:
         # heading along an unobservable direction: weigh every heading, not the tangent
         omega_b = C_b_n.T @ w_ie_n + np.asarray(b_g, dtype=float)
         C_rep, b_g_new, Prep, _, bend = _gyrocompass_heading(C_rep, omega_b, Prep, prior[12:15], w_ie_n)
         bent = np.concatenate([np.zeros(3), bend])
         b_rep = np.concatenate([b_rep[:3], b_g_new])
+        J = euler_jacobian(C_rep)
+        Pe = J @ Prep[0:3, 0:3] @ J.T
+    elif heading_source == "none" and not att_obs[2] and w_ie_n is not None:
+        # no heading at all: the body gyro biases are known only up to Earth rate turned
+        # to any heading (before, a 3-sigma tactical gyro bias that the coarse check
+        # refused left one axis reported 280 sigma off)
+        Prep = _unknown_heading(C_rep, Prep, prior[12:15], w_ie_n)
         J = euler_jacobian(C_rep)
         Pe = J @ Prep[0:3, 0:3] @ J.T
     esig = np.sqrt(np.maximum(np.diag(Pe), 0.0))

@@ -140,3 +140,44 @@ def test_a_gyro_axis_that_only_bends_with_the_heading_is_not_reported():
     _, _, Pn, _, bend = _gyrocompass_heading(C_true, omega_b, P, np.full(3, SIG_G), W)
     assert bend[1] > 0.9 and bend[0] < 0.1 and bend[2] < 0.5, bend
     assert np.sqrt(Pn[7, 7]) < 0.7 * SIG_G  # the ratio test alone would call it observable
+
+
+def test_no_heading_leaves_the_gyro_biases_known_only_up_to_earth_rate_turned():
+    # self-tactical seed 299 (biases drawn from the prior): a 3.3-sigma gyro bias makes the
+    # measured horizontal rate 23 deg/h, beyond Earth rate, and the coarse check refuses
+    # the heading. Every heading is then possible, and so is Earth rate turned to it: the
+    # horizontal gyro biases are no longer observable (before: x reported 280 sigma off),
+    # and the vertical one's sigma carries the tilt times W cos L.
+    from aligner.service.bench import accuracy_run
+
+    r = accuracy_run("self-tactical", "proposed", 299)
+    assert r["heading_source"] == "none" and r["heading_err"] is None
+    e, s = np.array(r["err"]), np.array(r["sigma"])
+    assert np.isnan(e[6]) and np.isnan(e[7])  # gyro x, y: null
+    assert np.isfinite(e[8]) and abs(e[8]) < 3 * s[8]
+    assert s[8] > 0.3 * u.DPH  # not the 0.11 deg/h that ignores the missing heading
+    assert r["nees"] < 9.0
+
+
+def test_no_heading_keeps_what_a_mems_gyro_bias_is_known_to():
+    # MEMS without a magnetometer: no heading (Earth rate is below the gyro noise), but
+    # W cos L (12 deg/h) is small against the bias prior, so the biases stay observable,
+    # their sigmas honest with the heading free
+    import warnings
+
+    from aligner.fine import AlignConfig, Aiding, align
+    from sim.scenario import load_scenario, simulate
+
+    sc = load_scenario("mems")
+    z = []
+    for seed in range(6):
+        rr = simulate(sc, seed, randomize_biases=True, duration_s=60.0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            est = align(rr.imu, rr.truth.site, sc.sensor_model(), AlignConfig(), Aiding(magnetometer=False))
+        assert est.heading_source == "none" and est.euler[2] is None
+        for i, ax in enumerate(est.gyro_bias):
+            assert ax.observable, (seed, i, ax)
+            z.append((ax.value - rr.truth.gyro_bias[-1][i]) / ax.sigma)
+    z = np.array(z)
+    assert np.max(np.abs(z)) < 3.5 and np.sqrt(np.mean(z**2)) < 1.5, np.round(z, 2)
