@@ -244,4 +244,11 @@ def coarse_align(
         return CoarseResult(
             euler_to_dcm(roll, pitch, yaw), "magnetometer", np.array([tilt_sigma, tilt_sigma, mag_heading_sigma]), "analytic", hc
         )
+    if hc.sigma <= MAX_HEADING_SIGMA and np.isfinite(hc.sigma):
+        # the gyros can see Earth rate, but the measured rate is too large to trust (a gyro
+        # bias beyond its prior, or motion): no heading is printed, but the fine filter
+        # starts from the gyrocompass solution, the heading with the smallest gyro bias,
+        # rather than from north (a 15-state filter linearized 45 deg off diverged)
+        C = analytic(f, w, lat, g)
+        return CoarseResult(C, "none", np.array([tilt_sigma, tilt_sigma, np.inf]), "analytic", hc)
     return CoarseResult(euler_to_dcm(roll, pitch, 0.0), "none", np.array([tilt_sigma, tilt_sigma, np.inf]), "analytic", hc)

@@ -148,15 +148,19 @@ def test_no_heading_leaves_the_gyro_biases_known_only_up_to_earth_rate_turned():
     # the heading. Every heading is then possible, and so is Earth rate turned to it: the
     # horizontal gyro biases are no longer observable (before: x reported 280 sigma off),
     # and the vertical one's sigma carries the tilt times W cos L.
+    # The conventional filter, started from north, diverged there (NIS 296, vertical gyro
+    # bias 167 deg/h); it now starts from the gyrocompass solution, unprinted.
     from aligner.service.bench import accuracy_run
 
-    r = accuracy_run("self-tactical", "proposed", 299)
-    assert r["heading_source"] == "none" and r["heading_err"] is None
-    e, s = np.array(r["err"]), np.array(r["sigma"])
-    assert np.isnan(e[6]) and np.isnan(e[7])  # gyro x, y: null
-    assert np.isfinite(e[8]) and abs(e[8]) < 3 * s[8]
-    assert s[8] > 0.3 * u.DPH  # not the 0.11 deg/h that ignores the missing heading
-    assert r["nees"] < 9.0
+    for method in ("proposed", "conventional"):
+        r = accuracy_run("self-tactical", method, 299)
+        assert r["heading_source"] == "none" and r["heading_err"] is None
+        e, s = np.array(r["err"]), np.array(r["sigma"])
+        assert np.isnan(e[6]) and np.isnan(e[7]), method  # gyro x, y: null
+        assert np.isfinite(e[8]) and abs(e[8]) < 3 * s[8], (method, e[8] / s[8])
+        assert s[8] > 0.3 * u.DPH  # not the 0.11 deg/h that ignores the missing heading
+        assert np.all(np.abs(e[:3]) < 3 * s[:3] + 1e-9), (method, e[:3] / s[:3])
+        assert r["nees"] < 9.0, method
 
 
 def test_no_heading_keeps_what_a_mems_gyro_bias_is_known_to():
