@@ -1419,6 +1419,8 @@ def add_parser(subparsers):
     p.add_argument("--seeds", type=int, metavar="N", help="seeds per scenario and method for the accuracy section "
                                                            "(default 20; --quick 2)")
     p.add_argument("--only", metavar="SECTIONS", help="comma-separated subset of core,replay,live,memory,accuracy,paper")
+    p.add_argument("--scenarios", metavar="NAMES", help="comma-separated scenarios for the accuracy section (default: all "
+                                                         "of config/scenarios; --quick self-tactical)")
     p.set_defaults(func=cmd_bench)
     return p
 
@@ -1426,8 +1428,10 @@ def add_parser(subparsers):
 SECTIONS = ("core", "replay", "live", "memory", "soak", "accuracy", "paper")
 
 
-def run_bench(quick=False, seeds=None, only=None, say=print) -> dict:
+def run_bench(quick=False, seeds=None, only=None, say=print, scenarios=None) -> dict:
     plan = plan_for(quick, seeds)
+    if scenarios:
+        plan = replace(plan, scenarios=tuple(scenarios))
     want = set(only or SECTIONS)
     t0 = time.perf_counter()
     doc = {"schema": SCHEMA, "plan": plan.name, "command": "aligner bench" + (" --quick" if quick else ""),
@@ -1474,13 +1478,23 @@ def cmd_bench(args) -> int:
     if getattr(args, "seeds", None) is not None and args.seeds < 1:
         print("aligner bench: --seeds must be at least 1", file=sys.stderr)
         return 4
+    scenarios = None
+    if getattr(args, "scenarios", None):
+        from sim.scenario import scenario_names
+
+        scenarios = [x.strip() for x in args.scenarios.split(",") if x.strip()]
+        unknown = sorted(set(scenarios) - set(scenario_names()))
+        if unknown or not scenarios:
+            what = ", ".join(unknown) if unknown else repr(args.scenarios)
+            print(f"aligner bench: unknown scenario(s) {what} (known: {', '.join(scenario_names())})", file=sys.stderr)
+            return 4
 
     def say(msg):
         con.print(msg, markup=False, highlight=False)
 
-    doc = run_bench(quick=args.quick, seeds=args.seeds, only=only, say=say)
+    doc = run_bench(quick=args.quick, seeds=args.seeds, only=only, say=say, scenarios=scenarios)
     doc["command"] = "aligner bench" + (" --quick" if args.quick else "") + (f" --seeds {args.seeds}" if args.seeds else "") \
-        + (f" --only {args.only}" if only else "")
+        + (f" --only {args.only}" if only else "") + (f" --scenarios {','.join(scenarios)}" if scenarios else "")
     _print_tables(doc, con)
     if args.json:
         p = Path(args.json)

@@ -131,3 +131,5 @@ def test_bad_options_are_one_sentence_errors(capsys):
     assert cmd_bench(ap.parse_args(["bench", "--quick", "--only", "nothing"])) == 4
     assert "unknown section" in capsys.readouterr().err
     assert cmd_bench(ap.parse_args(["bench", "--quick", "--seeds", "0"])) == 4
+    assert cmd_bench(ap.parse_args(["bench", "--quick", "--only", "accuracy", "--scenarios", "self-tactical,nope"])) == 4
+    assert "unknown scenario(s) nope" in capsys.readouterr().err
