@@ -345,7 +345,7 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     att_obs = [bool(frac[i] < 0.5) for i in range(3)]
     heading_source = coarse.heading_source
     warnings = list(warnings)
-    bent = np.zeros(6)  # share of each bias's variance from the gyrocompass heading's bend (or from no heading)
+    bent = np.zeros(6)  # share of each bias's variance from the gyrocompass heading's bend
     if heading_source == "gyrocompass" and not att_obs[2] and w_ie_n is not None:
         # heading along an unobservable direction: weigh every heading, not the tangent
         omega_b = C_b_n.T @ w_ie_n + np.asarray(b_g, dtype=float)

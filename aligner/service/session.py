@@ -406,7 +406,7 @@ class Session:
             return np.inf if gyro_heading else self.conv.settle_s
         k = np.log(sig / ref[1]) / np.log(t_est / (t_est - ref[0]))
         if k < -0.02:
-            return t * (thr / sig) ** (1.0 / k) - t
+            return max(t_est * (thr / sig) ** (1.0 / k) - t, 0.0)  # on the trend from the estimate's own time
         return np.inf if gyro_heading else self.conv.settle_s
 
     # ------------------------------------------------------------------ the end
