@@ -228,7 +228,7 @@ class Aligner:
         self.coarse_t_end: float | None = None  # vehicle time the coarse window ended
         self._fine_rest_s = 0.0  # s of rest in the stored intervals
         self._mag_tilt: tuple | None = None  # d(magnetic heading)/d(roll, pitch) at the last update
-        self._rerun: tuple | None = None  # (turn end, rest since it, Estimate): the last re-run after a turn
+        self._rerun: tuple | None = None  # (turn end, next due rest since it, Estimate): the last re-run after a turn
 
     # ------------------------------------------------------------------ input
     def _setup(self, batch: ImuBatch):
@@ -895,9 +895,7 @@ class Aligner:
         cached = self._rerun if self._rerun is not None and self._rerun[0] == turn_end else None
         # at fixed rests since the turn (RERUN_FIRST_S x 2^k), however the samples were
         # batched: a schedule doubling from each re-run's own late start would drift
-        due = self.RERUN_FIRST_S if cached is None else \
-            self.RERUN_FIRST_S * 2.0 ** (np.floor(np.log2(max(cached[1], self.RERUN_FIRST_S) / self.RERUN_FIRST_S)) + 1)
-        if since >= due:
+        if since >= (self.RERUN_FIRST_S if cached is None else cached[1]):
             trial = self.snapshot()
             try:
                 with warnings.catch_warnings():
@@ -906,7 +904,10 @@ class Aligner:
             except (NoDataError, BadInputError):
                 est = None
             if est is not None:
-                cached = self._rerun = (turn_end, since, est)
+                due = self.RERUN_FIRST_S
+                while due <= since + 1e-9:
+                    due *= 2.0
+                cached = self._rerun = (turn_end, due, est)
         if cached is None:
             return self._report(self._pass)
         est = cached[2]

@@ -251,23 +251,31 @@ def _gyrocompass_heading(C_rep, omega_b, Prep, sigma_g, w_ie_n):
     w = np.exp(lw - lw.max())
     w /= w.sum()
     p, q = 1.0 - np.cos(d), np.sin(d)
-    # e(delta) = [0, 0, delta, 0, 0, 0, -W cos L (p u + q v)]: its second moments
-    Edd, Edp, Edq, Epp, Eqq, Epq = (float(w @ x) for x in (d * d, d * p, d * q, p * p, q * q, p * q))
+    E = tuple(float(w @ x) for x in (d * d, d * p, d * q, p * p, q * q, p * q))
+    P, M = _with_heading_moments(Prep, V_lin, wc, u, v, E)
+    # each body gyro axis's variance from the bend alone, W cos L (1 - cos delta) along
+    # north: one-signed and quadratic in a prior-limited heading
+    bend = wc * wc * E[3] * u * u / np.maximum(np.diag(P)[6:9], 1e-300)
+    return C, b_g, P, float(np.sqrt(M[2, 2])), bend
+
+
+def _with_heading_moments(Prep, V_lin, wc, u, v, E):
+    """``Prep`` with its heading share replaced by the second moments ``E = (E[d^2],
+    E[d p], E[d q], E[p^2], E[q^2], E[p q])`` (``p = 1 - cos d``, ``q = sin d``) of the
+    errors ``e(d) = [0, 0, d, 0, 0, 0, -W cos L (p u + q v)]`` of a heading ``d`` about
+    the report. Returns ``(P, M)``, ``M`` the moments' own matrix."""
+    Edd, Edp, Edq, Epp, Eqq, Epq = E
     M = np.zeros((9, 9))
     M[2, 2] = Edd
     M[2, 6:9] = M[6:9, 2] = -wc * (Edp * u + Edq * v)
     M[6:9, 6:9] = wc * wc * (Epp * np.outer(u, u) + Eqq * np.outer(v, v) + Epq * (np.outer(u, v) + np.outer(v, u)))
     # take out all that Prep ties to the heading (its Schur complement stays >= 0), give
     # back the heading's share that is not the prior's tangent (noise, sway) along the
-    # same regression, and add the density's moments
+    # same regression, and add the moments
     P22 = float(Prep[2, 2])
-    r = Prep[:, 2] / P22
+    r = Prep[:, 2] / P22 if P22 > 0 else np.zeros(9)
     P = Prep - P22 * np.outer(r, r) + max(P22 - V_lin, 0.0) * np.outer(r, r) + M
-    P = 0.5 * (P + P.T)
-    # each body gyro axis's variance from the bend alone, W cos L (1 - cos delta) along
-    # north: one-signed and quadratic in a prior-limited heading
-    bend = wc * wc * Epp * u * u / np.maximum(np.diag(P)[6:9], 1e-300)
-    return C, b_g, P, float(np.sqrt(M[2, 2])), bend
+    return 0.5 * (P + P.T), M
 
 
 def _unknown_heading(C_rep, Prep, sigma_g, w_ie_n):
@@ -286,14 +294,7 @@ def _unknown_heading(C_rep, Prep, sigma_g, w_ie_n):
     u, v = C_rep[0], C_rep[1]
     lam = 1.0 / np.asarray(sigma_g, dtype=float) ** 2
     V_lin = 1.0 / max(wc * wc * float(lam @ (v * v)), 1e-300)
-    M = np.zeros((9, 9))
-    M[2, 2] = np.pi**2 / 3.0
-    M[2, 6:9] = M[6:9, 2] = -wc * v
-    M[6:9, 6:9] = wc * wc * (1.5 * np.outer(u, u) + 0.5 * np.outer(v, v))
-    P22 = float(Prep[2, 2])
-    r = Prep[:, 2] / P22 if P22 > 0 else np.zeros(9)
-    P = Prep - P22 * np.outer(r, r) + max(P22 - V_lin, 0.0) * np.outer(r, r) + M
-    return 0.5 * (P + P.T)
+    return _with_heading_moments(Prep, V_lin, wc, u, v, (np.pi**2 / 3.0, 0.0, 1.0, 1.5, 0.5, 0.0))[0]
 
 
 def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, method, phase, t,

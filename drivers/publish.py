@@ -90,9 +90,14 @@ def observability_mask(doc: dict) -> int:
     return sum(1 << i for i, b in enumerate(bits) if b)
 
 
+def phase_value(phase: str, time_boot_ms: int):
+    """NAMED_VALUE_FLOAT ``ALN_PHASE``: the phase's number in ``PHASES``."""
+    return mv.MAVLink_named_value_float_message(int(time_boot_ms), b"ALN_PHASE", float(PHASES.index(phase)))
+
+
 def named_values(doc: dict, phase: str, progress: float, time_boot_ms: int) -> list:
     out = [
-        mv.MAVLink_named_value_float_message(int(time_boot_ms), b"ALN_PHASE", float(PHASES.index(phase))),
+        phase_value(phase, time_boot_ms),
         mv.MAVLink_named_value_float_message(int(time_boot_ms), b"ALN_PROG", float(min(max(progress, 0.0), 1.0))),
         mv.MAVLink_named_value_float_message(int(time_boot_ms), b"ALN_OBS", float(observability_mask(doc))),
     ]

@@ -646,13 +646,16 @@ class LiveAligner:
         # than a second (a fast convergence, a replayed backlog) is still seen by a monitor
         # (with a heartbeat first: its system state follows the phase, and a monitor that
         # has not heard one yet does not know this component is an aligner)
-        from drivers.links import mavlink2 as mv
+        from drivers.publish import phase_value
+
+        self._send(self._own_heartbeat())
+        if phase in PHASES:
+            self._send(phase_value(phase, self._time_usec() // 1000))
+
+    def _own_heartbeat(self):
         from drivers.publish import heartbeat
 
-        self._send(heartbeat(phase not in ("result", "monitoring")))
-        if phase in PHASES:
-            self._send(mv.MAVLink_named_value_float_message(self._time_usec() // 1000, b"ALN_PHASE",
-                                                            float(PHASES.index(phase))))
+        return heartbeat(self.phase not in ("result", "monitoring"))  # CALIBRATING while aligning
 
     def _publish_result(self, doc):
         from drivers.publish import result_messages
@@ -669,7 +672,7 @@ class LiveAligner:
         return self.result
 
     async def _publish_loop(self):
-        from drivers.publish import attitude_cov, bias_vectors, heartbeat, named_values
+        from drivers.publish import attitude_cov, bias_vectors, named_values
 
         period = 1.0 / max(self.opts.attitude_rate_hz, 0.01)
         next_att = next_1hz = next_ui = time.monotonic()
@@ -678,7 +681,7 @@ class LiveAligner:
             doc = self._live_doc()
             if now >= next_1hz:
                 next_1hz = now + 1.0
-                self._send(heartbeat(self.phase not in ("result", "monitoring")))
+                self._send(self._own_heartbeat())
                 extra = []
                 if doc is not None:
                     extra += bias_vectors(doc, self._time_usec())
