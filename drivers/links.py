@@ -7,7 +7,14 @@ event loop's file-descriptor watcher, reopened with backoff when the device goes
 
 Bytes go through :class:`drivers.framer.Framer` (which, unlike pymavlink's own parser,
 loses no good frame to a false header in line noise) into pymavlink's ``decode``; every
-message is stamped with a monotonic arrival time. Nothing blocks the event loop. MAVLink 2 signing:
+message is stamped with a monotonic arrival time. Nothing blocks the event loop.
+
+UDP is read by a thread of its own, in blocking ``recvfrom`` calls, and its messages are
+handed to the event loop in batches (at most ``deliver_s`` after the first of a batch
+arrived, or at once by :meth:`MavLink.drain`). An event-loop wake per datagram costs
+about 10% of a core at 1 kHz on a small machine before any message is read (asyncio's
+datagram transport; a blocking read in a thread: 3%), and a vehicle streams its IMU in
+one datagram per sample. MAVLink 2 signing:
 a 32-byte secret (or a passphrase, hashed with SHA-256) signs outgoing messages, and in
 signed-only mode unsigned or wrongly signed input is refused and counted.
 """
@@ -17,6 +24,10 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import os
+import socket
+import struct
+import sys
+import threading
 import time
 from dataclasses import dataclass
 
@@ -26,6 +37,9 @@ from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from aligner.errors import ConfigError, LinkError  # noqa: E402
 
+from .fastdecode import BAD as FAST_BAD  # noqa: E402
+from .fastdecode import IDS as IMU_IDS  # noqa: E402
+from .fastdecode import decode_imu  # noqa: E402
 from .framer import BAD, OK, REFUSED, Framer  # noqa: E402
 
 
@@ -108,6 +122,49 @@ class LinkStats:
     last_rx: float | None = None
 
 
+#: the kernel's receive time of each datagram (Linux: SO_TIMESTAMPNS = 35; Python does not name it)
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
+_TIMESPEC = struct.Struct("@qq")  # struct timespec on 64-bit Linux
+
+
+class _UdpSocket:
+    """The parts of an asyncio datagram transport the rest of the code uses (``sendto``,
+    ``get_extra_info("socket")``, ``close``, ``is_closing``), over a socket that the
+    link's reader thread reads. Sending goes through a duplicate of it that never waits:
+    a datagram the kernel cannot take at once is dropped, as a UDP network would."""
+
+    def __init__(self, sock: socket.socket):
+        self._sock = sock
+        self._tx = socket.socket(sock.family, sock.type, fileno=os.dup(sock.fileno()))
+        self._tx.setblocking(False)
+        self._closed = False
+        self.send_errors = 0
+
+    def sendto(self, data, addr=None):
+        try:
+            if addr is None:
+                self._tx.send(data)
+            else:
+                self._tx.sendto(data, addr)
+        except OSError:  # no peer listening (ICMP refused), a full send buffer: the datagram is lost
+            self.send_errors += 1
+
+    def get_extra_info(self, name, default=None):
+        if name == "socket":
+            return self._sock
+        if name == "sockname":
+            return self._sock.getsockname()
+        return default
+
+    def is_closing(self) -> bool:
+        return self._closed
+
+    def close(self):
+        self._closed = True
+        self._tx.close()
+        self._sock.close()
+
+
 class MavLink:
     """One MAVLink link. ``await link.open()``; ``async for t, msg in link.messages()``;
     ``link.send(msg)``; ``await link.close()``.
@@ -118,16 +175,28 @@ class MavLink:
     source_system, source_component : our ids for outgoing messages
     key : 32-byte signing secret or None
     signed_only : refuse unsigned input (needs ``key``)
+    queue_size : messages held for the consumer; beyond, the newest are dropped and counted
+    deliver_s : UDP: the longest a decoded IMU message waits in the reader thread before it
+        is handed to the event loop (one wake per batch; :meth:`drain` hands over at once);
+        any other message (a heartbeat, an ack) is handed over with the next round
+    read_batch_s : UDP: how long the reader thread lets datagrams gather after the first
+        one before it reads them all (0: one wake per datagram)
     """
 
+    #: s between the reader thread's checks for the link's end when nothing arrives
+    IDLE_S = 0.05
+    #: datagrams read per round at most (a full round means the reader is behind: no pause)
+    READ_MAX = 512
+
     def __init__(self, url, source_system=1, source_component=191, key: bytes | None = None, signed_only=False,
-                 queue_size=10000):
+                 queue_size=10000, deliver_s=0.02, read_batch_s=0.005):
         self.endpoint = parse_url(url)
         if signed_only and key is None:
             raise ConfigError("signed-only mode needs a signing key")
         self.mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True
         self._framer = Framer(self._decode, mavlink2.mavlink_map)
+        self._fast = key is None  # the IMU frames without pymavlink's general decode (no signature to check)
         self.stats = LinkStats()
         if key is not None:
             self.mav.signing.secret_key = key
@@ -147,35 +216,173 @@ class MavLink:
         self._server = None
         self._closing = False
         self._task = None
+        self.queue_size = queue_size
+        self.deliver_s = deliver_s
+        self.read_batch_s = read_batch_s
+        self._mav_lock = threading.Lock()  # pymavlink's MAVLink object: decoded in the reader thread, packed in the loop
+        self._lock = threading.Lock()  # the reader thread's decoded messages, not yet handed over
+        self._pending: list = []
+        self._handover_due = False  # a hand-over is scheduled in the loop
+        self._reader: threading.Thread | None = None
+        self.reader_errors = 0  # unexpected exceptions in the reader thread (counted; the reader goes on)
 
     # ----------------------------------------------------------------- input
     def _decode(self, frame: bytearray):
         """One candidate frame for the :class:`drivers.framer.Framer`: pymavlink's decode
-        (CRC, then signature: a refused signature is counted in ``reject_count``)."""
-        r0 = self.mav.signing.reject_count
-        try:
-            return OK, self.mav.decode(frame)
-        except Exception:  # MAVError, or struct errors on malformed payloads
-            return (REFUSED if self.mav.signing.reject_count > r0 else BAD), None
+        (CRC, then signature: a refused signature is counted in ``reject_count``), or,
+        without signing, :func:`drivers.fastdecode.decode_imu` for the IMU messages."""
+        if self._fast:
+            m = decode_imu(frame)
+            if m is not None:
+                return (BAD, None) if m is FAST_BAD else (OK, m)
+        with self._mav_lock:
+            r0 = self.mav.signing.reject_count
+            try:
+                return OK, self.mav.decode(frame)
+            except Exception:  # MAVError, or struct errors on malformed payloads
+                return (REFUSED if self.mav.signing.reject_count > r0 else BAD), None
 
-    def _feed(self, data: bytes):
-        now = time.monotonic()
+    def _parse(self, data: bytes):
+        """Bytes -> decoded messages, with the link's counters (the reader's side)."""
         self.stats.bytes_in += len(data)
         # a datagram holds whole frames; a stream (TCP, serial) may split them
         msgs, corrupt, refused = self._framer.feed(data, final=self.endpoint.kind in ("udpin", "udpout"))
         self.stats.corrupt += corrupt
         self.stats.signing_refused += refused
-        sink = self.sink
-        for m in msgs:
-            self.stats.messages += 1
+        if msgs:
+            self.stats.messages += len(msgs)
+        return msgs
+
+    def _feed(self, data: bytes):
+        """Bytes read in the event loop (TCP, serial; and tests): decoded and delivered at once."""
+        now = time.monotonic()
+        msgs = self._parse(data)
+        if msgs:
             self.stats.last_rx = now
+            self._deliver([(now, m) for m in msgs])
+
+    def _deliver(self, items):
+        """Messages to the consumer, in the event loop: the sink, or the bounded queue."""
+        sink = self.sink
+        lost = 0
+        for item in items:
             if sink is not None:
-                sink(now, m)
+                sink(*item)
+                sink = self.sink  # (a sink may take itself off)
                 continue
             try:
-                self._queue.put_nowait((now, m))
+                self._queue.put_nowait(item)
             except asyncio.QueueFull:
-                self.dropped += 1  # the reader never waits on the consumer
+                lost += 1  # the reader never waits on the consumer
+        if lost:
+            with self._lock:  # (the reader thread counts its own drops too)
+                self.dropped += lost
+
+    def drain(self) -> int:
+        """Hand over now what the UDP reader thread has decoded (in the event loop);
+        returns how many messages. A consumer about to use what has arrived calls it
+        instead of waiting up to ``deliver_s``."""
+        with self._lock:
+            items, self._pending = self._pending, []
+            self._handover_due = False
+        if items:
+            self._deliver(items)
+        return len(items)
+
+    def backlog(self) -> int:
+        """Messages that have arrived and are not yet consumed (queued, or decoded by the
+        reader thread and not yet handed over)."""
+        return self._queue.qsize() + len(self._pending)
+
+    def _udp_reader(self, sock: socket.socket, loop):
+        """The UDP reader thread. After a round that read something it pauses for
+        ``read_batch_s``, then reads whatever has gathered, and decodes it all; when
+        nothing has, it blocks for the next datagram. On a small machine a thread's wake
+        costs more than decoding a message (the code and data come back cold): the link
+        alone at 1 kHz took 12% of a core with one wake per datagram, 5.5% with 5 ms
+        rounds. Each message keeps its datagram's arrival time from the kernel
+        (``SO_TIMESTAMPNS``, where there is one), so the batching does not hide in the
+        arrival stamps. The event loop is woken once per hand-over: at most
+        ``deliver_s`` after the first message of a batch arrived, at once for a message
+        that is not an IMU sample (a request answered late would slow a vehicle's
+        start)."""
+        stamp = _SO_TIMESTAMPNS is not None
+        if stamp:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+            except OSError:
+                stamp = False
+        anc = socket.CMSG_SPACE(_TIMESPEC.size) if stamp else 0
+        due = 0.0
+        udpin = self.endpoint.kind == "udpin"
+        got: list = []
+        while not self._closing:
+            # a round: what has gathered (read without waiting); when nothing has, wait
+            # for the next datagram. In a steady stream the thread then wakes once per
+            # read_batch_s (its pause below), not once per datagram.
+            pause = bool(got) and len(got) < self.READ_MAX and self.read_batch_s > 0
+            if pause:
+                time.sleep(self.read_batch_s)
+            got = []
+            try:
+                sock.settimeout(0.0)
+                while len(got) < self.READ_MAX:
+                    got.append(sock.recvmsg(65536, anc))
+            except (BlockingIOError, InterruptedError):
+                pass
+            except OSError:  # closed under us, or an ICMP error on a connected socket (the next read goes on)
+                if self._closing or sock.fileno() < 0:
+                    return
+            if not got:
+                timeout = self.IDLE_S
+                if self._pending and not self._handover_due:
+                    timeout = min(timeout, max(1e-4, due - time.monotonic()))
+                try:
+                    sock.settimeout(timeout)
+                    got.append(sock.recvmsg(65536, anc))
+                except (TimeoutError, BlockingIOError, InterruptedError):
+                    pass
+                except OSError:
+                    if self._closing or sock.fileno() < 0:
+                        return
+                    time.sleep(1e-3)  # (an error that repeats must not spin)
+            now = time.monotonic()
+            off = now - time.time() if stamp and got else 0.0
+            for data, ancdata, _, addr in got:
+                t = now
+                for level, kind, cdata in ancdata:
+                    if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(cdata) >= _TIMESPEC.size:
+                        sec, nsec = _TIMESPEC.unpack_from(cdata)
+                        t = min(now, sec + nsec * 1e-9 + off)
+                if udpin:
+                    self._peer = addr
+                try:
+                    msgs = self._parse(data)
+                except Exception:  # noqa: BLE001 - the reader must go on; counted
+                    self.reader_errors += 1
+                    msgs = []
+                if msgs:
+                    self.stats.last_rx = t
+                    with self._lock:
+                        if not self._pending:
+                            due = t + self.deliver_s
+                        # a heartbeat, an ack, a parameter: handed over at once (IMU samples wait);
+                        # the class's id (HIGHRES_IMU has a field named id)
+                        if any(type(m).id not in IMU_IDS for m in msgs):
+                            due = now
+                        room = self.queue_size - len(self._pending)
+                        if room < len(msgs):
+                            self.dropped += len(msgs) - max(room, 0)
+                            msgs = msgs[:max(room, 0)]
+                        self._pending.extend([(t, m) for m in msgs])
+            if not got and loop.is_closed():
+                return
+            if self._pending and not self._handover_due and now >= due:
+                self._handover_due = True
+                try:
+                    loop.call_soon_threadsafe(self.drain)
+                except RuntimeError:  # the event loop is closed
+                    return
 
     def kernel_drops(self) -> int | None:
         """Datagrams the kernel dropped for our UDP socket (receive buffer full), from
@@ -206,8 +413,9 @@ class MavLink:
     # ----------------------------------------------------------------- output
     def send(self, msg) -> None:
         """Send a pymavlink message (signed when a key is set)."""
-        buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256  # pack() leaves the sequence number alone
+        with self._mav_lock:
+            buf = msg.pack(self.mav)
+            self.mav.seq = (self.mav.seq + 1) % 256  # pack() leaves the sequence number alone
         self.send_bytes(buf)
 
     def send_bytes(self, buf: bytes) -> None:
@@ -230,11 +438,6 @@ class MavLink:
         e = self.endpoint
         link = self
 
-        class _Udp(asyncio.DatagramProtocol):
-            def datagram_received(self, data, addr):
-                link._peer = addr
-                link._feed(data)
-
         class _Tcp(asyncio.Protocol):
             def connection_made(self, transport):
                 link._transport = transport
@@ -246,12 +449,8 @@ class MavLink:
                 link._transport = None
 
         try:
-            if e.kind == "udpin":
-                self._transport, _ = await loop.create_datagram_endpoint(_Udp, local_addr=(e.host, e.port))
-            elif e.kind == "udpout":
-                self._transport, _ = await loop.create_datagram_endpoint(_Udp, remote_addr=(e.host, e.port))
             if e.kind in ("udpin", "udpout"):
-                _grow_receive_buffer(self._transport)
+                await self._open_udp(loop)
             elif e.kind == "tcpin":
                 self._server = await loop.create_server(_Tcp, e.host, e.port)
             elif e.kind == "tcp":
@@ -261,6 +460,26 @@ class MavLink:
         except OSError as exc:
             raise LinkError(f"cannot open {e}: {exc.strerror or exc}") from None
         return self
+
+    async def _open_udp(self, loop):
+        e = self.endpoint
+        infos = await loop.getaddrinfo(e.host, e.port, type=socket.SOCK_DGRAM)
+        if not infos:
+            raise OSError(f"no address for {e.host}")
+        fam, typ, proto, _, addr = infos[0]
+        sock = socket.socket(fam, typ, proto)
+        try:
+            if e.kind == "udpin":
+                sock.bind(addr)
+            else:
+                sock.connect(addr)
+        except OSError:
+            sock.close()
+            raise
+        self._transport = _UdpSocket(sock)
+        _grow_receive_buffer(self._transport)
+        self._reader = threading.Thread(target=self._udp_reader, args=(sock, loop), name=f"mavlink-{e}", daemon=True)
+        self._reader.start()
 
     async def _tcp_client(self, proto, backoff=(0.1, 5.0)):
         loop = asyncio.get_running_loop()
@@ -321,6 +540,11 @@ class MavLink:
                 await self._task
             except (asyncio.CancelledError, Exception):
                 pass
+        if self._reader is not None:
+            t_end = time.monotonic() + 2 * self.IDLE_S + 1.0
+            while self._reader.is_alive() and time.monotonic() < t_end:
+                await asyncio.sleep(0.005)
+            self.drain()  # what arrived before the end
         if self._transport is not None:
             self._transport.close()
         if self._server is not None:

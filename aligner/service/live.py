@@ -181,7 +181,11 @@ class LiveAligner:
         o = self.opts
         sysid_out = o.sysid if o.sysid else 1
         self.link = MavLink(o.connect, source_system=sysid_out, source_component=self.compid, key=o.key,
-                            signed_only=o.signed_only, queue_size=o.queue_size)
+                            signed_only=o.signed_only, queue_size=o.queue_size,
+                            # the estimator takes what has arrived at each of its steps (drain), so
+                            # the link's own hand-over can be slow; its read batches are shorter
+                            # than a step
+                            deliver_s=0.1, read_batch_s=min(0.01, o.estimate_every_s / 2))
         await self.link.open()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -449,6 +453,8 @@ class LiveAligner:
         loop = asyncio.get_running_loop()
         while True:
             await asyncio.sleep(self.opts.estimate_every_s)
+            if self.link is not None:
+                self.link.drain()  # what the link's reader has decoded, without waiting for its hand-over
             self._choose()
             if self.key is None:
                 continue
@@ -586,7 +592,7 @@ class LiveAligner:
             silent = now - last
             # lost: silent for the timeout, and everything that came has been used (a
             # loaded host may still be working through a backlog of what arrived)
-            backlog = self.link is not None and not self.link._queue.empty()
+            backlog = self.link is not None and self.link.backlog() > 0
             if silent > self.opts.timeout_s and not self._busy and not backlog:
                 self.stop("link_lost")
                 return
@@ -697,7 +703,9 @@ class LiveAligner:
             if now >= next_ui:
                 next_ui = now + 0.1
                 self.on_status(self.status())
-            await asyncio.sleep(0.02)
+            # a wake when something is due, not a poll (each wake of the loop costs CPU)
+            due = min(next_1hz, next_ui, next_att if next_att > now else next_ui)
+            await asyncio.sleep(min(0.1, max(0.005, due - time.monotonic())))
 
     def _send_extras(self, doc):
         """NAMED_VALUE_FLOATs the monitor needs beyond drivers.publish: heading source, ETA."""

@@ -252,3 +252,118 @@ def test_datagram_ends_a_partial_frame():
     link._feed(frames[2])
     got = [link._queue.get_nowait()[1].time_usec for _ in range(link._queue.qsize())]
     assert got == [0, 2000] and link.stats.corrupt == 1
+
+
+def _hr(k):
+    return mavlink2.MAVLink_highres_imu_message(1000 * k, 0, 0, -9.8, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x1FF, 0)
+
+
+def test_udp_reader_thread_batches_but_keeps_the_kernel_arrival_time():
+    """The reader thread pauses for read_batch_s after a datagram and then reads what
+    has gathered; a datagram that waited in the kernel keeps the time it arrived (not
+    the time it was read), and the loop gets it at most deliver_s later."""
+    async def main():
+        port = _free_port()
+        link = await MavLink(f"udpin:127.0.0.1:{port}", read_batch_s=0.3, deliver_s=0.05).open()
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        enc = _encoder()
+        tx.sendto(_hr(0).pack(enc), ("127.0.0.1", port))  # wakes the reader, which then pauses
+        await asyncio.sleep(0.05)
+        t_sent = time.monotonic()
+        tx.sendto(_hr(1).pack(enc), ("127.0.0.1", port))  # waits in the kernel through the pause
+        got = await _collect(link, 2, timeout=3.0)
+        t_got = time.monotonic()
+        tx.close()
+        await link.close()
+        return got, t_sent, t_got
+
+    got, t_sent, t_got = asyncio.run(main())
+    assert [m.time_usec for _, m in got] == [0, 1000]
+    t_arr = got[1][0]
+    assert t_got - t_sent > 0.2  # it was read after the pause ...
+    assert -0.005 < t_arr - t_sent < 0.05  # ... and stamped when it arrived
+
+
+def test_udp_drain_hands_over_at_once_and_backlog_counts_what_waits():
+    async def main():
+        port = _free_port()
+        link = await MavLink(f"udpin:127.0.0.1:{port}", deliver_s=5.0, read_batch_s=0.0).open()
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        enc = _encoder()
+        for k in range(20):
+            tx.sendto(_hr(k).pack(enc), ("127.0.0.1", port))
+        t_end = time.monotonic() + 3.0
+        while link.stats.messages < 20 and time.monotonic() < t_end:
+            await asyncio.sleep(0.01)
+        waiting = link._queue.qsize(), link.backlog()
+        n = link.drain()
+        after = link._queue.qsize(), link.backlog()
+        tx.close()
+        await link.close()
+        return waiting, n, after
+
+    waiting, n, after = asyncio.run(main())
+    assert waiting == (0, 20)  # decoded, not handed over (deliver_s is long)
+    assert n == 20 and after == (20, 20)
+
+
+def test_udp_reader_drops_and_counts_beyond_the_queue_size():
+    async def main():
+        port = _free_port()
+        link = await MavLink(f"udpin:127.0.0.1:{port}", queue_size=10, deliver_s=5.0, read_batch_s=0.0).open()
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        enc = _encoder()
+        for k in range(25):
+            tx.sendto(_hr(k).pack(enc), ("127.0.0.1", port))
+        t_end = time.monotonic() + 3.0
+        while link.stats.messages < 25 and time.monotonic() < t_end:
+            await asyncio.sleep(0.01)
+        link.drain()
+        got = [link._queue.get_nowait()[1].time_usec for _ in range(link._queue.qsize())]
+        tx.close()
+        await link.close()
+        return got, link.dropped
+
+    got, dropped = asyncio.run(main())
+    assert got == [1000 * k for k in range(10)] and dropped == 15  # the oldest kept, the newest counted
+
+
+def test_udp_close_ends_the_reader_and_frees_the_port_at_once():
+    async def main():
+        port = _free_port()
+        link = await MavLink(f"udpin:127.0.0.1:{port}").open()
+        reader = link._reader
+        t0 = time.monotonic()
+        await link.close()
+        dt = time.monotonic() - t0
+        again = await MavLink(f"udpin:127.0.0.1:{port}").open()  # the port is free again
+        await again.close()
+        return reader.is_alive(), dt
+
+    alive, dt = asyncio.run(main())
+    assert not alive and dt < 1.0
+
+
+def test_udpout_to_nobody_keeps_reading_after_icmp_refusals():
+    """A connected UDP socket gets ECONNREFUSED on its next read after sending to a port
+    nobody listens on; the reader goes on, and a peer that starts later is heard."""
+    async def main():
+        port = _free_port()
+        link = await MavLink(f"udpout:127.0.0.1:{port}").open()
+        for _ in range(5):
+            link.send(mavlink2.MAVLink_heartbeat_message(18, 8, 0, 0, 3, 3))
+            await asyncio.sleep(0.02)
+        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        peer.bind(("127.0.0.1", port))
+        link.send(mavlink2.MAVLink_heartbeat_message(18, 8, 0, 0, 3, 3))
+        peer.settimeout(2.0)
+        _, addr = peer.recvfrom(300)
+        peer.sendto(_hr(7).pack(_encoder()), addr)
+        got = await _collect(link, 1, timeout=3.0)
+        peer.close()
+        alive = link._reader.is_alive()
+        await link.close()
+        return got, alive
+
+    got, alive = asyncio.run(main())
+    assert alive and [m.time_usec for _, m in got] == [7000]

@@ -123,6 +123,11 @@ class Relay:
 
         self.front, _ = await loop.create_datagram_endpoint(Front, local_addr=("127.0.0.1", self.port_in))
         self.back, _ = await loop.create_datagram_endpoint(Back, local_addr=("127.0.0.1", 0))
+        # the vehicle sends what fell due in a burst after a pause of the (shared) event
+        # loop; with the kernel's default buffer a busy machine lost part of it here, in
+        # the relay (hundreds of samples: a gap that restarted the alignment)
+        for tr in (self.front, self.back):
+            tr.get_extra_info("socket").setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
 
     def close(self):
         self.front.close()
