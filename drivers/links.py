@@ -403,12 +403,32 @@ class MavLink:
         return None
 
     async def messages(self):
-        """Decoded messages as ``(monotonic arrival time, message)``."""
+        """Decoded messages as ``(monotonic arrival time, message)``, until the link ends."""
         while True:
-            item = await self._queue.get()
+            item = await self.get()
             if item is None:
                 return
             yield item
+
+    async def get(self, timeout: float | None = None):
+        """The next message, ``(monotonic arrival time, message)``, or None once the link
+        has ended (:meth:`end`, :meth:`close`); :class:`asyncio.TimeoutError` when none
+        comes within ``timeout`` s."""
+        if self._pending:
+            self.drain()
+        if timeout is None:
+            return await self._queue.get()
+        return await asyncio.wait_for(self._queue.get(), max(0.0, timeout))
+
+    def end(self) -> None:
+        """End the consumer's :meth:`messages` / :meth:`get` (the link stays open)."""
+        try:
+            self._queue.put_nowait(None)
+        except asyncio.QueueFull:  # the consumer is behind: the oldest message makes room for the end
+            self._queue.get_nowait()
+            self._queue.put_nowait(None)
+            with self._lock:
+                self.dropped += 1
 
     # ----------------------------------------------------------------- output
     def send(self, msg) -> None:
@@ -556,7 +576,4 @@ class MavLink:
             except Exception:
                 pass
             self._serial.close()
-        try:
-            self._queue.put_nowait(None)
-        except asyncio.QueueFull:
-            pass
+        self.end()

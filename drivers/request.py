@@ -47,9 +47,13 @@ async def request_stream(link, target_system, target_component, message, rate_hz
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             try:
-                t, m = await asyncio.wait_for(link._queue.get(), deadline - time.monotonic())
+                item = await link.get(timeout=deadline - time.monotonic())
             except asyncio.TimeoutError:
                 break
+            if item is None:  # the link ended: nothing will answer
+                link.send(request_data_stream(target_system, target_component, rate_hz))
+                return "request_data_stream"
+            t, m = item
             if m.get_type() == "COMMAND_ACK" and m.command == mv.MAV_CMD_SET_MESSAGE_INTERVAL:
                 if m.result == mv.MAV_RESULT_ACCEPTED:
                     return "set_message_interval"

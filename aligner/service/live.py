@@ -2,8 +2,10 @@
 
 link reader -> decoder -> bounded queue -> estimator -> publishers
 
-- The reader is the link's protocol callback: it parses bytes and puts messages on a
-  bounded queue without ever waiting (on overload the newest are dropped and counted).
+- The reader never waits on the consumer: over UDP it is a thread of the link's own
+  (blocking reads in 10 ms rounds, decoded there, handed to the event loop in batches
+  with each datagram's kernel arrival time), over TCP and serial the event loop's
+  protocol callback; on overload the newest messages are dropped and counted.
 - The ingest task decodes: HEARTBEAT tells the vehicle and autopilot, COMMAND_ACK
   answers our stream request, IMU messages go to a :class:`drivers.decode.StreamAssembler`
   (one stream per system, component, message and IMU instance; the vehicle's clock,
@@ -317,10 +319,7 @@ class LiveAligner:
             except Exception as exc:  # noqa: BLE001 - re-raised below, in this task
                 link.sink = None
                 failed.append(exc)
-                try:
-                    link._queue.put_nowait(None)
-                except asyncio.QueueFull:
-                    pass
+                link.end()
 
         link.sink = sink
         try:

@@ -164,7 +164,7 @@ class Monitor:
         try:
             while True:
                 try:
-                    item = await asyncio.wait_for(link._queue.get(), 0.1)
+                    item = await link.get(timeout=0.1)
                 except asyncio.TimeoutError:
                     item = ()
                 if item is None:

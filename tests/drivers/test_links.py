@@ -367,3 +367,27 @@ def test_udpout_to_nobody_keeps_reading_after_icmp_refusals():
 
     got, alive = asyncio.run(main())
     assert alive and [m.time_usec for _, m in got] == [7000]
+
+
+def test_end_reaches_a_consumer_even_when_the_queue_is_full():
+    async def main():
+        link = MavLink("udpin:127.0.0.1:9", queue_size=3)  # never opened: only the consumer side
+        for k in range(3):
+            link._queue.put_nowait((0.0, k))
+        link.end()
+        got = [item async for item in link.messages()]
+        return got, link.dropped
+
+    got, dropped = asyncio.run(main())
+    assert got == [(0.0, 1), (0.0, 2)] and dropped == 1
+
+
+def test_get_times_out_and_then_sees_the_end():
+    async def main():
+        link = MavLink("udpin:127.0.0.1:9")
+        with pytest.raises(asyncio.TimeoutError):
+            await link.get(timeout=0.05)
+        link.end()
+        return await link.get(timeout=1.0)
+
+    assert asyncio.run(main()) is None
