@@ -9,12 +9,13 @@ Bytes go through :class:`drivers.framer.Framer` (which, unlike pymavlink's own p
 loses no good frame to a false header in line noise) into pymavlink's ``decode``; every
 message is stamped with a monotonic arrival time. Nothing blocks the event loop.
 
-UDP is read by a thread of its own, in blocking ``recvfrom`` calls, and its messages are
-handed to the event loop in batches (at most ``deliver_s`` after the first of a batch
-arrived, or at once by :meth:`MavLink.drain`). An event-loop wake per datagram costs
-about 10% of a core at 1 kHz on a small machine before any message is read (asyncio's
-datagram transport; a blocking read in a thread: 3%), and a vehicle streams its IMU in
-one datagram per sample. MAVLink 2 signing:
+UDP is read by a thread of its own, in rounds (:meth:`MavLink._udp_reader`), and its
+datagrams are handed to the event loop, and decoded there, in batches (IMU samples at most
+``deliver_s`` after the first of a batch arrived, anything else at once, and all on
+:meth:`MavLink.drain`).
+An event-loop wake per datagram costs 8-12% of a core at 1 kHz on a small machine before
+any message is read (asyncio's datagram transport; a blocking read in a thread: 3%), and
+a vehicle streams its IMU in one datagram per sample. MAVLink 2 signing:
 a 32-byte secret (or a passphrase, hashed with SHA-256) signs outgoing messages, and in
 signed-only mode unsigned or wrongly signed input is refused and counted.
 """
@@ -127,6 +128,26 @@ _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswit
 _TIMESPEC = struct.Struct("@qq")  # struct timespec on 64-bit Linux
 
 
+def _numeric_family(host: str):
+    """AF_INET or AF_INET6 for a numeric address, None for a name."""
+    for fam in (socket.AF_INET, socket.AF_INET6):
+        try:
+            socket.inet_pton(fam, host)
+            return fam
+        except (OSError, ValueError):
+            pass
+    return None
+
+
+def _first_msgid(data: bytes) -> int:
+    """The message id of the frame a datagram starts with (-1: not a frame start)."""
+    if len(data) >= 10 and data[0] == 0xFD:
+        return data[7] | (data[8] << 8) | (data[9] << 16)
+    if len(data) >= 6 and data[0] == 0xFE:
+        return data[5]
+    return -1
+
+
 class _UdpSocket:
     """The parts of an asyncio datagram transport the rest of the code uses (``sendto``,
     ``get_extra_info("socket")``, ``close``, ``is_closing``), over a socket that the
@@ -176,9 +197,9 @@ class MavLink:
     key : 32-byte signing secret or None
     signed_only : refuse unsigned input (needs ``key``)
     queue_size : messages held for the consumer; beyond, the newest are dropped and counted
-    deliver_s : UDP: the longest a decoded IMU message waits in the reader thread before it
-        is handed to the event loop (one wake per batch; :meth:`drain` hands over at once);
-        any other message (a heartbeat, an ack) is handed over with the next round
+    deliver_s : UDP: the longest an IMU datagram waits in the reader thread before it is
+        handed to the event loop and decoded there (one wake per batch; :meth:`drain`
+        hands over at once); any other message (a heartbeat, an ack) goes at once
     read_batch_s : UDP: how long the reader thread lets datagrams gather after the first
         one before it reads them all (0: one wake per datagram)
     """
@@ -219,12 +240,13 @@ class MavLink:
         self.queue_size = queue_size
         self.deliver_s = deliver_s
         self.read_batch_s = read_batch_s
-        self._mav_lock = threading.Lock()  # pymavlink's MAVLink object: decoded in the reader thread, packed in the loop
-        self._lock = threading.Lock()  # the reader thread's decoded messages, not yet handed over
+        self._lock = threading.Lock()  # the reader thread's datagrams, not yet handed over
         self._pending: list = []
         self._handover_due = False  # a hand-over is scheduled in the loop
         self._reader: threading.Thread | None = None
-        self.reader_errors = 0  # unexpected exceptions in the reader thread (counted; the reader goes on)
+        #: UDP datagrams the reader thread dropped unread because the loop was that far
+        #: behind (``queue_size`` waiting): in ``dropped`` too, and not in ``stats``
+        self.reader_dropped = 0
 
     # ----------------------------------------------------------------- input
     def _decode(self, frame: bytearray):
@@ -235,15 +257,14 @@ class MavLink:
             m = decode_imu(frame)
             if m is not None:
                 return (BAD, None) if m is FAST_BAD else (OK, m)
-        with self._mav_lock:
-            r0 = self.mav.signing.reject_count
-            try:
-                return OK, self.mav.decode(frame)
-            except Exception:  # MAVError, or struct errors on malformed payloads
-                return (REFUSED if self.mav.signing.reject_count > r0 else BAD), None
+        r0 = self.mav.signing.reject_count
+        try:
+            return OK, self.mav.decode(frame)
+        except Exception:  # MAVError, or struct errors on malformed payloads
+            return (REFUSED if self.mav.signing.reject_count > r0 else BAD), None
 
     def _parse(self, data: bytes):
-        """Bytes -> decoded messages, with the link's counters (the reader's side)."""
+        """Bytes -> decoded messages, with the link's counters (in the event loop)."""
         self.stats.bytes_in += len(data)
         # a datagram holds whole frames; a stream (TCP, serial) may split them
         msgs, corrupt, refused = self._framer.feed(data, final=self.endpoint.kind in ("udpin", "udpout"))
@@ -279,33 +300,45 @@ class MavLink:
                 self.dropped += lost
 
     def drain(self) -> int:
-        """Hand over now what the UDP reader thread has decoded (in the event loop);
-        returns how many messages. A consumer about to use what has arrived calls it
-        instead of waiting up to ``deliver_s``."""
+        """Decode and hand over now what the UDP reader thread has read (in the event
+        loop); returns how many messages. A consumer about to use what has arrived calls
+        it instead of waiting up to ``deliver_s``."""
         with self._lock:
-            items, self._pending = self._pending, []
+            raw, self._pending = self._pending, []
             self._handover_due = False
+        if not raw:
+            return 0
+        items = []
+        udpin = self.endpoint.kind == "udpin"
+        for t, data, addr in raw:
+            if udpin:
+                self._peer = addr
+            msgs = self._parse(data)
+            if msgs:
+                self.stats.last_rx = t
+                items.extend([(t, m) for m in msgs])
         if items:
             self._deliver(items)
         return len(items)
 
     def backlog(self) -> int:
-        """Messages that have arrived and are not yet consumed (queued, or decoded by the
-        reader thread and not yet handed over)."""
+        """Messages that have arrived and are not yet consumed (queued, or read by the
+        reader thread and not yet handed over: counted by datagram)."""
         return self._queue.qsize() + len(self._pending)
 
     def _udp_reader(self, sock: socket.socket, loop):
-        """The UDP reader thread. After a round that read something it pauses for
-        ``read_batch_s``, then reads whatever has gathered, and decodes it all; when
-        nothing has, it blocks for the next datagram. On a small machine a thread's wake
-        costs more than decoding a message (the code and data come back cold): the link
-        alone at 1 kHz took 12% of a core with one wake per datagram, 5.5% with 5 ms
-        rounds. Each message keeps its datagram's arrival time from the kernel
-        (``SO_TIMESTAMPNS``, where there is one), so the batching does not hide in the
-        arrival stamps. The event loop is woken once per hand-over: at most
-        ``deliver_s`` after the first message of a batch arrived, at once for a message
-        that is not an IMU sample (a request answered late would slow a vehicle's
-        start)."""
+        """The UDP reader thread: it reads and stamps datagrams, the event loop decodes
+        them when they are handed over (so every message object is made, used and freed
+        in one thread). After a round that read something the thread pauses for
+        ``read_batch_s``, then reads whatever has gathered; when nothing has, it blocks
+        for the next datagram. On a small machine a thread's wake costs more than
+        decoding a message (the code and data come back cold): the link alone at 1 kHz
+        took 12% of a core with one wake per datagram, 5.5% with 5 ms rounds. Each
+        datagram keeps its arrival time from the kernel (``SO_TIMESTAMPNS``, where there
+        is one), so the rounds do not hide in the arrival stamps. The event loop is woken
+        once per hand-over: at most ``deliver_s`` after the first datagram of a batch
+        arrived, at once for a datagram that does not start with an IMU message (a
+        request answered late would slow a vehicle's start)."""
         stamp = _SO_TIMESTAMPNS is not None
         if stamp:
             try:
@@ -313,21 +346,23 @@ class MavLink:
             except OSError:
                 stamp = False
         anc = socket.CMSG_SPACE(_TIMESPEC.size) if stamp else 0
+        # one receive buffer for the thread's life: a datagram is read into it and only
+        # its own bytes are copied out (a 64 KiB buffer per read churns malloc)
+        view = memoryview(bytearray(65536))
         due = 0.0
-        udpin = self.endpoint.kind == "udpin"
         got: list = []
         while not self._closing:
             # a round: what has gathered (read without waiting); when nothing has, wait
             # for the next datagram. In a steady stream the thread then wakes once per
             # read_batch_s (its pause below), not once per datagram.
-            pause = bool(got) and len(got) < self.READ_MAX and self.read_batch_s > 0
-            if pause:
+            if got and len(got) < self.READ_MAX and self.read_batch_s > 0:
                 time.sleep(self.read_batch_s)
             got = []
             try:
                 sock.settimeout(0.0)
                 while len(got) < self.READ_MAX:
-                    got.append(sock.recvmsg(65536, anc))
+                    n, ancdata, _, addr = sock.recvmsg_into([view], anc)
+                    got.append((bytes(view[:n]), ancdata, addr))
             except (BlockingIOError, InterruptedError):
                 pass
             except OSError:  # closed under us, or an ICMP error on a connected socket (the next read goes on)
@@ -339,7 +374,8 @@ class MavLink:
                     timeout = min(timeout, max(1e-4, due - time.monotonic()))
                 try:
                     sock.settimeout(timeout)
-                    got.append(sock.recvmsg(65536, anc))
+                    n, ancdata, _, addr = sock.recvmsg_into([view], anc)
+                    got.append((bytes(view[:n]), ancdata, addr))
                 except (TimeoutError, BlockingIOError, InterruptedError):
                     pass
                 except OSError:
@@ -347,35 +383,32 @@ class MavLink:
                         return
                     time.sleep(1e-3)  # (an error that repeats must not spin)
             now = time.monotonic()
-            off = now - time.time() if stamp and got else 0.0
-            for data, ancdata, _, addr in got:
-                t = now
-                for level, kind, cdata in ancdata:
-                    if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(cdata) >= _TIMESPEC.size:
-                        sec, nsec = _TIMESPEC.unpack_from(cdata)
-                        t = min(now, sec + nsec * 1e-9 + off)
-                if udpin:
-                    self._peer = addr
-                try:
-                    msgs = self._parse(data)
-                except Exception:  # noqa: BLE001 - the reader must go on; counted
-                    self.reader_errors += 1
-                    msgs = []
-                if msgs:
-                    self.stats.last_rx = t
-                    with self._lock:
-                        if not self._pending:
-                            due = t + self.deliver_s
-                        # a heartbeat, an ack, a parameter: handed over at once (IMU samples wait);
-                        # the class's id (HIGHRES_IMU has a field named id)
-                        if any(type(m).id not in IMU_IDS for m in msgs):
-                            due = now
-                        room = self.queue_size - len(self._pending)
-                        if room < len(msgs):
-                            self.dropped += len(msgs) - max(room, 0)
-                            msgs = msgs[:max(room, 0)]
-                        self._pending.extend([(t, m) for m in msgs])
-            if not got and loop.is_closed():
+            if got:
+                off = now - time.time() if stamp else 0.0
+                rows = []
+                urgent = False
+                for data, ancdata, addr in got:
+                    t = now
+                    for level, kind, cdata in ancdata:
+                        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(cdata) >= _TIMESPEC.size:
+                            sec, nsec = _TIMESPEC.unpack_from(cdata)
+                            t = min(now, sec + nsec * 1e-9 + off)
+                    rows.append((t, data, addr))
+                    # a heartbeat, an ack, a parameter: handed over at once (IMU samples wait)
+                    if not urgent and _first_msgid(data) not in IMU_IDS:
+                        urgent = True
+                with self._lock:
+                    if not self._pending:
+                        due = rows[0][0] + self.deliver_s
+                    if urgent:
+                        due = now
+                    room = self.queue_size - len(self._pending)
+                    if room < len(rows):
+                        self.dropped += len(rows) - max(room, 0)
+                        self.reader_dropped += len(rows) - max(room, 0)
+                        rows = rows[:max(room, 0)]
+                    self._pending.extend(rows)
+            elif loop.is_closed():
                 return
             if self._pending and not self._handover_due and now >= due:
                 self._handover_due = True
@@ -433,9 +466,8 @@ class MavLink:
     # ----------------------------------------------------------------- output
     def send(self, msg) -> None:
         """Send a pymavlink message (signed when a key is set)."""
-        with self._mav_lock:
-            buf = msg.pack(self.mav)
-            self.mav.seq = (self.mav.seq + 1) % 256  # pack() leaves the sequence number alone
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256  # pack() leaves the sequence number alone
         self.send_bytes(buf)
 
     def send_bytes(self, buf: bytes) -> None:
@@ -483,11 +515,15 @@ class MavLink:
 
     async def _open_udp(self, loop):
         e = self.endpoint
-        infos = await loop.getaddrinfo(e.host, e.port, type=socket.SOCK_DGRAM)
-        if not infos:
-            raise OSError(f"no address for {e.host}")
-        fam, typ, proto, _, addr = infos[0]
-        sock = socket.socket(fam, typ, proto)
+        fam = _numeric_family(e.host)
+        if fam is not None:  # bound at once, as asyncio does for a numeric address (no resolver round trip)
+            sock, addr = socket.socket(fam, socket.SOCK_DGRAM), (e.host, e.port)
+        else:
+            infos = await loop.getaddrinfo(e.host, e.port, type=socket.SOCK_DGRAM)
+            if not infos:
+                raise OSError(f"no address for {e.host}")
+            fam, typ, proto, _, addr = infos[0]
+            sock = socket.socket(fam, typ, proto)
         try:
             if e.kind == "udpin":
                 sock.bind(addr)

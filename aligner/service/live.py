@@ -3,8 +3,8 @@
 link reader -> decoder -> bounded queue -> estimator -> publishers
 
 - The reader never waits on the consumer: over UDP it is a thread of the link's own
-  (blocking reads in 10 ms rounds, decoded there, handed to the event loop in batches
-  with each datagram's kernel arrival time), over TCP and serial the event loop's
+  (blocking reads in 10 ms rounds, handed to the event loop in batches with each
+  datagram's kernel arrival time, decoded there), over TCP and serial the event loop's
   protocol callback; on overload the newest messages are dropped and counted.
 - The ingest task decodes: HEARTBEAT tells the vehicle and autopilot, COMMAND_ACK
   answers our stream request, IMU messages go to a :class:`drivers.decode.StreamAssembler`

@@ -293,7 +293,7 @@ def test_udp_drain_hands_over_at_once_and_backlog_counts_what_waits():
         for k in range(20):
             tx.sendto(_hr(k).pack(enc), ("127.0.0.1", port))
         t_end = time.monotonic() + 3.0
-        while link.stats.messages < 20 and time.monotonic() < t_end:
+        while link.backlog() < 20 and time.monotonic() < t_end:
             await asyncio.sleep(0.01)
         waiting = link._queue.qsize(), link.backlog()
         n = link.drain()
@@ -303,7 +303,7 @@ def test_udp_drain_hands_over_at_once_and_backlog_counts_what_waits():
         return waiting, n, after
 
     waiting, n, after = asyncio.run(main())
-    assert waiting == (0, 20)  # decoded, not handed over (deliver_s is long)
+    assert waiting == (0, 20)  # read, not handed over (deliver_s is long)
     assert n == 20 and after == (20, 20)
 
 
@@ -316,7 +316,7 @@ def test_udp_reader_drops_and_counts_beyond_the_queue_size():
         for k in range(25):
             tx.sendto(_hr(k).pack(enc), ("127.0.0.1", port))
         t_end = time.monotonic() + 3.0
-        while link.stats.messages < 25 and time.monotonic() < t_end:
+        while link.backlog() + link.dropped < 25 and time.monotonic() < t_end:
             await asyncio.sleep(0.01)
         link.drain()
         got = [link._queue.get_nowait()[1].time_usec for _ in range(link._queue.qsize())]

@@ -210,11 +210,13 @@ def test_a_20_khz_flood_does_not_block_the_reader_and_drops_are_counted():
     # below: a Python sender, the aligner, its estimator and the rest of the suite share 2
     # cores here, so the share varies from about 40 to 90 %)
     assert st.messages >= 0.3 * sent
-    # nothing went uncounted: what the reader parsed was consumed or dropped from the bounded
-    # queue (at most a queue's worth still waiting at the end), and what the kernel lost
-    # for want of buffer is counted too
-    assert st.messages - 2000 <= live.ingested + live.link.dropped <= st.messages
-    assert live.kernel_dropped == sent - st.messages
+    # nothing went uncounted: what was parsed was consumed or dropped from the bounded
+    # queue (at most a queue's worth still waiting at the end); the datagrams the reader
+    # thread dropped unread (the event loop that far behind) and those the kernel lost for
+    # want of buffer are counted too
+    queue_dropped = live.link.dropped - live.link.reader_dropped
+    assert st.messages - 2000 <= live.ingested + queue_dropped <= st.messages
+    assert live.kernel_dropped == sent - st.messages - live.link.reader_dropped
     assert doc["input"]["dropped"] >= live.link.dropped + live.kernel_dropped and doc["status"] == "link_lost"
 
 
