@@ -332,8 +332,9 @@ class MavLink:
         in one thread). After a round that read something the thread pauses for
         ``read_batch_s``, then reads whatever has gathered; when nothing has, it blocks
         for the next datagram. On a small machine a thread's wake costs more than
-        decoding a message (the code and data come back cold): the link alone at 1 kHz
-        took 12% of a core with one wake per datagram, 5.5% with 5 ms rounds. Each
+        decoding a message (the code and data come back cold): the link alone at 1 kHz,
+        decoding in this thread, took 12% of a core with one wake per datagram and 5.5%
+        with 5 ms rounds (4.6% as it is now, decoding in the loop). Each
         datagram keeps its arrival time from the kernel (``SO_TIMESTAMPNS``, where there
         is one), so the rounds do not hide in the arrival stamps. The event loop is woken
         once per hand-over: at most ``deliver_s`` after the first datagram of a batch
