@@ -9,6 +9,8 @@ increment of interval k.
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -135,12 +137,21 @@ def validate(batch: ImuBatch, g: float = 9.80665) -> None:
     """
     if len(batch) == 0:
         return
-    for name, arr in (("t", batch.t), ("gyro", batch.gyro), ("accel", batch.accel)):
-        if not np.all(np.isfinite(arr)):
-            n = int(np.sum(~np.isfinite(arr)))
-            raise BadInputError(f"{n} non-finite value(s) (NaN or Inf) in IMU {name}: drop those samples before aligning")
-    if len(batch) > 1 and np.any(np.diff(batch.t) <= 0):
+    t, w, f = batch.t, batch.gyro, batch.accel
+    # the common case in a few passes (this runs on every batch): a NaN or Inf makes the
+    # sum non-finite, and when every |f| and |w| is within bounds so are their medians;
+    # anything else takes the exact checks below, with their messages
+    if not math.isfinite(float(t.sum() + w.sum() + f.sum())):
+        for name, arr in (("t", t), ("gyro", w), ("accel", f)):
+            if not np.all(np.isfinite(arr)):
+                n = int(np.sum(~np.isfinite(arr)))
+                raise BadInputError(f"{n} non-finite value(s) (NaN or Inf) in IMU {name}: drop those samples before aligning")
+    if len(batch) > 1 and bool((t[1:] <= t[:-1]).any()):
         raise BadInputError("IMU timestamps are not strictly increasing: split the stream at the jump")
+    f2 = np.einsum("ij,ij->i", f, f)
+    w2 = np.einsum("ij,ij->i", w, w)
+    if (0.25 * g * g < float(f2.min()) and float(f2.max()) < 2.25 * g * g) and float(w2.max()) <= 100.0:
+        return
     fmag = float(np.median(np.linalg.norm(batch.accel, axis=1)))
     if not 0.5 * g < fmag < 1.5 * g:
         hint = ""
