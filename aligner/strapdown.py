@@ -208,11 +208,9 @@ def compensate(iv: Intervals, k: int, b_a, b_g):
     """Bias-compensated rotation vector ``phi`` and body velocity increment of interval k.
 
     First order in the bias (the dropped terms are ``(b T)^2``: 2.5e-7 rad for a MEMS
-    gyro bias of 0.3 deg/s over 0.1 s). Over 1-s intervals they are 100 times larger:
-    enough, with a MEMS gyro bias, to pull the vertical accelerometer bias by 1-2 sigma
-    and make the conventional filter inconsistent at a 1 Hz filter rate (README, speed
-    section). Stored rest is merged into 1-s intervals only after 900 s, longer than any
-    MEMS profile's ``max_fine_s``.
+    gyro bias of 0.3 deg/s over 0.1 s; 100 times that over 1-s intervals, which was
+    checked not to be what makes the conventional filter inconsistent at 1 Hz with a
+    MEMS gyro: README, speed section).
     """
     return compensate_rows(float(iv.T[k]), iv.alpha[k] + iv.beta[k], iv.c_con[k], iv.dv_sum[k] + iv.dv_rot[k],
                            iv.s_tdv[k], iv.s_thdt[k], b_a, b_g)
