@@ -159,7 +159,6 @@ class _UdpSocket:
         self._tx = socket.socket(sock.family, sock.type, fileno=os.dup(sock.fileno()))
         self._tx.setblocking(False)
         self._closed = False
-        self.send_errors = 0
 
     def sendto(self, data, addr=None):
         try:
@@ -168,7 +167,7 @@ class _UdpSocket:
             else:
                 self._tx.sendto(data, addr)
         except OSError:  # no peer listening (ICMP refused), a full send buffer: the datagram is lost
-            self.send_errors += 1
+            pass
 
     def get_extra_info(self, name, default=None):
         if name == "socket":
@@ -274,13 +273,19 @@ class MavLink:
             self.stats.messages += len(msgs)
         return msgs
 
+    def _stamped(self, t: float, data: bytes) -> list:
+        """Bytes that arrived at ``t`` -> ``[(t, message), ...]`` (in the event loop)."""
+        msgs = self._parse(data)
+        if not msgs:
+            return []
+        self.stats.last_rx = t
+        return [(t, m) for m in msgs]
+
     def _feed(self, data: bytes):
         """Bytes read in the event loop (TCP, serial; and tests): decoded and delivered at once."""
-        now = time.monotonic()
-        msgs = self._parse(data)
-        if msgs:
-            self.stats.last_rx = now
-            self._deliver([(now, m) for m in msgs])
+        items = self._stamped(time.monotonic(), data)
+        if items:
+            self._deliver(items)
 
     def _deliver(self, items):
         """Messages to the consumer, in the event loop: the sink, or the bounded queue."""
@@ -313,10 +318,7 @@ class MavLink:
         for t, data, addr in raw:
             if udpin:
                 self._peer = addr
-            msgs = self._parse(data)
-            if msgs:
-                self.stats.last_rx = t
-                items.extend([(t, m) for m in msgs])
+            items += self._stamped(t, data)
         if items:
             self._deliver(items)
         return len(items)
@@ -350,6 +352,11 @@ class MavLink:
         # one receive buffer for the thread's life: a datagram is read into it and only
         # its own bytes are copied out (a 64 KiB buffer per read churns malloc)
         view = memoryview(bytearray(65536))
+
+        def read_one():  # (data, ancillary data, sender) of one datagram
+            n, ancdata, _, addr = sock.recvmsg_into([view], anc)
+            got.append((bytes(view[:n]), ancdata, addr))
+
         due = 0.0
         got: list = []
         while not self._closing:
@@ -362,8 +369,7 @@ class MavLink:
             try:
                 sock.settimeout(0.0)
                 while len(got) < self.READ_MAX:
-                    n, ancdata, _, addr = sock.recvmsg_into([view], anc)
-                    got.append((bytes(view[:n]), ancdata, addr))
+                    read_one()
             except (BlockingIOError, InterruptedError):
                 pass
             except OSError:  # closed under us, or an ICMP error on a connected socket (the next read goes on)
@@ -375,8 +381,7 @@ class MavLink:
                     timeout = min(timeout, max(1e-4, due - time.monotonic()))
                 try:
                     sock.settimeout(timeout)
-                    n, ancdata, _, addr = sock.recvmsg_into([view], anc)
-                    got.append((bytes(view[:n]), ancdata, addr))
+                    read_one()
                 except (TimeoutError, BlockingIOError, InterruptedError):
                     pass
                 except OSError:

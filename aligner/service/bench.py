@@ -584,7 +584,8 @@ def bench_live(plan: Plan, tmp: Path, say=print) -> dict:
         "vehicles": {k: many[k] for k in keys},
         "method": "LiveAligner on udpin loopback (send on); sender: a subprocess, one datagram per HIGHRES_IMU at the "
                   "rate (1-Hz HEARTBEAT among them); latency = Session.feed return - link arrival stamp (the kernel's "
-                  "receive time of the datagram, SO_TIMESTAMPNS), first second left out; CPU = this process's user+system time / wall time (the sender is another process); "
+                  "receive time of the datagram, SO_TIMESTAMPNS), first second left out; CPU = this process's "
+                  "user+system time / wall time (the sender is another process); "
                   "cpu_percent_estimator = thread CPU inside Session.feed",
     }
     if "estimate_every_2ms" in runs:

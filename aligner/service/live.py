@@ -453,7 +453,7 @@ class LiveAligner:
         while True:
             await asyncio.sleep(self.opts.estimate_every_s)
             if self.link is not None:
-                self.link.drain()  # what the link's reader has decoded, without waiting for its hand-over
+                self.link.drain()  # what the link's reader has read, without waiting for its hand-over
             self._choose()
             if self.key is None:
                 continue
