@@ -208,6 +208,13 @@ class Session:
             if self.feed(batch[:i]) is not None:
                 return self.result
             return self.feed(batch[i:])
+        if self._fine_t0 is not None and self.aligner.phase == "fine":
+            # the fine limit falls inside this batch: up to the first sample at or past it,
+            # so the fine time is the limit whatever the batching (a loaded machine hands
+            # over bigger batches), and the samples after it are not used
+            i = int(np.searchsorted(batch.t, self._fine_t0 + self.fine_limit_s)) + 1
+            if i < len(batch):
+                batch = batch[:i]
         return self._feed(batch)
 
     def _gap(self, t0, t1) -> bool:
@@ -256,7 +263,7 @@ class Session:
         self._watch_motion()
         if self.result is not None:
             return self.result
-        if self.t_last >= self._next_check:
+        if self.t_last >= self._next_check or self.fine_elapsed_s >= self.fine_limit_s:
             self._next_check = self.t_last + self.opts.status_every_s
             self._check()
         return self.result

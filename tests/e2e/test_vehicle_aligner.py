@@ -179,7 +179,7 @@ def test_tcp_reverse_ardupilot_self_tactical():
     dv = out.summary["debug_vect"]
     assert math.isnan(dv["ACCBIAS"]["x"]) and math.isnan(dv["ACCBIAS"]["y"]) and math.isfinite(dv["ACCBIAS"]["z"])
     assert math.isnan(dv["GYRBIAS"]["x"]) and math.isnan(dv["GYRBIAS"]["y"]) and math.isfinite(dv["GYRBIAS"]["z"])
-    assert doc["input"]["fine_s"] == pytest.approx(90.0, abs=1.5)  # gyrocompassing runs to the fine limit
+    assert doc["input"]["fine_s"] == pytest.approx(90.0, abs=0.05)  # gyrocompassing runs to the fine limit, to the sample
     _biases_within(out)
 
 

@@ -148,3 +148,12 @@ def test_the_stop_after_a_turn_does_not_depend_on_how_the_samples_were_batched()
     turn_end = 300.0 + 10.0
     assert all(turn_end + 60.0 < t < 410.0 for t in stops), stops  # the re-run at 80 s of rest settled it
     assert max(stops) - min(stops) < 3.0, stops
+
+
+@pytest.mark.parametrize("chunk_s", [0.1, 7.3])
+def test_fine_limit_is_the_fine_time_whatever_the_batching(chunk_s):
+    # a loaded machine hands the session bigger batches: the fine time is still the limit,
+    # to the sample (the samples after it are not used), not the limit plus a batch
+    doc, r, _, _ = _run("self-tactical", chunk_s=chunk_s, fine_s=90.0, early_stop=False)
+    assert doc["status"] == "aligned" and "90 s of fine alignment" in doc["message"], doc["message"]
+    assert doc["input"]["fine_s"] == pytest.approx(90.0, abs=1.5 / r.scenario.rate_hz)
