@@ -591,11 +591,13 @@ class Aligner:
         C_ref = euler_to_dcm(*a.reference_rpy) if a.reference_rpy is not None else None
         w_ie = earth.omega_ie_n(site.lat)
         g_n = np.array([0.0, 0.0, site.g])
+        site_r = site.r
+        zeros_n = np.zeros(n)  # the closed-loop prior state (correct() does not write into it)
         # the intervals' rows as Python lists once (indexing numpy rows per step costs more)
         rows = zip(iv.T.tolist(), (iv.alpha + iv.beta).tolist(), iv.c_con.tolist(), (iv.dv_sum + iv.dv_rot).tolist(),
-                   iv.s_tdv.tolist(), iv.s_thdt.tolist())
+                   iv.s_tdv.tolist(), iv.s_thdt.tolist(), iv.t_end.tolist())
         mstack: dict = {}  # measurement set -> (H, R, H6, R6): the same at every rest step without mag/reference
-        for k, (T, ab, cc, dd, st, sh) in enumerate(rows):
+        for k, (T, ab, cc, dd, st, sh, t_end) in enumerate(rows):
             if conv:
                 b_a, b_g = p.b_a, p.b_g
             else:
@@ -658,7 +660,7 @@ class Aligner:
             if moving:
                 p.ref_valid = False
                 continue
-            if not conv and iv.t_end[k] > p.t_preloaded + 1e-9:
+            if not conv and t_end > p.t_preloaded + 1e-9:
                 # eq. 24: this interval joins the running means (eq. 23 per sample,
                 # summed over the interval)
                 p.sum_f += iv.dv_sum[k]
@@ -674,25 +676,25 @@ class Aligner:
                     p.A += T * p.C_lin.T
             # -------- measurements at rest
             ref = C_ref is not None and p.ref_valid
-            mag = a.magnetometer and iv.t_end[k] - p.last_mag_t >= 1.0 - 1e-9 and np.all(np.isfinite(iv.mag[k]))
+            mag = a.magnetometer and t_end - p.last_mag_t >= 1.0 - 1e-9 and np.all(np.isfinite(iv.mag[k]))
             if not (a.zupt or (a.position and conv) or ref or mag):
                 continue
             ys = []  # in the order of the stacks' rows
             if a.zupt:
                 ys.append(p.nav.v_n)
             if a.position and conv:
-                ys.append(p.nav.r - site.r)
+                ys.append(p.nav.r - site_r)
             if ref:
                 ys.append(attitude_error(p.nav.C_b_n, p.C_ref))
             if mag:
-                p.last_mag_t = float(iv.t_end[k])
+                p.last_mag_t = t_end
                 yh, Hh, Rh = self._mag_measurement(p.nav.C_b_n, iv.mag[k], int(iv.n[k]), C_level=p.C_lin)
                 ys.append(yh)
             # the 15-state filter (conventional) or its audit covariance (proposed):
             # both positions are known, so the position rows apply to the audit too
             audit_pos = not conv and a.position
             if audit_pos:
-                ys.append(p.nav.r - site.r)
+                ys.append(p.nav.r - site_r)
             y = np.concatenate(ys)
             stack = None if mag else mstack.get(ref)
             if stack is None:
@@ -725,7 +727,7 @@ class Aligner:
                 if not mag:
                     mstack[ref] = stack
             H, R, H6k, R6k, keep6 = stack
-            x0 = np.zeros(n) if p.x is None else p.x
+            x0 = zeros_n if p.x is None else p.x
             x, P, corr = kalman.correct(x0, p.P, y if p.x is None else y - H @ x0, H, R, gate=None)
             p.nis_sum += corr.nis
             p.nis_n += corr.dof
@@ -738,11 +740,11 @@ class Aligner:
             else:
                 # the 6-state filter of eq. 25: the dv and eps rows
                 if len(keep6):
-                    x6, P6, _ = kalman.correct(np.zeros(6), p.P6, y[keep6], H6k, R6k, gate=None)
+                    x6, P6, _ = kalman.correct(zeros_n[:6], p.P6, y[keep6], H6k, R6k, gate=None)
                     p.P6 = P6
                     p.nav.v_n = p.nav.v_n - x6[0:3]
                     p.nav.C_b_n = rot3(x6[3:6]) @ p.nav.C_b_n
-                p.nav.r = site.r.copy()
+                p.nav.r = site_r.copy()
         p.k += len(iv)
         if not conv:
             p.b_a, p.b_g = p.fixed_U if p.fixed_U is not None else self._proposed_means(p, g_n, w_ie, C_ref)

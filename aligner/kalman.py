@@ -6,6 +6,7 @@ returns the normalized innovation squared so callers can gate and audit consiste
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,9 +44,6 @@ def chi2_gate(dof: int, prob: float = 0.9999) -> float:
     return float(chi2.ppf(prob, dof))
 
 
-_EYE: dict = {}
-
-
 def correct(x, P, y, H, R, gate: float | None = None):
     """Measurement update in Joseph form.
 
@@ -65,27 +63,29 @@ def correct(x, P, y, H, R, gate: float | None = None):
     ``S`` must be positive definite: the gain and the NIS come from a Cholesky solve of
     ``S [a, b] = [y, H P]`` (LAPACK ``dposv``, which refuses an indefinite ``S``), never
     from ``inv(S)``.
+
+    The Joseph form ``(I - K H) P (I - K H)^T + K R K^T`` is evaluated expanded, as
+    ``A - (A H^T - K R) K^T`` with ``A = (I - K H) P``: the same expression for any gain
+    (so a gain's rounding error still enters only to second order), with one product of
+    size n x n fewer and no identity matrix.
     """
     y = np.atleast_1d(np.asarray(y, dtype=float))
-    if not np.isfinite(y).all():
+    if not math.isfinite(float(y.sum())) and not np.isfinite(y).all():
         raise BadInputError("non-finite innovation: a measurement holds NaN or Inf")
     PHt = P @ H.T
     S = H @ PHt + R
-    M = np.empty((len(y), 1 + P.shape[0]))
+    m = len(y)
+    M = np.empty((m, 1 + P.shape[0]))
     M[:, 0] = y
     M[:, 1:] = PHt.T
     _, Z, info = _dposv(S, M, lower=1)  # Cholesky factor and solve in one LAPACK call
     if info != 0:  # info > 0: S is not positive definite
-        return x, P, Correction(False, float("inf"), len(y))
+        return x, P, Correction(False, float("inf"), m)
     nis = float(y @ Z[:, 0])
     if gate is not None and nis > gate:
-        return x, P, Correction(False, nis, len(y))
+        return x, P, Correction(False, nis, m)
     K = Z[:, 1:].T  # K = P H^T S^-1
     x = x + K @ y
-    n = P.shape[0]
-    eye = _EYE.get(n)
-    if eye is None:
-        eye = _EYE[n] = np.eye(n)
-    IKH = eye - K @ H
-    P = IKH @ P @ IKH.T + K @ R @ K.T
-    return x, 0.5 * (P + P.T), Correction(True, nis, len(y))
+    A = P - K @ PHt.T  # (I - K H) P
+    P = A - (A @ H.T - K @ R) @ K.T  # Joseph form, expanded
+    return x, 0.5 * (P + P.T), Correction(True, nis, m)

@@ -219,8 +219,8 @@ def compensate(iv: Intervals, k: int, b_a, b_g):
 def compensate_rows(T, ab, cc, dd, st, sh, b_a, b_g):
     """:func:`compensate` on one interval's rows, given as 3-sequences: ``ab`` = alpha +
     beta, ``cc`` = c_con, ``dd`` = dv_sum + dv_rot, ``st`` = s_tdv, ``sh`` = s_thdt."""
-    a0, a1, a2 = (float(v) for v in b_a)
-    g0, g1, g2 = (float(v) for v in b_g)
+    a0, a1, a2 = b_a.tolist() if isinstance(b_a, np.ndarray) else map(float, b_a)
+    g0, g1, g2 = b_g.tolist() if isinstance(b_g, np.ndarray) else map(float, b_g)
     c0, c1, c2 = cc
     s0, s1, s2 = st
     h0, h1, h2 = sh

@@ -58,3 +58,24 @@ def test_an_indefinite_innovation_covariance_is_refused_not_used():
     R = np.diag([-3.0, 1.0])  # S = P + R has a negative eigenvalue
     x, P1, c = kalman.correct(np.zeros(2), P, np.array([1.0, 0.0]), H, R)
     assert not c.accepted and c.nis == float("inf") and P1 is P and np.all(x == 0)
+
+
+def test_expanded_joseph_form_is_the_textbook_joseph_form_on_ill_conditioned_covariances():
+    # the update is evaluated as A - (A H^T - K R) K^T with A = (I - K H) P; written out,
+    # (I - K H) P (I - K H)^T + K R K^T, on covariances spanning 14 decades (a stationary
+    # alignment's: tilt of 1e-10 rad^2 beside an unobservable bias of 1e-4)
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        n, m = 15, int(rng.integers(1, 7))
+        Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+        P = Q @ np.diag(10.0 ** rng.uniform(-14, 0, n)) @ Q.T
+        P = 0.5 * (P + P.T)
+        H = np.zeros((m, n))
+        H[np.arange(m), rng.choice(n, m, replace=False)] = 1.0
+        R = np.diag(10.0 ** rng.uniform(-12, -2, m))
+        _, P1, c = kalman.correct(np.zeros(n), P, rng.normal(size=m), H, R)
+        K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+        IKH = np.eye(n) - K @ H
+        ref = IKH @ P @ IKH.T + K @ R @ K.T
+        assert c.accepted
+        assert np.max(np.abs(P1 - 0.5 * (ref + ref.T))) <= 1e-9 * np.max(np.abs(P))
