@@ -490,15 +490,16 @@ class Aligner:
         # complete intervals whose samples are all judged by the rest detector
         kidx = np.ceil((allb.t - self._t0_filter) / period - 1e-9).astype(np.int64) - 1
         last_complete = int(np.floor((min(judged, allb.t[-1]) - self._t0_filter) / period + 1e-9))
-        sel = kidx < last_complete
-        if not sel.any():
+        # the samples are in time order (imu.validate), so the complete intervals are a prefix
+        j = int(np.searchsorted(kidx, last_complete))
+        if j == 0:
             self._pending = [allb]
             return
-        use = allb[sel]
-        self._pending = [allb[~sel]]
+        use = allb[:j]
+        self._pending = [allb[j:]]
         dt = np.diff(np.concatenate([[use.t[0] - self._dt_nominal if self._t_prev_end() is None else self._t_prev_end()], use.t]))
         dt = np.minimum(dt, 5 * self._dt_nominal)
-        starts = np.flatnonzero(np.concatenate([[True], np.diff(kidx[sel]) != 0]))
+        starts = np.flatnonzero(np.concatenate([[True], np.diff(kidx[:j]) != 0]))
         iv = preintegrate(use.t, use.gyro, use.accel, dt, starts, use.mag)
         rest = self._detector.rest_at(iv.t_end) & self._detector.rest_at(iv.t_end - iv.T + 1e-6)
         self._intervals.append(iv)
