@@ -1,7 +1,7 @@
 """Fine alignment: the conventional 15-state EKF and the paper's two-stage method.
 
 Both are closed-loop error-state filters over the strapdown mechanization of
-:mod:`aligner.strapdown`, run at a filter rate (10 Hz by default) on preintegrated
+:mod:`aligner.strapdown`, run at a filter rate (5 Hz by default) on preintegrated
 IMU intervals, so the attitude follows every sample (turns included) while the
 covariance runs slowly.
 
@@ -129,7 +129,7 @@ class AlignConfig:
     """
 
     method: str = "proposed"
-    filter_rate_hz: float = 10.0
+    filter_rate_hz: float = 5.0
     coarse_s: float = 30.0
     position_sigma_m: float = 1.0
     gravity_sigma: float | None = None

@@ -231,17 +231,24 @@ def bench_core(plan: Plan, say=print) -> dict:
     n = len(r.imu)
     site, sensor, aid = r.truth.site, sc.sensor_model(), Aiding(zupt=True, position=True)
     out = {}
+    rate = AlignConfig().filter_rate_hz  # the product's filter rate
     for method in METHODS:
-        cfg = AlignConfig(method=method, filter_rate_hz=10.0)
-        best, cpu_ratio = math.inf, None
+        def timed(cfg, repeats):
+            best, cpu_ratio = math.inf, None
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                for _ in range(repeats):
+                    c0, t0 = _cpu_s(), time.perf_counter()
+                    est = align(r.imu, site, sensor, cfg, aid, chunk_s=1.0)
+                    dt = time.perf_counter() - t0
+                    if dt < best:
+                        best, cpu_ratio = dt, (_cpu_s() - c0) / dt
+            return best, cpu_ratio, est
+
+        cfg = AlignConfig(method=method, filter_rate_hz=rate)
+        best, cpu_ratio, est = timed(cfg, plan.core_repeats)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            for _ in range(plan.core_repeats):
-                c0, t0 = _cpu_s(), time.perf_counter()
-                est = align(r.imu, site, sensor, cfg, aid, chunk_s=1.0)
-                dt = time.perf_counter() - t0
-                if dt < best:
-                    best, cpu_ratio = dt, (_cpu_s() - c0) / dt
             t0 = time.perf_counter()
             align(r.imu, site, sensor, cfg, aid)
             whole = time.perf_counter() - t0
@@ -249,16 +256,21 @@ def bench_core(plan: Plan, say=print) -> dict:
                        "samples": n, "seconds": best, "repeats": plan.core_repeats,
                        "samples_per_s_one_call": n / whole, "cpu_per_wall": cpu_ratio,
                        "heading_source": est.heading_source}
+        if rate != 10.0:
+            # the earlier default, for comparison with figures measured at it
+            b10, _, _ = timed(AlignConfig(method=method, filter_rate_hz=10.0), plan.core_repeats)
+            out[method]["samples_per_s_filter_10hz"] = n / b10
         if plan.profile:
             out[method]["profile"] = _profile(lambda: align(r.imu, site, sensor, cfg, aid, chunk_s=1.0))
-        say(f"core {method}: {n / best:,.0f} samples/s ({n} samples at {sc.rate_hz:g} Hz, filter 10 Hz, "
-            f"1-s batches; {n / whole:,.0f}/s in one call)")
+        at10 = out[method].get("samples_per_s_filter_10hz")
+        say(f"core {method}: {n / best:,.0f} samples/s ({n} samples at {sc.rate_hz:g} Hz, filter {rate:g} Hz, "
+            f"1-s batches; {n / whole:,.0f}/s in one call" + (f"; {at10:,.0f}/s with a 10 Hz filter" if at10 else "") + ")")
     return {"scenario": "self-tactical", "feed": "aligner.fine.align(chunk_s=1.0), finalize included", **out}
 
 
 def _profile(fn, top=10) -> dict:
     """cProfile of one call: the functions with the most own time, and the share of the
-    10-Hz filter steps (``Aligner._run``) and of the Kalman corrections."""
+    filter steps (``Aligner._run``) and of the Kalman corrections."""
     import cProfile
     import pstats
 
@@ -1174,7 +1186,8 @@ def targets_rows(doc) -> list:
     if c:
         for m, key in (("proposed", "core_proposed_samples_per_s"), ("conventional", "core_conventional_samples_per_s")):
             v = c[m]["samples_per_s"]
-            rows.append((f"core {m}, samples/s (1 kHz, filter 10 Hz)", _fmt(v), f">= {TARGETS[key]:,}", v >= TARGETS[key]))
+            rows.append((f"core {m}, samples/s (1 kHz, filter {c[m]['filter_rate_hz']:g} Hz)", _fmt(v), f">= {TARGETS[key]:,}",
+                         v >= TARGETS[key]))
     if rp:
         v = rp["replay_over_decode"]
         rows.append(("replay / pymavlink parse_buffer decode", f"{v:.0%} ({_fmt(rp['msgs_per_s'])} vs "
@@ -1248,12 +1261,14 @@ def write_report(doc: dict, out_dir) -> Path:
         L.append(f"| {what} | {val} | {tgt} | {'-' if ok is None else ('yes' if ok else '**no**')} |")
     c = doc.get("core")
     if c:
-        L += ["", "## Throughput", "", f"Core: {c['feed']}, scenario {c['scenario']} at 1 kHz, filter at 10 Hz.", "",
-              "| method | samples/s (1-s batches) | samples/s (one call) | samples | CPU/wall |", "|---|---:|---:|---:|---:|"]
+        L += ["", "## Throughput", "", f"Core: {c['feed']}, scenario {c['scenario']} at 1 kHz, filter at "
+              f"{c[METHODS[0]]['filter_rate_hz']:g} Hz.", "",
+              "| method | samples/s (1-s batches) | samples/s (one call) | samples/s, 10 Hz filter | samples | CPU/wall |",
+              "|---|---:|---:|---:|---:|---:|"]
         for mth in METHODS:
             v = c[mth]
-            L.append(f"| {mth} | {v['samples_per_s']:,.0f} | {v['samples_per_s_one_call']:,.0f} | {v['samples']} | "
-                     f"{_fmt(v['cpu_per_wall'], '.2f')} |")
+            L.append(f"| {mth} | {v['samples_per_s']:,.0f} | {v['samples_per_s_one_call']:,.0f} | "
+                     f"{_fmt(v.get('samples_per_s_filter_10hz'))} | {v['samples']} | {_fmt(v['cpu_per_wall'], '.2f')} |")
     rp = doc.get("replay")
     if rp:
         L += ["", f"Replay of a {rp['file']['duration_s']:g}-s 1-kHz HIGHRES_IMU tlog ({rp['file']['messages']} messages): "

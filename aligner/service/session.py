@@ -60,7 +60,7 @@ class SessionOptions:
     fine_s: float | None = None  # the user's limit on fine time (None: the profile's max_fine_s)
     early_stop: bool = True
     max_motion_s: float = 20.0
-    filter_rate_hz: float = 10.0
+    filter_rate_hz: float = 5.0
     status_every_s: float = 1.0  # vehicle seconds between convergence checks
 
 

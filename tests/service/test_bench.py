@@ -8,6 +8,7 @@ import math
 
 import pytest
 
+from aligner.fine import AlignConfig
 from aligner.service.bench import METHODS, SCHEMA, STATES, add_parser, cmd_bench
 
 
@@ -48,7 +49,9 @@ def test_core_and_replay_figures(bench):
     _, doc, _ = bench
     for method in METHODS:
         c = doc["core"][method]
-        assert _pos(c["samples_per_s"]) and c["imu_rate_hz"] == 1000.0 and c["filter_rate_hz"] == 10.0
+        # at the product's filter rate, and at the 10 Hz of the earlier figures
+        assert _pos(c["samples_per_s"]) and c["imu_rate_hz"] == 1000.0 and c["filter_rate_hz"] == AlignConfig().filter_rate_hz
+        assert _pos(c["samples_per_s_filter_10hz"])
         assert c["samples"] > 0
     r = doc["replay"]
     assert _pos(r["msgs_per_s"]) and _pos(r["decode_only_msgs_per_s"]) and _pos(r["decode_recv_match_msgs_per_s"])

@@ -50,7 +50,7 @@ def test_defaults_come_from_default_toml():
     assert s.alignment.method == "proposed" and s.alignment.aiding == "auto"
     assert s.alignment.reference_sigma_deg == 1e-5 and s.alignment.sensor == "industrial-mems"
     assert s.alignment.coarse_s == 30.0 and s.alignment.early_stop is True
-    assert s.alignment.filter_rate_hz == 10.0 and s.alignment.max_motion_s == 20.0
+    assert s.alignment.filter_rate_hz == 5.0 and s.alignment.max_motion_s == 20.0
     assert (s.input.message, s.input.sysid, s.input.imu_rate_hz) == ("", 0, 100.0)
     assert (s.link.connect, s.link.timeout_s, s.link.component_id) == ("", 5.0, 191)
     assert s.link.send is True and s.link.signing_key == "" and s.link.signed_only is False
