@@ -223,6 +223,7 @@ class Aligner:
         self._motion_seen = False
         self._lsb_set = False
         self._disturbance = 0.0  # m/s^2 of accelerometer scatter beyond the sensor noise
+        self._run_const = None  # (zs, the constants of the filter steps): see _run_constants
         self._mag_update_sigma = 0.0  # rad: scatter of 1-s magnetic headings seen at rest
         self._final: Estimate | None = None
         self.coarse_t_end: float | None = None  # vehicle time the coarse window ended
@@ -559,11 +560,15 @@ class Aligner:
         return None
 
     # one pass over intervals ------------------------------------------------
-    def _run(self, p: _Pass, iv: Intervals, rest: np.ndarray):
+    def _run_constants(self, zs: float) -> tuple:
+        """What a pass's filter steps use and that does not change between calls (noise
+        densities, measurement matrices and noises, the stacked measurement sets): made
+        once per ZUPT noise ``zs`` instead of at every call (a live feed calls ten times a
+        second)."""
+        if self._run_const is not None and self._run_const[0] == zs:
+            return self._run_const[1]
         s, site, a = self.sensor, self.site, self.aiding
-        conv = self.config.method == "conventional"
         rate = self.rate
-        g = None if not site.g_measured else site.g  # None: the normal-gravity model and its gradients
         vrw, arw = s.effective_vrw(rate), s.effective_arw(rate)
         qba = 2 * s.accel_bias_instability**2 / s.accel_bias_tau if s.accel_bias_instability else 0.0
         qbg = 2 * s.gyro_bias_instability**2 / s.gyro_bias_tau if s.gyro_bias_instability else 0.0
@@ -573,7 +578,6 @@ class Aligner:
         M, N = earth.radii(site.lat)
         ps = self.config.position_sigma_m
         R_pos = np.diag([(ps / ((N + site.alt) * np.cos(site.lat))) ** 2, (ps / (M + site.alt)) ** 2, ps**2])
-        zs = max(self.config.zupt_sigma, self._disturbance * float(np.mean(iv.T)) if len(iv) else 0.0)
         R_v = np.eye(3) * zs**2
         n = self._n_states
         H_v = np.zeros((3, n))
@@ -592,12 +596,22 @@ class Aligner:
         C_ref = euler_to_dcm(*a.reference_rpy) if a.reference_rpy is not None else None
         w_ie = earth.omega_ie_n(site.lat)
         g_n = np.array([0.0, 0.0, site.g])
-        site_r = site.r
         zeros_n = np.zeros(n)  # the closed-loop prior state (correct() does not write into it)
+        mstack: dict = {}  # measurement set -> (H, R, H6, R6): the same at every rest step without mag/reference
+        out = (Qc, tau_a, tau_g, R_pos, R_v, n, H_v, H_r, H_e, R_e, R_ref6, C_ref, w_ie, g_n, site.r, zeros_n, mstack)
+        self._run_const = (zs, out)
+        return out
+
+    def _run(self, p: _Pass, iv: Intervals, rest: np.ndarray):
+        site, a = self.site, self.aiding
+        conv = self.config.method == "conventional"
+        g = None if not site.g_measured else site.g  # None: the normal-gravity model and its gradients
+        zs = max(self.config.zupt_sigma, self._disturbance * float(np.mean(iv.T)) if len(iv) else 0.0)
+        (Qc, tau_a, tau_g, R_pos, R_v, n, H_v, H_r, H_e, R_e, R_ref6, C_ref, w_ie, g_n, site_r, zeros_n,
+         mstack) = self._run_constants(zs)
         # the intervals' rows as Python lists once (indexing numpy rows per step costs more)
         rows = zip(iv.T.tolist(), (iv.alpha + iv.beta).tolist(), iv.c_con.tolist(), (iv.dv_sum + iv.dv_rot).tolist(),
                    iv.s_tdv.tolist(), iv.s_thdt.tolist(), iv.t_end.tolist())
-        mstack: dict = {}  # measurement set -> (H, R, H6, R6): the same at every rest step without mag/reference
         for k, (T, ab, cc, dd, st, sh, t_end) in enumerate(rows):
             if conv:
                 b_a, b_g = p.b_a, p.b_g

@@ -13,6 +13,7 @@ whichever is larger. Works on batches (vectorized over windows) and streams.
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -74,23 +75,23 @@ class RestDetector:
         # window j holds the samples with t in (start + j w, start + (j+1) w]
         k = np.ceil((tt - self.t_window_start) / self.window - 1e-9).astype(np.int64) - 1
         nwin = int(np.floor((tt[-1] - self.t_window_start) / self.window + 1e-9))
-        sel = k < nwin
-        if nwin <= 0 or not sel.any():
+        # the samples are in time order, so the complete windows are a prefix (views)
+        j = int(np.searchsorted(k, nwin)) if nwin > 0 else 0
+        if j == 0:
             return out
-        starts = np.flatnonzero(np.concatenate([[True], np.diff(k[sel]) != 0]))
-        dt = np.diff(np.concatenate([[tt[0] - (tt[1] - tt[0] if len(tt) > 1 else 0.0)], tt[sel]]))
-        sum_w = np.add.reduceat(gg[sel] * dt[:, None], starts, axis=0)
+        starts = np.flatnonzero(np.concatenate([[True], np.diff(k[:j]) != 0]))
+        dt = np.diff(tt[:j], prepend=tt[0] - (tt[1] - tt[0] if len(tt) > 1 else 0.0))
+        sum_w = np.add.reduceat(gg[:j] * dt[:, None], starts, axis=0)
         sum_t = np.add.reduceat(dt, starts)
-        n = np.diff(np.append(starts, sel.sum()))
-        mean_f = np.add.reduceat(aa[sel], starts, axis=0) / n[:, None]
-        t_end = tt[sel][np.append(starts[1:], sel.sum()) - 1]
+        n = np.diff(starts, append=j)
+        mean_f = np.add.reduceat(aa[:j], starts, axis=0) / n[:, None]
+        t_end = tt[starts + n - 1]
         for i in range(len(starts)):
             out.append(self._judge(float(t_end[i]), sum_w[i], float(sum_t[i]), mean_f[i], int(n[i])))
         self.t_window_start += nwin * self.window
-        rest = ~sel
-        self._buf_t = [tt[rest]]
-        self._buf_g = [gg[rest]]
-        self._buf_a = [aa[rest]]
+        self._buf_t = [tt[j:]]
+        self._buf_g = [gg[j:]]
+        self._buf_a = [aa[j:]]
         return out
 
     def _judge(self, t_end, sum_w, T, mean_f, n):
@@ -101,10 +102,12 @@ class RestDetector:
             self.history_t.append(t_end)
             self.history_rest.append(True)
             return (t_end, True)
-        rot = float(np.linalg.norm(sum_w - self._ref_w * T))
-        dfa = float(np.linalg.norm(mean_f - self._ref_f))
-        rot_thr = max(self.max_rotation, 6.0 * self.gyro_sigma * np.sqrt(n) * T / n)
-        acc_thr = max(self.max_accel_change, 6.0 * self.accel_sigma / np.sqrt(n))
+        d_w = sum_w - self._ref_w * T
+        d_f = mean_f - self._ref_f
+        rot = math.sqrt(float(d_w @ d_w))  # np.linalg.norm's sqrt of the dot, without its overhead
+        dfa = math.sqrt(float(d_f @ d_f))
+        rot_thr = max(self.max_rotation, 6.0 * self.gyro_sigma * math.sqrt(n) * T / n)
+        acc_thr = max(self.max_accel_change, 6.0 * self.accel_sigma / math.sqrt(n))
         quiet = rot < rot_thr and dfa < acc_thr
         if quiet:
             self._quiet_run += 1
