@@ -498,11 +498,15 @@ class Aligner:
             return
         use = allb[:j]
         self._pending = [allb[j:]]
-        dt = np.diff(np.concatenate([[use.t[0] - self._dt_nominal if self._t_prev_end() is None else self._t_prev_end()], use.t]))
-        dt = np.minimum(dt, 5 * self._dt_nominal)
-        starts = np.flatnonzero(np.concatenate([[True], np.diff(kidx[:j]) != 0]))
-        iv = preintegrate(use.t, use.gyro, use.accel, dt, starts, use.mag)
-        rest = self._detector.rest_at(iv.t_end) & self._detector.rest_at(iv.t_end - iv.T + 1e-6)
+        t, t_prev = use.t, self._t_prev_end()
+        dt = np.empty(j)  # np.diff's arithmetic without its per-call overhead
+        dt[0] = t[0] - (t[0] - self._dt_nominal if t_prev is None else t_prev)
+        np.subtract(t[1:], t[:-1], out=dt[1:])
+        np.minimum(dt, 5 * self._dt_nominal, out=dt)
+        kj = kidx[:j]
+        starts = np.flatnonzero(np.concatenate(([True], kj[1:] != kj[:-1])))
+        iv = preintegrate(t, use.gyro, use.accel, dt, starts, use.mag)
+        rest = self._detector.rest_at(np.concatenate([iv.t_end, iv.t_end - iv.T + 1e-6])).reshape(2, -1).all(axis=0)
         self._intervals.append(iv)
         self._rest.append(rest)
         self._fine_rest_s += float(np.sum(iv.T[rest]))

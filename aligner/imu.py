@@ -87,15 +87,13 @@ class ImuBatch:
     def __getitem__(self, sl) -> "ImuBatch":
         if not isinstance(sl, slice) and not (isinstance(sl, np.ndarray) and sl.dtype == bool):
             raise TypeError("ImuBatch indexes by slice or boolean mask")
-        return ImuBatch(
-            self.t[sl],
-            self.gyro[sl],
-            self.accel[sl],
-            None if self.mag is None else self.mag[sl],
-            self.accel_lsb,
-            self.gyro_lsb,
-            self.meta,
-        )
+        # the parts of a checked batch need no checks again (this runs several times a feed)
+        out = object.__new__(ImuBatch)
+        for name, value in (("t", self.t[sl]), ("gyro", self.gyro[sl]), ("accel", self.accel[sl]),
+                            ("mag", None if self.mag is None else self.mag[sl]), ("accel_lsb", self.accel_lsb),
+                            ("gyro_lsb", self.gyro_lsb), ("meta", self.meta)):
+            object.__setattr__(out, name, value)
+        return out
 
     def window(self, t0: float, t1: float) -> "ImuBatch":
         """Samples with ``t0 <= t < t1``."""

@@ -79,11 +79,16 @@ class RestDetector:
         j = int(np.searchsorted(k, nwin)) if nwin > 0 else 0
         if j == 0:
             return out
-        starts = np.flatnonzero(np.concatenate([[True], np.diff(k[:j]) != 0]))
-        dt = np.diff(tt[:j], prepend=tt[0] - (tt[1] - tt[0] if len(tt) > 1 else 0.0))
+        kj = k[:j]
+        starts = np.flatnonzero(np.concatenate(([True], kj[1:] != kj[:-1])))
+        dt = np.empty(j)  # np.diff's arithmetic without its per-call overhead
+        dt[0] = tt[0] - (tt[0] - (tt[1] - tt[0] if len(tt) > 1 else 0.0))  # as the difference to the time before
+        dt[1:] = tt[1:j] - tt[:j - 1]
         sum_w = np.add.reduceat(gg[:j] * dt[:, None], starts, axis=0)
         sum_t = np.add.reduceat(dt, starts)
-        n = np.diff(starts, append=j)
+        n = np.empty(len(starts), np.int64)
+        n[:-1] = starts[1:] - starts[:-1]
+        n[-1] = j - starts[-1]
         mean_f = np.add.reduceat(aa[:j], starts, axis=0) / n[:, None]
         t_end = tt[starts + n - 1]
         for i in range(len(starts)):

@@ -105,7 +105,10 @@ def preintegrate(t, gyro, accel, dt, starts, mag=None) -> Intervals:
     cth = np.cumsum(dth, axis=0)
     cth_excl = np.vstack([np.zeros((1, 3)), cth[:-1]])
     ct = np.concatenate([[0.0], np.cumsum(dt)[:-1]])
-    grp = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, N)))
+    counts = np.empty(len(starts), np.intp)  # samples per interval
+    counts[:-1] = starts[1:] - starts[:-1]
+    counts[-1] = N - starts[-1]
+    grp = np.repeat(np.arange(len(starts)), counts)
     th_prev = cth_excl - cth_excl[starts][grp]
     tau_prev = ct - ct[starts][grp]
     thm = th_prev + 0.5 * dth
@@ -120,7 +123,7 @@ def preintegrate(t, gyro, accel, dt, starts, mag=None) -> Intervals:
         s = red(np.where(ok[:, None], mag, 0.0))
         with np.errstate(invalid="ignore", divide="ignore"):
             magm = np.where(cnt[:, None] > 0, s / cnt[:, None], np.nan)
-    ends = np.append(starts[1:], N) - 1
+    ends = starts + counts - 1
     return Intervals(
         t_end=t[ends],
         T=red(dt),
@@ -132,7 +135,7 @@ def preintegrate(t, gyro, accel, dt, starts, mag=None) -> Intervals:
         s_thdt=red(thm * dt[:, None]),
         c_con=red(tau_prev[:, None] * dth - th_prev * dt[:, None]),
         mag=magm,
-        n=np.diff(np.append(starts, N)),
+        n=counts,
     )
 
 

@@ -328,6 +328,26 @@ class MavLink:
         reader thread and not yet handed over: counted by datagram)."""
         return self._queue.qsize() + len(self._pending)
 
+    def unread_bytes(self) -> int:
+        """Bytes waiting in the kernel, not yet read by this process (``FIONREAD`` on the
+        socket or serial device; for UDP the size of the next datagram). A starved process
+        has not read what has arrived: that is not a lost link. 0 where unknown."""
+        fd = None
+        try:
+            if self._serial is not None:
+                fd = self._serial.fileno()
+            elif self._transport is not None:
+                sock = self._transport.get_extra_info("socket")
+                fd = sock.fileno() if sock is not None else None
+            if fd is None or fd < 0:
+                return 0
+            import fcntl
+            import termios
+
+            return struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0]
+        except (OSError, ValueError, AttributeError, ImportError):
+            return 0
+
     def _udp_reader(self, sock: socket.socket, loop):
         """The UDP reader thread: it reads and stamps datagrams, the event loop decodes
         them when they are handed over (so every message object is made, used and freed

@@ -590,8 +590,9 @@ class LiveAligner:
             last = self._last_imu_wall if self._last_imu_wall is not None else self._start_wall
             silent = now - last
             # lost: silent for the timeout, and everything that came has been used (a
-            # loaded host may still be working through a backlog of what arrived)
-            backlog = self.link is not None and self.link.backlog() > 0
+            # loaded host may still be working through a backlog of what arrived, or not
+            # have read it from the kernel yet)
+            backlog = self.link is not None and (self.link.backlog() > 0 or self.link.unread_bytes() > 0)
             if silent > self.opts.timeout_s and not self._busy and not backlog:
                 self.stop("link_lost")
                 return

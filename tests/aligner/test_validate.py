@@ -92,3 +92,19 @@ def test_a_median_just_inside_the_bounds_passes(scale):
     t = np.arange(1, 11) * 1e-3
     accel = np.tile([0.0, 0.0, -G * scale], (10, 1))
     assert _outcome(t, np.zeros((10, 3)), accel) is None
+
+
+def test_a_slice_of_a_batch_is_the_batch_built_from_the_sliced_arrays():
+    # __getitem__ builds the part without the constructor's checks: every field carried
+    import dataclasses
+
+    rng = np.random.default_rng(3)
+    b = ImuBatch(np.arange(10.0), rng.normal(size=(10, 3)), rng.normal(size=(10, 3)), rng.normal(size=(10, 3)),
+                 accel_lsb=1e-3, gyro_lsb=2e-4, meta={"source": "x"})
+    mask = rng.random(10) < 0.5
+    for sl in (slice(2, 7), slice(None, None, 3), mask):
+        part = b[sl]
+        ref = ImuBatch(b.t[sl], b.gyro[sl], b.accel[sl], b.mag[sl], b.accel_lsb, b.gyro_lsb, b.meta)
+        for f in dataclasses.fields(ImuBatch):
+            x, y = getattr(part, f.name), getattr(ref, f.name)
+            assert (np.array_equal(x, y) if isinstance(y, np.ndarray) else x == y), f.name

@@ -391,3 +391,34 @@ def test_get_times_out_and_then_sees_the_end():
         return await link.get(timeout=1.0)
 
     assert asyncio.run(main()) is None
+
+
+def test_unread_bytes_tells_what_waits_in_the_kernel_during_a_read_pause():
+    # the watchdog does not call a link lost while datagrams wait unread in the kernel
+    # (a starved process): here the reader thread pauses 0.5 s after a round
+    async def main():
+        port = _free_port()
+        link = await MavLink(f"udpin:127.0.0.1:{port}", deliver_s=5.0, read_batch_s=0.5).open()
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        enc = _encoder()
+        frames = [_hr(k).pack(enc) for k in range(4)]
+        before = link.unread_bytes()
+        tx.sendto(frames[0], ("127.0.0.1", port))
+        t_end = time.monotonic() + 3.0
+        while link.backlog() < 1 and time.monotonic() < t_end:
+            await asyncio.sleep(0.005)
+        for f in frames[1:]:
+            tx.sendto(f, ("127.0.0.1", port))
+        await asyncio.sleep(0.05)
+        during = link.unread_bytes(), link.backlog()
+        while link.backlog() < 4 and time.monotonic() < t_end:
+            await asyncio.sleep(0.01)
+        after = link.unread_bytes(), link.backlog()
+        tx.close()
+        await link.close()
+        return before, during, after, len(frames[1])
+
+    before, during, after, size = asyncio.run(main())
+    assert before == 0
+    assert during == (size, 1)  # the next datagram's size, and only the first one read
+    assert after == (0, 4)
