@@ -247,6 +247,7 @@ class Aligner:
             self._lsb_set = True
         self.rate = rate
         self._dt_nominal = 1.0 / rate
+        self._run_const = None  # made from the rate and the sensor
         s = self.sensor
         self._detector = RestDetector(
             window=s.rest_window,
