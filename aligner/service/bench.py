@@ -232,19 +232,20 @@ def bench_core(plan: Plan, say=print) -> dict:
     site, sensor, aid = r.truth.site, sc.sensor_model(), Aiding(zupt=True, position=True)
     out = {}
     rate = AlignConfig().filter_rate_hz  # the product's filter rate
-    for method in METHODS:
-        def timed(cfg, repeats):
-            best, cpu_ratio = math.inf, None
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                for _ in range(repeats):
-                    c0, t0 = _cpu_s(), time.perf_counter()
-                    est = align(r.imu, site, sensor, cfg, aid, chunk_s=1.0)
-                    dt = time.perf_counter() - t0
-                    if dt < best:
-                        best, cpu_ratio = dt, (_cpu_s() - c0) / dt
-            return best, cpu_ratio, est
 
+    def timed(cfg, repeats):  # the best of the repeats, in 1-s batches
+        best, cpu_ratio = math.inf, None
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for _ in range(repeats):
+                c0, t0 = _cpu_s(), time.perf_counter()
+                est = align(r.imu, site, sensor, cfg, aid, chunk_s=1.0)
+                dt = time.perf_counter() - t0
+                if dt < best:
+                    best, cpu_ratio = dt, (_cpu_s() - c0) / dt
+        return best, cpu_ratio, est
+
+    for method in METHODS:
         cfg = AlignConfig(method=method, filter_rate_hz=rate)
         best, cpu_ratio, est = timed(cfg, plan.core_repeats)
         with warnings.catch_warnings():
