@@ -122,7 +122,7 @@ def plan_for(quick: bool, seeds: int | None = None) -> Plan:
         return Plan("quick", core_s=45.0, core_repeats=1, replay_s=8.0, replay_coarse_s=2.0, live_s=2.5,
                     live_coarse_s=1.0, live_variant_s=0.0, vehicles=2, vehicles_rate_hz=100.0, vehicles_s=2.0, memory_emulated_s=180.0,
                     memory_speed=60.0, memory_start_s=60.0, scenarios=("self-tactical",), seeds=seeds or 2,
-                    accuracy_duration_s=120.0, paper=False, workers=1, soak_emulated_s=600.0, soak_speed=30.0)
+                    accuracy_duration_s=120.0, paper=False, workers=1, soak_emulated_s=600.0, soak_speed=60.0)
     return Plan("full", core_s=300.0, core_repeats=3, replay_s=120.0, replay_coarse_s=30.0, live_s=30.0,
                 live_coarse_s=5.0, live_variant_s=10.0, vehicles=10, vehicles_rate_hz=400.0, vehicles_s=30.0, memory_emulated_s=3600.0,
                 memory_speed=50.0, memory_start_s=120.0, scenarios=None, seeds=seeds or 50,

@@ -20,6 +20,11 @@ def _nonneg(x):
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0
 
 
+# one worker runs this module, so the quick bench (the fixture) runs once per suite, not
+# once per xdist worker (make test: --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("bench")
+
+
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("bench")
