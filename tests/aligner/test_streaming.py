@@ -156,3 +156,17 @@ def test_the_running_estimate_after_a_turn_is_the_honest_re_run(method):
         zs = es / np.sqrt(np.diag(streamed.P)[:3])
         assert np.max(np.abs(zs)) > 5.0  # what it replaces: the streamed pass is not honest here
     assert np.max(np.abs(z)) < 3.5, np.round(z, 2)
+
+
+@pytest.mark.parametrize("method, rate, warned", [("conventional", 2.0, True), ("conventional", 5.0, False),
+                                                  ("proposed", 2.0, False)])
+def test_a_slow_conventional_filter_on_a_mems_gyro_is_flagged(method, rate, warned):
+    # below 5 Hz the conventional filter was measured inconsistent on industrial MEMS (it
+    # starts at zero gyro bias): the result says so rather than printing sigmas as usual
+    sc = load_scenario("mems")
+    r = simulate(sc, 0, duration_s=40.0)
+    al = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(method=method, filter_rate_hz=rate),
+                 Aiding(zupt=True, position=True))
+    al.feed(r.imu[:200])
+    flagged = any("measured inconsistent below 5 Hz" in w for w in al.warnings)
+    assert flagged == warned
