@@ -43,7 +43,7 @@ from .motion import RestDetector
 from .observability import Estimate, euler_jacobian, report
 from .sensor import SensorModel
 from .strapdown import (Intervals, NavState, compensate_rows, forward_trajectory, held_trajectory, merge_rest, nav_step,
-                        preintegrate)
+                        preintegrate, run_starts, sample_steps)
 
 METHODS = ("proposed", "conventional")
 
@@ -510,12 +510,9 @@ class Aligner:
         use = allb[:j]
         self._pending = [allb[j:]]
         t, t_prev = use.t, self._t_prev_end()
-        dt = np.empty(j)  # np.diff's arithmetic without its per-call overhead
-        dt[0] = t[0] - (t[0] - self._dt_nominal if t_prev is None else t_prev)
-        np.subtract(t[1:], t[:-1], out=dt[1:])
+        dt = sample_steps(t, t[0] - self._dt_nominal if t_prev is None else t_prev)
         np.minimum(dt, 5 * self._dt_nominal, out=dt)
-        kj = kidx[:j]
-        starts = np.flatnonzero(np.concatenate(([True], kj[1:] != kj[:-1])))
+        starts = run_starts(kidx[:j])
         iv = preintegrate(t, use.gyro, use.accel, dt, starts, use.mag)
         rest = self._detector.rest_at(np.concatenate([iv.t_end, iv.t_end - iv.T + 1e-6])).reshape(2, -1).all(axis=0)
         self._intervals.append(iv)

@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .strapdown import run_counts, run_starts, sample_steps
+
 
 @dataclass
 class MotionEvent:
@@ -79,16 +81,11 @@ class RestDetector:
         j = int(np.searchsorted(k, nwin)) if nwin > 0 else 0
         if j == 0:
             return out
-        kj = k[:j]
-        starts = np.flatnonzero(np.concatenate(([True], kj[1:] != kj[:-1])))
-        dt = np.empty(j)  # np.diff's arithmetic without its per-call overhead
-        dt[0] = tt[0] - (tt[0] - (tt[1] - tt[0] if len(tt) > 1 else 0.0))  # as the difference to the time before
-        dt[1:] = tt[1:j] - tt[:j - 1]
+        starts = run_starts(k[:j])
+        dt = sample_steps(tt[:j], tt[0] - (tt[1] - tt[0] if len(tt) > 1 else 0.0))
         sum_w = np.add.reduceat(gg[:j] * dt[:, None], starts, axis=0)
         sum_t = np.add.reduceat(dt, starts)
-        n = np.empty(len(starts), np.int64)
-        n[:-1] = starts[1:] - starts[:-1]
-        n[-1] = j - starts[-1]
+        n = run_counts(starts, j)
         mean_f = np.add.reduceat(aa[:j], starts, axis=0) / n[:, None]
         t_end = tt[starts + n - 1]
         for i in range(len(starts)):

@@ -105,9 +105,7 @@ def preintegrate(t, gyro, accel, dt, starts, mag=None) -> Intervals:
     cth = np.cumsum(dth, axis=0)
     cth_excl = np.vstack([np.zeros((1, 3)), cth[:-1]])
     ct = np.concatenate([[0.0], np.cumsum(dt)[:-1]])
-    counts = np.empty(len(starts), np.intp)  # samples per interval
-    counts[:-1] = starts[1:] - starts[:-1]
-    counts[-1] = N - starts[-1]
+    counts = run_counts(starts, N)  # samples per interval
     grp = np.repeat(np.arange(len(starts)), counts)
     th_prev = cth_excl - cth_excl[starts][grp]
     tau_prev = ct - ct[starts][grp]
@@ -203,8 +201,34 @@ def merge_rest(iv: Intervals, rest: np.ndarray, max_T: float) -> tuple[Intervals
 
 def interval_starts(t, t0, period) -> np.ndarray:
     """Indices where a new filter interval of length ``period`` begins (t in s)."""
-    k = np.floor((np.asarray(t) - t0) / period + 1e-9).astype(np.int64)
-    return np.flatnonzero(np.concatenate([[True], np.diff(k) != 0]))
+    return run_starts(np.floor((np.asarray(t) - t0) / period + 1e-9).astype(np.int64))
+
+
+# run helpers for the per-batch grouping (filter intervals, rest windows): np.diff's and
+# np.append's arithmetic without their per-call overhead, which a live feed pays ten
+# times a second
+
+
+def run_starts(labels) -> np.ndarray:
+    """Indices where a run of equal labels begins (labels in ascending order)."""
+    k = np.asarray(labels)
+    return np.flatnonzero(np.concatenate(([True], k[1:] != k[:-1])))
+
+
+def run_counts(starts, n: int) -> np.ndarray:
+    """Length of each run, from its start indices (non-empty) and the total ``n``."""
+    counts = np.empty(len(starts), np.intp)
+    counts[:-1] = starts[1:] - starts[:-1]
+    counts[-1] = n - starts[-1]
+    return counts
+
+
+def sample_steps(t, t_before: float) -> np.ndarray:
+    """Each sample's interval: ``t[0] - t_before``, then the differences of ``t``."""
+    dt = np.empty(len(t))
+    dt[0] = t[0] - t_before
+    np.subtract(t[1:], t[:-1], out=dt[1:])
+    return dt
 
 
 def compensate(iv: Intervals, k: int, b_a, b_g):

@@ -592,8 +592,8 @@ class LiveAligner:
             # lost: silent for the timeout, and everything that came has been used (a
             # loaded host may still be working through a backlog of what arrived, or not
             # have read it from the kernel yet)
-            backlog = self.link is not None and (self.link.backlog() > 0 or self.link.unread_bytes() > 0)
-            if silent > self.opts.timeout_s and not self._busy and not backlog:
+            if (silent > self.opts.timeout_s and not self._busy
+                    and not (self.link is not None and (self.link.backlog() > 0 or self.link.unread_bytes() > 0))):
                 self.stop("link_lost")
                 return
             if (self.opts.send and self._last_request_wall is not None and silent > self.opts.rerequest_after_s
