@@ -621,6 +621,14 @@ class Aligner:
         zs = max(self.config.zupt_sigma, self._disturbance * float(np.mean(iv.T)) if len(iv) else 0.0)
         (Qc, tau_a, tau_g, R_pos, R_v, n, H_v, H_r, H_e, R_e, R_ref6, C_ref, w_ie, g_n, site_r, zeros_n,
          mstack) = self._run_constants(zs)
+        # proposed: the 15-state audit (p.P) and the 6-state filter (p.P6) are two filters
+        # on the same measurements; within a call they are stepped as one block-diagonal
+        # covariance (one prediction and one correction a step instead of two each; the
+        # zero blocks stay exactly zero)
+        joint = not conv
+        if joint:
+            PJ = _blockdiag([p.P, p.P6])
+            zeros_j = np.zeros(n + 6)
         # the intervals' rows as Python lists once (indexing numpy rows per step costs more)
         rows = zip(iv.T.tolist(), (iv.alpha + iv.beta).tolist(), iv.c_con.tolist(), (iv.dv_sum + iv.dv_rot).tolist(),
                    iv.s_tdv.tolist(), iv.s_thdt.tolist(), iv.t_end.tolist())
@@ -672,18 +680,21 @@ class Aligner:
                 # at rest the true attitude is constant, so it stays frozen
                 Z = p.nav.C_b_n @ rot3(phi).T @ C_prev.T  # rotation of n over the step
                 p.C_lin = Z @ C_lin @ rot3(phi)
-            p.P = kalman.predict_cov(p.P, Phi, Qd)
             if p.x is not None:
                 p.x = Phi @ p.x
-            if not conv:
+            if joint:
+                # the audit and the 6-state filter in one block-diagonal step
                 if key is not None and p.cache6 is not None and p.cache6[0] == key and p.cache6[3] is p.cache_val:
-                    Phi6, Q6 = p.cache6[1], p.cache6[2]
+                    PhiJ, QJ = p.cache6[1], p.cache6[2]
                 else:
                     F6 = em.F6_matrix(p.nav.r, p.nav.v_n, C_lin, f_b, g=g)
                     B6 = em.B6_matrix(C_lin)
                     Phi6, Q6 = em.discretize(F6, B6 @ Qc[:6, :6] @ B6.T, T)
-                    p.cache6 = (key, Phi6, Q6, p.cache_val)
-                p.P6 = kalman.predict_cov(p.P6, Phi6, Q6)
+                    PhiJ, QJ = _blockdiag([Phi, Phi6]), _blockdiag([Qd, Q6])
+                    p.cache6 = (key, PhiJ, QJ, p.cache_val)
+                PJ = kalman.predict_cov(PJ, PhiJ, QJ)
+            else:
+                p.P = kalman.predict_cov(p.P, Phi, Qd)
             if moving:
                 p.ref_valid = False
                 continue
@@ -750,28 +761,40 @@ class Aligner:
                 R = _blockdiag(Rs)
                 H6 = H[:m6, 3:9]
                 keep6 = np.flatnonzero(np.any(H6 != 0, axis=1))
-                stack = (H, R, H6[keep6], _blockdiag(Rs6)[np.ix_(keep6, keep6)], keep6)
+                R6k = _blockdiag(Rs6)[np.ix_(keep6, keep6)]
+                # proposed: the audit's rows, then the 6-state filter's (eq. 25: the dv
+                # and eps rows), block-diagonal: [y; y[keep6]] = y[rows_j]
+                m = H.shape[0]
+                H_j = np.zeros((m + len(keep6), n + 6))
+                H_j[:m, :n] = H
+                H_j[m:, n:] = H6[keep6]
+                stack = (H, R, keep6, H_j, _blockdiag([R, R6k]), np.concatenate([np.arange(m), keep6]))
                 if not mag:
                     mstack[ref] = stack
-            H, R, H6k, R6k, keep6 = stack
+            H, R, keep6, H_j, R_j, rows_j = stack
+            if joint:
+                # one correction of both: S is block-diagonal, so the gain, the covariances
+                # and the audit's NIS are each filter's own
+                x, PJ, corr = kalman.correct(zeros_j, PJ, y[rows_j], H_j, R_j, gate=None, nis_rows=len(y))
+                p.nis_sum += corr.nis
+                p.nis_n += corr.dof
+                if len(keep6):
+                    x6 = x[n:]
+                    p.nav.v_n = p.nav.v_n - x6[0:3]
+                    p.nav.C_b_n = rot3(x6[3:6]) @ p.nav.C_b_n
+                p.nav.r = site_r.copy()
+                continue
             x0 = zeros_n if p.x is None else p.x
             x, P, corr = kalman.correct(x0, p.P, y if p.x is None else y - H @ x0, H, R, gate=None)
             p.nis_sum += corr.nis
             p.nis_n += corr.dof
             p.P = P
-            if conv:
-                if p.x is None:
-                    self._feedback(p, x)
-                else:
-                    p.x = x
+            if p.x is None:
+                self._feedback(p, x)
             else:
-                # the 6-state filter of eq. 25: the dv and eps rows
-                if len(keep6):
-                    x6, P6, _ = kalman.correct(zeros_n[:6], p.P6, y[keep6], H6k, R6k, gate=None)
-                    p.P6 = P6
-                    p.nav.v_n = p.nav.v_n - x6[0:3]
-                    p.nav.C_b_n = rot3(x6[3:6]) @ p.nav.C_b_n
-                p.nav.r = site_r.copy()
+                p.x = x
+        if joint:
+            p.P, p.P6 = PJ[:n, :n].copy(), PJ[n:, n:].copy()
         p.k += len(iv)
         if not conv:
             p.b_a, p.b_g = p.fixed_U if p.fixed_U is not None else self._proposed_means(p, g_n, w_ie, C_ref)

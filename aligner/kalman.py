@@ -44,7 +44,7 @@ def chi2_gate(dof: int, prob: float = 0.9999) -> float:
     return float(chi2.ppf(prob, dof))
 
 
-def correct(x, P, y, H, R, gate: float | None = None):
+def correct(x, P, y, H, R, gate: float | None = None, nis_rows: int | None = None):
     """Measurement update in Joseph form.
 
     Parameters
@@ -55,6 +55,9 @@ def correct(x, P, y, H, R, gate: float | None = None):
     H : (m, n) measurement matrix
     R : (m, m) measurement noise covariance
     gate : reject the update when the NIS exceeds this (None: always accept)
+    nis_rows : the NIS (and ``dof``) of the first ``nis_rows`` rows only (None: all). For
+        two independent filters stacked block-diagonally into one (``P``, ``H`` and ``R``
+        block-diagonal, so ``S`` is too), it is the first filter's own NIS.
 
     Returns
     -------
@@ -79,13 +82,14 @@ def correct(x, P, y, H, R, gate: float | None = None):
     M[:, 0] = y
     M[:, 1:] = PHt.T
     _, Z, info = _dposv(S, M, lower=1)  # Cholesky factor and solve in one LAPACK call
+    k = m if nis_rows is None else nis_rows
     if info != 0:  # info > 0: S is not positive definite
-        return x, P, Correction(False, float("inf"), m)
-    nis = float(y @ Z[:, 0])
+        return x, P, Correction(False, float("inf"), k)
+    nis = float(y[:k] @ Z[:k, 0])
     if gate is not None and nis > gate:
-        return x, P, Correction(False, nis, m)
+        return x, P, Correction(False, nis, k)
     K = Z[:, 1:].T  # K = P H^T S^-1
     x = x + K @ y
     A = P - K @ PHt.T  # (I - K H) P
     P = A - (A @ H.T - K @ R) @ K.T  # Joseph form, expanded
-    return x, 0.5 * (P + P.T), Correction(True, nis, m)
+    return x, 0.5 * (P + P.T), Correction(True, nis, k)

@@ -79,3 +79,45 @@ def test_expanded_joseph_form_is_the_textbook_joseph_form_on_ill_conditioned_cov
         ref = IKH @ P @ IKH.T + K @ R @ K.T
         assert c.accepted
         assert np.max(np.abs(P1 - 0.5 * (ref + ref.T))) <= 1e-9 * np.max(np.abs(P))
+
+
+def _spd(rng, n):
+    A = rng.normal(size=(n, n))
+    return A @ A.T + n * np.eye(n)
+
+
+def test_two_filters_stacked_block_diagonally_step_as_each_alone():
+    """The proposed method steps its 15-state audit and its 6-state filter as one
+    block-diagonal covariance: each block must come out as its own filter would, the
+    zero blocks must stay exactly zero, and ``nis_rows`` must give the first filter's
+    NIS and degrees of freedom."""
+    rng = np.random.default_rng(4)
+    n1, n2, m1, m2 = 15, 6, 6, 3
+    P1, P2 = _spd(rng, n1), _spd(rng, n2)
+    F1, F2 = np.eye(n1) + 0.01 * rng.normal(size=(n1, n1)), np.eye(n2) + 0.01 * rng.normal(size=(n2, n2))
+    Q1, Q2 = 0.1 * _spd(rng, n1), 0.1 * _spd(rng, n2)
+    H1, H2 = rng.normal(size=(m1, n1)), rng.normal(size=(m2, n2))
+    R1, R2 = _spd(rng, m1), _spd(rng, m2)
+    y1, y2 = rng.normal(size=m1), rng.normal(size=m2)
+
+    def bd(a, b):
+        out = np.zeros((a.shape[0] + b.shape[0], a.shape[1] + b.shape[1]))
+        out[:a.shape[0], :a.shape[1]] = a
+        out[a.shape[0]:, a.shape[1]:] = b
+        return out
+
+    P = kalman.predict_cov(bd(P1, P2), bd(F1, F2), bd(Q1, Q2))
+    x, P, c = kalman.correct(np.zeros(n1 + n2), P, np.concatenate([y1, y2]), bd(H1, H2), bd(R1, R2), nis_rows=m1)
+    xa, Pa, ca = kalman.correct(np.zeros(n1), kalman.predict_cov(P1, F1, Q1), y1, H1, R1)
+    xb, Pb, _ = kalman.correct(np.zeros(n2), kalman.predict_cov(P2, F2, Q2), y2, H2, R2)
+    np.testing.assert_allclose(P[:n1, :n1], Pa, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(P[n1:, n1:], Pb, rtol=1e-12, atol=0)
+    assert not P[:n1, n1:].any() and not P[n1:, :n1].any()
+    np.testing.assert_allclose(x, np.concatenate([xa, xb]), rtol=1e-12, atol=1e-15)
+    assert c.dof == m1 and ca.dof == m1
+    assert abs(c.nis - ca.nis) <= 1e-12 * ca.nis
+    # without nis_rows the NIS is the sum of both filters' (the blocks are independent)
+    _, _, c_all = kalman.correct(np.zeros(n1 + n2), bd(Pa, Pb), np.concatenate([y1, y2]), bd(H1, H2), bd(R1, R2))
+    _, _, c1 = kalman.correct(np.zeros(n1), Pa, y1, H1, R1)
+    _, _, c2 = kalman.correct(np.zeros(n2), Pb, y2, H2, R2)
+    assert c_all.dof == m1 + m2 and abs(c_all.nis - (c1.nis + c2.nis)) <= 1e-12 * c_all.nis
