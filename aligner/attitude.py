@@ -58,7 +58,10 @@ def rotvec_to_dcm(phi):
 
 def rot3(phi):
     """``exp([phi x])`` for one rotation vector (3,): the per-interval fast path."""
-    x, y, z = phi.tolist() if isinstance(phi, np.ndarray) else map(float, phi)
+    if type(phi) is tuple:  # (floats, from scalar arithmetic)
+        x, y, z = phi
+    else:
+        x, y, z = phi.tolist() if isinstance(phi, np.ndarray) else map(float, phi)
     a2 = x * x + y * y + z * z
     if a2 < 1e-12:
         s = 1.0 - a2 / 6.0

@@ -5,6 +5,7 @@ All angles in radians, heights in metres, rates in rad/s.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -62,8 +63,10 @@ def gravity(lat, h):
     return g0 * (1.0 - 2.0 / R_E * (1.0 + _F + _M_GEO - 2.0 * _F * s2) * h + 3.0 / R_E**2 * h**2)
 
 
+@functools.lru_cache(maxsize=16)
 def gravity_scalar(lat: float, h: float) -> float:
-    """:func:`gravity` for one point, in scalar arithmetic (the per-interval path)."""
+    """:func:`gravity` for one point, in scalar arithmetic (the per-interval path; at
+    rest the point repeats, so the last few are remembered)."""
     s2 = math.sin(lat) ** 2
     g0 = GAMMA_E * (1.0 + _K_SOM * s2) / math.sqrt(1.0 - E2 * s2)
     return g0 * (1.0 - 2.0 / R_E * (1.0 + _F + _M_GEO - 2.0 * _F * s2) * h + 3.0 / R_E**2 * h**2)

@@ -804,7 +804,7 @@ class Aligner:
         reference (while valid) or from the current estimate through the recorded motion."""
         if p.sum_T <= 0:
             return p.b_a, p.b_g
-        Cn_b = p.A.copy()  # sum_j T_j C_j^T
+        Cn_b = p.A  # sum_j T_j C_j^T (read only)
         if p.T_ref > 0:
             Cn_b = Cn_b + p.T_ref * C_ref.T
         b_a = (p.sum_f + Cn_b @ g_n) / p.sum_T

@@ -7,7 +7,7 @@ returns the normalized innovation squared so callers can gate and audit consiste
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg.lapack import dposv as _dposv
@@ -28,9 +28,8 @@ def predict_cov(P, Phi, Qd):
     return 0.5 * (P + P.T)
 
 
-@dataclass(frozen=True)
-class Correction:
-    """Outcome of one measurement update."""
+class Correction(NamedTuple):
+    """Outcome of one measurement update (a named tuple: one is made per filter step)."""
 
     accepted: bool
     nis: float  # normalized innovation squared  y^T S^-1 y
@@ -72,8 +71,11 @@ def correct(x, P, y, H, R, gate: float | None = None, nis_rows: int | None = Non
     (so a gain's rounding error still enters only to second order), with one product of
     size n x n fewer and no identity matrix.
     """
-    y = np.atleast_1d(np.asarray(y, dtype=float))
-    if not math.isfinite(float(y.sum())) and not np.isfinite(y).all():
+    if type(y) is not np.ndarray or y.ndim != 1 or y.dtype != np.float64:
+        y = np.atleast_1d(np.asarray(y, dtype=float))
+    # (a NaN or Inf makes the square sum non-finite; so may a huge finite value, which
+    # the exact check then lets through)
+    if not math.isfinite(float(y @ y)) and not np.isfinite(y).all():
         raise BadInputError("non-finite innovation: a measurement holds NaN or Inf")
     PHt = P @ H.T
     S = H @ PHt + R

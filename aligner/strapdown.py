@@ -86,6 +86,19 @@ def _cross(a, b):
     )
 
 
+def _crs(a, b, out):
+    """Cross products of the columns of two (3, N) arrays, into out (3, N)."""
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    np.multiply(a1, b2, out=out[0])
+    out[0] -= a2 * b1
+    np.multiply(a2, b0, out=out[1])
+    out[1] -= a0 * b2
+    np.multiply(a0, b1, out=out[2])
+    out[2] -= a1 * b0
+    return out
+
+
 def preintegrate(t, gyro, accel, dt, starts, mag=None) -> Intervals:
     """Group samples into intervals and preintegrate them (vectorized).
 
@@ -96,45 +109,57 @@ def preintegrate(t, gyro, accel, dt, starts, mag=None) -> Intervals:
     dt : (N,) s, each sample's interval
     starts : (K,) int, index of the first sample of each filter interval (ascending, starts[0] = 0)
     mag : (N, 3) tesla or None
+
+    The per-sample terms are computed component-major, (3, N), so that every operation
+    runs over one contiguous series, into one (rows, N) array that a single ``reduceat``
+    sums per interval.
     """
     N = len(t)
     starts = np.asarray(starts, dtype=np.intp)
-    dth = gyro * dt[:, None]
-    dv = accel * dt[:, None]
-    # exclusive, group-relative running sums of angle and time
-    cth = np.cumsum(dth, axis=0)
-    cth_excl = np.vstack([np.zeros((1, 3)), cth[:-1]])
-    ct = np.concatenate([[0.0], np.cumsum(dt)[:-1]])
-    counts = run_counts(starts, N)  # samples per interval
-    grp = np.repeat(np.arange(len(starts)), counts)
-    th_prev = cth_excl - cth_excl[starts][grp]
-    tau_prev = ct - ct[starts][grp]
+    counts = run_counts(starts, N)
+    has_mag = mag is not None
+    W = np.empty((26 if has_mag else 22, N))
+    # rows summed per interval: T | alpha | dv_sum | 2 beta | dv_rot | s_tdv | s_thdt | c_con [| ok | mag]
+    W[0] = dt
+    dth = np.multiply(gyro.T, dt, out=W[1:4])
+    dv = np.multiply(accel.T, dt, out=W[4:7])
+    # exclusive, interval-relative running sums of angle and time
+    th_prev = np.empty((3, N))
+    th_prev[:, 0] = 0.0
+    np.cumsum(dth[:, :-1], axis=1, out=th_prev[:, 1:])
+    tau_prev = np.empty(N)
+    tau_prev[0] = 0.0
+    np.cumsum(dt[:-1], out=tau_prev[1:])
+    th_prev -= np.repeat(th_prev[:, starts], counts, axis=1)
+    tau_prev -= np.repeat(tau_prev[starts], counts)
     thm = th_prev + 0.5 * dth
-    tau_mid = tau_prev + 0.5 * dt
-    c1 = _cross(thm, dv)
-    red = lambda a: np.add.reduceat(a, starts, axis=0)  # noqa: E731
-    if mag is None:
-        magm = np.full((len(starts), 3), np.nan)
-    else:
-        ok = np.all(np.isfinite(mag), axis=1)
-        cnt = red(ok.astype(float))
-        s = red(np.where(ok[:, None], mag, 0.0))
+    _crs(th_prev, dth, W[7:10])
+    c1 = _crs(thm, dv, np.empty((3, N)))
+    d = _crs(thm, c1, W[10:13])
+    d *= 0.5
+    d += c1
+    np.multiply(tau_prev + 0.5 * dt, dv, out=W[13:16])
+    np.multiply(thm, dt, out=W[16:19])
+    cc = np.multiply(tau_prev, dth, out=W[19:22])
+    cc -= th_prev * dt
+    if has_mag:
+        fin = np.isfinite(mag.T)
+        ok = fin[0] & fin[1] & fin[2]
+        W[22] = ok
+        if ok.all():
+            W[23:26] = mag.T
+        else:
+            W[23:26] = 0.0
+            np.copyto(W[23:26], mag.T, where=ok)
+    S = np.add.reduceat(W, starts, axis=1).T
+    if has_mag:
+        cnt = S[:, 22:23]
         with np.errstate(invalid="ignore", divide="ignore"):
-            magm = np.where(cnt[:, None] > 0, s / cnt[:, None], np.nan)
-    ends = starts + counts - 1
-    return Intervals(
-        t_end=t[ends],
-        T=red(dt),
-        alpha=red(dth),
-        beta=0.5 * red(_cross(th_prev, dth)),
-        dv_sum=red(dv),
-        dv_rot=red(c1 + 0.5 * _cross(thm, c1)),
-        s_tdv=red(tau_mid[:, None] * dv),
-        s_thdt=red(thm * dt[:, None]),
-        c_con=red(tau_prev[:, None] * dth - th_prev * dt[:, None]),
-        mag=magm,
-        n=counts,
-    )
+            magm = np.where(cnt > 0, S[:, 23:26] / cnt, np.nan)
+    else:
+        magm = np.full((len(starts), 3), np.nan)
+    return Intervals(t_end=t[starts + counts - 1], T=S[:, 0], alpha=S[:, 1:4], beta=0.5 * S[:, 7:10], dv_sum=S[:, 4:7],
+                     dv_rot=S[:, 10:13], s_tdv=S[:, 13:16], s_thdt=S[:, 16:19], c_con=S[:, 19:22], mag=magm, n=counts)
 
 
 def merge_rest(iv: Intervals, rest: np.ndarray, max_T: float) -> tuple[Intervals, np.ndarray]:
