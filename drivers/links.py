@@ -243,6 +243,13 @@ class MavLink:
         self._pending: list = []
         self._handover_due = False  # a hand-over is scheduled in the loop
         self._reader: threading.Thread | None = None
+        self._read_lock = threading.Lock()  # one reader of the UDP socket at a time (thread or drain)
+        self._first_due = None  # when the oldest pending datagram is due for hand-over
+        # one receive buffer for the link's life: a datagram is read into it and only its
+        # own bytes are copied out (a 64 KiB buffer per read churns malloc)
+        self._view = memoryview(bytearray(65536))
+        self._stamp = False
+        self._anc = 0
         #: UDP datagrams the reader thread dropped unread because the loop was that far
         #: behind (``queue_size`` waiting): in ``dropped`` too, and not in ``stats``
         self.reader_dropped = 0
@@ -304,13 +311,22 @@ class MavLink:
             with self._lock:  # (the reader thread counts its own drops too)
                 self.dropped += lost
 
-    def drain(self) -> int:
+    def drain(self, kernel: bool = False) -> int:
         """Decode and hand over now what the UDP reader thread has read (in the event
         loop); returns how many messages. A consumer about to use what has arrived calls
-        it instead of waiting up to ``deliver_s``."""
+        it instead of waiting up to ``deliver_s``; with ``kernel``, what has arrived in
+        the kernel since the thread's last round is read here and handed over too (a
+        consumer that drains at a steady rate then does not wait for the thread's
+        rounds, which can be long)."""
+        if kernel and self._reader is not None and self._transport is not None:
+            try:
+                self._read_round(self._transport.get_extra_info("socket"))
+            except OSError:
+                pass
         with self._lock:
             raw, self._pending = self._pending, []
             self._handover_due = False
+            self._first_due = None
         if not raw:
             return 0
         items = []
@@ -352,96 +368,107 @@ class MavLink:
         """The UDP reader thread: it reads and stamps datagrams, the event loop decodes
         them when they are handed over (so every message object is made, used and freed
         in one thread). After a round that read something the thread pauses for
-        ``read_batch_s``, then reads whatever has gathered; when nothing has, it blocks
-        for the next datagram. On a small machine a thread's wake costs more than
-        decoding a message (the code and data come back cold): the link alone at 1 kHz,
-        decoding in this thread, took 12% of a core with one wake per datagram and 5.5%
-        with 5 ms rounds (4.6% as it is now, decoding in the loop). Each
-        datagram keeps its arrival time from the kernel (``SO_TIMESTAMPNS``, where there
-        is one), so the rounds do not hide in the arrival stamps. The event loop is woken
-        once per hand-over: at most ``deliver_s`` after the first datagram of a batch
-        arrived, at once for a datagram that does not start with an IMU message (a
+        ``read_batch_s``, then reads whatever has gathered; when nothing has, it waits
+        (``poll``, reading nothing) for the next datagram. On a small machine a thread's
+        wake costs more than decoding a message (the code and data come back cold): the
+        link alone at 1 kHz, decoding in this thread, took 12% of a core with one wake
+        per datagram and 5.5% with 5 ms rounds (4.6% decoding in the loop); the thread's
+        own share was 1.8% with 10 ms rounds and 1.0% with 50 ms rounds. A consumer that
+        calls :meth:`drain` at a steady rate (the live aligner) reads what has gathered
+        in the kernel itself, so the thread's rounds can be long without delaying it.
+        Each datagram keeps its arrival time from the kernel (``SO_TIMESTAMPNS``, where
+        there is one), so the rounds do not hide in the arrival stamps. The event loop is
+        woken once per hand-over: at most ``deliver_s`` after the first datagram of a
+        batch arrived, at once for a datagram that does not start with an IMU message (a
         request answered late would slow a vehicle's start)."""
-        stamp = _SO_TIMESTAMPNS is not None
-        if stamp:
-            try:
-                sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-            except OSError:
-                stamp = False
-        anc = socket.CMSG_SPACE(_TIMESPEC.size) if stamp else 0
-        # one receive buffer for the thread's life: a datagram is read into it and only
-        # its own bytes are copied out (a 64 KiB buffer per read churns malloc)
-        view = memoryview(bytearray(65536))
+        import select
 
-        def read_one():  # (data, ancillary data, sender) of one datagram
-            n, ancdata, _, addr = sock.recvmsg_into([view], anc)
-            got.append((bytes(view[:n]), ancdata, addr))
-
+        sock.settimeout(0.0)  # every read takes what is there; the waiting is poll's
+        poller = select.poll()
+        poller.register(sock.fileno(), select.POLLIN)
         due = 0.0
-        got: list = []
+        n = 0
         while not self._closing:
             # a round: what has gathered (read without waiting); when nothing has, wait
             # for the next datagram. In a steady stream the thread then wakes once per
             # read_batch_s (its pause below), not once per datagram.
-            if got and len(got) < self.READ_MAX and self.read_batch_s > 0:
+            if n and n < self.READ_MAX and self.read_batch_s > 0:
                 time.sleep(self.read_batch_s)
-            got = []
             try:
-                sock.settimeout(0.0)
-                while len(got) < self.READ_MAX:
-                    read_one()
-            except (BlockingIOError, InterruptedError):
-                pass
-            except OSError:  # closed under us, or an ICMP error on a connected socket (the next read goes on)
-                if self._closing or sock.fileno() < 0:
-                    return
-            if not got:
+                n, urgent = self._read_round(sock)
+            except OSError:  # closed under us
+                return
+            if n:
+                with self._lock:
+                    if urgent:
+                        due = time.monotonic()
+                    elif self._first_due is not None:
+                        due = self._first_due
+            else:
                 timeout = self.IDLE_S
                 if self._pending and not self._handover_due:
                     timeout = min(timeout, max(1e-4, due - time.monotonic()))
                 try:
-                    sock.settimeout(timeout)
-                    read_one()
-                except (TimeoutError, BlockingIOError, InterruptedError):
-                    pass
-                except OSError:
+                    poller.poll(max(1, int(timeout * 1e3 + 0.5)))
+                except (OSError, ValueError):  # (closed under us: the next read ends the thread)
                     if self._closing or sock.fileno() < 0:
                         return
                     time.sleep(1e-3)  # (an error that repeats must not spin)
+                if loop.is_closed():
+                    return
             now = time.monotonic()
-            if got:
-                off = now - time.time() if stamp else 0.0
-                rows = []
-                urgent = False
-                for data, ancdata, addr in got:
-                    t = now
-                    for level, kind, cdata in ancdata:
-                        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(cdata) >= _TIMESPEC.size:
-                            sec, nsec = _TIMESPEC.unpack_from(cdata)
-                            t = min(now, sec + nsec * 1e-9 + off)
-                    rows.append((t, data, addr))
-                    # a heartbeat, an ack, a parameter: handed over at once (IMU samples wait)
-                    if not urgent and _first_msgid(data) not in IMU_IDS:
-                        urgent = True
-                with self._lock:
-                    if not self._pending:
-                        due = rows[0][0] + self.deliver_s
-                    if urgent:
-                        due = now
-                    room = self.queue_size - len(self._pending)
-                    if room < len(rows):
-                        self.dropped += len(rows) - max(room, 0)
-                        self.reader_dropped += len(rows) - max(room, 0)
-                        rows = rows[:max(room, 0)]
-                    self._pending.extend(rows)
-            elif loop.is_closed():
-                return
             if self._pending and not self._handover_due and now >= due:
                 self._handover_due = True
                 try:
                     loop.call_soon_threadsafe(self.drain)
                 except RuntimeError:  # the event loop is closed
                     return
+
+    def _read_round(self, sock) -> tuple[int, bool]:
+        """Read what has gathered on the UDP socket, without waiting (at most READ_MAX
+        datagrams), stamp it and queue it for the hand-over: ``(datagrams, urgent)``,
+        urgent when one does not start with an IMU message. From the reader thread, or
+        from :meth:`drain` in the event loop: one at a time (``_read_lock``), so the
+        datagrams are queued in the order they were read. OSError when the socket is
+        closed (an ICMP error on a connected socket only ends the round)."""
+        got: list = []
+        with self._read_lock:
+            view, anc = self._view, self._anc
+            try:
+                while len(got) < self.READ_MAX:
+                    n, ancdata, _, addr = sock.recvmsg_into([view], anc)
+                    got.append((bytes(view[:n]), ancdata, addr))
+            except (BlockingIOError, InterruptedError):
+                pass
+            except OSError:
+                if self._closing or sock.fileno() < 0:
+                    raise
+            if not got:
+                return 0, False
+            now = time.monotonic()
+            off = now - time.time() if self._stamp else 0.0
+            rows = []
+            urgent = False
+            for data, ancdata, addr in got:
+                t = now
+                for level, kind, cdata in ancdata:
+                    if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(cdata) >= _TIMESPEC.size:
+                        sec, nsec = _TIMESPEC.unpack_from(cdata)
+                        t = min(now, sec + nsec * 1e-9 + off)
+                rows.append((t, data, addr))
+                # a heartbeat, an ack, a parameter: handed over at once (IMU samples wait)
+                if not urgent and _first_msgid(data) not in IMU_IDS:
+                    urgent = True
+            with self._lock:
+                if not self._pending:
+                    self._first_due = rows[0][0] + self.deliver_s
+                room = self.queue_size - len(self._pending)
+                if room < len(rows):
+                    self.dropped += len(rows) - max(room, 0)
+                    self.reader_dropped += len(rows) - max(room, 0)
+                    rows = rows[:max(room, 0)]
+                self._pending.extend(rows)
+        return len(got), urgent
 
     def kernel_drops(self) -> int | None:
         """Datagrams the kernel dropped for our UDP socket (receive buffer full), from
@@ -560,6 +587,12 @@ class MavLink:
             raise
         self._transport = _UdpSocket(sock)
         _grow_receive_buffer(self._transport)
+        if _SO_TIMESTAMPNS is not None:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self._stamp, self._anc = True, socket.CMSG_SPACE(_TIMESPEC.size)
+            except OSError:
+                pass
         self._reader = threading.Thread(target=self._udp_reader, args=(sock, loop), name=f"mavlink-{e}", daemon=True)
         self._reader.start()
 
@@ -626,7 +659,7 @@ class MavLink:
             t_end = time.monotonic() + 2 * self.IDLE_S + 1.0
             while self._reader.is_alive() and time.monotonic() < t_end:
                 await asyncio.sleep(0.005)
-            self.drain()  # what arrived before the end
+            self.drain(kernel=True)  # what arrived before the end (read or still in the kernel)
         if self._transport is not None:
             self._transport.close()
         if self._server is not None:

@@ -184,10 +184,11 @@ class LiveAligner:
         sysid_out = o.sysid if o.sysid else 1
         self.link = MavLink(o.connect, source_system=sysid_out, source_component=self.compid, key=o.key,
                             signed_only=o.signed_only, queue_size=o.queue_size,
-                            # the estimator takes what has arrived at each of its steps (drain), so
-                            # the link's own hand-over can be slow; its read batches are shorter
-                            # than a step
-                            deliver_s=0.1, read_batch_s=min(0.01, o.estimate_every_s / 2))
+                            # the estimator takes what has arrived at each of its steps (drain,
+                            # which reads the socket too), so the link's own hand-over and its
+                            # reader thread's rounds can be slow (a heartbeat or an ack waits at
+                            # most a round)
+                            deliver_s=0.1, read_batch_s=min(0.05, o.estimate_every_s / 2))
         await self.link.open()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -214,6 +215,7 @@ class LiveAligner:
             from drivers.publish import heartbeat, result_messages, statustext
 
             if self._stop_reason != "result":  # (a result that ended the run is already out)
+                self._send_extras(doc)
                 for m in result_messages(doc, self._time_usec(), self._next_msg_id()):
                     self._send(m)
             if self._stop_reason in SIGNAL_EXIT:
@@ -453,7 +455,8 @@ class LiveAligner:
         while True:
             await asyncio.sleep(self.opts.estimate_every_s)
             if self.link is not None:
-                self.link.drain()  # what the link's reader has read, without waiting for its hand-over
+                # what has arrived, without waiting for the link's hand-over or its reader's round
+                self.link.drain(kernel=True)
             self._choose()
             if self.key is None:
                 continue
@@ -666,6 +669,9 @@ class LiveAligner:
     def _publish_result(self, doc):
         from drivers.publish import result_messages
 
+        # the heading source and ETA before the result's STATUSTEXT: a monitor may stop at
+        # that text, and the 1 Hz status may still carry an earlier phase's source
+        self._send_extras(doc)
         for m in result_messages(doc, self._time_usec(), self._next_msg_id()):
             self._send(m)
         self._published = doc

@@ -307,6 +307,58 @@ def test_udp_drain_hands_over_at_once_and_backlog_counts_what_waits():
     assert n == 20 and after == (20, 20)
 
 
+def test_udp_drain_from_the_kernel_takes_what_the_reader_thread_has_not_read_in_order():
+    """drain(kernel=True) reads what waits in the kernel during the reader thread's long
+    pause and hands it over at once, after what the thread had read, each datagram with
+    its own arrival time; the thread's next round then finds nothing twice."""
+    async def main():
+        port = _free_port()
+        link = await MavLink(f"udpin:127.0.0.1:{port}", read_batch_s=0.6, deliver_s=5.0).open()
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        enc = _encoder()
+        tx.sendto(_hr(0).pack(enc), ("127.0.0.1", port))  # the thread reads it, then pauses
+        t_end = time.monotonic() + 3.0
+        while link.backlog() < 1 and time.monotonic() < t_end:
+            await asyncio.sleep(0.005)
+        t_sent = []
+        for k in (1, 2, 3):
+            t_sent.append(time.monotonic())
+            tx.sendto(_hr(k).pack(enc), ("127.0.0.1", port))
+            await asyncio.sleep(0.03)
+        plain = link.drain()  # what the thread has read only: #0
+        n = link.drain(kernel=True)
+        got = [link._queue.get_nowait() for _ in range(link._queue.qsize())]
+        await asyncio.sleep(0.8)  # the thread's next round
+        later = link.drain(kernel=True)
+        tx.close()
+        await link.close()
+        return plain, n, got, t_sent, later
+
+    plain, n, got, t_sent, later = asyncio.run(main())
+    assert plain == 1 and n == 3 and later == 0
+    assert [m.time_usec for _, m in got] == [0, 1000, 2000, 3000]
+    for (t_arr, _), ts in zip(got[1:], t_sent):
+        assert -0.005 < t_arr - ts < 0.02  # stamped when it arrived, 30 ms apart
+
+
+def test_udp_datagrams_that_arrive_as_the_link_closes_are_still_handed_over():
+    """close() hands over what the reader thread had read and what still waits in the
+    kernel (a thread woken by a datagram as the link closes stops without reading it)."""
+    async def main():
+        port = _free_port()
+        link = await MavLink(f"udpin:127.0.0.1:{port}", read_batch_s=0.2, deliver_s=5.0).open()
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        enc = _encoder()
+        await asyncio.sleep(0.05)  # the thread waits for a first datagram
+        for k in range(5):
+            tx.sendto(_hr(k).pack(enc), ("127.0.0.1", port))
+        await link.close()
+        tx.close()
+        return [link._queue.get_nowait()[1].time_usec for _ in range(link._queue.qsize() - 1)]  # (the end sentinel)
+
+    assert asyncio.run(main()) == [1000 * k for k in range(5)]
+
+
 def test_udp_reader_drops_and_counts_beyond_the_queue_size():
     async def main():
         port = _free_port()

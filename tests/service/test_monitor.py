@@ -69,3 +69,41 @@ def test_monitor_shows_what_the_aligner_published():
     con.print(render([st]))
     text = con.export_text()
     assert f"{a['roll_deg']:.3f}" in text and "aligned" in text
+
+
+def test_the_heading_source_goes_out_before_the_result_text():
+    """``aligner monitor`` may stop at the result's STATUSTEXT (as the scene above does):
+    the result's heading source must have gone out before that text, not only with the
+    next 1 Hz status, which may still carry an earlier phase's source (under load the
+    monitor above showed ``none`` for a magnetometer heading). Every message goes through
+    pymavlink's encoding and decoding."""
+    from aligner.fine import Aiding
+    from aligner.service.monitor import RemoteAligner
+    from aligner.service.session import Session
+    from drivers.links import mavlink2
+
+    sc = load_scenario("mems")
+    r = simulate(sc, 4, duration_s=80.0)
+    s = Session(r.truth.site, sc.sensor_model(),
+                Aiding(magnetometer=True, declination=r.truth.declination_rad, mag_hard_iron=tuple(r.truth.hard_iron)),
+                SessionOptions(coarse_s=10.0), load_convergence("industrial-mems"))
+    doc = None
+    for i0 in range(0, len(r.imu), 100):
+        doc = s.feed(r.imu[i0:i0 + 100])
+        if doc is not None:
+            break
+    doc = doc or s.finish()
+    assert doc["attitude"]["heading_source"] == "magnetometer"
+    live = LiveAligner(RunOptions(connect=f"udpin:127.0.0.1:{free_port()}"), r.truth.site, sc.sensor_model())
+    sent = []
+    live._send = sent.append
+    live._publish_result(doc)
+    enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=191)
+    dec = mavlink2.MAVLink(None)
+    ra = RemoteAligner(1, 191)
+    for m in sent:
+        ra.add(dec.decode(bytearray(m.pack(enc))))
+        if ra.final_status is not None:
+            break  # where a monitor waiting for the result stops
+    assert ra.final_status == "aligned"
+    assert ra.doc()["attitude"]["heading_source"] == "magnetometer"
