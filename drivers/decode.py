@@ -73,6 +73,26 @@ def decode_fields(msg):
             (msg.xmag * M, msg.ymag * M, msg.zmag * M))
 
 
+def decode_records(name: str, rec: np.ndarray):
+    """:func:`decode_fields` vectorized over a structured array of one IMU message's
+    payloads (``drivers.tlogscan.DTYPES``): ``(t, gyro, accel, mag, instance, use)``, SI
+    float arrays with the values the per-message path gives (the same float32 and int16
+    fields, converted the same way); ``use`` is False for a HIGHRES_IMU without
+    accelerometer or gyro fields (which that path ignores)."""
+    f = lambda *n: np.column_stack([rec[x].astype(float) for x in n])  # noqa: E731
+    w, acc, mag = f("xgyro", "ygyro", "zgyro"), f("xacc", "yacc", "zacc"), f("xmag", "ymag", "zmag")
+    if name == "HIGHRES_IMU":
+        upd = rec["fields_updated"].astype(np.int64)
+        use = ((upd & _HR_ACC) != 0) & ((upd & _HR_GYRO) != 0)
+        mag = np.where(((upd & _HR_MAG) != 0)[:, None], mag * 1e-4, np.nan)
+        return rec["time_usec"] * 1e-6, w, acc, mag, rec["id"].astype(np.int64), use
+    use = np.ones(len(rec), bool)
+    w, acc, mag = w * INT16_GYRO_LSB, acc * INT16_ACCEL_LSB, mag * INT16_MAG_LSB
+    if name == "RAW_IMU":
+        return rec["time_usec"] * 1e-6, w, acc, mag, rec["id"].astype(np.int64), use
+    return rec["time_boot_ms"] * 1e-3, w, acc, mag, np.full(len(rec), SCALED_INSTANCE[name], np.int64), use
+
+
 def decode(msg):
     """Decode one pymavlink IMU message.
 
@@ -158,7 +178,35 @@ class StreamAssembler:
         d = decode_fields(msg)
         if d is None:
             return None
-        key, t, w, a, m = d
+        return self._add_row(*d)
+
+    def add_block(self, key: StreamKey, t, w, a, m) -> StreamKey:
+        """:meth:`add` for consecutive samples of one stream at once, arrays as
+        :func:`decode_records` gives them: the same outcome as adding them one by one.
+        A block of finite, unclipped samples whose times go on increasing from the
+        stream's last is appended whole; any other block goes row by row."""
+        n = len(t)
+        if n == 0:
+            return key
+        clean = bool(np.isfinite(t).all() and np.isfinite(w).all() and np.isfinite(a).all())
+        if clean and key.message != "HIGHRES_IMU":
+            clean = not (bool((np.abs(w) >= _GYRO_SAT).any()) or bool((np.abs(a) >= _ACCEL_SAT).any()))
+        last = self._last.get(key)
+        if clean:
+            t_u = t + self._offset.get(key, 0.0)
+            clean = (last is None or t_u[0] > last) and bool((t_u[1:] > t_u[:-1]).all())
+        if not clean:
+            for row in zip(t.tolist(), map(tuple, w.tolist()), map(tuple, a.tolist()), map(tuple, m.tolist())):
+                self._add_row(key, *row)
+            return key
+        steps = (t_u[1:] - t_u[:-1]).tolist()
+        self._count_missing(key, steps if last is None else [float(t_u[0]) - last] + steps)
+        self._last[key] = float(t_u[-1])
+        self._rows.setdefault(key, []).extend(zip(t_u.tolist(), w.tolist(), a.tolist(), m.tolist()))
+        self.counts[key] = self.counts.get(key, 0) + n
+        return key
+
+    def _add_row(self, key: StreamKey, t: float, w, a, m) -> StreamKey:
         fin = math.isfinite
         if not (fin(t) and fin(w[0]) and fin(w[1]) and fin(w[2]) and fin(a[0]) and fin(a[1]) and fin(a[2])):
             self.nonfinite[key] = self.nonfinite.get(key, 0) + 1
@@ -186,22 +234,29 @@ class StreamAssembler:
                     self.repeated[key] = self.repeated.get(key, 0) + 1
                 return key
         elif last is not None:
-            self._count_missing(key, t_u - last)
+            self._count_missing(key, (t_u - last,))
         self._last[key] = t_u
         self._rows.setdefault(key, []).append((t_u, w, a, m))
         self.counts[key] = self.counts.get(key, 0) + 1
         return key
 
-    def _count_missing(self, key, dt: float) -> None:
-        """The nominal period follows the shorter steps (an average of them; a step below
-        3/4 of it restarts it); a step of about n periods means n - 1 samples missing."""
+    def _count_missing(self, key, steps) -> None:
+        """Timestamp steps (s, in order) -> the missing count. The nominal period follows
+        the shorter steps (an average of them; a step below 3/4 of it restarts it); a step
+        of about n periods means n - 1 samples missing."""
         nom = self._dt_nom.get(key)
-        if nom is None or dt < 0.75 * nom:
-            self._dt_nom[key] = dt
-        elif dt < 1.5 * nom:
-            self._dt_nom[key] = nom + 0.02 * (dt - nom)
-        else:
-            self.missing[key] = self.missing.get(key, 0) + int(round(dt / nom)) - 1
+        miss = 0
+        for dt in steps:
+            if nom is None or dt < 0.75 * nom:
+                nom = dt
+            elif dt < 1.5 * nom:
+                nom = nom + 0.02 * (dt - nom)
+            else:
+                miss += int(round(dt / nom)) - 1
+        if nom is not None:
+            self._dt_nom[key] = nom
+        if miss:
+            self.missing[key] = self.missing.get(key, 0) + miss
 
     def best(self, message: str | None = None, sysid: int | None = None) -> StreamKey | None:
         keys = [k for k in self.counts if (message is None or k.message == message) and (sysid is None or k.sysid == sysid)]

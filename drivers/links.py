@@ -32,6 +32,8 @@ import threading
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
@@ -42,6 +44,14 @@ from .fastdecode import BAD as FAST_BAD  # noqa: E402
 from .fastdecode import IDS as IMU_IDS  # noqa: E402
 from .fastdecode import decode_imu  # noqa: E402
 from .framer import BAD, OK, REFUSED, Framer  # noqa: E402
+from .fastdecode import _crc  # noqa: E402
+from .tlogscan import DTYPES as _DTYPES  # noqa: E402
+from .tlogscan import IMU_IDS as _IMU_NAMES  # noqa: E402
+
+#: msgid -> (message name, CRC_EXTRA byte, full payload size, payload dtype) for the IMU
+#: messages a frame sink takes in blocks
+_BLOCK_SPECS = {mid: (name, bytes([mavlink2.mavlink_map[mid].crc_extra]), _DTYPES[mid].itemsize, _DTYPES[mid])
+                for mid, name in _IMU_NAMES.items()}
 
 
 @dataclass(frozen=True)
@@ -229,6 +239,11 @@ class MavLink:
         #: callback instead of the queue: one event-loop wake per datagram, not two (the
         #: queue then carries only the end-of-link sentinel). It must not raise.
         self.sink = None
+        #: ``frame_sink(message, sysid, compid, arrival times, payloads, frames)``, when set
+        #: with ``sink`` on an unsigned link, takes runs of IMU frames (one message and
+        #: sender, CRC checked) as one block: payloads a structured array
+        #: (``drivers.tlogscan.DTYPES``), frames the datagrams' bytes. It must not raise.
+        self.frame_sink = None
         self.dropped = 0
         self._transport = None
         self._peer = None
@@ -329,15 +344,77 @@ class MavLink:
             self._first_due = None
         if not raw:
             return 0
-        items = []
-        udpin = self.endpoint.kind == "udpin"
-        for t, data, addr in raw:
-            if udpin:
-                self._peer = addr
-            items += self._stamped(t, data)
-        if items:
-            self._deliver(items)
-        return len(items)
+        if self.endpoint.kind == "udpin":
+            self._peer = raw[-1][2]  # replies go to the last sender
+        fs = self.frame_sink if self._fast else None
+        if fs is None:
+            items = []
+            for t, data, _ in raw:
+                items += self._stamped(t, data)
+            if items:
+                self._deliver(items)
+            return len(items)
+        return self._drain_frames(raw, fs)
+
+    def _drain_frames(self, raw, fs) -> int:
+        """:meth:`drain` with a ``frame_sink``: runs of datagrams that are each one
+        unsigned IMU frame with a good CRC, of one message and sender, go to the sink as
+        one block of payloads (no message object per sample); any other datagram goes
+        through the framer and pymavlink as before, in its place in the order."""
+        st = self.stats
+        n = 0
+        items: list = []  # decoded messages not yet delivered
+        run = None  # (msgid, sysid, compid) of the current run
+        r_t: list = []
+        r_p: list = []
+        r_f: list = []
+
+        def flush():
+            nonlocal n
+            if items:
+                self._deliver(items)
+                n += len(items)
+                items.clear()
+            if r_t:
+                name, _, full, dtype = _BLOCK_SPECS[run[0]]
+                st.messages += len(r_t)
+                st.last_rx = r_t[-1]
+                self._framer._bad_run = False  # (a good frame ends a damaged stretch)
+                fs(name, run[1], run[2], list(r_t), np.frombuffer(b"".join(r_p), dtype=dtype), list(r_f))
+                n += len(r_t)
+                r_t.clear(), r_p.clear(), r_f.clear()
+
+        for t, data, _ in raw:
+            ln = len(data)
+            b0 = data[0] if ln else 0
+            spec = None
+            if b0 == 0xFD and ln >= 12 and not data[2]:
+                mid, hl, src, comp = data[7] | (data[8] << 8) | (data[9] << 16), 10, data[5], data[6]
+                spec = _BLOCK_SPECS.get(mid)
+            elif b0 == 0xFE and ln >= 8:
+                mid, hl, src, comp = data[5], 6, data[3], data[4]
+                spec = _BLOCK_SPECS.get(mid)
+            if spec is not None:
+                mlen = data[1]
+                if ln != hl + mlen + 2 or mlen > spec[2] or _crc(data[1:-2] + spec[1]) != data[-2] | (data[-1] << 8):
+                    spec = None
+            if spec is None:  # the general path (it counts damage and refusals)
+                if r_t:
+                    flush()
+                msgs = self._stamped(t, data)
+                if msgs:
+                    items += msgs
+                continue
+            if items or (r_t and run != (mid, src, comp)):
+                flush()
+            run = (mid, src, comp)
+            st.bytes_in += ln
+            pay = data[hl:hl + mlen]
+            r_p.append(pay if mlen == spec[2] else pay + bytes(spec[2] - mlen))  # MAVLink 2 drops trailing zeros
+            r_t.append(t)
+            r_f.append(data)
+        flush()
+        return n
 
     def backlog(self) -> int:
         """Messages that have arrived and are not yet consumed (queued, or read by the

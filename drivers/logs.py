@@ -126,7 +126,7 @@ def _heartbeat(out: LogData, mav_type: int, autopilot: int, base_mode: int, log_
 def _tlog_fast(buf, out: LogData):
     """{StreamKey: (t, gyro, accel, mag, log_t)} and the armed log stamps of a clean log,
     else None (as :func:`decode.decode`, message for message)."""
-    from .decode import INT16_ACCEL_LSB, INT16_GYRO_LSB, INT16_MAG_LSB, SCALED_INSTANCE, _HR_ACC, _HR_GYRO, _HR_MAG
+    from .decode import decode_records
     from .tlogscan import HEARTBEAT_ID, IMU_IDS, scan_tlog
 
     sc = scan_tlog(buf)
@@ -144,22 +144,7 @@ def _tlog_fast(buf, out: LogData):
         if mid not in sc.messages:
             continue
         rec, sysid, compid, log_t, pos = sc.messages[mid]
-        f = lambda *n: np.column_stack([rec[x].astype(float) for x in n])  # noqa: E731
-        w, acc, mag = f("xgyro", "ygyro", "zgyro"), f("xacc", "yacc", "zacc"), f("xmag", "ymag", "zmag")
-        if name == "HIGHRES_IMU":
-            upd = rec["fields_updated"].astype(np.int64)
-            use = ((upd & _HR_ACC) != 0) & ((upd & _HR_GYRO) != 0)
-            mag = np.where(((upd & _HR_MAG) != 0)[:, None], mag * 1e-4, np.nan)
-            t = rec["time_usec"] * 1e-6
-            inst = rec["id"].astype(np.int64)
-        else:
-            use = np.ones(len(rec), bool)
-            w, acc, mag = w * INT16_GYRO_LSB, acc * INT16_ACCEL_LSB, mag * INT16_MAG_LSB
-            if name == "RAW_IMU":
-                t, inst = rec["time_usec"] * 1e-6, rec["id"].astype(np.int64)
-            else:
-                t = rec["time_boot_ms"] * 1e-3
-                inst = np.full(len(rec), SCALED_INSTANCE[name])
+        t, w, acc, mag, inst, use = decode_records(name, rec)
         groups = np.stack([sysid, compid, inst], axis=1)[use]
         if not len(groups):
             continue

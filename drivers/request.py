@@ -71,8 +71,14 @@ class RateMeter:
         self._t: list = []
 
     def add(self, t):
-        self._t.append(t)
-        cut = t - self.window_s
+        self.add_many((t,))
+
+    def add_many(self, ts):
+        """Arrival times in order (the same as adding them one by one)."""
+        self._t.extend(ts)
+        if not self._t:
+            return
+        cut = self._t[-1] - self.window_s
         i = 0
         while i < len(self._t) and self._t[i] < cut:
             i += 1

@@ -456,6 +456,16 @@ def _timed_live_class():
                     self._bench_arrivals.append((msg.time_usec, t_arr))
             super()._on_message(t_arr, msg)
 
+        def _on_frames(self, name, sysid, compid, times, rec, frames):
+            # (a block that goes message by message is recorded in _on_message)
+            done = super()._on_frames(name, sysid, compid, times, rec, frames)
+            if done and name == "HIGHRES_IMU":
+                us = rec["time_usec"].tolist()
+                self._bench_last_us = us[-1]
+                if self._bench_record:
+                    self._bench_arrivals.extend(zip(us, times))
+            return done
+
         @property
         def session(self):
             return self._bench_session

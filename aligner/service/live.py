@@ -323,13 +323,24 @@ class LiveAligner:
                 failed.append(exc)
                 link.end()
 
+        def frame_sink(*block):
+            try:
+                self._on_frames(*block)
+            except Exception as exc:  # noqa: BLE001 - re-raised below, in this task
+                link.sink = link.frame_sink = None
+                failed.append(exc)
+                link.end()
+
         link.sink = sink
+        link.frame_sink = frame_sink
         try:
             async for t_arr, msg in link.messages():
                 self._on_message(t_arr, msg)
         finally:
             if link.sink is sink:
                 link.sink = None
+            if link.frame_sink is frame_sink:
+                link.frame_sink = None
         if failed:
             raise failed[0]
 
@@ -367,6 +378,38 @@ class LiveAligner:
                 self._first_imu_wall = t_arr
             if key == self.key:
                 self.rate.add(t_arr)
+
+    def _on_frames(self, name, sysid, compid, times, rec, frames) -> bool:
+        """Consecutive IMU frames of one message and sender (unsigned, CRC checked) as
+        one block, :meth:`_on_message` for each of them in one go. A block with samples
+        that path would ignore, or of several IMU instances, goes message by message
+        (False)."""
+        from drivers.decode import StreamKey, decode_records
+
+        t, w, a, m, inst, use = decode_records(name, rec)
+        if not use.all() or bool((inst != inst[0]).any()):
+            from drivers.fastdecode import decode_imu
+
+            for t_arr, fr in zip(times, frames):
+                self._on_message(t_arr, decode_imu(bytearray(fr)))
+            return False
+        self.ingested += len(times)
+        if self._tlog:
+            try:
+                for fr in frames:
+                    self._tlog.write(fr)
+            except (OSError, ValueError):
+                pass
+        if self.opts.sysid and sysid != self.opts.sysid:
+            return True
+        key = self.assembler.add_block(StreamKey(sysid, compid, name, int(inst[0])), t, w, a, m)
+        if self.key is None or key == self.key:
+            self._last_imu_wall = times[-1]
+            if self._first_imu_wall is None:
+                self._first_imu_wall = times[0]
+            if key == self.key:
+                self.rate.add_many(times)
+        return True
 
     def _heartbeat(self, msg):
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()

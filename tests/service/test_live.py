@@ -288,3 +288,98 @@ def test_a_serial_device_that_disappears_ends_in_link_lost_without_a_traceback()
     os.close(slave)
     assert doc["status"] == "link_lost" and "stopped" in doc["message"] and exit_code(doc, live) == 6
     assert doc["attitude"] is not None  # the fine alignment so far is attached
+
+
+def _imu_datagrams():
+    """A stream with everything the ingest path treats specially: HIGHRES_IMU with a
+    truncated MAVLink 2 payload (id 0) and as MAVLink 1, a second instance interleaved, a
+    sample without gyro fields, NaN, a repeated stamp, a gap, a reboot, a damaged frame,
+    two frames in one datagram, a heartbeat, and another vehicle's RAW_IMU (one sample
+    clipped at the int16 limit) and SCALED_IMU2."""
+    from drivers.links import mavlink2 as mv
+
+    e1 = mv.MAVLink(None, srcSystem=1, srcComponent=1)
+    e2 = mv.MAVLink(None, srcSystem=2, srcComponent=1)
+    out = []
+
+    def hr(k, us, inst=0, upd=0x1FFF, v1=False, nan=False):
+        x = float("nan") if nan else 0.01 * math.sin(k)
+        m = mv.MAVLink_highres_imu_message(us, 0.1 + 1e-3 * k, -0.2, -9.8 + x, 1e-3 * k, x, -2e-3, 0.2, 0.01, 0.4,
+                                           1000.0, 0.0, 0.0, 20.0 + k, upd, inst)
+        return m.pack(e1, force_mavlink1=v1)
+
+    us = 10_000_000
+    for k in range(400):
+        us += 1000
+        if k == 120:
+            us += 5000  # five samples missing
+        if k == 300:
+            us -= 10_000_000  # a reboot: the clock goes back 10 s
+        out.append(hr(k, us, v1=(40 <= k < 60), nan=(k == 77), upd=(0x1C7 if k == 88 else 0x1FFF)))
+        if 150 <= k < 170:
+            out.append(hr(k, us + 300, inst=1))  # a second IMU instance
+        if k == 200:
+            out.append(out[-1])  # the same sample again (a repeated stamp)
+        if k == 210:
+            bad = bytearray(hr(k, us + 500))
+            bad[20] ^= 0xFF  # a damaged frame
+            out.append(bytes(bad))
+        if k == 250:
+            out.append(mv.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(e1))
+        if k == 260:
+            out[-1] = out[-1] + hr(k, us + 400)  # two frames in one datagram
+        if k % 4 == 0:
+            g = 32767 if k == 100 else 5 * (k % 7)
+            out.append(mv.MAVLink_raw_imu_message(us, 3, -2, -1000, g, 4, -5, 100, 200, 300, 0, 25).pack(e2))
+            out.append(mv.MAVLink_scaled_imu2_message(us // 1000, 3, -2, -1000, 1, 4, -5, 100, 200, 300, 25).pack(e2))
+    return out
+
+
+def test_imu_blocks_and_messages_give_the_same_samples_and_counts():
+    """The live ingest takes runs of plain IMU frames as blocks (no message object per
+    sample); on a stream full of special cases, over real loopback UDP, it must end with
+    exactly the samples and counts of the message-by-message path."""
+    from drivers.links import MavLink
+
+    data = _imu_datagrams()
+    r = simulate("self-tactical", 0, duration_s=1.0)
+
+    async def main(blocks):
+        port = free_port()
+        link = await MavLink(f"udpin:127.0.0.1:{port}", deliver_s=5.0, read_batch_s=0.5).open()
+        live = LiveAligner(RunOptions(connect=f"udpin:127.0.0.1:{port}"), _site(r), load_scenario("self-tactical").sensor_model())
+        link.sink = live._on_message
+        if blocks:
+            def frames(*block):
+                live.block_frames = getattr(live, "block_frames", 0) + len(block[3]) * live._on_frames(*block)
+            link.frame_sink = frames
+        tx = __import__("socket").socket(__import__("socket").AF_INET, __import__("socket").SOCK_DGRAM)
+        n = 0
+        for i0 in range(0, len(data), 97):  # bursts, handed over in between
+            for d in data[i0:i0 + 97]:
+                tx.sendto(d, ("127.0.0.1", port))
+            await asyncio.sleep(0.02)
+            n += link.drain(kernel=True)
+        await asyncio.sleep(0.05)
+        n += link.drain(kernel=True)
+        tx.close()
+        await link.close()
+        return live, link, n
+
+    slow, slink, n_slow = asyncio.run(main(False))
+    fast, flink, n_fast = asyncio.run(main(True))
+    a, b = slow.assembler, fast.assembler
+    assert n_slow == n_fast and slow.ingested == fast.ingested > 500
+    assert fast.block_frames > 400  # (most samples did go as blocks)
+    assert (slink.stats.messages, slink.stats.corrupt, slink.stats.bytes_in) == (
+        flink.stats.messages, flink.stats.corrupt, flink.stats.bytes_in)
+    assert slink.stats.corrupt == 1
+    for name in ("counts", "nonfinite", "saturated", "dropped", "repeated", "missing", "reboots"):
+        assert getattr(a, name) == getattr(b, name), name
+    assert len(a.counts) == 4 and sum(a.nonfinite.values()) == 1 and sum(a.saturated.values()) == 1
+    assert sum(a.reboots.values()) == 3 and sum(a.repeated.values()) == 1  # (both vehicles use the clock that goes back) and sum(a.missing.values()) >= 5
+    for key in a.counts:
+        x, y = a.take(key), b.take(key)
+        assert len(x) > 0
+        for f in ("t", "gyro", "accel", "mag"):
+            np.testing.assert_array_equal(getattr(x, f), getattr(y, f), err_msg=f"{key} {f}")
