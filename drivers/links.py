@@ -382,7 +382,9 @@ class MavLink:
                 self._framer._bad_run = False  # (a good frame ends a damaged stretch)
                 fs(name, run[1], run[2], list(r_t), np.frombuffer(b"".join(r_p), dtype=dtype), list(r_f))
                 n += len(r_t)
-                r_t.clear(), r_p.clear(), r_f.clear()
+                r_t.clear()
+                r_p.clear()
+                r_f.clear()
 
         for t, data, _ in raw:
             ln = len(data)
