@@ -322,14 +322,26 @@ class Aligner:
         follows the window stays pending for the fine filter."""
         judged = self._judged_until()
         allb = ImuBatch.concat(self._pending)
-        ready = allb.t <= judged + 1e-9
-        later = allb[~ready]
-        cand = ImuBatch.concat(self._coarse_buf + [allb[ready]])
-        self._coarse_buf = []
+        # the samples are in time order, so the judged ones are a prefix
+        j = int(np.searchsorted(allb.t, judged + 1e-9, side="right"))
+        new, later = allb[:j], allb[j:]
         self._pending = [later]
-        if len(cand) == 0:
+        if len(new) == 0:
             return
-        rest = self._detector.rest_at(cand.t)
+        # the buffer holds only rest that was judged before (a window's verdict does not
+        # change), so only the new samples are looked up, and the buffer is joined only
+        # when there is something to decide (a batch at a time, joining it at every
+        # call would make the coarse window quadratic)
+        nb = sum(len(b) for b in self._coarse_buf)
+        rest_new = self._detector.rest_at(new.t)
+        if rest_new.all():
+            t0 = next(b.t[0] for b in self._coarse_buf if len(b)) if nb else new.t[0]
+            if not new.t[-1] - t0 + self._dt_nominal >= self.config.coarse_s - 1e-9:
+                self._coarse_buf.append(new)
+                return
+        cand = ImuBatch.concat(self._coarse_buf + [new])
+        self._coarse_buf = []
+        rest = np.concatenate([np.ones(nb, bool), rest_new]) if nb else rest_new
         start = 0
         while start < len(cand):
             moving = np.flatnonzero(~rest[start:]) + start
