@@ -217,6 +217,9 @@ class MavLink:
     IDLE_S = 0.05
     #: datagrams read per round at most (a full round means the reader is behind: no pause)
     READ_MAX = 512
+    #: s, the longest pause between reads of a serial device (``read_batch_s`` when shorter):
+    #: 10 ms of a 921600-baud line is 1.2 KB, a fraction of the kernel's 4 KB tty buffer
+    SERIAL_PAUSE_S = 0.01
 
     def __init__(self, url, source_system=1, source_component=191, key: bytes | None = None, signed_only=False,
                  queue_size=10000, deliver_s=0.02, read_batch_s=0.005):
@@ -706,6 +709,10 @@ class MavLink:
             self.stats.reconnects += 1
             gone = asyncio.Event()
             fd = self._serial.fileno()
+            # after a read, the bytes gather in the kernel for a pause before the next one
+            # (one wake per pause instead of one per frame: at 1 kHz a wake per frame took
+            # 7.4 % of a core); short, so a UART's buffer never comes near full
+            pause = min(self.read_batch_s, self.SERIAL_PAUSE_S)
 
             def readable(ser=self._serial):
                 try:
@@ -716,6 +723,13 @@ class MavLink:
                     gone.set()
                     return
                 self._feed(data)
+                if pause > 0 and not gone.is_set():
+                    loop.remove_reader(fd)
+                    loop.call_later(pause, resume, ser)
+
+            def resume(ser):
+                if not gone.is_set() and not self._closing and self._serial is ser:
+                    loop.add_reader(fd, readable)
 
             loop.add_reader(fd, readable)
             await gone.wait()

@@ -143,6 +143,54 @@ def test_serial_over_a_pseudo_terminal():
     _check_scaling(msgs)
 
 
+def test_serial_stream_at_1khz_is_read_in_pauses_and_loses_nothing():
+    """Between reads of a serial device the link pauses (bytes gather in the kernel, one
+    wake per pause instead of one per frame): a 1 kHz stream of 2000 frames over a
+    pseudo-terminal must still arrive whole, in order, and in fewer reads than frames."""
+    import threading
+    import tty
+
+    async def main():
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        link = await MavLink(f"{os.ttyname(slave)},921600", read_batch_s=0.01).open()
+        for _ in range(100):
+            if link._serial is not None:
+                break
+            await asyncio.sleep(0.02)
+        reads = []
+        orig = link._feed
+        link._feed = lambda data: (reads.append(len(data)), orig(data))
+        got = []
+        link.sink = lambda t, m: got.append(m.time_usec)
+        enc = _encoder()
+        frames = [_hr(k).pack(enc) for k in range(2000)]
+
+        def write():
+            t0 = time.perf_counter()
+            for k, fr in enumerate(frames):
+                d = t0 + k * 1e-3 - time.perf_counter()
+                if d > 0:
+                    time.sleep(d)
+                os.write(master, fr)
+
+        th = threading.Thread(target=write)
+        th.start()
+        while th.is_alive():
+            await asyncio.sleep(0.05)
+        t_end = time.monotonic() + 3.0
+        while len(got) < len(frames) and time.monotonic() < t_end:
+            await asyncio.sleep(0.02)
+        await link.close()
+        os.close(master)
+        os.close(slave)
+        return got, reads
+
+    got, reads = asyncio.run(main())
+    assert got == [1000 * k for k in range(2000)]
+    assert len(reads) < 1000  # (2000 frames over 2 s in 10-ms pauses: about 200 reads)
+
+
 @pytest.mark.parametrize("sender_key,age_s,accepted", [(KEY, 0.0, True), (None, 0.0, False), (bytes(32), 0.0, False),
                                                        (KEY, 3600.0, False)], ids=["signed", "unsigned", "wrong-key", "replayed"])
 def test_signed_only_mode(sender_key, age_s, accepted):
