@@ -217,9 +217,10 @@ class MavLink:
     IDLE_S = 0.05
     #: datagrams read per round at most (a full round means the reader is behind: no pause)
     READ_MAX = 512
-    #: s, the longest pause between reads of a serial device (``read_batch_s`` when shorter):
-    #: 10 ms of a 921600-baud line is 1.2 KB, a fraction of the kernel's 4 KB tty buffer
-    SERIAL_PAUSE_S = 0.01
+    #: s, the longest pause between reads of a byte stream, serial or TCP (``read_batch_s``
+    #: when shorter): 10 ms of a 921600-baud line is 1.2 KB, a fraction of the kernel's
+    #: 4 KB tty buffer (a TCP socket's buffer is far larger)
+    STREAM_PAUSE_S = 0.01
 
     def __init__(self, url, source_system=1, source_component=191, key: bytes | None = None, signed_only=False,
                  queue_size=10000, deliver_s=0.02, read_batch_s=0.005):
@@ -627,10 +628,22 @@ class MavLink:
 
         class _Tcp(asyncio.Protocol):
             def connection_made(self, transport):
-                link._transport = transport
+                link._transport = self.transport = transport
 
             def data_received(self, data):
                 link._feed(data)
+                # as for serial: a pause before the next read, so that one wake reads many
+                # frames (a sender with TCP_NODELAY makes a segment per frame: 10.8 % of a
+                # core at 1 kHz with a wake per segment)
+                pause = min(link.read_batch_s, link.STREAM_PAUSE_S)
+                tr = self.transport
+                if pause > 0 and not tr.is_closing():
+                    tr.pause_reading()
+                    asyncio.get_running_loop().call_later(pause, self._resume, tr)
+
+            def _resume(self, tr):
+                if not tr.is_closing() and not link._closing:
+                    tr.resume_reading()
 
             def connection_lost(self, exc):
                 link._transport = None
@@ -712,7 +725,7 @@ class MavLink:
             # after a read, the bytes gather in the kernel for a pause before the next one
             # (one wake per pause instead of one per frame: at 1 kHz a wake per frame took
             # 7.4 % of a core); short, so a UART's buffer never comes near full
-            pause = min(self.read_batch_s, self.SERIAL_PAUSE_S)
+            pause = min(self.read_batch_s, self.STREAM_PAUSE_S)
 
             def readable(ser=self._serial):
                 try:

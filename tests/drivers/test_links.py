@@ -191,6 +191,51 @@ def test_serial_stream_at_1khz_is_read_in_pauses_and_loses_nothing():
     assert len(reads) < 1000  # (2000 frames over 2 s in 10-ms pauses: about 200 reads)
 
 
+def test_tcp_stream_at_1khz_is_read_in_pauses_and_loses_nothing():
+    """The same over TCP, from a sender that makes a segment of every frame (TCP_NODELAY):
+    the link pauses reading after each segment it takes, and 2000 frames at 1 kHz still
+    arrive whole and in order, in fewer reads than frames."""
+    import threading
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    port = srv.getsockname()[1]
+    enc = _encoder()
+    frames = [_hr(k).pack(enc) for k in range(2000)]
+
+    def serve():
+        c, _ = srv.accept()
+        c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        t0 = time.perf_counter()
+        for k, fr in enumerate(frames):
+            d = t0 + k * 1e-3 - time.perf_counter()
+            if d > 0:
+                time.sleep(d)
+            c.sendall(fr)
+        time.sleep(0.5)
+        c.close()
+
+    async def main():
+        th = threading.Thread(target=serve)
+        th.start()
+        link = await MavLink(f"tcp:127.0.0.1:{port}", read_batch_s=0.01).open()
+        reads = []
+        orig = link._feed
+        link._feed = lambda data: (reads.append(len(data)), orig(data))
+        got = []
+        link.sink = lambda t, m: got.append(m.time_usec)
+        while th.is_alive():
+            await asyncio.sleep(0.05)
+        await link.close()
+        srv.close()
+        return got, reads
+
+    got, reads = asyncio.run(main())
+    assert got == [1000 * k for k in range(2000)]
+    assert len(reads) < 1000  # (about 200 reads in 10-ms pauses)
+
+
 @pytest.mark.parametrize("sender_key,age_s,accepted", [(KEY, 0.0, True), (None, 0.0, False), (bytes(32), 0.0, False),
                                                        (KEY, 3600.0, False)], ids=["signed", "unsigned", "wrong-key", "replayed"])
 def test_signed_only_mode(sender_key, age_s, accepted):
