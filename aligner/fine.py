@@ -178,7 +178,7 @@ class _Pass:
     last_mag_t: float = -np.inf
     cache_key: tuple | None = None
     cache_val: tuple | None = None
-    cache6: tuple | None = None
+    cache6: tuple | None = None  # proposed: (key, Phi, Qd of the joint 21-state step, the 15-state cache it was made with)
 
 
 class Aligner:

@@ -79,13 +79,6 @@ def empty_intervals() -> Intervals:
     return Intervals(np.empty(0), np.empty(0), z3, z3, z3, z3, z3, z3, z3, z3, np.empty(0, dtype=int))
 
 
-def _cross(a, b):
-    return np.stack(
-        [a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2], a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]],
-        axis=1,
-    )
-
-
 def _crs(a, b, out):
     """Cross products of the columns of two (3, N) arrays, into out (3, N)."""
     a0, a1, a2 = a
@@ -97,6 +90,11 @@ def _crs(a, b, out):
     np.multiply(a0, b1, out=out[2])
     out[2] -= a1 * b0
     return out
+
+
+def _cross(a, b):
+    """Row-wise cross products of two (N, 3) arrays (:func:`_crs` on their transposes)."""
+    return _crs(a.T, b.T, np.empty((3, len(a)))).T
 
 
 def preintegrate(t, gyro, accel, dt, starts, mag=None) -> Intervals:

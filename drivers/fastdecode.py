@@ -46,42 +46,59 @@ IDS = frozenset(_SPECS)
 _Header = mavlink2.MAVLink_header
 
 
-def decode_imu(frame: bytearray):
-    """One whole candidate frame (as the framer cuts it) -> the pymavlink message, or
-    :data:`BAD` when its CRC fails, or None when it is not an unsigned IMU frame (the
-    caller then uses pymavlink's decode)."""
-    if frame[0] == 0xFD:
-        if frame[2]:  # signed (or an unknown incompatibility flag): pymavlink's path
+def check_imu(frame):
+    """One whole candidate frame (bytes or bytearray) -> ``(msgid, header length, payload,
+    crc)`` for an unsigned IMU frame with a good CRC (the payload padded or cut to the
+    message's full wire size), :data:`BAD` when its CRC fails, or None when it is not an
+    unsigned IMU frame (too short, another message, signed, a length byte that is not
+    the frame's)."""
+    n = len(frame)
+    b0 = frame[0] if n else 0
+    if b0 == 0xFD:
+        if n < 12 or frame[2]:  # signed (or an unknown incompatibility flag): pymavlink's path
             return None
-        mid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
-        hl = 10
-        incompat, compat, seq, src, comp = 0, frame[3], frame[4], frame[5], frame[6]
-    elif frame[0] == 0xFE:
-        mid = frame[5]
-        hl = 6
-        incompat, compat, seq, src, comp = 0, 0, frame[2], frame[3], frame[4]
+        mid, hl = frame[7] | (frame[8] << 8) | (frame[9] << 16), 10
+    elif b0 == 0xFE:
+        if n < 8:
+            return None
+        mid, hl = frame[5], 6
     else:
         return None
     spec = _SPECS.get(mid)
     if spec is None:
         return None
-    cls, extra, unpacker, size, order = spec
-    mlen = frame[1]
-    if len(frame) != hl + mlen + 2:
+    mlen, size = frame[1], spec[3]
+    if n != hl + mlen + 2:
         return None
     crc = frame[-2] | (frame[-1] << 8)
-    if _crc(bytes(frame[1:-2]) + extra) != crc:
+    if _crc(bytes(frame[1:-2]) + spec[1]) != crc:
         return BAD
     payload = frame[hl:-2]
     if mlen < size:  # MAVLink 2 drops the payload's trailing zeros
         payload = payload + bytes(size - mlen)
     elif mlen > size:
         payload = payload[:size]
+    return mid, hl, payload, crc
+
+
+def decode_imu(frame: bytearray):
+    """One whole candidate frame (as the framer cuts it) -> the pymavlink message, or
+    :data:`BAD` when its CRC fails, or None when it is not an unsigned IMU frame (the
+    caller then uses pymavlink's decode)."""
+    r = check_imu(frame)
+    if r is None or r is BAD:
+        return r
+    mid, hl, payload, crc = r
+    if hl == 10:
+        incompat, compat, seq, src, comp = 0, frame[3], frame[4], frame[5], frame[6]
+    else:
+        incompat, compat, seq, src, comp = 0, 0, frame[2], frame[3], frame[4]
+    cls, _, unpacker, _, order = _SPECS[mid]
     t = unpacker.unpack(payload)
     m = cls(*t) if order is None else cls(*[t[i] for i in order])
     m._signed = False
     m._msgbuf = frame
     m._payload = frame[6:-2]
     m._crc = crc
-    m._header = _Header(mid, incompat, compat, mlen, seq, src, comp)
+    m._header = _Header(mid, incompat, compat, frame[1], seq, src, comp)
     return m

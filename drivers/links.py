@@ -44,14 +44,9 @@ from .fastdecode import BAD as FAST_BAD  # noqa: E402
 from .fastdecode import IDS as IMU_IDS  # noqa: E402
 from .fastdecode import decode_imu  # noqa: E402
 from .framer import BAD, OK, REFUSED, Framer  # noqa: E402
-from .fastdecode import _crc  # noqa: E402
+from .fastdecode import check_imu  # noqa: E402
 from .tlogscan import DTYPES as _DTYPES  # noqa: E402
 from .tlogscan import IMU_IDS as _IMU_NAMES  # noqa: E402
-
-#: msgid -> (message name, CRC_EXTRA byte, full payload size, payload dtype) for the IMU
-#: messages a frame sink takes in blocks
-_BLOCK_SPECS = {mid: (name, bytes([mavlink2.mavlink_map[mid].crc_extra]), _DTYPES[mid].itemsize, _DTYPES[mid])
-                for mid, name in _IMU_NAMES.items()}
 
 
 @dataclass(frozen=True)
@@ -380,43 +375,32 @@ class MavLink:
                 n += len(items)
                 items.clear()
             if r_t:
-                name, _, full, dtype = _BLOCK_SPECS[run[0]]
                 st.messages += len(r_t)
                 st.last_rx = r_t[-1]
                 self._framer._bad_run = False  # (a good frame ends a damaged stretch)
-                fs(name, run[1], run[2], list(r_t), np.frombuffer(b"".join(r_p), dtype=dtype), list(r_f))
+                fs(_IMU_NAMES[run[0]], run[1], run[2], list(r_t), np.frombuffer(b"".join(r_p), dtype=_DTYPES[run[0]]),
+                   list(r_f))
                 n += len(r_t)
                 r_t.clear()
                 r_p.clear()
                 r_f.clear()
 
         for t, data, _ in raw:
-            ln = len(data)
-            b0 = data[0] if ln else 0
-            spec = None
-            if b0 == 0xFD and ln >= 12 and not data[2]:
-                mid, hl, src, comp = data[7] | (data[8] << 8) | (data[9] << 16), 10, data[5], data[6]
-                spec = _BLOCK_SPECS.get(mid)
-            elif b0 == 0xFE and ln >= 8:
-                mid, hl, src, comp = data[5], 6, data[3], data[4]
-                spec = _BLOCK_SPECS.get(mid)
-            if spec is not None:
-                mlen = data[1]
-                if ln != hl + mlen + 2 or mlen > spec[2] or _crc(data[1:-2] + spec[1]) != data[-2] | (data[-1] << 8):
-                    spec = None
-            if spec is None:  # the general path (it counts damage and refusals)
+            r = check_imu(data)
+            if r is None or r is FAST_BAD:  # the general path (it counts damage and refusals)
                 if r_t:
                     flush()
                 msgs = self._stamped(t, data)
                 if msgs:
                     items += msgs
                 continue
-            if items or (r_t and run != (mid, src, comp)):
+            mid, hl, payload, _ = r
+            key = (mid, data[5], data[6]) if hl == 10 else (mid, data[3], data[4])
+            if items or (r_t and run != key):
                 flush()
-            run = (mid, src, comp)
-            st.bytes_in += ln
-            pay = data[hl:hl + mlen]
-            r_p.append(pay if mlen == spec[2] else pay + bytes(spec[2] - mlen))  # MAVLink 2 drops trailing zeros
+            run = key
+            st.bytes_in += len(data)
+            r_p.append(payload)
             r_t.append(t)
             r_f.append(data)
         flush()
