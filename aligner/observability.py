@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import units as u
-from .attitude import dcm_to_euler, euler_to_dcm, rotvec_to_dcm
+from .attitude import attitude_error, dcm_to_euler, euler_to_dcm, rotvec_to_dcm, skew
 from .coarse import MAX_HEADING_SIGMA
 
 UNOBSERVABLE_INFO = 0.05  # data information below 5% of the prior's: unobservable
@@ -143,14 +143,23 @@ class Estimate:
         return [None if a.value is None else a.value / u.DPH for a in self.gyro_bias]
 
 
-def _magnetic_heading_report(C_f, C_rep, Prep, Pn, mag_sigma, mag_tilt):
+def _magnetic_heading_report(C_f, C_rep, Prep, Pn, mag_sigma, mag_tilt, w_ie_n=None):
     """A magnetic heading follows the tilt it was levelled with: ``psi_m`` moves by
     ``a droll + b dpitch`` (``mag_tilt = (a, b)``, about tan(dip) per radian). The filter
     levelled with its own tilt; the report's tilt is the projected one, so its heading
     moves with it, and the tilt's uncertainty (an unobservable accelerometer bias's, in
     one orientation) enters the heading: ``e_yaw = e_mag + a e_roll + b e_pitch``. The
     systematic magnetometer error ``mag_sigma`` (declination model, calibration) is added
-    to the heading. Returns the attitude and the covariances (eps block, its cross terms)."""
+    to the heading.
+
+    The body gyro biases follow the attitude too: at rest the data fix the mean rate
+    ``C^T w_ie + b_g``, so a bias read at an attitude off by ``eps`` is off by ``G eps``,
+    ``G = C^T [w_ie x]``. What the heading gains here (the tilt's share, the magnetometer's
+    systematic error) goes into them through ``G`` (with ``w_ie_n``; on ``mems`` about 0.3
+    of the gyro noise limit per horizontal axis, which the filter's covariance did not
+    hold), and the heading's move turns them by ``G delta``. Returns the attitude, the
+    covariances (the report's, and the unobservable part), and that change of the gyro
+    biases (rad/s)."""
     a, b = mag_tilt if mag_tilt is not None else (0.0, 0.0)
     rf, pf, yf = dcm_to_euler(C_f)
     rr, pr, _ = dcm_to_euler(C_rep)
@@ -159,14 +168,17 @@ def _magnetic_heading_report(C_f, C_rep, Prep, Pn, mag_sigma, mag_tilt):
     J = euler_jacobian(C_new)
     Ji = np.linalg.inv(J)
     M = Ji @ T @ J  # eps -> eps with the heading carried by the tilt
-    P = Prep.copy()
-    P[0:3, :] = M @ P[0:3, :]
-    P[:, 0:3] = P[:, 0:3] @ M.T
-    P[0:3, 0:3] += Ji @ np.diag([0.0, 0.0, mag_sigma**2]) @ Ji.T
-    Q = Pn.copy()
-    Q[0:3, :] = M @ Q[0:3, :]
-    Q[:, 0:3] = Q[:, 0:3] @ M.T
-    return C_new, 0.5 * (P + P.T), Q
+    G = C_new.T @ skew(w_ie_n) if w_ie_n is not None else np.zeros((3, 3))
+    A = np.eye(9)
+    A[0:3, 0:3] = M
+    A[6:9, 0:3] = G @ (M - np.eye(3))
+    v = np.zeros(9)  # a yaw error of one radian, in eps and in the gyro biases
+    v[0:3] = Ji[:, 2]
+    v[6:9] = G @ Ji[:, 2]
+    P = A @ Prep @ A.T + mag_sigma**2 * np.outer(v, v)
+    Q = A @ Pn @ A.T
+    db_g = G @ attitude_error(C_new, C_rep)
+    return C_new, 0.5 * (P + P.T), Q, db_g
 
 
 def _fiber_errors(C, w_ie_n, delta):
@@ -338,7 +350,8 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     Prep = Prep * np.outer(S, S)
 
     if mag_sigma is not None and coarse.heading_source == "magnetometer":
-        C_rep, Prep, Pn = _magnetic_heading_report(C_b_n, C_rep, Prep, Pn, mag_sigma, mag_tilt)
+        C_rep, Prep, Pn, db_g = _magnetic_heading_report(C_b_n, C_rep, Prep, Pn, mag_sigma, mag_tilt, w_ie_n)
+        b_rep[3:] += db_g
     J = euler_jacobian(C_rep)
     Pe = J @ Prep[0:3, 0:3] @ J.T
     Pen = J @ Pn[0:3, 0:3] @ J.T

@@ -934,7 +934,8 @@ def _aiding_for(sc, truth, reference_sigma_deg=1e-5):
 
 def _limits(est, sc, tr):
     """The limit of each state (rad, m/s^2, rad/s; None where method.md gives none):
-    ``(limit, noise limit)`` lists.
+    ``(limit, noise limit)`` lists, and the single-position attitude error they hold
+    (rad, (3,); zeros where the data see the whole attitude).
 
     Noise (section 9): tilt ``VRW/(g sqrt T)``, gyrocompass heading
     ``ARW/(W cos L sqrt T)``, biases ``VRW/sqrt T`` and ``ARW/sqrt T``. In one orientation
@@ -945,14 +946,25 @@ def _limits(est, sc, tr):
     ``b^_g - b_g = C^T [w_ie x] eps`` (the unobservable horizontal parts leak into the
     flagged-observable axes at a tilt). The heading term is taken without the small
     angle: ``atan2(Dg_E, W cos L + Dg_N) - tan L Da_E/g`` (as tests/aligner/_runs.py), and its gyro leak
-    ``C^T (I - R_z(eps_D)) w_ie`` (a 3 deg/h tactical bias turns it by tens of degrees)."""
-    from ..attitude import skew
+    ``C^T (I - R_z(eps_D)) w_ie`` (a 3 deg/h tactical bias turns it by tens of degrees).
+
+    A magnetic heading is levelled with the tilt, so in one orientation it carries the
+    tilt's single-position error (``d psi_m / d(roll, pitch)``, about tan(dip) per radian,
+    at the true attitude and field): that heading error has no limit of its own here, but
+    it is part of the attitude error that leaks into the gyro biases (about 0.3 of the
+    noise limit per horizontal axis on ``mems``). White noise includes quantization,
+    ``LSB^2/12`` per sample (section 9; ``SensorModel.vrw_eff``): ``VRW^2 + LSB_a^2 /
+    (12 rate)``, ``ARW^2 + LSB_g^2 / (12 rate)``."""
+    from ..attitude import attitude_error, dcm_to_euler, euler_to_dcm, rotvec_to_dcm, skew, wrap_pi
+    from ..coarse import magnetic_heading
     from ..earth import OMEGA_E, omega_ie_n
 
     T = sc.duration_s
     g, L = tr.site.g, tr.site.lat
     wc = OMEGA_E * math.cos(L)
-    vrw, arw = sc.errors.vrw, sc.errors.arw
+    rate = sc.rate_hz
+    vrw = math.sqrt(sc.errors.vrw ** 2 + sc.errors.accel_lsb ** 2 / (12.0 * rate))
+    arw = math.sqrt(sc.errors.arw ** 2 + sc.errors.gyro_lsb ** 2 / (12.0 * rate))
     C = tr.C_b_n[-1]
     Da, Dg = C @ tr.accel_bias[-1], C @ tr.gyro_bias[-1]
     gyrocompass = est.heading_source == "gyrocompass"
@@ -960,6 +972,16 @@ def _limits(est, sc, tr):
     eps = np.zeros(3)
     if one_pos:
         eps[:2] = Da[1] / g, -Da[0] / g
+        if est.heading_source == "magnetometer":
+            # the compass levelled with the tilted report turns with it: the report is
+            # the truth tilted by eps, its yaw moved by a droll + b dpitch
+            m_b = C.T @ np.asarray(tr.mag_field_n, dtype=float)
+            r0, p0, _ = dcm_to_euler(C)
+            psi0, h = magnetic_heading(m_b, r0, p0, 0.0), 1e-6
+            a = wrap_pi(magnetic_heading(m_b, r0 + h, p0, 0.0) - psi0) / h
+            b = wrap_pi(magnetic_heading(m_b, r0, p0 + h, 0.0) - psi0) / h
+            r1, p1, y1 = dcm_to_euler(rotvec_to_dcm(-eps) @ C)
+            eps = attitude_error(euler_to_dcm(r1, p1, y1 + a * (r1 - r0) + b * (p1 - p0)), C)
     leak_a = -C.T @ skew(np.array([0.0, 0.0, g])) @ eps
     leak_g = C.T @ skew(omega_ie_n(L)) @ eps
     if one_pos and gyrocompass and not (est.gyro_bias[0].observable and est.gyro_bias[1].observable):
@@ -982,7 +1004,7 @@ def _limits(est, sc, tr):
         if est.gyro_bias[i].observable:
             noise[6 + i], lead[6 + i] = arw / math.sqrt(T), leak_g[i]
     lim = [None if n is None else float(math.hypot(n, d)) for n, d in zip(noise, lead)]
-    return lim, noise
+    return lim, noise, eps
 
 
 def accuracy_run(name: str, method: str, seed: int, duration_s: float | None = None, every_s: float = 5.0,
@@ -1046,8 +1068,9 @@ def accuracy_run(name: str, method: str, seed: int, duration_s: float | None = N
     yaw_err = None
     if est.euler[2] is not None:
         yaw_err = (est.euler[2] - tr.euler_rad[-1][2] + math.pi) % (2 * math.pi) - math.pi
-    lim, noise = _limits(est, sc, tr)
+    lim, noise, eps_sp = _limits(est, sc, tr)
     return {"scenario": name, "method": method, "seed": seed, "err": err.tolist(), "limit": lim, "noise_limit": noise,
+            "single_position_err": eps_sp.tolist(),
             "nees": nees, "dof": len(keep), "converge_s": conv_s, "heading_source": est.heading_source,
             "heading_sigma": None if final_sig is None else float(final_sig), "heading_err": yaw_err,
             "duration_s": sc.duration_s, "rate_hz": sc.rate_hz, "cpu_s": cpu,

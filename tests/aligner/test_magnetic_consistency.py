@@ -5,10 +5,13 @@ radian. The report carries that into the heading and its covariance: over biases
 from the prior, the attitude NEES is chi-square with 3 degrees of freedom."""
 
 import warnings
+from dataclasses import replace
 
 import numpy as np
+import pytest
 
-from aligner.attitude import attitude_error
+from aligner.attitude import attitude_error, skew
+from aligner.earth import omega_ie_n
 from aligner.fine import AlignConfig, Aiding, align
 from sim.scenario import load_scenario, simulate
 
@@ -49,3 +52,30 @@ def test_the_conventional_vertical_gyro_bias_is_not_pulled_by_the_moving_tilt():
         z.append(r["err"][8] / r["sigma"][8])
     z = np.array(z)
     assert np.max(np.abs(z)) < 3.0 and np.sqrt(np.mean(z**2)) < 1.4, np.round(z, 2)
+
+
+@pytest.mark.parametrize("method", ["proposed", "conventional"])
+def test_the_gyro_biases_carry_the_heading_error_the_tilt_gives_the_compass(method):
+    # a gyro bias read at rest is the mean rate less Earth rate at the reported attitude, so
+    # a heading off by d is a bias off by W cos L d along the body's east, G = C^T [w_ie x].
+    # The compass heading carries the tilt's error (an unobservable accelerometer bias, about
+    # 2 deg here), and the report's gyro covariance must carry it too. With a gyro ten times
+    # quieter than the profile's that share is most of the error: 16 seeds x 1 dof, the mean
+    # z^2 along east lies in [0.43, 1.82] with 95 % probability; without the heading's share
+    # in the gyro block it was 5.3 (proposed) and 4.2 (conventional).
+    sc = load_scenario("mems")
+    sc = replace(sc, errors=replace(sc.errors, arw=sc.errors.arw / 10.0))
+    model = replace(sc.sensor_model(), arw=sc.sensor_model().arw / 10.0)
+    z = []
+    for seed in range(16):
+        r = simulate(sc, seed, randomize_biases=True, duration_s=60.0)
+        aid = Aiding(magnetometer=True, declination=r.truth.declination_rad, mag_hard_iron=tuple(r.truth.hard_iron))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            est = align(r.imu, r.truth.site, model, AlignConfig(method=method), aid)
+        C = r.truth.C_b_n[-1]
+        u = C.T @ skew(omega_ie_n(r.truth.site.lat)) @ np.array([0.0, 0.0, 1.0])
+        u /= np.linalg.norm(u)
+        e = np.array([a.value for a in est.gyro_bias]) - r.truth.gyro_bias[-1]
+        z.append(float(u @ e) / float(np.sqrt(u @ est.P[6:9, 6:9] @ u)))
+    assert 0.43 <= np.mean(np.square(z)) <= 1.82, np.round(z, 2)

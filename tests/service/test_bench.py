@@ -141,3 +141,38 @@ def test_bad_options_are_one_sentence_errors(capsys):
     assert cmd_bench(ap.parse_args(["bench", "--quick", "--seeds", "0"])) == 4
     assert cmd_bench(ap.parse_args(["bench", "--quick", "--only", "accuracy", "--scenarios", "self-tactical,nope"])) == 4
     assert "unknown scenario(s) nope" in capsys.readouterr().err
+
+
+def test_the_magnetic_single_position_limit_is_the_error_a_compass_alignment_makes():
+    # in one orientation the tilt takes the horizontal accelerometer bias, and the compass,
+    # levelled with that tilt, turns by about tan(dip) per radian of it: the limit's attitude
+    # error (whose Earth-rate leak is part of the gyro biases' limit) must be the error made,
+    # heading included (0.5-1.8 deg on these seeds; the tilt alone would predict 0)
+    from aligner.service.bench import accuracy_run
+
+    for seed in range(3):
+        r = accuracy_run("mems", "proposed", seed, duration_s=60.0)
+        pred, err = r["single_position_err"], r["err"][:3]
+        assert abs(pred[2]) > math.radians(0.05) or seed == 0
+        assert all(abs(p - e) < math.radians(0.15) for p, e in zip(pred, err)), (seed, pred, err)
+
+
+def test_the_noise_limit_holds_the_quantization_the_samples_carry():
+    # SCALED_IMU carries int16 milli-rad/s: at 200 Hz the gyro's white noise is 0.82 LSB, and
+    # the LSB^2/12 of quantization adds 12 % to its variance. The limit's noise is the spread
+    # of the samples actually sent, per axis, over sqrt(N)
+    import numpy as np
+
+    from aligner.fine import Aiding, align
+    from aligner.service.bench import _limits
+    from sim.scenario import load_scenario, simulate
+
+    sc = load_scenario("mems-scaled")
+    r = simulate(sc, 0, duration_s=30.0)
+    est = align(r.imu, r.truth.site, sc.sensor_model(), AlignConfig(),
+                Aiding(magnetometer=True, declination=r.truth.declination_rad, mag_hard_iron=tuple(r.truth.hard_iron)))
+    _, noise, _ = _limits(est, sc, r.truth)
+    # (the limit is for the scenario's whole duration: N = rate x duration samples)
+    spread = np.std(np.asarray(r.imu.gyro), axis=0) / math.sqrt(sc.rate_hz * sc.duration_s)
+    for i in range(3):
+        assert noise[6 + i] == pytest.approx(spread[i], rel=0.04), (i, noise[6 + i], spread[i])
