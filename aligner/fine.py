@@ -14,9 +14,12 @@ covariance runs slowly.
   ``[dv, eps]`` with those means as its input ``U``. The 6-state filter's own
   covariance ignores the error of the means, so it is not what is reported: in one
   orientation the report propagates eq. 23's error from the attitude covariance (of a
-  15-state recursion over the same data and aiding) plus the means' own noise; in
-  several orientations it is that 15-state covariance itself (conservative: it does not
-  credit eq. 23's premise that the true rate at rest is exactly Earth rate).
+  15-state recursion over the same data and aiding) plus the means' own noise. In
+  several orientations eq. 23 over every rest interval is solved jointly for the biases,
+  the attitude, and one attitude error per motion (the gyro noise the trajectory took
+  through it); the report is that solve's end attitude, biases and covariance (the
+  6-state filter still runs over the data, for its NIS, but its attitude random-walks
+  with the gyro noise through rest, where the truth does not move).
 
 Both report through :func:`aligner.observability.report`: unobservable bias
 combinations are set to zero and reported as such (section 8), never as numbers.
@@ -42,7 +45,7 @@ from .imu import ImuBatch, validate
 from .motion import RestDetector
 from .observability import Estimate, euler_jacobian, report
 from .sensor import SensorModel
-from .strapdown import (Intervals, NavState, compensate_rows, forward_trajectory, held_trajectory, merge_rest, nav_step,
+from .strapdown import (Intervals, NavState, body_rotations, compensate_rows, forward_trajectory, held_trajectory, merge_rest, nav_step,
                         preintegrate, run_starts, sample_steps)
 
 METHODS = ("proposed", "conventional")
@@ -166,6 +169,7 @@ class _Pass:
     C_lin: np.ndarray | None = None  # linearization attitude: first estimate of the rest segment
     C_ref: np.ndarray | None = None  # reference attitude, corrected by its estimated error
     fixed_U: tuple | None = None  # proposed, second pass: bias means over all the rest data
+    ls_solution: tuple | None = None  # proposed, second pass: eq. 23's joint solve, (end attitude, (9, 9) covariance [eps, b_a, b_g])
     t_preloaded: float = -np.inf  # proposed: the coarse window is already in the sums up to here
     x: np.ndarray | None = None  # iterated pass: the whole error state, open loop (no feedback)
     C_traj: np.ndarray | None = None  # iterated pass: linearize along the previous pass's trajectory
@@ -826,22 +830,34 @@ class Aligner:
     def _joint_solve(self, iv: Intervals, rest, C0, b_g, steps, tol=0.0):
         """Start attitude and biases from :meth:`_multiposition_means` iterated from
         ``C0`` (Gauss-Newton on the attitude correction; it stops early once a step is
-        below ``tol`` rad)."""
+        below ``tol`` rad). Also returns the last solve's covariance and end attitude."""
         b_a = np.zeros(3)
+        cov = C_end = None
         for _ in range(steps):
-            b_a, b_g, e, _ = self._multiposition_means(C0, iv, rest, b_g)
+            b_a, b_g, e, cov, C_end = self._multiposition_means(C0, iv, rest, b_g)
             C0 = rot3(e) @ C0
             if np.linalg.norm(e) < tol:
                 break
-        return C0, b_a, b_g
+        return C0, b_a, b_g, cov, C_end
 
     def _multiposition_means(self, C0, iv: Intervals, rest, b_g):
         """Eq. 23 at every rest interval k along the trajectory ``C_k`` that starts at
         ``C0`` and follows the recorded gyros, with the true attitude
-        ``exp([e x]) C_k``: ``b_a - C_k^T [g_n x] e = f~_k + C_k^T g_n`` and
-        ``b_g + C_k^T [w_ie x] e = w~_k - C_k^T w_ie``. Weighted least squares over all
-        intervals (weights T_k / noise density^2) for ``(b_a, b_g, e)``: in two or more
-        orientations the means of eq. 24 and the attitude agree only at the truth."""
+        ``exp([(e + d_k) x]) C_k``: ``b_a - C_k^T [g_n x] (e + d_k) = f~_k + C_k^T g_n`` and
+        ``b_g + C_k^T [w_ie x] (e + d_k) = w~_k - C_k^T w_ie``. ``d_k`` is the sum of one
+        attitude error per motion segment before k (``d_j``): the gyro noise that the
+        trajectory took through that motion, isotropic with variance ``ARW^2`` times its
+        duration (the trajectory is held through rest, where the truth does not move).
+        Weighted least squares over all intervals (weights T_k / noise density^2) with the
+        prior for ``(b_a, b_g, e, d_1..d_m)``: in two or more orientations the means of
+        eq. 24 and the attitude agree only at the truth. Without the ``d_j`` the second
+        orientation's tilt would be taken as known from the first's, and the horizontal
+        accelerometer biases as known to VRW/sqrt(T) (0.41 micro-g on `two-position`,
+        where the 10 s of the turn leave 4.6e-6 rad: 4.5 micro-g).
+
+        Returns ``b_a``, ``b_g``, ``e``, the covariance of the errors of the biases and of
+        the attitude at the end (``e + sum d_j``), ordered ``[eps, b_a, b_g]``, and that
+        attitude (the trajectory's end corrected by ``e + sum d_j``)."""
         w_ie = earth.omega_ie_n(self.site.lat)
         g_n = np.array([0.0, 0.0, self.site.g])
         idx = np.flatnonzero(rest)
@@ -857,26 +873,51 @@ class Aligner:
         s = self.sensor
         wa = T / s.effective_vrw(self.rate) ** 2
         wg = T / s.effective_arw(self.rate) ** 2
-        n = len(idx)
-        A = np.zeros((n, 6, 9))
+        # motion segments: runs of intervals that are not rest; segs_before[k] of them
+        # start before interval k
+        moving = ~np.asarray(rest, dtype=bool)
+        starts = moving & ~np.concatenate([[False], moving[:-1]])
+        seg = np.cumsum(starts)
+        m = int(seg[-1]) if len(seg) else 0
+        dur = np.bincount(seg[moving] - 1, weights=iv.T[moving], minlength=m) if m else np.zeros(0)
+        n, nx = len(idx), 9 + 3 * m
+        A = np.zeros((n, 6, nx))
         A[:, 0:3, 0:3] = np.eye(3)
         A[:, 3:6, 3:6] = np.eye(3)
         A[:, 0:3, 6:9] = Ja
         A[:, 3:6, 6:9] = Jg
+        before = seg[idx]
+        for j in range(m):
+            on = before > j
+            A[on, 0:3, 9 + 3 * j:12 + 3 * j] = Ja[on]
+            A[on, 3:6, 9 + 3 * j:12 + 3 * j] = Jg[on]
         y = np.concatenate([ya, yg], axis=1)
         Wt = np.concatenate([np.repeat(wa[:, None], 3, 1), np.repeat(wg[:, None], 3, 1)], axis=1)
         N = np.einsum("kij,ki,kil->jl", A, Wt, A)
         r = np.einsum("kij,ki,ki->j", A, Wt, y)
         # the prior, as in the filter: zero-mean biases, and the attitude correction of the
-        # carried-back trajectory as uncertain as the coarse attitude
+        # carried-back trajectory as uncertain as the coarse attitude; each motion's own
+        # attitude error zero-mean with the gyro noise of its duration
         prior = self._prior()
-        N += np.diag(1.0 / np.concatenate([prior[9:15], prior[6:9]]) ** 2)
+        arw2 = s.effective_arw(self.rate) ** 2
+        N += np.diag(np.concatenate([1.0 / np.concatenate([prior[9:15], prior[6:9]]) ** 2,
+                                     np.repeat(1.0 / np.maximum(arw2 * dur, 1e-30), 3)]))
         x = np.linalg.solve(N, r)
-        # covariance of (b_a, b_g, e); as the filter's error [eps, b - b^, ...] every
-        # component is minus the estimate's error, so the covariance carries over unchanged
+        # covariance of (eps at the end, b_a, b_g); as the filter's error [eps, b - b^,
+        # ...] every component is minus the estimate's error, so it carries over unchanged
         cov = np.linalg.inv(N)
-        order = [6, 7, 8, 0, 1, 2, 3, 4, 5]
-        return x[0:3], x[3:6], x[6:9], cov[np.ix_(order, order)]
+        L = np.zeros((9, nx))
+        L[0:3, 6:9] = np.eye(3)
+        for j in range(m):
+            L[0:3, 9 + 3 * j:12 + 3 * j] = np.eye(3)
+        L[3:9, 0:6] = np.eye(6)
+        # the attitude at the end of the data: the trajectory's, after its last interval,
+        # corrected by e and by every motion's own error
+        C_last = Cs[-1]
+        if moving[-1]:
+            C_last = rot3(-w_ie * iv.T[-1]) @ C_last @ rot3(body_rotations(iv, b_g)[-1])
+        C_end = rot3(x[6:9] + (L[0:3, 9:] @ x[9:] if m else 0.0)) @ C_last
+        return x[0:3], x[3:6], x[6:9], L @ cov @ L.T, C_end
 
     def _mag_measurement(self, C, mag_b, n, C_level=None):
         """Magnetic heading update: innovation, H (1x15), R (1x1).
@@ -1011,6 +1052,12 @@ class Aligner:
         P = p.P
         if self.config.method == "proposed" and p.fixed_U is None and p.sum_T > 0:
             P = self._proposed_cov(p, C_est)
+        elif self.config.method == "proposed" and p.ls_solution is not None:
+            C_est, cov = p.ls_solution
+            P = p.P.copy()
+            P[6:15, :] = 0.0
+            P[:, 6:15] = 0.0
+            P[6:15, 6:15] = cov
         est = report(
             C_b_n=C_est,
             b_a=b_a,
@@ -1111,7 +1158,7 @@ class Aligner:
                 # start: one orientation leaves its heading up to tens of degrees off, and
                 # closed loop through a turn it can run away (bumped, prior-drawn biases:
                 # headings 30-160 deg off). The joint solve converges from 50 deg in 3-4 steps.
-                C0, b_a_tot, b_g_tot = self._joint_solve(iv, rest, self.coarse.C_b_n, np.zeros(3), 6, np.deg2rad(1e-4))
+                C0, b_a_tot, b_g_tot, _, _ = self._joint_solve(iv, rest, self.coarse.C_b_n, np.zeros(3), 6, np.deg2rad(1e-4))
                 traj = forward_trajectory(C0, iv, rest, b_g_tot, self.site.lat)
                 C_start = None
                 for i in range(self.config.max_passes):
@@ -1140,17 +1187,20 @@ class Aligner:
                         break
             else:
                 # eq. 23 over every rest interval of every orientation, solved jointly
-                # for the biases and one attitude correction of the carried-back
-                # trajectory; then the 6-state filter once with those means fixed
+                # for the biases, one attitude correction of the carried-back trajectory
+                # and one attitude error per motion; then the 6-state filter once with
+                # those means fixed. The report is the solve's: its end attitude (held
+                # through rest, where the truth does not move; the 6-state filter's
+                # random-walks with the gyro noise there, its tilt 2-3 of the solve's
+                # sigmas off on two-position, NEES 6.3 for 3 dof) and its covariance
+                # (the 15-state audit's, reported before, put the heading sigma at 3
+                # times and the vertical gyro bias's at 170 times the errors made)
                 C0 = held_trajectory(p.nav.C_b_n, iv, rest, p.b_g, self.site.lat)[0]
-                C0, b_a, b_g = self._joint_solve(iv, rest, C0, p.b_g, 3)
+                C0, b_a, b_g, ls_cov, C_end = self._joint_solve(iv, rest, C0, p.b_g, 3)
                 p2 = self._new_pass(C0, b_a, b_g)
                 p2.fixed_U = (b_a, b_g)
+                p2.ls_solution = (C_end, ls_cov)
                 self._run(p2, iv, rest)
-                # (the covariance reported is the 15-state audit's: the solve's own treats the attitude
-                # correction as one constant while the carried trajectory random-walks
-                # with the gyro noise, so it overstates the attitude precision by orders
-                # of magnitude; the 15-state audit covariance models that noise)
             self._pass = p2
             self.warnings.append(
                 "the vehicle changed orientation: fine filter re-run over the stored rest data along the first "

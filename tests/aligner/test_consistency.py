@@ -39,3 +39,21 @@ def test_nees_inside_the_95_percent_interval(name, method):
         dof += k
     lo, hi = chi2.ppf([0.025, 0.975], dof)
     assert lo <= total <= hi, (total / dof, lo / dof, hi / dof)
+
+
+def test_after_a_turn_the_proposed_heading_and_vertical_gyro_sigmas_are_the_errors_made():
+    # after a turn the proposed method reports eq. 23's joint solve over every rest
+    # interval, with one attitude error per motion (the gyro noise the trajectory took
+    # through it). The heading and the vertical gyro bias were printed with the 15-state
+    # audit's sigmas instead, 3 and 170 times their errors on two-position (mean z^2 0.10
+    # and 4e-5 over 50 seeds; now 0.97 and 0.88): the mean z^2 over the seeds must lie in
+    # the chi-square interval of that many seeds
+    z = []
+    for seed in SEEDS:
+        est, tr, _ = run("two-position", "proposed", seed, randomize=True, measured_gravity=True)
+        eps, ba, bg = errors(est, tr)
+        e = np.concatenate([eps, ba, bg])
+        z.append((e / np.sqrt(np.diag(est.P)))[[2, 8]])
+    m = np.mean(np.square(z), axis=0)
+    lo, hi = chi2.ppf([0.025, 0.975], len(SEEDS)) / len(SEEDS)
+    assert np.all((lo <= m) & (m <= hi)), (np.round(m, 4), lo, hi)

@@ -127,7 +127,9 @@ def test_coarsened_stored_rest_gives_the_same_second_pass(method, monkeypatch):
     for x, y in zip(merged.gyro_bias + merged.accel_bias, full.gyro_bias + full.accel_bias):
         if y.value is not None:
             assert abs(x.value - y.value) < 0.5 * y.sigma, (x, y)
-            assert y.sigma <= x.sigma < 1.1 * y.sigma  # a little less efficient, and it says so
+            # a little less efficient (the 15-state filter's steps over the merged rest), and it
+            # says so; the proposed method's eq. 23 solve sees the same sums: the same sigma
+            assert y.sigma * (1.0 - 1e-9) <= x.sigma < 1.1 * y.sigma
 
 
 @pytest.mark.parametrize("method", ["conventional", "proposed"])
