@@ -504,6 +504,14 @@ class Aligner:
         p.C_lin = C0.copy()
         if self.aiding.reference_rpy is not None:
             p.C_ref = euler_to_dcm(*self.aiding.reference_rpy)
+            if self._n_states == 18 and np.allclose(C0, p.C_ref, rtol=0.0, atol=1e-12):
+                # a pass that starts at the reference attitude starts with its error: one
+                # error, not two independent ones (the attitude's prior and the reference
+                # state's would count the reference twice: attitude sigma 0.968 of the
+                # reference's on `paper`)
+                P[6:9, 6:9] = P[15:18, 15:18]
+                P[6:9, 15:18] = P[15:18, 15:18]
+                P[15:18, 6:9] = P[15:18, 15:18]
         if self.config.method == "proposed":
             p.P6 = P[3:9, 3:9].copy()
         p.ref_valid = self.aiding.reference_rpy is not None

@@ -920,11 +920,18 @@ def bench_soak(plan: Plan, tmp: Path, say=print) -> dict:
 # --------------------------------------------------------------------------- accuracy
 
 
-def _aiding_for(sc, truth, reference_sigma_deg=1e-5):
-    """The aiding a scenario allows (as tests/aligner/_runs.py)."""
+REFERENCE_SIGMA_DEG = 1e-5  # the reference attitude's stated sigma per Euler angle
+
+
+def _aiding_for(sc, truth, reference_sigma_deg=REFERENCE_SIGMA_DEG, reference_error=None):
+    """The aiding a scenario allows (as tests/aligner/_runs.py); ``reference_error``
+    (rad, roll/pitch/yaw) is added to the scenario's reference attitude."""
     from ..fine import Aiding
 
-    ref = tuple(np.atleast_2d(truth.reference_euler_rad)[0]) if sc.aiding.reference else None
+    ref = None
+    if sc.aiding.reference:
+        ref = np.atleast_2d(truth.reference_euler_rad)[0] + (0.0 if reference_error is None else reference_error)
+        ref = tuple(float(x) for x in ref)
     mag = sc.aiding.magnetometer
     return Aiding(zupt=sc.aiding.zupt, position=sc.aiding.position, reference_rpy=ref,
                   reference_sigma=(np.deg2rad(reference_sigma_deg),) * 3, magnetometer=mag,
@@ -932,7 +939,7 @@ def _aiding_for(sc, truth, reference_sigma_deg=1e-5):
                   mag_hard_iron=tuple(truth.hard_iron) if mag else (0.0, 0.0, 0.0))
 
 
-def _limits(est, sc, tr):
+def _limits(est, sc, tr, ref_err=None):
     """The limit of each state (rad, m/s^2, rad/s; None where method.md gives none):
     ``(limit, noise limit)`` lists, and the single-position attitude error they hold
     (rad, (3,); zeros where the data see the whole attitude).
@@ -944,7 +951,9 @@ def _limits(est, sc, tr):
     Dg_E/(W cos L) - tan L Da_E/g]`` (heading term only when gyrocompassing; tests/aligner/
     _runs.py), and through it the body-axis biases, ``b^_a - b_a = -C^T [g x] eps`` and
     ``b^_g - b_g = C^T [w_ie x] eps`` (the unobservable horizontal parts leak into the
-    flagged-observable axes at a tilt). The heading term is taken without the small
+    flagged-observable axes at a tilt). With a reference attitude the attitude's error is
+    the reference's own, ``ref_err`` (rad, (3,) eps; section 8: "the bias accuracy is
+    limited by the reference"), and it leaks into the biases the same way. The heading term is taken without the small
     angle: ``atan2(Dg_E, W cos L + Dg_N) - tan L Da_E/g`` (as tests/aligner/_runs.py), and its gyro leak
     ``C^T (I - R_z(eps_D)) w_ie`` (a 3 deg/h tactical bias turns it by tens of degrees).
 
@@ -970,6 +979,8 @@ def _limits(est, sc, tr):
     gyrocompass = est.heading_source == "gyrocompass"
     one_pos = est.heading_source != "reference" and not (est.accel_bias[0].observable and est.accel_bias[1].observable)
     eps = np.zeros(3)
+    if est.heading_source == "reference" and ref_err is not None:
+        eps = np.asarray(ref_err, dtype=float).copy()
     if one_pos:
         eps[:2] = Da[1] / g, -Da[0] / g
         if est.heading_source == "magnetometer":
@@ -1023,7 +1034,13 @@ def accuracy_run(name: str, method: str, seed: int, duration_s: float | None = N
         sc, tr, imu = r.scenario, r.truth, r.imu
         s = tr.site.as_dict()
         site = Site(s["lat_deg"], s["lon_deg"], s["alt_m"], gravity_m_s2=s["gravity_m_s2"])
-        al = Aligner(site, sc.sensor_model(), AlignConfig(method=method), _aiding_for(sc, tr))
+        # a reference attitude in error by its own stated sigma, drawn per seed (as the
+        # biases from their prior): with the exact truth every attitude sigma would be
+        # the reference's allowance, not the error made
+        ref_err = None
+        if sc.aiding.reference:
+            ref_err = np.random.default_rng([seed, 0x7EF]).normal(0.0, np.deg2rad(REFERENCE_SIGMA_DEG), 3)
+        al = Aligner(site, sc.sensor_model(), AlignConfig(method=method), _aiding_for(sc, tr, reference_error=ref_err))
         step = max(1, int(round(sc.rate_hz)))
         t_first = float(imu.t[0])
         hist, traces = [], []
@@ -1068,7 +1085,12 @@ def accuracy_run(name: str, method: str, seed: int, duration_s: float | None = N
     yaw_err = None
     if est.euler[2] is not None:
         yaw_err = (est.euler[2] - tr.euler_rad[-1][2] + math.pi) % (2 * math.pi) - math.pi
-    lim, noise, eps_sp = _limits(est, sc, tr)
+    ref_eps = None
+    if ref_err is not None:
+        from ..attitude import euler_to_dcm
+
+        ref_eps = attitude_error(euler_to_dcm(*(np.atleast_2d(tr.reference_euler_rad)[0] + ref_err)), tr.C_b_n[-1])
+    lim, noise, eps_sp = _limits(est, sc, tr, ref_eps)
     return {"scenario": name, "method": method, "seed": seed, "err": err.tolist(), "limit": lim, "noise_limit": noise,
             "single_position_err": eps_sp.tolist(),
             "nees": nees, "dof": len(keep), "converge_s": conv_s, "heading_source": est.heading_source,

@@ -15,8 +15,11 @@ from sim.scenario import load_scenario, simulate
 SEEDS = range(5)
 
 
-def aiding_for(sc, truth, reference_sigma_deg=1e-5):
-    ref = tuple(np.atleast_2d(truth.reference_euler_rad)[0]) if sc.aiding.reference else None
+def aiding_for(sc, truth, reference_sigma_deg=1e-5, reference_error=None):
+    ref = None
+    if sc.aiding.reference:
+        ref = np.atleast_2d(truth.reference_euler_rad)[0] + (0.0 if reference_error is None else reference_error)
+        ref = tuple(float(x) for x in ref)
     mag = sc.aiding.magnetometer
     return Aiding(
         zupt=sc.aiding.zupt,
@@ -31,16 +34,21 @@ def aiding_for(sc, truth, reference_sigma_deg=1e-5):
 
 @functools.lru_cache(maxsize=None)
 def run(name: str, method: str, seed: int, randomize: bool = False, measured_gravity: bool = False):
-    """Simulate and align; return (estimate, truth, scenario)."""
+    """Simulate and align; return (estimate, truth, scenario). ``randomize``: the biases
+    drawn from the sensor prior and a reference attitude in error by its own sigma (as
+    the benchmark's accuracy run), so that NEES tests the filter, not the priors."""
     sc = load_scenario(name)
     r = simulate(sc, seed, randomize_biases=randomize)
+    ref_err = None
+    if randomize and sc.aiding.reference:
+        ref_err = np.random.default_rng([seed, 0x7EF]).normal(0.0, np.deg2rad(1e-5), 3)
     site = r.truth.site
     if measured_gravity:
         s = site.as_dict()
         site = Site(s["lat_deg"], s["lon_deg"], s["alt_m"], gravity_m_s2=s["gravity_m_s2"])
     with warnings.catch_warnings(record=True):
         warnings.simplefilter("always")
-        est = align(r.imu, site, sc.sensor_model(), AlignConfig(method=method), aiding_for(sc, r.truth))
+        est = align(r.imu, site, sc.sensor_model(), AlignConfig(method=method), aiding_for(sc, r.truth, reference_error=ref_err))
     return est, r.truth, sc
 
 

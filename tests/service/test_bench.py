@@ -176,3 +176,22 @@ def test_the_noise_limit_holds_the_quantization_the_samples_carry():
     spread = np.std(np.asarray(r.imu.gyro), axis=0) / math.sqrt(sc.rate_hz * sc.duration_s)
     for i in range(3):
         assert noise[6 + i] == pytest.approx(spread[i], rel=0.04), (i, noise[6 + i], spread[i])
+
+
+def test_the_accuracy_run_draws_the_reference_attitude_error_from_its_sigma():
+    # as the biases are drawn from their prior, the reference attitude is in error by its
+    # own stated sigma: with the exact truth every attitude sigma is the reference's
+    # allowance and the attitude z^2 about 0.06 (paper, 50 seeds), a NEES below its interval
+    # that tests nothing. 5 seeds x 3 angles: mean z^2 in chi2(15)/15's 95 % interval
+    # (1.53 here, the draws' own; the conventional filter's attitude is the reference's to
+    # 1e-3 of its sigma. The proposed method's 6-state attitude leaves the reference by up
+    # to 0.6 of its sigma in 120 s, pulled by its fixed means: 1.86 here, 1.62 over 600 s)
+    from aligner.service.bench import accuracy_run
+
+    z = []
+    for seed in range(5):
+        r = accuracy_run("paper", "conventional", seed, duration_s=120.0)
+        z += [e / s for e, s in zip(r["err"][:3], r["sigma"][:3])]
+        # and the limit of the biases carries what the reference's error leaks into them
+        assert all(lm >= nl for lm, nl in zip(r["limit"][3:], r["noise_limit"][3:]))
+    assert 0.42 <= sum(x * x for x in z) / len(z) <= 1.83, z
