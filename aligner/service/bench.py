@@ -114,15 +114,20 @@ class Plan:
     soak_emulated_s: float = 3600.0  # vehicle s of the soak (daemon, turns every soak_period_s, faults on)
     soak_speed: float = 50.0
     soak_period_s: float = 300.0
+    soak_fine_s: float = 90.0  # fine alignment per rest (the daemon's --fine-s)
+    soak_pause_after_s: float = 40.0  # the 3-s pause, this far into the second rest
     profile: bool = False  # profile the core (cProfile) and keep its top functions
 
 
 def plan_for(quick: bool, seeds: int | None = None) -> Plan:
     if quick:
-        return Plan("quick", core_s=45.0, core_repeats=1, replay_s=8.0, replay_coarse_s=2.0, live_s=2.5,
-                    live_coarse_s=1.0, live_variant_s=0.0, vehicles=2, vehicles_rate_hz=100.0, vehicles_s=2.0, memory_emulated_s=180.0,
-                    memory_speed=60.0, memory_start_s=60.0, scenarios=("self-tactical",), seeds=seeds or 2,
-                    accuracy_duration_s=120.0, paper=False, workers=1, soak_emulated_s=600.0, soak_speed=60.0)
+        # a smoke run: every section once, each as short as still exercises it (two rests
+        # of the soak with 30-s fine alignments, 90 vehicle s of memory)
+        return Plan("quick", core_s=45.0, core_repeats=1, replay_s=5.0, replay_coarse_s=2.0, live_s=1.5,
+                    live_coarse_s=0.5, live_variant_s=0.0, vehicles=2, vehicles_rate_hz=100.0, vehicles_s=1.5, memory_emulated_s=90.0,
+                    memory_speed=60.0, memory_start_s=30.0, scenarios=("self-tactical",), seeds=seeds or 2,
+                    accuracy_duration_s=60.0, paper=False, workers=1, soak_emulated_s=200.0, soak_speed=60.0,
+                    soak_period_s=100.0, soak_fine_s=30.0, soak_pause_after_s=10.0)
     return Plan("full", core_s=300.0, core_repeats=3, replay_s=120.0, replay_coarse_s=30.0, live_s=30.0,
                 live_coarse_s=5.0, live_variant_s=10.0, vehicles=10, vehicles_rate_hz=400.0, vehicles_s=30.0, memory_emulated_s=3600.0,
                 memory_speed=50.0, memory_start_s=120.0, scenarios=None, seeds=seeds or 50,
@@ -746,7 +751,6 @@ def bench_memory(plan: Plan, say=print) -> dict:
 
 # --------------------------------------------------------------------------- soak
 
-SOAK_FINE_S = 90.0
 SOAK_FAULTS = {"drop": 0.002, "duplicate": 0.002, "corrupt": 0.002}
 
 
@@ -758,7 +762,7 @@ def _soak_schedule(plan: Plan):
     edges = [0.0] + [t + 10.5 for t in turns]
     ends = turns + [dur]
     segs = list(zip(edges, ends))
-    pause_at = segs[min(1, len(segs) - 1)][0] + 40.0  # in the second rest's coarse or fine phase
+    pause_at = segs[min(1, len(segs) - 1)][0] + plan.soak_pause_after_s  # in the second rest's coarse or fine phase
     # (after a reboot an ArduPilot forgets the stream: the aligner asks again after 1.5 s of
     # wall-clock silence, 75 vehicle s at 50x)
     reboot_at = segs[len(segs) // 2][0] + 2.0 if len(segs) > 2 else None
@@ -788,7 +792,7 @@ async def _soak_async(plan: Plan, scenario: Path, pause_at, reboot_at):
     events: list = []
     live = LiveAligner(RunOptions(connect=f"udpin:127.0.0.1:{port}", imu_rate_hz=100.0, send=True, daemon=True,
                                   timeout_s=max(10.0, 120.0 / plan.soak_speed),
-                                  session=SessionOptions(fine_s=SOAK_FINE_S)),
+                                  session=SessionOptions(fine_s=plan.soak_fine_s)),
                        sc.site.site, sc.sensor_model(), load_convergence("tactical"),
                        on_event=lambda ev: events.append(ev.get("event")) if ev.get("event") in ("reboot", "motion") else None)
     task = asyncio.create_task(live.run())
@@ -880,7 +884,7 @@ def bench_soak(plan: Plan, tmp: Path, say=print) -> dict:
     # warm-up: the first result (every allocation of a whole alignment has happened once)
     first = next((x for x in s if x[3] >= 1), None)
     rss0, rss1 = (first[2] if first else math.nan), (s[-1][2] if s else math.nan)
-    need = sum(1 for a, b in segs if b - a >= 30.0 + SOAK_FINE_S + 15.0)
+    need = sum(1 for a, b in segs if b - a >= 30.0 + plan.soak_fine_s + 15.0)
     rate = 100.0
     # what the vehicle did not send or damaged, its pause, and what the host lost (also counted)
     expect_missing = (vf.get("dropped", 0) + vf.get("corrupted", 0) + vf.get("paused_s", 0.0) * rate
@@ -905,7 +909,7 @@ def bench_soak(plan: Plan, tmp: Path, say=print) -> dict:
         "run": (f"sim.vehicle ardupilot HIGHRES_IMU 100 Hz, self-tactical with a 90-deg turn every "
                 f"{plan.soak_period_s:g} s, drop/duplicate/corrupt {SOAK_FAULTS['drop']:g} each, a 3-s pause at "
                 f"{pause_at:g} s, reboot at {reboot_at} s, {plan.soak_speed:g}x; aligner run --daemon, fine "
-                f"{SOAK_FINE_S:g} s per alignment"),
+                f"{plan.soak_fine_s:g} s per alignment"),
         "result_list": res["results"],
         "series": [[round(w, 1), None if t is None else round(t, 1), round(m, 2), n] for w, t, m, n in s[:: max(1, len(s) // 60)]],
     }
@@ -1508,32 +1512,41 @@ def run_bench(quick=False, seeds=None, only=None, say=print, scenarios=None) -> 
     t0 = time.perf_counter()
     doc = {"schema": SCHEMA, "plan": plan.name, "command": "aligner bench" + (" --quick" if quick else ""),
            "created": time.strftime("%Y-%m-%d %H:%M:%S %z"),
-           "machine": machine_info()}
+           "machine": machine_info(), "section_s": {}}
+
+    def timed(name, fn, *a):
+        # wall-clock seconds of each section (what a --quick run spends where)
+        t = time.perf_counter()
+        try:
+            return fn(*a)
+        finally:
+            doc["section_s"][name] = round(time.perf_counter() - t, 2)
+
     say(f"machine: {doc['machine']['cpu']}, {doc['machine']['cores']} cores, Python {doc['machine']['python']}, "
         f"numpy {doc['machine']['numpy']}")
     with tempfile.TemporaryDirectory(prefix="aligner-bench-") as td:
         tmp = Path(td)
         if "core" in want:
-            doc["core"] = bench_core(plan, say)
+            doc["core"] = timed("core", bench_core, plan, say)
         if "replay" in want:
-            doc["replay"] = bench_replay(plan, tmp, say)
+            doc["replay"] = timed("replay", bench_replay, plan, tmp, say)
         if "live" in want:
-            doc["live"] = bench_live(plan, tmp, say)
+            doc["live"] = timed("live", bench_live, plan, tmp, say)
     if "memory" in want:
-        doc["memory"] = bench_memory(plan, say)
+        doc["memory"] = timed("memory", bench_memory, plan, say)
     if "soak" in want:
         with tempfile.TemporaryDirectory(prefix="aligner-soak-") as td:
-            doc["soak"] = bench_soak(plan, Path(td), say)
+            doc["soak"] = timed("soak", bench_soak, plan, Path(td), say)
     if "accuracy" in want:
-        doc["accuracy"] = bench_accuracy(plan, say)
+        doc["accuracy"] = timed("accuracy", bench_accuracy, plan, say)
         doc["accuracy_note"] = (
-            f"{plan.seeds} seeds per scenario and method, biases drawn from the sensor prior per seed, gravity as "
-            f"measured, {'durations cut to %g s' % plan.accuracy_duration_s if plan.accuracy_duration_s else 'full durations'}"
+            f"{plan.seeds} seeds per scenario and method, biases drawn from the sensor prior per seed (and a "
+            f"reference attitude's error from its own sigma), gravity as measured, {'durations cut to %g s' % plan.accuracy_duration_s if plan.accuracy_duration_s else 'full durations'}"
             "; rms_over_limit = RMS error / RMS of the method.md section 9 limit (null: no limit there); NEES = mean "
             "over seeds of e^T P^-1 e over the observable states; converge_s = median over seeds of the first time "
             "the heading sigma is within 2x of its final value")
     if "paper" in want and plan.paper:
-        doc["paper"] = bench_paper(say)
+        doc["paper"] = timed("paper", bench_paper, say)
     doc["elapsed_s"] = time.perf_counter() - t0
     return doc
 
