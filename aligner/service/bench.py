@@ -943,6 +943,52 @@ def _aiding_for(sc, truth, reference_sigma_deg=REFERENCE_SIGMA_DEG, reference_er
                   mag_hard_iron=tuple(truth.hard_iron) if mag else (0.0, 0.0, 0.0))
 
 
+def _orientations_bound(sc, tr):
+    """The noise limit across orientations (sigmas of ``[eps at the end, b_a, b_g]``, body
+    axes): the Cramer-Rao bound of eq. 23 over the true rest segments between the true
+    motions, with the sensor's white noise (VRW^2 / T_k, ARW^2 / T_k per segment, the
+    quantization in), one attitude error per motion (the gyro noise through it, ARW^2
+    times its duration), the bias prior and a flat attitude prior. Section 9 gives the
+    single-orientation form only; across a turn the tilt and the horizontal accelerometer
+    biases are set by that motion noise (two-position: ARW sqrt(10.5 s) / 2 = 2.3e-6 rad
+    and g times it, 6 times ``VRW / (g sqrt T)``), not by VRW alone."""
+    from ..attitude import skew
+    from ..earth import omega_ie_n
+
+    rate = sc.rate_hz
+    vrw2 = sc.errors.vrw ** 2 + sc.errors.accel_lsb ** 2 / (12.0 * rate)
+    arw2 = sc.errors.arw ** 2 + sc.errors.gyro_lsb ** 2 / (12.0 * rate)
+    g_n = np.array([0.0, 0.0, tr.site.g])
+    w = omega_ie_n(tr.site.lat)
+    t = np.asarray(tr.t)
+    mot = sorted((float(a), float(b)) for a, b in tr.motion_intervals)
+    edges = [float(t[0])] + [x for ab in mot for x in ab] + [float(t[-1])]
+    m, nx = len(mot), 9 + 3 * len(mot)
+    N = np.zeros((nx, nx))
+    for k in range(m + 1):
+        a, b = edges[2 * k], edges[2 * k + 1]
+        if b <= a:
+            continue
+        C = tr.C_b_n[min(int(np.searchsorted(t, 0.5 * (a + b))), len(t) - 1)]
+        A = np.zeros((6, nx))
+        A[0:3, 0:3] = np.eye(3)
+        A[3:6, 3:6] = np.eye(3)
+        for c in [6] + [9 + 3 * j for j in range(k)]:
+            A[0:3, c:c + 3] = -C.T @ skew(g_n)
+            A[3:6, c:c + 3] = C.T @ skew(w)
+        N += A.T @ np.diag([(b - a) / vrw2] * 3 + [(b - a) / arw2] * 3) @ A
+    model = sc.sensor_model()
+    prior = [model.accel_bias_sigma] * 3 + [model.gyro_bias_sigma] * 3 + [1.0] * 3
+    prior += [math.sqrt(arw2 * (b - a)) for a, b in mot for _ in range(3)]
+    N += np.diag(1.0 / np.square(prior))
+    L = np.zeros((9, nx))
+    L[0:3, 6:9] = np.eye(3)
+    for j in range(m):
+        L[0:3, 9 + 3 * j:12 + 3 * j] = np.eye(3)
+    L[3:9, 0:6] = np.eye(6)
+    return np.sqrt(np.diag(L @ np.linalg.solve(N, L.T)))
+
+
 def _limits(est, sc, tr, ref_err=None):
     """The limit of each state (rad, m/s^2, rad/s; None where method.md gives none):
     ``(limit, noise limit)`` lists, and the single-position attitude error they hold
@@ -1018,6 +1064,10 @@ def _limits(est, sc, tr, ref_err=None):
             noise[3 + i], lead[3 + i] = vrw / math.sqrt(T), leak_a[i]
         if est.gyro_bias[i].observable:
             noise[6 + i], lead[6 + i] = arw / math.sqrt(T), leak_g[i]
+    if not one_pos and est.heading_source != "reference" and len(tr.motion_intervals):
+        # several orientations: the bound across them in place of the one-orientation noise
+        bound = _orientations_bound(sc, tr)
+        noise = [None if n is None else float(bound[i]) for i, n in enumerate(noise)]
     lim = [None if n is None else float(math.hypot(n, d)) for n, d in zip(noise, lead)]
     return lim, noise, eps
 

@@ -195,3 +195,22 @@ def test_the_accuracy_run_draws_the_reference_attitude_error_from_its_sigma():
         # and the limit of the biases carries what the reference's error leaks into them
         assert all(lm >= nl for lm, nl in zip(r["limit"][3:], r["noise_limit"][3:]))
     assert 0.42 <= sum(x * x for x in z) / len(z) <= 1.83, z
+
+
+def test_across_a_turn_the_noise_limit_is_the_bound_the_proposed_method_reaches():
+    # section 9's limits are for one orientation; across the 180 deg turn of two-position
+    # the tilt and the horizontal accelerometer biases are set by the gyro noise through
+    # the 10.5-s turn: ARW sqrt(10.5 s) / 2 of tilt, g times it of bias (6 times VRW/(g
+    # sqrt T)). The limit is eq. 23's Cramer-Rao bound over the true rest segments, and
+    # the proposed method's report after the turn (eq. 23's solve) sits at it
+    from aligner.service.bench import accuracy_run
+    from sim.scenario import load_scenario
+
+    sc = load_scenario("two-position")
+    r = accuracy_run("two-position", "proposed", 0)
+    turn = sc.errors.arw * math.sqrt(10.5) / 2.0
+    for i in (0, 1):
+        assert r["noise_limit"][i] == pytest.approx(turn, rel=0.05)
+        assert r["noise_limit"][3 + i] == pytest.approx(9.79 * turn, rel=0.05)
+    for lim, sg in zip(r["noise_limit"], r["sigma"]):
+        assert lim is not None and 0.95 <= sg / lim <= 1.05, (lim, sg)
