@@ -27,7 +27,8 @@ Sections (each timed in this process, on this machine, in the same run):
     whole stream (no early stop).
 ``accuracy``
     Both methods on the scenarios of ``config/scenarios``, biases drawn from the sensor
-    prior for each seed (so that NEES tests the filter, not the prior; gravity given as
+    prior for each seed and a reference attitude's error from its stated sigma (so that
+    NEES tests the filter, not the prior; gravity given as
     measured: tests/aligner/test_consistency.py), streamed in 1-s batches.
     ``rms_over_limit`` per state = RMS error over seeds / RMS of the limit of method.md
     section 9: biases ``VRW/sqrt(T)``, ``ARW/sqrt(T)``; tilt ``VRW/(g sqrt(T))`` and,
@@ -36,9 +37,12 @@ Sections (each timed in this process, on this machine, in the same run):
     ``ARW/(W cos L sqrt(T))`` and, in one orientation, root-sum-square with
     ``Dg_E/(W cos L) - tan L Da_E/g`` (tests/aligner/_runs.py), and for the biases the
     same attitude error carried into the body axes (``-C^T [g x] eps``, ``C^T [w_ie x]
-    eps``: what leaks into the flagged-observable axes at a tilt); ``T`` the scenario's
-    duration; null where section 9 gives no limit (an unobservable bias, a magnetic or
-    reference heading). ``rms_over_noise_limit``: the same against the noise terms alone;
+    eps``: what leaks into the flagged-observable axes at a tilt; a compass heading
+    carries the tilt's share, a reference attitude its drawn error); ``T`` the
+    scenario's duration; white noise with the quantization in (``LSB^2/12``); across a
+    turn, the Cramer-Rao bound of eq. 23 over the true rest segments with the gyro noise
+    through each motion (:func:`_orientations_bound`); null where section 9 gives no
+    limit (an unobservable bias, a magnetic or reference heading). ``rms_over_noise_limit``: the same against the noise terms alone;
     ``rms_over_sigma``: RMS of error / reported sigma per state; ``seeds_beyond_10_sigma``.
     ``nees``: mean over seeds of ``e^T P^-1 e`` over the states the report flags
     observable, with the 95% chi-square interval of that mean.
