@@ -42,8 +42,8 @@ Sections (each timed in this process, on this machine, in the same run):
     scenario's duration; white noise with the quantization in (``LSB^2/12``); across a
     turn, the Cramer-Rao bound of eq. 23 over the true rest segments with the gyro noise
     through each motion (:func:`_orientations_bound`); null where section 9 gives no
-    limit (an unobservable bias, a magnetic or reference heading). ``rms_over_noise_limit``: the same against the noise terms alone;
-    ``rms_over_sigma``: RMS of error / reported sigma per state; ``seeds_beyond_10_sigma``.
+    limit (an unobservable bias, a magnetic or reference heading).
+    ``rms_over_noise_limit``: the same against the noise terms alone; ``rms_over_sigma``: RMS of error / reported sigma per state; ``seeds_beyond_10_sigma``.
     ``nees``: mean over seeds of ``e^T P^-1 e`` over the states the report flags
     observable, with the 95% chi-square interval of that mean.
     ``converge_s``: median over seeds of the first time (from the first sample) the
@@ -947,6 +947,14 @@ def _aiding_for(sc, truth, reference_sigma_deg=REFERENCE_SIGMA_DEG, reference_er
                   mag_hard_iron=tuple(truth.hard_iron) if mag else (0.0, 0.0, 0.0))
 
 
+def _white_noise(sc):
+    """The scenario's white noise densities with its quantization in, ``LSB^2/12`` per
+    sample (section 9; as ``SensorModel.effective_vrw``): ``(VRW, ARW)``, SI."""
+    rate = sc.rate_hz
+    return (math.sqrt(sc.errors.vrw ** 2 + sc.errors.accel_lsb ** 2 / (12.0 * rate)),
+            math.sqrt(sc.errors.arw ** 2 + sc.errors.gyro_lsb ** 2 / (12.0 * rate)))
+
+
 def _orientations_bound(sc, tr):
     """The noise limit across orientations (sigmas of ``[eps at the end, b_a, b_g]``, body
     axes): the Cramer-Rao bound of eq. 23 over the true rest segments between the true
@@ -959,9 +967,8 @@ def _orientations_bound(sc, tr):
     from ..attitude import skew
     from ..earth import omega_ie_n
 
-    rate = sc.rate_hz
-    vrw2 = sc.errors.vrw ** 2 + sc.errors.accel_lsb ** 2 / (12.0 * rate)
-    arw2 = sc.errors.arw ** 2 + sc.errors.gyro_lsb ** 2 / (12.0 * rate)
+    vrw, arw = _white_noise(sc)
+    vrw2, arw2 = vrw * vrw, arw * arw
     g_n = np.array([0.0, 0.0, tr.site.g])
     w = omega_ie_n(tr.site.lat)
     t = np.asarray(tr.t)
@@ -1015,9 +1022,8 @@ def _limits(est, sc, tr, ref_err=None):
     tilt's single-position error (``d psi_m / d(roll, pitch)``, about tan(dip) per radian,
     at the true attitude and field): that heading error has no limit of its own here, but
     it is part of the attitude error that leaks into the gyro biases (about 0.3 of the
-    noise limit per horizontal axis on ``mems``). White noise includes quantization,
-    ``LSB^2/12`` per sample (section 9; ``SensorModel.vrw_eff``): ``VRW^2 + LSB_a^2 /
-    (12 rate)``, ``ARW^2 + LSB_g^2 / (12 rate)``."""
+    noise limit per horizontal axis on ``mems``). White noise includes quantization
+    (:func:`_white_noise`)."""
     from ..attitude import attitude_error, dcm_to_euler, euler_to_dcm, rotvec_to_dcm, skew, wrap_pi
     from ..coarse import magnetic_heading
     from ..earth import OMEGA_E, omega_ie_n
@@ -1025,9 +1031,7 @@ def _limits(est, sc, tr, ref_err=None):
     T = sc.duration_s
     g, L = tr.site.g, tr.site.lat
     wc = OMEGA_E * math.cos(L)
-    rate = sc.rate_hz
-    vrw = math.sqrt(sc.errors.vrw ** 2 + sc.errors.accel_lsb ** 2 / (12.0 * rate))
-    arw = math.sqrt(sc.errors.arw ** 2 + sc.errors.gyro_lsb ** 2 / (12.0 * rate))
+    vrw, arw = _white_noise(sc)
     C = tr.C_b_n[-1]
     Da, Dg = C @ tr.accel_bias[-1], C @ tr.gyro_bias[-1]
     gyrocompass = est.heading_source == "gyrocompass"
