@@ -147,13 +147,13 @@ def test_the_magnetic_single_position_limit_is_the_error_a_compass_alignment_mak
     # in one orientation the tilt takes the horizontal accelerometer bias, and the compass,
     # levelled with that tilt, turns by about tan(dip) per radian of it: the limit's attitude
     # error (whose Earth-rate leak is part of the gyro biases' limit) must be the error made,
-    # heading included (0.5-1.8 deg on these seeds; the tilt alone would predict 0)
+    # heading included (0.08-0.65 deg on these seeds; the tilt alone would predict 0)
     from aligner.service.bench import accuracy_run
 
     for seed in range(3):
         r = accuracy_run("mems", "proposed", seed, duration_s=60.0)
         pred, err = r["single_position_err"], r["err"][:3]
-        assert abs(pred[2]) > math.radians(0.05) or seed == 0
+        assert abs(pred[2]) > math.radians(0.05)
         assert all(abs(p - e) < math.radians(0.15) for p, e in zip(pred, err)), (seed, pred, err)
 
 
