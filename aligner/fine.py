@@ -17,9 +17,11 @@ covariance runs slowly.
   15-state recursion over the same data and aiding) plus the means' own noise. In
   several orientations eq. 23 over every rest interval is solved jointly for the biases,
   the attitude, and one attitude error per motion (the gyro noise the trajectory took
-  through it); the report is that solve's end attitude, biases and covariance (the
-  6-state filter still runs over the data, for its NIS, but its attitude random-walks
-  with the gyro noise through rest, where the truth does not move).
+  through it); without a compass or a reference attitude (which the solve does not
+  see) the report is that solve's end attitude, biases and covariance (the 6-state
+  filter still runs over the data, for its NIS, but its attitude random-walks with the
+  gyro noise through rest, where the truth does not move); with one, the 6-state
+  filter's attitude and the 15-state audit's covariance.
 
 Both report through :func:`aligner.observability.report`: unobservable bias
 combinations are set to zero and reported as such (section 8), never as numbers.
@@ -1207,7 +1209,12 @@ class Aligner:
                 C0, b_a, b_g, ls_cov, C_end = self._joint_solve(iv, rest, C0, p.b_g, 3)
                 p2 = self._new_pass(C0, b_a, b_g)
                 p2.fixed_U = (b_a, b_g)
-                p2.ls_solution = (C_end, ls_cov)
+                if not self.aiding.magnetometer and self.aiding.reference_rpy is None:
+                    # (eq. 23 knows the gyros and accelerometers only: a compass or a
+                    # reference tells the heading far better than its solve, which would
+                    # then hand back the coarse heading; there the 6-state filter's
+                    # attitude, with those updates, and the audit's covariance stand)
+                    p2.ls_solution = (C_end, ls_cov)
                 self._run(p2, iv, rest)
             self._pass = p2
             self.warnings.append(

@@ -79,3 +79,26 @@ def test_the_gyro_biases_carry_the_heading_error_the_tilt_gives_the_compass(meth
         e = np.array([a.value for a in est.gyro_bias]) - r.truth.gyro_bias[-1]
         z.append(float(u @ e) / float(np.sqrt(u @ est.P[6:9, 6:9] @ u)))
     assert 0.43 <= np.mean(np.square(z)) <= 1.82, np.round(z, 2)
+
+
+def test_after_a_turn_the_compass_heading_stands(tmp_path):
+    # after a turn the proposed method reports eq. 23's joint solve only where the gyros and
+    # accelerometers are all the aiding: the solve does not see the compass, and on a MEMS
+    # IMU it would hand back the coarse heading (1.4 deg RMS off over 12 seeds, at z 2)
+    # where the 6-state filter with the compass updates is 0.01 deg off
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parents[2] / "config" / "scenarios" / "mems.toml"
+    path = tmp_path / "mems-turn.toml"
+    path.write_text(src.read_text().replace('name = "mems"', 'name = "mems-turn"')
+                    + '\n[[motion]]\nkind = "yaw_turn"\nstart_s = 60.0\nangle_deg = 90.0\nrate_deg_s = 18.0\n')
+    sc = load_scenario(str(path))
+    for seed in range(3):
+        r = simulate(sc, seed, randomize_biases=True)
+        aid = Aiding(magnetometer=True, declination=r.truth.declination_rad, mag_hard_iron=tuple(r.truth.hard_iron))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            est = align(r.imu, r.truth.site, sc.sensor_model(), AlignConfig(method="proposed"), aid, chunk_s=1.0)
+        assert any("changed orientation" in w for w in est.warnings)
+        dy = (est.euler[2] - r.truth.euler_rad[-1][2] + np.pi) % (2 * np.pi) - np.pi
+        assert abs(np.rad2deg(dy)) < 0.1 and abs(dy) < 3 * est.euler_sigma[2], (seed, np.rad2deg([dy, est.euler_sigma[2]]))
