@@ -890,21 +890,33 @@ class Aligner:
         seg = np.cumsum(starts)
         m = int(seg[-1]) if len(seg) else 0
         dur = np.bincount(seg[moving] - 1, weights=iv.T[moving], minlength=m) if m else np.zeros(0)
-        n, nx = len(idx), 9 + 3 * m
-        A = np.zeros((n, 6, nx))
+        nx = 9 + 3 * m
+        A = np.zeros((len(idx), 6, 9))  # over (b_a, b_g, the attitude error at interval k)
         A[:, 0:3, 0:3] = np.eye(3)
         A[:, 3:6, 3:6] = np.eye(3)
         A[:, 0:3, 6:9] = Ja
         A[:, 3:6, 6:9] = Jg
-        before = seg[idx]
-        for j in range(m):
-            on = before > j
-            A[on, 0:3, 9 + 3 * j:12 + 3 * j] = Ja[on]
-            A[on, 3:6, 9 + 3 * j:12 + 3 * j] = Jg[on]
         y = np.concatenate([ya, yg], axis=1)
         Wt = np.concatenate([np.repeat(wa[:, None], 3, 1), np.repeat(wg[:, None], 3, 1)], axis=1)
-        N = np.einsum("kij,ki,kil->jl", A, Wt, A)
-        r = np.einsum("kij,ki,ki->j", A, Wt, y)
+        # the attitude error at k is e + d_1 + ... + d_s (s motions before k): sum the normal
+        # equations per s, then spread them over (e, d_j) with suffix sums (group s adds to
+        # every pair of e and d_j, j <= s), so the cost grows with m^2 blocks, not n x m^2
+        grp = seg[idx]
+        S = np.zeros((m + 1, 9, 9))
+        R = np.zeros((m + 1, 9))
+        np.add.at(S, grp, np.einsum("kij,ki,kil->kjl", A, Wt, A))
+        np.add.at(R, grp, np.einsum("kij,ki,ki->kj", A, Wt, y))
+        Ssuf = np.cumsum(S[::-1], axis=0)[::-1]  # Ssuf[t] = sum over s >= t
+        Rsuf = np.cumsum(R[::-1], axis=0)[::-1]
+        # attitude coordinates: e (the first), then d_1..d_m; d_j is in the groups s >= j
+        first = np.arange(m + 1)
+        both = np.maximum(first[:, None], first[None, :])
+        N = np.zeros((nx, nx))
+        N[0:6, 0:6] = Ssuf[0, 0:6, 0:6]
+        N[0:6, 6:] = np.concatenate(list(Ssuf[first, 0:6, 6:9]), axis=1)
+        N[6:, 0:6] = N[0:6, 6:].T
+        N[6:, 6:] = Ssuf[both][:, :, 6:9, 6:9].transpose(0, 2, 1, 3).reshape(3 * (m + 1), 3 * (m + 1))
+        r = np.concatenate([Rsuf[0, 0:6], Rsuf[first, 6:9].reshape(-1)])
         # the prior, as in the filter: zero-mean biases, and the attitude correction of the
         # carried-back trajectory as uncertain as the coarse attitude; each motion's own
         # attitude error zero-mean with the gyro noise of its duration
