@@ -172,3 +172,65 @@ def test_a_slow_conventional_filter_on_a_mems_gyro_is_flagged(method, rate, warn
     al.feed(r.imu[:200])
     flagged = any("measured inconsistent below 5 Hz" in w for w in al.warnings)
     assert flagged == warned
+
+
+def test_the_joint_solve_over_many_motions_is_the_dense_least_squares():
+    """Eq. 23's joint solve sums its normal equations per motion group and spreads them over
+    (e, d_1..d_m) with suffix sums; with 8 motions it must be the plain weighted least
+    squares over the dense design (each rest interval k: b_a, b_g, and e + d_1 + ... + d_s
+    for the s motions before it), to rounding."""
+    from aligner import earth
+    from aligner.attitude import skew
+    from aligner.strapdown import forward_trajectory
+
+    sc = load_scenario("two-position")
+    r = simulate(sc, 0, duration_s=400.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        a = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(method="proposed"), Aiding(zupt=True, position=True))
+        for i in range(0, len(r.imu), 100):
+            a.feed(r.imu[i:i + 100])
+        a.finalize()
+    iv, rest = a._all_intervals()
+    rest = rest.copy()
+    rest[np.linspace(300, len(rest) - 100, 7).astype(int)] = False  # 7 more one-interval "motions"
+    C0, bg0 = a.coarse.C_b_n, np.zeros(3)
+    b_a, b_g, e, cov, _ = a._multiposition_means(C0, iv, rest, bg0)
+
+    # the dense reference
+    idx = np.flatnonzero(rest)
+    moving = ~rest
+    seg = np.cumsum(moving & ~np.concatenate([[False], moving[:-1]]))
+    m = int(seg[-1])
+    assert m == 8
+    w_ie, g_n = earth.omega_ie_n(a.site.lat), np.array([0.0, 0.0, a.site.g])
+    Ct = np.transpose(forward_trajectory(C0, iv, rest, bg0, a.site.lat)[idx], (0, 2, 1))
+    T = iv.T[idx]
+    rows, ys, ws = [], [], []
+    va, vg = a.sensor.effective_vrw(a.rate) ** 2, a.sensor.effective_arw(a.rate) ** 2
+    for k in range(len(idx)):
+        D = np.zeros((6, 9 + 3 * m))
+        D[0:3, 0:3] = D[3:6, 3:6] = np.eye(3)
+        for c in [6] + [9 + 3 * j for j in range(seg[idx[k]])]:
+            D[0:3, c:c + 3] = -Ct[k] @ skew(g_n)
+            D[3:6, c:c + 3] = Ct[k] @ skew(w_ie)
+        rows.append(D)
+        ys.append(np.concatenate([iv.dv_sum[idx[k]] / T[k] + Ct[k] @ g_n, iv.alpha[idx[k]] / T[k] - Ct[k] @ w_ie]))
+        ws.append(np.repeat([T[k] / va, T[k] / vg], 3))
+    D, y, W = np.concatenate(rows), np.concatenate(ys), np.concatenate(ws)
+    prior = a._prior()
+    dur = np.bincount(seg[moving] - 1, weights=iv.T[moving], minlength=m)
+    N = D.T @ (W[:, None] * D) + np.diag(np.concatenate([1.0 / np.concatenate([prior[9:15], prior[6:9]]) ** 2,
+                                                         np.repeat(1.0 / (vg * dur), 3)]))
+    x = np.linalg.solve(N, D.T @ (W * y))
+    P = np.linalg.inv(N)
+    sig_b = np.sqrt(np.diag(P)[0:6])
+    assert np.all(np.abs(np.concatenate([b_a, b_g]) - x[0:6]) < 1e-6 * sig_b)
+    assert np.allclose(e, x[6:9], rtol=0.0, atol=1e-12)
+    L = np.zeros((9, 9 + 3 * m))
+    L[0:3, 6:9] = np.eye(3)
+    L[0:3, 9:] = np.tile(np.eye(3), m)
+    L[3:9, 0:6] = np.eye(6)
+    Pe = L @ P @ L.T
+    s = np.sqrt(np.diag(Pe))
+    assert np.max(np.abs(cov - Pe) / np.outer(s, s)) < 1e-8
