@@ -837,20 +837,20 @@ class Aligner:
         b_g = (p.sum_w - Cn_b @ w_ie) / p.sum_T
         return b_a, b_g
 
-    def _joint_solve(self, iv: Intervals, rest, C0, b_g, steps, tol=0.0):
+    def _joint_solve(self, iv: Intervals, rest, C0, b_g, steps, tol=0.0, hold_still=False):
         """Start attitude and biases from :meth:`_multiposition_means` iterated from
         ``C0`` (Gauss-Newton on the attitude correction; it stops early once a step is
         below ``tol`` rad). Also returns the last solve's covariance and end attitude."""
         b_a = np.zeros(3)
         cov = C_end = None
         for _ in range(steps):
-            b_a, b_g, e, cov, C_end = self._multiposition_means(C0, iv, rest, b_g)
+            b_a, b_g, e, cov, C_end = self._multiposition_means(C0, iv, rest, b_g, hold_still)
             C0 = rot3(e) @ C0
             if np.linalg.norm(e) < tol:
                 break
         return C0, b_a, b_g, cov, C_end
 
-    def _multiposition_means(self, C0, iv: Intervals, rest, b_g):
+    def _multiposition_means(self, C0, iv: Intervals, rest, b_g, hold_still=False):
         """Eq. 23 at every rest interval k along the trajectory ``C_k`` that starts at
         ``C0`` and follows the recorded gyros, with the true attitude
         ``exp([(e + d_k) x]) C_k``: ``b_a - C_k^T [g_n x] (e + d_k) = f~_k + C_k^T g_n`` and
@@ -865,27 +865,45 @@ class Aligner:
         accelerometer biases as known to VRW/sqrt(T) (0.41 micro-g on `two-position`,
         where the 10 s of the turn leave 4.6e-6 rad: 4.5 micro-g).
 
+        ``hold_still``: the trajectory is held also through the intervals of a flagged
+        motion that did not turn (the rest detector's 0.5-s windows flag up to a window on
+        either side of a motion: 2 s for the 1-s push of `bumped`); carried by the gyros
+        there it would take their noise for nothing. Not turning: the interval's rotation,
+        bias and Earth rate removed, within 5 sigma of the gyro noise (its norm over three
+        axes; a rate of about 3 deg/h over 0.2 s for a tactical gyro). Those intervals
+        stay out of the data.
+
         Returns ``b_a``, ``b_g``, ``e``, the covariance of the errors of the biases and of
         the attitude at the end (``e + sum d_j``), ordered ``[eps, b_a, b_g]``, and that
         attitude (the trajectory's end corrected by ``e + sum d_j``)."""
         w_ie = earth.omega_ie_n(self.site.lat)
         g_n = np.array([0.0, 0.0, self.site.g])
+        s = self.sensor
+        rest = np.asarray(rest, dtype=bool)
         idx = np.flatnonzero(rest)
         # the trajectory held through rest (the true attitude is constant there) and
         # carried by the gyros through motion
         Cs = forward_trajectory(C0, iv, rest, b_g, self.site.lat)
+        hold = rest
+        if hold_still and not rest.all():
+            mv = np.flatnonzero(~rest)
+            turn = body_rotations(iv, b_g)[mv] - np.einsum("kji,j->ki", Cs[mv], w_ie) * iv.T[mv, None]
+            still = np.einsum("ki,ki->k", turn, turn) <= 25.0 * s.effective_arw(self.rate) ** 2 * iv.T[mv]
+            if still.any():
+                hold = rest.copy()
+                hold[mv[still]] = True
+                Cs = forward_trajectory(C0, iv, hold, b_g, self.site.lat)
         Ct = np.transpose(Cs[idx], (0, 2, 1))  # C_k^T
         T = iv.T[idx]
         ya = iv.dv_sum[idx] / T[:, None] + Ct @ g_n
         yg = iv.alpha[idx] / T[:, None] - Ct @ w_ie
         Ja = -Ct @ skew(g_n)  # d(b_a eq.)/de
         Jg = Ct @ skew(w_ie)
-        s = self.sensor
         wa = T / s.effective_vrw(self.rate) ** 2
         wg = T / s.effective_arw(self.rate) ** 2
-        # motion segments: runs of intervals that are not rest; segs_before[k] of them
-        # start before interval k
-        moving = ~np.asarray(rest, dtype=bool)
+        # motion segments: runs of intervals the trajectory is carried through; seg[k] of
+        # them start at or before interval k
+        moving = ~hold
         starts = moving & ~np.concatenate([[False], moving[:-1]])
         seg = np.cumsum(starts)
         m = int(seg[-1]) if len(seg) else 0
@@ -1218,7 +1236,7 @@ class Aligner:
                 # (the 15-state audit's, reported before, put the heading sigma at 3
                 # times and the vertical gyro bias's at 170 times the errors made)
                 C0 = held_trajectory(p.nav.C_b_n, iv, rest, p.b_g, self.site.lat)[0]
-                C0, b_a, b_g, ls_cov, C_end = self._joint_solve(iv, rest, C0, p.b_g, 3)
+                C0, b_a, b_g, ls_cov, C_end = self._joint_solve(iv, rest, C0, p.b_g, 3, hold_still=True)
                 p2 = self._new_pass(C0, b_a, b_g)
                 p2.fixed_U = (b_a, b_g)
                 if not self.aiding.magnetometer and self.aiding.reference_rpy is None:

@@ -214,3 +214,15 @@ def test_across_a_turn_the_noise_limit_is_the_bound_the_proposed_method_reaches(
         assert r["noise_limit"][3 + i] == pytest.approx(9.79 * turn, rel=0.05)
     for lim, sg in zip(r["noise_limit"], r["sigma"]):
         assert lim is not None and 0.95 <= sg / lim <= 1.05, (lim, sg)
+
+
+def test_after_a_push_the_proposed_report_holds_the_trajectory_where_the_gyros_saw_no_turn():
+    # bumped: the rest detector flags 2 s (its 0.5-s windows) for the 1-s push. Carried by
+    # the gyros through all of it, the trajectory took twice the gyro noise and the report
+    # sat 1.2 times above the bound in the tilt and the accelerometer biases; held through
+    # the intervals that did not turn, it sits at the bound
+    from aligner.service.bench import accuracy_run
+
+    r = accuracy_run("bumped", "proposed", 0)
+    for lim, sg in zip(r["noise_limit"], r["sigma"]):
+        assert lim is not None and 0.95 <= sg / lim <= 1.05, (lim, sg)
