@@ -132,6 +132,18 @@ def magnetic_heading(mag_b, roll, pitch, declination):
     return float(declination - np.arctan2(m_h[1], m_h[0]))
 
 
+def magnetic_heading_tilt_slopes(mag_b, roll, pitch, declination, psi=None, h=1e-6):
+    """How the magnetic heading of :func:`magnetic_heading` moves with the tilt it is
+    levelled with: ``(d psi / d roll, d psi / d pitch)`` (about tan(dip) per radian), by
+    forward differences of ``h`` rad; ``psi`` the heading at ``(roll, pitch)`` if known."""
+    from .attitude import wrap_pi
+
+    if psi is None:
+        psi = magnetic_heading(mag_b, roll, pitch, declination)
+    return (float(wrap_pi(magnetic_heading(mag_b, roll + h, pitch, declination) - psi)) / h,
+            float(wrap_pi(magnetic_heading(mag_b, roll, pitch + h, declination) - psi)) / h)
+
+
 def inertial_frame(t, gyro, accel, lat, g, n_vectors: int = 16):
     """Inertial-frame coarse alignment (the family of PSINS ``aligni0``).
 

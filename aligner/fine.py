@@ -931,10 +931,10 @@ class Aligner:
         both = np.maximum(first[:, None], first[None, :])
         N = np.zeros((nx, nx))
         N[0:6, 0:6] = Ssuf[0, 0:6, 0:6]
-        N[0:6, 6:] = np.concatenate(list(Ssuf[first, 0:6, 6:9]), axis=1)
+        N[0:6, 6:] = Ssuf[:, 0:6, 6:9].transpose(1, 0, 2).reshape(6, -1)
         N[6:, 0:6] = N[0:6, 6:].T
         N[6:, 6:] = Ssuf[both][:, :, 6:9, 6:9].transpose(0, 2, 1, 3).reshape(3 * (m + 1), 3 * (m + 1))
-        r = np.concatenate([Rsuf[0, 0:6], Rsuf[first, 6:9].reshape(-1)])
+        r = np.concatenate([Rsuf[0, 0:6], Rsuf[:, 6:9].reshape(-1)])
         # the prior, as in the filter: zero-mean biases, and the attitude correction of the
         # carried-back trajectory as uncertain as the coarse attitude; each motion's own
         # attitude error zero-mean with the gyro noise of its duration
@@ -971,7 +971,7 @@ class Aligner:
         constant heading offset, which the systematic heading variance already carries.
         """
         from .attitude import dcm_to_euler
-        from .coarse import magnetic_heading
+        from .coarse import magnetic_heading, magnetic_heading_tilt_slopes
 
         a = self.aiding
         roll, pitch, yaw = dcm_to_euler(C)
@@ -983,9 +983,7 @@ class Aligner:
         # tan(dip) per radian): the report carries a tilt error, set by an unobservable
         # accelerometer bias, into the heading with it (the filter does not: the
         # magnetometer would then seem to tell the tilt, counting the coarse heading twice)
-        h = 1e-6
-        self._mag_tilt = (float(wrap_pi(magnetic_heading(m, roll + h, pitch, a.declination) - psi_m)) / h,
-                          float(wrap_pi(magnetic_heading(m, roll, pitch + h, a.declination) - psi_m)) / h)
+        self._mag_tilt = magnetic_heading_tilt_slopes(m, roll, pitch, a.declination, psi_m)
         y = np.array([float(wrap_pi(yaw - psi_m))])
         d = C[0, 0] ** 2 + C[1, 0] ** 2
         H = np.zeros((1, self._n_states))

@@ -931,8 +931,16 @@ def bench_soak(plan: Plan, tmp: Path, say=print) -> dict:
 REFERENCE_SIGMA_DEG = 1e-5  # the reference attitude's stated sigma per Euler angle
 
 
+def reference_error_for(sc, seed):
+    """The reference attitude's error for a seed (rad, roll/pitch/yaw), drawn from its
+    stated sigma, as the biases are drawn from their prior (None without a reference)."""
+    if not sc.aiding.reference:
+        return None
+    return np.random.default_rng([seed, 0x7EF]).normal(0.0, np.deg2rad(REFERENCE_SIGMA_DEG), 3)
+
+
 def _aiding_for(sc, truth, reference_sigma_deg=REFERENCE_SIGMA_DEG, reference_error=None):
-    """The aiding a scenario allows (as tests/aligner/_runs.py); ``reference_error``
+    """The aiding a scenario allows (the accuracy tests use it too); ``reference_error``
     (rad, roll/pitch/yaw) is added to the scenario's reference attitude."""
     from ..fine import Aiding
 
@@ -1024,8 +1032,8 @@ def _limits(est, sc, tr, ref_err=None):
     it is part of the attitude error that leaks into the gyro biases (about 0.3 of the
     noise limit per horizontal axis on ``mems``). White noise includes quantization
     (:func:`_white_noise`)."""
-    from ..attitude import attitude_error, dcm_to_euler, euler_to_dcm, rotvec_to_dcm, skew, wrap_pi
-    from ..coarse import magnetic_heading
+    from ..attitude import attitude_error, dcm_to_euler, euler_to_dcm, rotvec_to_dcm, skew
+    from ..coarse import magnetic_heading_tilt_slopes
     from ..earth import OMEGA_E, omega_ie_n
 
     T = sc.duration_s
@@ -1044,11 +1052,8 @@ def _limits(est, sc, tr, ref_err=None):
         if est.heading_source == "magnetometer":
             # the compass levelled with the tilted report turns with it: the report is
             # the truth tilted by eps, its yaw moved by a droll + b dpitch
-            m_b = C.T @ np.asarray(tr.mag_field_n, dtype=float)
             r0, p0, _ = dcm_to_euler(C)
-            psi0, h = magnetic_heading(m_b, r0, p0, 0.0), 1e-6
-            a = wrap_pi(magnetic_heading(m_b, r0 + h, p0, 0.0) - psi0) / h
-            b = wrap_pi(magnetic_heading(m_b, r0, p0 + h, 0.0) - psi0) / h
+            a, b = magnetic_heading_tilt_slopes(C.T @ np.asarray(tr.mag_field_n, dtype=float), r0, p0, 0.0)
             r1, p1, y1 = dcm_to_euler(rotvec_to_dcm(-eps) @ C)
             eps = attitude_error(euler_to_dcm(r1, p1, y1 + a * (r1 - r0) + b * (p1 - p0)), C)
     leak_a = -C.T @ skew(np.array([0.0, 0.0, g])) @ eps
@@ -1099,9 +1104,7 @@ def accuracy_run(name: str, method: str, seed: int, duration_s: float | None = N
         # a reference attitude in error by its own stated sigma, drawn per seed (as the
         # biases from their prior): with the exact truth every attitude sigma would be
         # the reference's allowance, not the error made
-        ref_err = None
-        if sc.aiding.reference:
-            ref_err = np.random.default_rng([seed, 0x7EF]).normal(0.0, np.deg2rad(REFERENCE_SIGMA_DEG), 3)
+        ref_err = reference_error_for(sc, seed)
         al = Aligner(site, sc.sensor_model(), AlignConfig(method=method), _aiding_for(sc, tr, reference_error=ref_err))
         step = max(1, int(round(sc.rate_hz)))
         t_first = float(imu.t[0])

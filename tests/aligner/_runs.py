@@ -9,27 +9,16 @@ import numpy as np
 
 from aligner.attitude import attitude_error
 from aligner.earth import Site
-from aligner.fine import AlignConfig, Aiding, align
+from aligner.fine import AlignConfig, align
+from aligner.service.bench import _aiding_for, reference_error_for
 from sim.scenario import load_scenario, simulate
 
 SEEDS = range(5)
 
 
 def aiding_for(sc, truth, reference_sigma_deg=1e-5, reference_error=None):
-    ref = None
-    if sc.aiding.reference:
-        ref = np.atleast_2d(truth.reference_euler_rad)[0] + (0.0 if reference_error is None else reference_error)
-        ref = tuple(float(x) for x in ref)
-    mag = sc.aiding.magnetometer
-    return Aiding(
-        zupt=sc.aiding.zupt,
-        position=sc.aiding.position,
-        reference_rpy=ref,
-        reference_sigma=(np.deg2rad(reference_sigma_deg),) * 3,
-        magnetometer=mag,
-        declination=truth.declination_rad if mag else None,
-        mag_hard_iron=tuple(truth.hard_iron) if mag else (0.0, 0.0, 0.0),
-    )
+    """The aiding a scenario allows: the benchmark's."""
+    return _aiding_for(sc, truth, reference_sigma_deg, reference_error)
 
 
 @functools.lru_cache(maxsize=None)
@@ -39,9 +28,7 @@ def run(name: str, method: str, seed: int, randomize: bool = False, measured_gra
     the benchmark's accuracy run), so that NEES tests the filter, not the priors."""
     sc = load_scenario(name)
     r = simulate(sc, seed, randomize_biases=randomize)
-    ref_err = None
-    if randomize and sc.aiding.reference:
-        ref_err = np.random.default_rng([seed, 0x7EF]).normal(0.0, np.deg2rad(1e-5), 3)
+    ref_err = reference_error_for(sc, seed) if randomize else None
     site = r.truth.site
     if measured_gravity:
         s = site.as_dict()
