@@ -32,7 +32,6 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
 
 from aligner import earth
 from aligner.attitude import skew
@@ -265,6 +264,10 @@ def gauss_markov(n: int, sigma: float, tau: float, dt: float, rng: np.random.Gen
     """
     if sigma == 0 or n == 0:
         return np.zeros((n, 3))
+    # imported here: scipy.signal takes about a second to import, which every start of
+    # the emulator would pay, and no shipped scenario has a bias instability
+    from scipy.signal import lfilter
+
     phi = float(np.exp(-dt / tau))
     x0 = rng.standard_normal(3) * sigma
     w = rng.standard_normal((n, 3)) * (sigma * np.sqrt(1.0 - phi * phi))
