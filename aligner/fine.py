@@ -213,6 +213,7 @@ class Aligner:
         self.phase = "coarse"
         self._coarse_buf: list[ImuBatch] = []
         self._pending: list[ImuBatch] = []  # samples awaiting a rest verdict / interval end
+        self._coarse_judged = self._fine_judged = None  # the verdict time each step last took samples up to
         self._intervals: list[Intervals] = []  # blocks in time order: merged, then consolidated, then recent
         self._rest: list[np.ndarray] = []
         self._n_merged = 0  # leading blocks of coarsened rest
@@ -327,6 +328,9 @@ class Aligner:
         """Collect the first ``coarse_s`` of uninterrupted rest; restart on motion. What
         follows the window stays pending for the fine filter."""
         judged = self._judged_until()
+        if judged == self._coarse_judged:
+            return  # no new verdict since the last step: nothing to take (a small feed)
+        self._coarse_judged = judged
         allb = ImuBatch.concat(self._pending)
         # the samples are in time order, so the judged ones are a prefix
         j = int(np.searchsorted(allb.t, judged + 1e-9, side="right"))
@@ -521,6 +525,11 @@ class Aligner:
 
     def _fine_step(self):
         judged = self._judged_until()
+        if judged == self._fine_judged:
+            # no new verdict since the last step, so no interval can have completed (the
+            # step before took every one that had): the samples wait, unjoined
+            return
+        self._fine_judged = judged
         allb = ImuBatch.concat(self._pending)
         if len(allb) == 0:
             return

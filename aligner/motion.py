@@ -71,6 +71,8 @@ class RestDetector:
         self._buf_t.append(np.asarray(t))
         self._buf_g.append(np.asarray(gyro))
         self._buf_a.append(np.asarray(accel))
+        if math.floor((float(t[-1]) - self.t_window_start) / self.window + 1e-9) <= 0:
+            return out  # no window completed: the samples wait (joining them at every small feed is quadratic)
         tt = np.concatenate(self._buf_t)
         gg = np.concatenate(self._buf_g)
         aa = np.concatenate(self._buf_a)

@@ -116,6 +116,11 @@ class Session:
     notes : warnings to carry into the result (e.g. the residual-bias note)
     """
 
+    #: vehicle s between the copies kept for a motion that does not stop: a copy per batch
+    #: of the live service's 0.1 s, and no more often for smaller batches (a copy costs
+    #: about a millisecond, which a batch of one or two samples would pay every time)
+    SNAPSHOT_EVERY_S = 0.05
+
     def __init__(self, site, sensor, aiding: Aiding, options: SessionOptions | None = None,
                  convergence: Convergence | None = None, input_info: dict | None = None, notes=()):
         self.site, self.sensor, self.aiding = site, sensor, aiding
@@ -241,7 +246,8 @@ class Session:
             if len(batch) < 2:
                 self._hold = batch
                 return None
-        if al.phase == "fine" and self._snapshot is None:
+        if al.phase == "fine" and self._snapshot is None and (
+                not self._ring or self._ring[-1][0] is None or self.t_last - self._ring[-1][0] >= self.SNAPSHOT_EVERY_S):
             # copies from before the latest batches: the rest before a motion that the
             # detector reports a window late
             self._ring.append((self.t_last, al.snapshot()))

@@ -38,6 +38,35 @@ def test_batches_of_any_size_give_the_whole_array_result(method):
             assert a.value == pytest.approx(b.value, rel=1e-6, abs=1e-12)
 
 
+@pytest.mark.parametrize("method", ["conventional", "proposed"])
+def test_batches_of_one_to_four_samples_give_the_whole_array_result(method):
+    """A feed of a sample or two completes no detector window and no filter interval
+    most of the time (both then only keep the samples, without joining them); the result
+    is the whole array's (to its rounding), across the coarse window, the start of the fine
+    filter and the push of ``bumped``."""
+    sc = load_scenario("bumped")
+    r = simulate(sc, 1, duration_s=230.0)
+    cfg = AlignConfig(method=method, coarse_s=20.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        whole = align(r.imu, r.truth.site, sc.sensor_model(), cfg)
+        al = Aligner(r.truth.site, sc.sensor_model(), cfg)
+        sizes = np.random.default_rng(3).integers(1, 5, len(r.imu))
+        ends = np.cumsum(sizes)
+        ends = np.append(ends[ends < len(r.imu)], len(r.imu))
+        for i0, i1 in zip(np.append(0, ends[:-1]), ends):
+            al.feed(r.imu[i0:i1])
+        small = al.finalize()
+    assert len(ends) > 0.3 * len(r.imu)
+    assert len(whole.motion_events) == len(small.motion_events) == 1
+    assert np.allclose(whole.C_b_n, small.C_b_n, atol=1e-9)
+    for a, b in zip(whole.gyro_bias + whole.accel_bias, small.gyro_bias + small.accel_bias):
+        assert a.observable == b.observable
+        assert a.sigma == pytest.approx(b.sigma, rel=1e-6)
+        if a.value is not None:
+            assert a.value == pytest.approx(b.value, rel=1e-6, abs=1e-12)
+
+
 def test_estimate_can_be_read_during_the_run():
     sc, r, aid = _setup()
     al = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(), aid)
