@@ -121,17 +121,20 @@ class Plan:
     soak_fine_s: float = 90.0  # fine alignment per rest (the daemon's --fine-s)
     soak_pause_after_s: float = 40.0  # the 3-s pause, this far into the second rest
     profile: bool = False  # profile the core (cProfile) and keep its top functions
+    live_warmup_s: float = 1.0  # s at the start of each live run left out of the latencies
+    live_floor_s: float = 10.0  # s of the bare reader at 1 kHz (bench_live_floor)
 
 
 def plan_for(quick: bool, seeds: int | None = None) -> Plan:
     if quick:
         # a smoke run: every section once, each as short as still exercises it (two rests
         # of the soak with 30-s fine alignments, 90 vehicle s of memory)
-        return Plan("quick", core_s=45.0, core_repeats=1, replay_s=5.0, replay_coarse_s=2.0, live_s=1.5,
-                    live_coarse_s=0.5, live_variant_s=0.0, vehicles=2, vehicles_rate_hz=100.0, vehicles_s=1.5, memory_emulated_s=90.0,
+        return Plan("quick", core_s=45.0, core_repeats=1, replay_s=5.0, replay_coarse_s=2.0, live_s=0.8,
+                    live_coarse_s=0.5, live_variant_s=0.0, vehicles=2, vehicles_rate_hz=100.0, vehicles_s=0.8, memory_emulated_s=90.0,
                     memory_speed=60.0, memory_start_s=30.0, scenarios=("self-tactical",), seeds=seeds or 2,
                     accuracy_duration_s=60.0, paper=False, workers=1, soak_emulated_s=200.0, soak_speed=60.0,
-                    soak_period_s=100.0, soak_fine_s=30.0, soak_pause_after_s=10.0)
+                    soak_period_s=100.0, soak_fine_s=30.0, soak_pause_after_s=10.0,
+                    live_warmup_s=0.3, live_floor_s=0.3)
     return Plan("full", core_s=300.0, core_repeats=3, replay_s=120.0, replay_coarse_s=30.0, live_s=30.0,
                 live_coarse_s=5.0, live_variant_s=10.0, vehicles=10, vehicles_rate_hz=400.0, vehicles_s=30.0, memory_emulated_s=3600.0,
                 memory_speed=50.0, memory_start_s=120.0, scenarios=None, seeds=seeds or 50,
@@ -440,6 +443,119 @@ print(json.dumps({"sent_per_port": sent, "ports": len(ports), "wall_s": time.per
 """
 
 
+#: the least a Python reader pays for the live latency target: a fresh interpreter with
+#: nothing but the standard library that waits (``poll``) for the datagrams and reads them
+#: (mode "stamp": with the kernel's arrival stamp, as the link's reader does; "plain":
+#: without; ``round_s`` > 0: what gathered, once a round) and does nothing else with them
+#: (no decoding, no estimator). Its latency is the reader's alone; its CPU is the floor
+#: under any service that hands each sample on within the target. It ends 0.2 s after the
+#: sender stops, or at the deadline.
+_FLOOR = r"""
+import json, resource, select, socket, struct, sys, time
+port, deadline_s, mode, round_s = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3], float(sys.argv[4])
+stamp = mode == "stamp"
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+if stamp:
+    s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+s.bind(("127.0.0.1", port))
+s.settimeout(0.0)
+ts = struct.Struct("@qq")
+buf = bytearray(2048)
+view = memoryview(buf)
+anc = socket.CMSG_SPACE(ts.size)
+p = select.poll()
+p.register(s.fileno(), select.POLLIN)
+print("ready", flush=True)
+lat, n, t_first, c_first, t_last, c_last = [], 0, None, None, None, None
+end = time.monotonic() + deadline_s
+while time.monotonic() < end:
+    if round_s and n:
+        time.sleep(round_s)  # rounds: what gathered meanwhile is read at once
+    if not p.poll(100):
+        if t_last is not None and time.monotonic() - t_last > 0.2:
+            break  # the sender has stopped
+        continue
+    try:
+        while True:
+            if stamp:
+                k, ancdata, _, _ = s.recvmsg_into([view], anc)
+                now = time.monotonic()
+                off = now - time.time()
+                for level, kind, data in ancdata:
+                    if kind == SO_TIMESTAMPNS and len(data) >= ts.size:
+                        sec, nsec = ts.unpack_from(data)
+                        lat.append(now - min(now, sec + nsec * 1e-9 + off))
+            else:
+                s.recv_into(buf)
+                now = time.monotonic()
+            n += 1
+            if t_first is None:
+                r = resource.getrusage(resource.RUSAGE_SELF)
+                t_first, c_first = now, r.ru_utime + r.ru_stime
+            t_last = now
+    except BlockingIOError:
+        pass
+r = resource.getrusage(resource.RUSAGE_SELF)
+c_last = r.ru_utime + r.ru_stime
+lat.sort()
+q = lambda f: 1e3 * lat[min(len(lat) - 1, int(f * len(lat)))] if lat else None
+wall = (t_last - t_first) if n > 1 else 0.0
+print(json.dumps({"read": n, "wall_s": wall, "cpu_percent": 100.0 * (c_last - c_first) / wall if wall > 0 else None,
+                  "latency_ms_p50": q(0.5), "latency_ms_p99": q(0.99)}))
+"""
+
+
+def bench_live_floor(frames_path: Path, rate_hz: float, duration_s: float) -> dict:
+    """The bare reader (:data:`_FLOOR`) against the same sender as the live run, three
+    times: with the kernel's arrival stamps (its latency, and the CPU of a reader that
+    stamps as the link does), with plain reads (the CPU alone), and with plain reads in
+    rounds of :data:`FLOOR_ROUND_S` (fewer wakes, as late as the target allows)."""
+    res = _floor_run(frames_path, rate_hz, duration_s, "stamp")
+    plain = _floor_run(frames_path, rate_hz, duration_s, "plain")
+    res["cpu_percent_unstamped"] = plain["cpu_percent"]
+    res["read_unstamped"] = plain["read"]
+    rounds = _floor_run(frames_path, rate_hz, duration_s, "plain", FLOOR_ROUND_S)
+    res["cpu_percent_rounds"] = rounds["cpu_percent"]
+    res["read_rounds"] = rounds["read"]
+    res["round_s"] = FLOOR_ROUND_S
+    res["rate_hz"], res["duration_s"] = rate_hz, duration_s
+    res["method"] = ("a fresh interpreter (standard library only) that polls the socket and reads each datagram as it "
+                     "arrives, and does nothing else: the CPU floor under a service that hands each sample on within "
+                     "milliseconds (the live run's sender, same rate); cpu_percent with the kernel's arrival stamps "
+                     "read (recvmsg, as the link reads, and what the latency is measured from), "
+                     "cpu_percent_unstamped with plain reads (recv_into), cpu_percent_rounds with plain reads of "
+                     "what gathered in rounds round_s apart")
+    return res
+
+
+#: s, the floor's third reader: plain reads in rounds this far apart, the longest that
+#: could still meet a 2-ms p99 (a sample waits up to a round, then is decoded and used)
+FLOOR_ROUND_S = 0.0015
+
+
+def _floor_run(frames_path: Path, rate_hz: float, duration_s: float, mode: str, round_s: float = 0.0) -> dict:
+    import subprocess
+
+    port = _free_port()
+    child = subprocess.Popen([sys.executable, "-S", "-c", _FLOOR, str(port), repr(duration_s + 20.0), mode,
+                              repr(round_s)], stdout=subprocess.PIPE, text=True)
+    try:
+        if child.stdout.readline().strip() != "ready":
+            raise RuntimeError("the bare reader did not start")
+        sender = subprocess.run([sys.executable, "-S", "-c", _SENDER, str(frames_path), str(port), repr(rate_hz),
+                                 repr(duration_s)], capture_output=True, text=True, timeout=duration_s + 30.0)
+        out, _ = child.communicate(timeout=30.0)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    res = json.loads(out.strip().splitlines()[-1])
+    res["sent"] = json.loads(sender.stdout.strip().splitlines()[-1])["sent_per_port"]
+    return res
+
+
 def _timed_live_class():
     from .live import LiveAligner
 
@@ -517,7 +633,8 @@ def _timed_live_class():
     return _TimedLive
 
 
-async def _live_async(n, rate_hz, duration_s, coarse_s, frames_path, site, sensor, conv, estimate_every_s=None):
+async def _live_async(n, rate_hz, duration_s, coarse_s, frames_path, site, sensor, conv, estimate_every_s=None,
+                      warmup_s=1.0):
     from .live import RunOptions
     from .session import SessionOptions
 
@@ -545,7 +662,7 @@ async def _live_async(n, rate_hz, duration_s, coarse_s, frames_path, site, senso
     feed_cpu = sum(lv._bench_feed_cpu for lv in lives) - f0
     per = []
     for lv in lives:
-        lat, unfed = lv.latencies()
+        lat, unfed = lv.latencies(warmup_s)
         per.append({"latencies": lat, "unfed": unfed, "arrived": len(lv._bench_arrivals), "dropped": lv._dropped(),
                     "rate_hz": lv.input_info.get("rate_hz"), "phase": lv.phase,
                     "estimate_every_s": lv.opts.estimate_every_s})
@@ -598,7 +715,7 @@ def bench_live(plan: Plan, tmp: Path, say=print) -> dict:
             frames[(rate, dur)] = (fp, _frames_file(fp, rate, dur + 2.0))
         fp, fr = frames[(rate, dur)]
         res = asyncio.run(_live_async(n, rate, dur, plan.live_coarse_s, fp, fr["truth"].site,
-                                      fr["scenario"].sensor_model(), conv, every))
+                                      fr["scenario"].sensor_model(), conv, every, plan.live_warmup_s))
         runs[label] = s = _live_summary(res, n, rate, dur)
         say(f"live {label}: {n} x {rate:g} Hz for {dur:g} s, estimator every {s['estimate_every_s']:g} s: latency p50 "
             f"{_fmt(s['latency_ms_p50'], '.2f')} ms, p99 {_fmt(s['latency_ms_p99'], '.2f')} ms, CPU "
@@ -616,10 +733,23 @@ def bench_live(plan: Plan, tmp: Path, say=print) -> dict:
         "vehicles": {k: many[k] for k in keys},
         "method": "LiveAligner on udpin loopback (send on); sender: a subprocess, one datagram per HIGHRES_IMU at the "
                   "rate (1-Hz HEARTBEAT among them); latency = Session.feed return - link arrival stamp (the kernel's "
-                  "receive time of the datagram, SO_TIMESTAMPNS), first second left out; CPU = this process's "
+                  f"receive time of the datagram, SO_TIMESTAMPNS), the first {plan.live_warmup_s:g} s left out; "
+                  "CPU = this process's "
                   "user+system time / wall time (the sender is another process); "
                   "cpu_percent_estimator = thread CPU inside Session.feed",
     }
+    if plan.live_floor_s:
+        fp = frames[(1000.0, plan.live_s)][0]
+        if plan.live_floor_s > plan.live_s + 2.0:
+            fp = tmp / "frames_floor.bin"
+            _frames_file(fp, 1000.0, plan.live_floor_s + 2.0)
+        out["floor"] = fl = bench_live_floor(fp, 1000.0, plan.live_floor_s)
+        say(f"live floor: a bare Python reader of each datagram at 1 kHz ({fl['read']} read in "
+            f"{fl['wall_s']:.1f} s): latency p50 {_fmt(fl['latency_ms_p50'], '.3f')} ms, p99 "
+            f"{_fmt(fl['latency_ms_p99'], '.3f')} ms, CPU {_fmt(fl['cpu_percent'], '.1f')}% of a core "
+            f"({_fmt(fl['cpu_percent_unstamped'], '.1f')}% without the arrival stamps, "
+            f"{_fmt(fl['cpu_percent_rounds'], '.1f')}% reading in {1e3 * fl['round_s']:g}-ms rounds) before any "
+            f"decoding or estimating")
     if "estimate_every_2ms" in runs:
         v = runs["estimate_every_2ms"]
         out["variants"] = {"estimate_every_s=0.002": {k: v[k] for k in ("duration_s", "latency_ms_p50", "latency_ms_p99",
@@ -1165,8 +1295,15 @@ def accuracy_run(name: str, method: str, seed: int, duration_s: float | None = N
             "hist": hist, "trace": traces if trace else None}
 
 
+def _chi2_ppf(p, dof):
+    """The chi-square quantile (``scipy.stats.chi2.ppf`` to 2e-16), through scipy.special:
+    scipy.stats takes a second to import."""
+    from scipy.special import chdtri
+
+    return chdtri(dof, 1.0 - np.asarray(p, dtype=float))
+
+
 def _summarize_accuracy(runs: list) -> dict:
-    from scipy.stats import chi2
 
     out = {}
     for r in runs:
@@ -1191,7 +1328,7 @@ def _summarize_accuracy(runs: list) -> dict:
             ns = [r for r in rs if r["nees"] is not None]
             nees = float(np.mean([r["nees"] for r in ns])) if ns else None
             dof = sum(r["dof"] for r in ns)
-            lo, hi = (chi2.ppf([0.025, 0.975], dof) / len(ns)) if ns else (None, None)
+            lo, hi = (_chi2_ppf([0.025, 0.975], dof) / len(ns)) if ns else (None, None)
             conv = [r["converge_s"] for r in rs if r["converge_s"] is not None]
             he = [r["heading_err"] for r in rs if r["heading_err"] is not None]
             hs = [r["heading_sigma"] for r in rs if r["heading_sigma"] is not None]
@@ -1214,7 +1351,7 @@ def _summarize_accuracy(runs: list) -> dict:
                 # the printed heading's own test (in one orientation it is not in ``nees``):
                 # mean z^2 over the seeds that printed one, with its 95% chi-square interval
                 "heading_nees": float(np.mean([(e / s) ** 2 for e, s in hz])) if hz else None,
-                "heading_nees_interval_95": ([float(x) for x in chi2.ppf([0.025, 0.975], len(hz)) / len(hz)]
+                "heading_nees_interval_95": ([float(x) for x in _chi2_ppf([0.025, 0.975], len(hz)) / len(hz)]
                                              if hz else None),
                 "heading_withheld": (sum(r["heading_err"] is None for r in rs)
                                      if any(r["heading_source"] == "gyrocompass" for r in rs) else 0),
@@ -1317,6 +1454,14 @@ def targets_rows(doc) -> list:
         p99 = lv["latency_ms_p99"]
         rows.append(("live 1 kHz latency p99, ms", _fmt(p99, ".2f"), "<= 2", p99 is not None and p99 <= 2.0))
         rows.append(("live 1 kHz CPU, % of a core", _fmt(lv["cpu_percent"], ".1f"), "<= 5", lv["cpu_percent"] <= 5.0))
+        fl = lv.get("floor")
+        if fl and fl.get("cpu_percent") is not None:
+            # not a target: what the latency target costs at the least (met only if it is under the CPU's)
+            rows.append(("  floor: a bare reader at 1 kHz, p99 ms; CPU %",
+                         f"{_fmt(fl['latency_ms_p99'], '.2f')}; {fl['cpu_percent']:.1f} "
+                         f"({_fmt(fl['cpu_percent_unstamped'], '.1f')} unstamped, "
+                         f"{_fmt(fl['cpu_percent_rounds'], '.1f')} in {1e3 * fl['round_s']:g}-ms rounds)",
+                         "(what p99 <= 2 costs)", None))
         vh = lv["vehicles"]
         full = vh["count"] >= TARGETS["vehicles"] and vh["requested_rate_hz"] >= TARGETS["vehicles_rate_hz"]
         rows.append((f"{vh['count']} vehicles x {vh['requested_rate_hz']:g} Hz, drops (+ missing)",
@@ -1412,6 +1557,15 @@ def write_report(doc: dict, out_dir) -> Path:
               "thread) at 1 kHz; the rest is the event loop (datagrams, parsing, decoding, publishing).",
               f"The service hands samples to the estimator every {lv['estimate_every_s']:g} s "
               "(`RunOptions.estimate_every_s`), which bounds the latency from below."]
+        fl = lv.get("floor")
+        if fl:
+            L += ["", f"The floor: {fl['method']}. Over {fl['duration_s']:g} s it read {fl['read']} datagrams at "
+                  f"p50 {_fmt(fl['latency_ms_p50'], '.3f')} ms, p99 {_fmt(fl['latency_ms_p99'], '.3f')} ms, for "
+                  f"{_fmt(fl['cpu_percent'], '.1f')}% of a core ({_fmt(fl['cpu_percent_unstamped'], '.1f')}% with "
+                  f"plain reads, which cannot tell the latency; {_fmt(fl['cpu_percent_rounds'], '.1f')}% reading what "
+                  f"gathered every {1e3 * fl['round_s']:g} ms, the longest round that could still meet the latency "
+                  "target). A service that meets the 2-ms target wakes at least that often, so this is what it spends "
+                  "before decoding a message or using a sample; the CPU target is 5%."]
     mm = doc.get("memory")
     if mm:
         L += ["", "## Memory", "", mm["run"] + ".", "",

@@ -76,6 +76,13 @@ def test_live_and_vehicles(bench):
     assert v["count"] == 2 and v["requested_rate_hz"] == 100.0 and _pos(v["rate_hz"])
     assert isinstance(v["dropped"], int) and v["dropped"] >= 0 and v["sent"] > 0
     assert _pos(v["latency_ms_p99"]) and _pos(v["cpu_percent"])
+    # the bare reader under the latency target: it read the sender's datagrams (IMU and
+    # heartbeat) and stamped them
+    fl = lv["floor"]
+    assert fl["read"] >= fl["sent"] * 0.9 > 0
+    assert _pos(fl["latency_ms_p50"]) and fl["latency_ms_p99"] >= fl["latency_ms_p50"] and _pos(fl["cpu_percent"])
+    assert fl["read_unstamped"] >= fl["sent"] * 0.9 and _pos(fl["cpu_percent_unstamped"])
+    assert fl["read_rounds"] >= fl["sent"] * 0.9 and _pos(fl["cpu_percent_rounds"]) and fl["round_s"] < 0.002
 
 
 def test_memory(bench):
