@@ -1617,13 +1617,18 @@ def write_report(doc: dict, out_dir) -> Path:
     if plots is None:
         L.append("matplotlib is not installed (an optional extra): no plots; the tables above hold the figures.")
     else:
+        plots, failed = plots
         L += [f"![{p.stem}]({p.name})" for p in plots] or ["(nothing to plot)"]
+        if failed:
+            L += ["", f"The plots after these stopped on an error (the figures are in the tables above): {failed}"]
     path = d / "bench.md"
     path.write_text("\n".join(L) + "\n")
     return path
 
 
 def _plots(doc, d: Path):
+    """The PNG plots: ``(paths, error)``, the error (a sentence, or None) of the plot that
+    stopped them; None without matplotlib."""
     try:
         import matplotlib
 
@@ -1692,9 +1697,9 @@ def _plots(doc, d: Path):
                     fig.savefig(p, dpi=90)
                     plt.close(fig)
                     out.append(p)
-    except Exception:  # a plot must not cost the report
-        pass
-    return out
+    except Exception as exc:  # noqa: BLE001 - a plot must not cost the report, and says why it is missing
+        return out, f"{type(exc).__name__}: {exc}"
+    return out, None
 
 
 # --------------------------------------------------------------------------- command

@@ -128,7 +128,7 @@ def test_accuracy_structure(bench):
         assert a["heading_source"] == "gyrocompass"
 
 
-def test_report_written_without_matplotlib(bench):
+def test_report_written_with_or_without_matplotlib(bench):
     _, doc, tmp = bench
     text = (tmp / "report" / "bench.md").read_text()
     assert text.startswith("# aligner bench (quick)")
@@ -138,6 +138,14 @@ def test_report_written_without_matplotlib(bench):
         import matplotlib  # noqa: F401
     except ImportError:
         assert "matplotlib is not installed" in text
+        return
+    # (the optional extra, where it is installed): every plot written, linked, a PNG
+    assert "stopped on an error" not in text
+    names = ["heading_sigma", "nees"] + [f"error_self-tactical_{m}" for m in METHODS]
+    for name in names:
+        png = tmp / "report" / f"{name}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert f"![{name}]({name}.png)" in text
 
 
 def test_bad_options_are_one_sentence_errors(capsys):
