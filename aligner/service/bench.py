@@ -1069,9 +1069,24 @@ def reference_error_for(sc, seed):
     return np.random.default_rng([seed, 0x7EF]).normal(0.0, np.deg2rad(REFERENCE_SIGMA_DEG), 3)
 
 
-def _aiding_for(sc, truth, reference_sigma_deg=REFERENCE_SIGMA_DEG, reference_error=None):
+def declination_error_for(sc, seed):
+    """The compass's systematic heading error for a seed (rad), drawn from the allowance
+    the filter states for it (``Aiding.mag_heading_sigma``: the declination model and the
+    calibration residual) and given to the filter as an error of the declination, as the
+    reference's error is drawn from its sigma (None without a magnetometer). The simulated
+    compass has no such error of its own, so without this draw the allowance would be in
+    every sigma and in no error."""
+    from ..fine import Aiding
+
+    if not sc.aiding.magnetometer:
+        return None
+    return float(np.random.default_rng([seed, 0xDEC]).normal(0.0, Aiding.mag_heading_sigma))
+
+
+def _aiding_for(sc, truth, reference_sigma_deg=REFERENCE_SIGMA_DEG, reference_error=None, declination_error=None):
     """The aiding a scenario allows (the accuracy tests use it too); ``reference_error``
-    (rad, roll/pitch/yaw) is added to the scenario's reference attitude."""
+    (rad, roll/pitch/yaw) is added to the scenario's reference attitude, and
+    ``declination_error`` (rad) to the site's declination."""
     from ..fine import Aiding
 
     ref = None
@@ -1081,7 +1096,7 @@ def _aiding_for(sc, truth, reference_sigma_deg=REFERENCE_SIGMA_DEG, reference_er
     mag = sc.aiding.magnetometer
     return Aiding(zupt=sc.aiding.zupt, position=sc.aiding.position, reference_rpy=ref,
                   reference_sigma=(np.deg2rad(reference_sigma_deg),) * 3, magnetometer=mag,
-                  declination=truth.declination_rad if mag else None,
+                  declination=(truth.declination_rad + (declination_error or 0.0)) if mag else None,
                   mag_hard_iron=tuple(truth.hard_iron) if mag else (0.0, 0.0, 0.0))
 
 
@@ -1138,7 +1153,7 @@ def _orientations_bound(sc, tr):
     return np.sqrt(np.diag(L @ np.linalg.solve(N, L.T)))
 
 
-def _limits(est, sc, tr, ref_err=None):
+def _limits(est, sc, tr, ref_err=None, decl_err=None):
     """The limit of each state (rad, m/s^2, rad/s; None where method.md gives none):
     ``(limit, noise limit)`` lists, and the single-position attitude error they hold
     (rad, (3,); zeros where the data see the whole attitude).
@@ -1152,7 +1167,9 @@ def _limits(est, sc, tr, ref_err=None):
     ``b^_g - b_g = C^T [w_ie x] eps`` (the unobservable horizontal parts leak into the
     flagged-observable axes at a tilt). With a reference attitude the attitude's error is
     the reference's own, ``ref_err`` (rad, (3,) eps; section 8: "the bias accuracy is
-    limited by the reference"), and it leaks into the biases the same way. The heading term is taken without the small
+    limited by the reference"), and it leaks into the biases the same way; a compass's
+    heading is off by the declination's error, ``decl_err`` (rad), in any orientation, and
+    that leaks into the gyro biases. The heading term is taken without the small
     angle: ``atan2(Dg_E, W cos L + Dg_N) - tan L Da_E/g`` (as tests/aligner/_runs.py), and its gyro leak
     ``C^T (I - R_z(eps_D)) w_ie`` (a 3 deg/h tactical bias turns it by tens of degrees).
 
@@ -1179,13 +1196,14 @@ def _limits(est, sc, tr, ref_err=None):
         eps = np.asarray(ref_err, dtype=float).copy()
     if one_pos:
         eps[:2] = Da[1] / g, -Da[0] / g
-        if est.heading_source == "magnetometer":
-            # the compass levelled with the tilted report turns with it: the report is
-            # the truth tilted by eps, its yaw moved by a droll + b dpitch
-            r0, p0, _ = dcm_to_euler(C)
-            a, b = magnetic_heading_tilt_slopes(C.T @ np.asarray(tr.mag_field_n, dtype=float), r0, p0, 0.0)
-            r1, p1, y1 = dcm_to_euler(rotvec_to_dcm(-eps) @ C)
-            eps = attitude_error(euler_to_dcm(r1, p1, y1 + a * (r1 - r0) + b * (p1 - p0)), C)
+    if est.heading_source == "magnetometer":
+        # the compass levelled with the tilted report turns with it: the report is the
+        # truth tilted by eps, its yaw moved by a droll + b dpitch and by the error of the
+        # declination it was given
+        r0, p0, _ = dcm_to_euler(C)
+        a, b = magnetic_heading_tilt_slopes(C.T @ np.asarray(tr.mag_field_n, dtype=float), r0, p0, 0.0)
+        r1, p1, y1 = dcm_to_euler(rotvec_to_dcm(-eps) @ C)
+        eps = attitude_error(euler_to_dcm(r1, p1, y1 + a * (r1 - r0) + b * (p1 - p0) + (decl_err or 0.0)), C)
     leak_a = -C.T @ skew(np.array([0.0, 0.0, g])) @ eps
     leak_g = C.T @ skew(omega_ie_n(L)) @ eps
     if one_pos and gyrocompass and not (est.gyro_bias[0].observable and est.gyro_bias[1].observable):
@@ -1235,7 +1253,9 @@ def accuracy_run(name: str, method: str, seed: int, duration_s: float | None = N
         # biases from their prior): with the exact truth every attitude sigma would be
         # the reference's allowance, not the error made
         ref_err = reference_error_for(sc, seed)
-        al = Aligner(site, sc.sensor_model(), AlignConfig(method=method), _aiding_for(sc, tr, reference_error=ref_err))
+        decl_err = declination_error_for(sc, seed)  # (the same for the compass's allowance)
+        al = Aligner(site, sc.sensor_model(), AlignConfig(method=method),
+                     _aiding_for(sc, tr, reference_error=ref_err, declination_error=decl_err))
         step = max(1, int(round(sc.rate_hz)))
         t_first = float(imu.t[0])
         hist, traces = [], []
@@ -1285,7 +1305,7 @@ def accuracy_run(name: str, method: str, seed: int, duration_s: float | None = N
         from ..attitude import euler_to_dcm
 
         ref_eps = attitude_error(euler_to_dcm(*(np.atleast_2d(tr.reference_euler_rad)[0] + ref_err)), tr.C_b_n[-1])
-    lim, noise, eps_sp = _limits(est, sc, tr, ref_eps)
+    lim, noise, eps_sp = _limits(est, sc, tr, ref_eps, decl_err)
     return {"scenario": name, "method": method, "seed": seed, "err": err.tolist(), "limit": lim, "noise_limit": noise,
             "single_position_err": eps_sp.tolist(),
             "nees": nees, "dof": len(keep), "converge_s": conv_s, "heading_source": est.heading_source,

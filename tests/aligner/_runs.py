@@ -10,32 +10,35 @@ import numpy as np
 from aligner.attitude import attitude_error
 from aligner.earth import Site
 from aligner.fine import AlignConfig, align
-from aligner.service.bench import _aiding_for, reference_error_for
+from aligner.service.bench import _aiding_for, declination_error_for, reference_error_for
 from sim.scenario import load_scenario, simulate
 
 SEEDS = range(5)
 
 
-def aiding_for(sc, truth, reference_sigma_deg=1e-5, reference_error=None):
+def aiding_for(sc, truth, reference_sigma_deg=1e-5, reference_error=None, declination_error=None):
     """The aiding a scenario allows: the benchmark's."""
-    return _aiding_for(sc, truth, reference_sigma_deg, reference_error)
+    return _aiding_for(sc, truth, reference_sigma_deg, reference_error, declination_error)
 
 
 @functools.lru_cache(maxsize=None)
 def run(name: str, method: str, seed: int, randomize: bool = False, measured_gravity: bool = False):
     """Simulate and align; return (estimate, truth, scenario). ``randomize``: the biases
     drawn from the sensor prior and a reference attitude in error by its own sigma (as
-    the benchmark's accuracy run), so that NEES tests the filter, not the priors."""
+    the benchmark's accuracy run), and a compass's declination in error by the filter's
+    allowance for it, so that NEES tests the filter, not the priors."""
     sc = load_scenario(name)
     r = simulate(sc, seed, randomize_biases=randomize)
     ref_err = reference_error_for(sc, seed) if randomize else None
+    decl_err = declination_error_for(sc, seed) if randomize else None
     site = r.truth.site
     if measured_gravity:
         s = site.as_dict()
         site = Site(s["lat_deg"], s["lon_deg"], s["alt_m"], gravity_m_s2=s["gravity_m_s2"])
     with warnings.catch_warnings(record=True):
         warnings.simplefilter("always")
-        est = align(r.imu, site, sc.sensor_model(), AlignConfig(method=method), aiding_for(sc, r.truth, reference_error=ref_err))
+        est = align(r.imu, site, sc.sensor_model(), AlignConfig(method=method),
+                    aiding_for(sc, r.truth, reference_error=ref_err, declination_error=decl_err))
     return est, r.truth, sc
 
 

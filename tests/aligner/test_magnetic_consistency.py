@@ -17,11 +17,16 @@ from sim.scenario import load_scenario, simulate
 
 
 def test_magnetic_heading_covariance_follows_the_tilt():
+    from aligner.service.bench import declination_error_for
+
     sc = load_scenario("mems")
     nees, z = [], []
     for seed in range(16):
         r = simulate(sc, seed, randomize_biases=True, duration_s=60.0)
-        aid = Aiding(magnetometer=True, declination=r.truth.declination_rad, mag_hard_iron=tuple(r.truth.hard_iron))
+        # the declination in error by the 0.5 deg the filter allows for a real compass's
+        # calibration and declination error (the simulated compass has neither)
+        decl = r.truth.declination_rad + declination_error_for(sc, seed)
+        aid = Aiding(magnetometer=True, declination=decl, mag_hard_iron=tuple(r.truth.hard_iron))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             est = align(r.imu, r.truth.site, sc.sensor_model(), AlignConfig(), aid)
@@ -30,11 +35,11 @@ def test_magnetic_heading_covariance_follows_the_tilt():
         nees.append(float(eps @ np.linalg.solve(P, eps)))
         dy = (est.euler[2] - r.truth.euler_rad[-1][2] + np.pi) % (2 * np.pi) - np.pi
         z.append(dy / est.euler_sigma[2])
-    # 16 seeds x 3 dof: the mean of chi2(48)/16 lies in [2.2, 3.9] with 95 % probability. Not
-    # overconfident; somewhat conservative (about 2.1 here) because the heading carries the
-    # 0.5 deg allowance for a real compass's calibration and declination error, which the
-    # simulated compass does not have. Without the tilt term the mean is about 10^4.
-    assert 1.0 < np.mean(nees) < 3.9, np.mean(nees)
+    # 16 seeds x 3 dof: the mean of chi2(48)/16 lies in [2.2, 3.9] with 95 % probability.
+    # Without the drawn declination error the allowance is in the covariance and in no
+    # error (the mean was about 2.1, and 2.21 over 48 seeds, where the interval starts at
+    # 2.36; 3.31 with it); without the tilt term the mean is about 10^4.
+    assert 2.2 < np.mean(nees) < 3.9, np.mean(nees)
     assert np.max(np.abs(z)) < 3.5 and np.sqrt(np.mean(np.square(z))) < 1.5
 
 
