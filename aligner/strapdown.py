@@ -257,10 +257,15 @@ def sample_steps(t, t_before: float) -> np.ndarray:
 def compensate(iv: Intervals, k: int, b_a, b_g):
     """Bias-compensated rotation vector ``phi`` and body velocity increment of interval k.
 
-    First order in the bias (the dropped terms are ``(b T)^2``: 2.5e-7 rad for a MEMS
-    gyro bias of 0.3 deg/s over 0.1 s; 100 times that over 1-s intervals, which was
-    checked not to be what makes the conventional filter inconsistent at 1 Hz with a
-    MEMS gyro: README, speed section).
+    First order in the bias, and the one second-order term that matters kept: the
+    sculling term's bias product ``(b_g x b_a) T^2 / 2`` (exact; 90 micro-g of specific
+    force over a 0.2-s interval for MEMS biases of 0.5 deg/s and 30 mg, which the
+    conventional filter read into the vertical accelerometer bias after a turn, RMS z 4.3).
+    The dropped terms are ``(b_g T)^2``: 2.5e-7 rad for a MEMS gyro bias of 0.3 deg/s over
+    0.1 s (100 times that over 1-s intervals, checked not to be what makes the conventional
+    filter inconsistent at 1 Hz with a MEMS gyro: README, speed section), and at rest
+    ``b_g x (b_g x f) T^2 / 6`` of specific force, 6 micro-g for a 3.5-sigma MEMS gyro bias
+    over 0.2 s.
     """
     return compensate_rows(float(iv.T[k]), iv.alpha[k] + iv.beta[k], iv.c_con[k], iv.dv_sum[k] + iv.dv_rot[k],
                            iv.s_tdv[k], iv.s_thdt[k], b_a, b_g)
@@ -277,9 +282,14 @@ def compensate_rows(T, ab, cc, dd, st, sh, b_a, b_g):
     phi = np.array([ab[0] - g0 * T - 0.5 * (g1 * c2 - g2 * c1),
                     ab[1] - g1 * T - 0.5 * (g2 * c0 - g0 * c2),
                     ab[2] - g2 * T - 0.5 * (g0 * c1 - g1 * c0)])
-    dvb = np.array([dd[0] - a0 * T - (g1 * s2 - g2 * s1) - (h1 * a2 - h2 * a1),
-                    dd[1] - a1 * T - (g2 * s0 - g0 * s2) - (h2 * a0 - h0 * a2),
-                    dd[2] - a2 * T - (g0 * s1 - g1 * s0) - (h0 * a1 - h1 * a0)])
+    # the sculling term's bias product, (b_g x b_a) sum(tau_mid dt) = (b_g x b_a) T^2 / 2
+    # exactly: second order, but a MEMS gyro and accelerometer bias (0.5 deg/s, 30 mg)
+    # make it 90 micro-g over a 0.2-s interval, ten times what an alignment reads the
+    # accelerometer bias to
+    hT2 = 0.5 * T * T
+    dvb = np.array([dd[0] - a0 * T - (g1 * s2 - g2 * s1) - (h1 * a2 - h2 * a1) + hT2 * (g1 * a2 - g2 * a1),
+                    dd[1] - a1 * T - (g2 * s0 - g0 * s2) - (h2 * a0 - h0 * a2) + hT2 * (g2 * a0 - g0 * a2),
+                    dd[2] - a2 * T - (g0 * s1 - g1 * s0) - (h0 * a1 - h1 * a0) + hT2 * (g0 * a1 - g1 * a0)])
     return phi, dvb
 
 

@@ -49,6 +49,28 @@ def test_first_order_bias_compensation_matches_re_integration():
         assert np.max(np.abs(dvb - dv0)) < 2e-6
 
 
+def test_the_sculling_terms_bias_product_is_compensated():
+    # MEMS-sized biases (0.46 deg/s, 30-40 mg) with a large cross product, over 0.2-s
+    # intervals at rest: (b_g x b_a) T^2 / 2 is 39 micro-g of specific force, which the
+    # first-order compensation left in (and the conventional filter read into the vertical
+    # accelerometer bias after a turn). With it the re-integration is matched to 0.3 micro-g.
+    r = simulate("mems", seed=1, duration_s=60.0)
+    imu = r.imu
+    b_g = np.array([8e-3, -6e-3, 5e-3])
+    b_a = np.array([0.3, 0.25, -0.3])
+    dt = imu.dt()
+    starts = sd.interval_starts(imu.t, imu.t[0] - dt[0], 0.2)
+    raw = sd.preintegrate(imu.t, imu.gyro, imu.accel, dt, starts)
+    exact = sd.preintegrate(imu.t, imu.gyro - b_g, imu.accel - b_a, dt, starts)
+    worst = 0.0
+    for k in range(len(raw)):
+        _, dvb = sd.compensate(raw, k, b_a, b_g)
+        _, dv0 = sd.compensate(exact, k, np.zeros(3), np.zeros(3))
+        worst = max(worst, float(np.max(np.abs(dvb - dv0))) / raw.T[k])
+    assert np.max(np.abs(np.cross(b_g, b_a))) * 0.1 > 3e-4  # the term is there to be missed
+    assert worst < 1e-5, worst  # m/s^2 (1 micro-g)
+
+
 def test_carry_back_inverts_the_forward_attitude():
     r = simulate("two-position", seed=2, duration_s=320.0)
     tr = r.truth
