@@ -309,6 +309,26 @@ def _unknown_heading(C_rep, Prep, sigma_g, w_ie_n):
     return _with_heading_moments(Prep, V_lin, wc, u, v, (np.pi**2 / 3.0, 0.0, 1.0, 1.5, 0.5, 0.0))[0]
 
 
+def _heading_tied_axes(C, sigma_heading, k=2.0):
+    """Body gyro axes that lie along the unobservable east bias at some heading within
+    ``k`` sigmas of a prior-limited gyrocompass heading: (3,) bool.
+
+    In one orientation the east gyro bias is the heading's (unobservable), the north one
+    is read against Earth rate, and which body axis is north is known only as well as the
+    heading. Judged at the reported heading alone, an axis came out along north (and
+    observable) just when that heading was about two of its sigmas off, 30 deg on
+    ``self-tactical``, which is when the axis's bias carries the heading's bend: 10-11 of
+    400 seeds printed a horizontal gyro bias 2.3-3.4 sigma off, all one-signed. An axis
+    is observable only if its share along east, ``h^2 sin^2(alpha)`` (``h`` its
+    horizontal part, ``alpha`` its angle from the north-south line), stays below
+    :data:`ALONG_UNOBSERVABLE` over the heading's range."""
+    n, e = C[0], C[1]  # each body axis's north and east components
+    h2 = n * n + e * e
+    alpha = np.arctan2(np.abs(e), np.abs(n))
+    worst = np.sin(np.minimum(alpha + k * float(sigma_heading), np.pi / 2)) ** 2
+    return h2 * worst >= ALONG_UNOBSERVABLE
+
+
 def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, method, phase, t,
            n_samples, duration, fine_rest_s, warnings, detector, nis, mag_tilt=None,
            w_ie_n=None) -> Estimate:
@@ -360,11 +380,13 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     heading_source = coarse.heading_source
     warnings = list(warnings)
     bent = np.zeros(6)  # share of each bias's variance from the gyrocompass heading's bend
+    tied = np.zeros(6, bool)  # a gyro axis whose observability the heading's own range decides
     if heading_source == "gyrocompass" and not att_obs[2] and w_ie_n is not None:
         # heading along an unobservable direction: weigh every heading, not the tangent
         omega_b = C_b_n.T @ w_ie_n + np.asarray(b_g, dtype=float)
-        C_rep, b_g_new, Prep, _, bend = _gyrocompass_heading(C_rep, omega_b, Prep, prior[12:15], w_ie_n)
+        C_rep, b_g_new, Prep, sig_h, bend = _gyrocompass_heading(C_rep, omega_b, Prep, prior[12:15], w_ie_n)
         bent = np.concatenate([np.zeros(3), bend])
+        tied[3:] = _heading_tied_axes(C_rep, sig_h)
         b_rep = np.concatenate([b_rep[:3], b_g_new])
         J = euler_jacobian(C_rep)
         Pe = J @ Prep[0:3, 0:3] @ J.T
@@ -394,7 +416,8 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     along = np.diag(proj_b)
     axes = []
     for i in range(6):
-        obs = bool(bsig[i] < OBSERVABLE_RATIO * bprior[i] and along[i] < ALONG_UNOBSERVABLE and bent[i] < 0.5)
+        obs = bool(bsig[i] < OBSERVABLE_RATIO * bprior[i] and along[i] < ALONG_UNOBSERVABLE and bent[i] < 0.5
+                   and not tied[i])
         axes.append(AxisReport(float(b_rep[i]) if obs else None, float(bsig[i]), obs))
     cr, cp, cy = (float(x) for x in dcm_to_euler(coarse.C_b_n))
     return Estimate(

@@ -185,3 +185,21 @@ def test_no_heading_keeps_what_a_mems_gyro_bias_is_known_to():
             z.append((ax.value - rr.truth.gyro_bias[-1][i]) / ax.sigma)
     z = np.array(z)
     assert np.max(np.abs(z)) < 3.5 and np.sqrt(np.mean(z**2)) < 1.5, np.round(z, 2)
+
+
+def test_a_gyro_axis_along_north_only_at_the_reported_heading_is_not_reported():
+    # judged at the reported heading alone, a body axis came out along north (and its
+    # bias observable) just when that heading was about two of its sigmas off: on
+    # self-tactical (true yaw 45 deg) 10-11 of 400 seeds printed a horizontal gyro bias,
+    # each 2.3-3.4 sigma off and all one-signed (seeds 175, 182, 185: heading 29-31 deg
+    # off at a sigma of 14-17). Over the heading's +-2 sigma that axis may lie along east.
+    from aligner.observability import _heading_tied_axes
+    from aligner.service.bench import accuracy_run
+
+    C = euler_to_dcm(np.deg2rad(2.0), np.deg2rad(-1.5), np.deg2rad(5.0))  # body x 5 deg from north
+    assert list(_heading_tied_axes(C, np.deg2rad(1.0))) == [False, True, False]  # y is along east
+    assert list(_heading_tied_axes(C, np.deg2rad(15.0))) == [True, True, False]  # x may be too; z never
+    for seed in (175, 182, 185):
+        r = accuracy_run("self-tactical", "proposed", seed)
+        assert abs(np.rad2deg(r["heading_err"])) > 25.0 and r["dof"] == 2, r["seed"]
+        assert r["err"][6] != r["err"][6] and r["err"][7] != r["err"][7], (seed, r["err"][6:8])  # null (NaN)
