@@ -36,11 +36,17 @@ class Correction(NamedTuple):
     dof: int
 
 
+def chi2_ppf(prob, dof):
+    """The chi-square quantile (``scipy.stats.chi2.ppf`` to 2e-16), array-valued in
+    ``prob``, through scipy.special: scipy.stats takes over a second to import."""
+    from scipy.special import chdtri
+
+    return chdtri(dof, 1.0 - np.asarray(prob, dtype=float))
+
+
 def chi2_gate(dof: int, prob: float = 0.9999) -> float:
     """The chi-square threshold that a consistent innovation exceeds with ``1 - prob``."""
-    from scipy.stats import chi2  # imported here: scipy.stats takes over a second to import
-
-    return float(chi2.ppf(prob, dof))
+    return float(chi2_ppf(prob, dof))
 
 
 def correct(x, P, y, H, R, gate: float | None = None, nis_rows: int | None = None):

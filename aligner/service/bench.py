@@ -1315,15 +1315,9 @@ def accuracy_run(name: str, method: str, seed: int, duration_s: float | None = N
             "hist": hist, "trace": traces if trace else None}
 
 
-def _chi2_ppf(p, dof):
-    """The chi-square quantile (``scipy.stats.chi2.ppf`` to 2e-16), through scipy.special:
-    scipy.stats takes a second to import."""
-    from scipy.special import chdtri
-
-    return chdtri(dof, 1.0 - np.asarray(p, dtype=float))
-
-
 def _summarize_accuracy(runs: list) -> dict:
+    from ..kalman import chi2_ppf
+
 
     out = {}
     for r in runs:
@@ -1348,7 +1342,7 @@ def _summarize_accuracy(runs: list) -> dict:
             ns = [r for r in rs if r["nees"] is not None]
             nees = float(np.mean([r["nees"] for r in ns])) if ns else None
             dof = sum(r["dof"] for r in ns)
-            lo, hi = (_chi2_ppf([0.025, 0.975], dof) / len(ns)) if ns else (None, None)
+            lo, hi = (chi2_ppf([0.025, 0.975], dof) / len(ns)) if ns else (None, None)
             conv = [r["converge_s"] for r in rs if r["converge_s"] is not None]
             he = [r["heading_err"] for r in rs if r["heading_err"] is not None]
             hs = [r["heading_sigma"] for r in rs if r["heading_sigma"] is not None]
@@ -1371,7 +1365,7 @@ def _summarize_accuracy(runs: list) -> dict:
                 # the printed heading's own test (in one orientation it is not in ``nees``):
                 # mean z^2 over the seeds that printed one, with its 95% chi-square interval
                 "heading_nees": float(np.mean([(e / s) ** 2 for e, s in hz])) if hz else None,
-                "heading_nees_interval_95": ([float(x) for x in _chi2_ppf([0.025, 0.975], len(hz)) / len(hz)]
+                "heading_nees_interval_95": ([float(x) for x in chi2_ppf([0.025, 0.975], len(hz)) / len(hz)]
                                              if hz else None),
                 "heading_withheld": (sum(r["heading_err"] is None for r in rs)
                                      if any(r["heading_source"] == "gyrocompass" for r in rs) else 0),

@@ -35,18 +35,25 @@ def test_mechanization_follows_a_180_deg_turn_at_the_filter_rate():
 def test_first_order_bias_compensation_matches_re_integration():
     r = simulate("bumped", seed=1, duration_s=205.0)
     i0 = np.searchsorted(r.truth.t, 199.0)
-    imu = r.imu[i0:]
     b_g = np.array([3e-3, -2e-3, 4e-3])  # rad/s: a MEMS-sized bias
     b_a = np.array([0.2, -0.1, 0.3])
+    for dphi, ddv, _ in _compensation_errors(r.imu[i0:], b_a, b_g, 0.1):
+        assert dphi < 1e-8
+        assert ddv < 2e-6
+
+
+def _compensation_errors(imu, b_a, b_g, period):
+    """Per interval: the largest difference of the compensated rotation vector (rad) and
+    velocity increment (m/s) from those of the samples re-integrated without the biases,
+    and the interval's length."""
     dt = imu.dt()
-    starts = sd.interval_starts(imu.t, imu.t[0] - dt[0], 0.1)
+    starts = sd.interval_starts(imu.t, imu.t[0] - dt[0], period)
     raw = sd.preintegrate(imu.t, imu.gyro, imu.accel, dt, starts)
     exact = sd.preintegrate(imu.t, imu.gyro - b_g, imu.accel - b_a, dt, starts)
     for k in range(len(raw)):
         phi, dvb = sd.compensate(raw, k, b_a, b_g)
         phi0, dv0 = sd.compensate(exact, k, np.zeros(3), np.zeros(3))
-        assert np.max(np.abs(phi - phi0)) < 1e-8
-        assert np.max(np.abs(dvb - dv0)) < 2e-6
+        yield float(np.max(np.abs(phi - phi0))), float(np.max(np.abs(dvb - dv0))), float(raw.T[k])
 
 
 def test_the_sculling_terms_bias_product_is_compensated():
@@ -55,18 +62,9 @@ def test_the_sculling_terms_bias_product_is_compensated():
     # first-order compensation left in (and the conventional filter read into the vertical
     # accelerometer bias after a turn). With it the re-integration is matched to 0.3 micro-g.
     r = simulate("mems", seed=1, duration_s=60.0)
-    imu = r.imu
     b_g = np.array([8e-3, -6e-3, 5e-3])
     b_a = np.array([0.3, 0.25, -0.3])
-    dt = imu.dt()
-    starts = sd.interval_starts(imu.t, imu.t[0] - dt[0], 0.2)
-    raw = sd.preintegrate(imu.t, imu.gyro, imu.accel, dt, starts)
-    exact = sd.preintegrate(imu.t, imu.gyro - b_g, imu.accel - b_a, dt, starts)
-    worst = 0.0
-    for k in range(len(raw)):
-        _, dvb = sd.compensate(raw, k, b_a, b_g)
-        _, dv0 = sd.compensate(exact, k, np.zeros(3), np.zeros(3))
-        worst = max(worst, float(np.max(np.abs(dvb - dv0))) / raw.T[k])
+    worst = max(ddv / T for _, ddv, T in _compensation_errors(r.imu, b_a, b_g, 0.2))
     assert np.max(np.abs(np.cross(b_g, b_a))) * 0.1 > 3e-4  # the term is there to be missed
     assert worst < 1e-5, worst  # m/s^2 (1 micro-g)
 
