@@ -83,20 +83,52 @@ class HeadingCheck:
 
 
 MAX_HEADING_SIGMA = np.deg2rad(20.0)  # a gyrocompass heading with a larger sigma is not printed
+#: a measured horizontal rate is refused as "beyond Earth rate" only past this many sigmas of
+#: the bias prior, the profile's noise and the measured scatter of the mean together
+HEADING_EXCESS_K = 3.0
 
 
-def heading_check(lat, T, gyro_bias_sigma, arw, *, max_sigma=None, w_h_measured=None) -> HeadingCheck:
+def mean_standard_error(t, x, block_s=1.0, min_blocks=8):
+    """Standard error of the time mean of ``x`` (N, k) from the spread of block means.
+
+    Blocks are at least ``block_s`` s long and there are at least ``min_blocks`` of them
+    where the span allows (longer blocks when it does: correlated noise, sway and
+    vibration are then counted, which the spread of single samples would not). This is the
+    floor of any sigma for a constant estimated from the mean (method.md section 11).
+    Returns (k,) in the unit of ``x``; NaN with fewer than three blocks.
+    """
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(x, dtype=float)
+    span = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+    n_blocks = int(span // block_s) if span > 0 else 0
+    if n_blocks < 3:
+        return np.full(x.shape[1], np.nan)
+    n_blocks = min(n_blocks, max(min_blocks, int(span // max(block_s, span / 16.0))))
+    edges = np.searchsorted(t, t[0] + span * np.arange(n_blocks + 1) / n_blocks, side="left")
+    edges[-1] = len(t)
+    counts = np.diff(edges)
+    ok = counts > 0
+    means = np.add.reduceat(x, edges[:-1][ok], axis=0) / counts[ok, None]
+    if len(means) < 3:
+        return np.full(x.shape[1], np.nan)
+    return np.std(means, axis=0, ddof=1) / np.sqrt(len(means))
+
+
+def heading_check(lat, T, gyro_bias_sigma, arw, *, max_sigma=None, w_h_measured=None, w_h_sigma=0.0) -> HeadingCheck:
     """Can a gyrocompass find heading over a window of ``T`` s?
 
     The horizontal gyro uncertainty is the bias prior and the noise over the window,
-    ``s = sqrt(sigma_bg^2 + ARW^2 / T)``; the heading sigma is ``s / (W cos L)``. Above
+    ``s = sqrt(sigma_bg^2 + ARW^2 / T + w_h_sigma^2)`` (``w_h_sigma`` the measured
+    standard error of the mean rate, which holds what the profile's white noise does not:
+    correlated noise, sway, vibration); the heading sigma is ``s / (W cos L)``. Above
     ``max_sigma`` (or within 1 deg of a pole) heading is not available. A measured
-    horizontal rate far above ``W cos L`` (more than 3 s) also says the gyro bias
-    swamps Earth rate.
+    horizontal rate beyond ``W cos L`` by more than :data:`HEADING_EXCESS_K` ``s`` says a
+    gyro bias or motion swamps Earth rate; a smaller excess still leaves the direction of
+    the horizontal rate, and goes into the heading sigma.
     """
     max_sigma = MAX_HEADING_SIGMA if max_sigma is None else max_sigma
     Wn = earth.OMEGA_E * abs(np.cos(lat))
-    s = float(np.hypot(gyro_bias_sigma, arw / np.sqrt(max(T, 1e-9))))
+    s = float(np.sqrt(gyro_bias_sigma**2 + arw**2 / max(T, 1e-9) + float(w_h_sigma) ** 2))
     if abs(np.rad2deg(lat)) > 89.0:
         return HeadingCheck(False, np.inf, np.inf, f"latitude {np.rad2deg(lat):.2f} deg: the horizontal Earth rate vanishes near a pole")
     ratio = s / Wn
@@ -109,13 +141,22 @@ def heading_check(lat, T, gyro_bias_sigma, arw, *, max_sigma=None, w_h_measured=
             f"gyros cannot see Earth rate: their uncertainty {s / (np.pi / 180 / 3600):.3g} deg/h is {ratio:.2g} times "
             f"the horizontal Earth rate {Wn / (np.pi / 180 / 3600):.3g} deg/h",
         )
-    if w_h_measured is not None and w_h_measured > Wn + 3 * s:
+    if w_h_measured is not None and w_h_measured > Wn + HEADING_EXCESS_K * s:
         return HeadingCheck(
             False,
             sigma,
             ratio,
-            f"measured horizontal rate {w_h_measured / (np.pi / 180 / 3600):.3g} deg/h exceeds Earth rate: gyro bias or motion",
+            f"measured horizontal rate {w_h_measured / (np.pi / 180 / 3600):.3g} deg/h exceeds Earth rate "
+            f"{Wn / (np.pi / 180 / 3600):.3g} deg/h by more than {HEADING_EXCESS_K:g} sigma "
+            f"({s / (np.pi / 180 / 3600):.2g} deg/h): gyro bias or motion",
         )
+    excess = max(0.0, float(w_h_measured) - Wn) if w_h_measured is not None else 0.0
+    if excess > 0.0:
+        # the direction still gives the heading; the excess widens the filter's start
+        # sigma (the report's heading density weighs it properly: a bias along Earth rate
+        # narrows the heading, one across it widens it)
+        ratio = float(np.hypot(s, excess) / Wn)
+        sigma = float(np.arctan(ratio))
     return HeadingCheck(True, sigma, ratio, "")
 
 
@@ -222,11 +263,15 @@ def coarse_align(
     mag_heading_sigma=np.deg2rad(1.0),
     method="auto",
     disturbed=False,
+    w_mean_sigma=None,
 ) -> CoarseResult:
     """Coarse alignment over a resting window, with the heading test of method.md.
 
     ``method``: "analytic" (eq. 21 projected), "inertial" (sway tolerant), or "auto"
-    (inertial when ``disturbed`` says the window held sway or vibration). When the
+    (inertial when ``disturbed`` says the window held sway, vibration or a rotation the
+    gyros saw). ``w_mean_sigma`` (3,) rad/s is the measured standard error of the mean
+    rate (:func:`mean_standard_error`): it widens the heading test's margin and sigma to
+    what the data show. When the
     gyros cannot resolve Earth rate a :class:`HeadingUnavailableWarning` is raised
     and heading comes from the magnetometer (``mag_b`` mean, ``declination``) or is
     reported unavailable.
@@ -235,8 +280,13 @@ def coarse_align(
     w = np.mean(gyro, axis=0)
     T = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     d = -f / np.linalg.norm(f)
-    w_h = float(np.linalg.norm(w - d * (w @ d)))
-    hc = heading_check(lat, T, gyro_bias_sigma, arw, w_h_measured=w_h)
+    w_hv = w - d * (w @ d)
+    w_h = float(np.linalg.norm(w_hv))
+    w_h_sigma = 0.0
+    if w_mean_sigma is not None and np.all(np.isfinite(w_mean_sigma)) and w_h > 0:
+        uh = w_hv / w_h
+        w_h_sigma = float(np.sqrt(uh @ (np.asarray(w_mean_sigma, dtype=float) ** 2 * uh)))
+    hc = heading_check(lat, T, gyro_bias_sigma, arw, w_h_measured=w_h, w_h_sigma=w_h_sigma)
     roll, pitch = level(f)
     tilt_sigma = float(np.hypot(accel_bias_sigma, vrw / np.sqrt(max(T, 1e-9))) / g)
     if hc.available:
@@ -256,11 +306,12 @@ def coarse_align(
         return CoarseResult(
             euler_to_dcm(roll, pitch, yaw), "magnetometer", np.array([tilt_sigma, tilt_sigma, mag_heading_sigma]), "analytic", hc
         )
-    if hc.sigma <= MAX_HEADING_SIGMA and np.isfinite(hc.sigma):
-        # the gyros can see Earth rate, but the measured rate is too large to trust (a gyro
-        # bias beyond its prior, or motion): no heading is printed, but the fine filter
-        # starts from the gyrocompass solution, the heading with the smallest gyro bias,
-        # rather than from north (a 15-state filter linearized 45 deg off diverged)
+    if np.isfinite(hc.ratio) and hc.ratio < 3.0:
+        # the gyros see Earth rate, but not well enough for a heading from this window, or
+        # the measured rate is too large to trust (a gyro bias beyond its prior, or
+        # motion): no heading yet, but the fine filter starts from the gyrocompass
+        # solution, the heading with the smallest gyro bias, rather than from north (a
+        # 15-state filter linearized 45 deg off diverged); a turn may still resolve it
         C = analytic(f, w, lat, g)
         return CoarseResult(C, "none", np.array([tilt_sigma, tilt_sigma, np.inf]), "analytic", hc)
     return CoarseResult(euler_to_dcm(roll, pitch, 0.0), "none", np.array([tilt_sigma, tilt_sigma, np.inf]), "analytic", hc)

@@ -41,7 +41,7 @@ from . import errormodel as em
 from . import kalman
 from . import units as u
 from .attitude import attitude_error, euler_to_dcm, rot3, skew, wrap_pi
-from .coarse import CoarseResult, coarse_align
+from .coarse import CoarseResult, coarse_align, mean_standard_error
 from .errors import BadInputError, HeadingUnavailableWarning, NoDataError
 from .imu import ImuBatch, validate
 from .motion import RestDetector
@@ -237,6 +237,8 @@ class Aligner:
         self._fine_rest_s = 0.0  # s of rest in the stored intervals
         self._mag_tilt: tuple | None = None  # d(magnetic heading)/d(roll, pitch) at the last update
         self._rerun: tuple | None = None  # (turn end, next due rest since it, Estimate): the last re-run after a turn
+        self._coarse_heading_note: str | None = None  # why the coarse window alone gave no heading
+        self._short_rest: ImuBatch | None = None  # the longest rest shorter than the coarse window
 
     # ------------------------------------------------------------------ input
     def _setup(self, batch: ImuBatch):
@@ -365,6 +367,7 @@ class Aligner:
                 self._coarse_buf = [cand[start:]]
                 return
             if end > start:
+                self._keep_short_rest(cand[start:end])
                 self.warnings.append(
                     f"motion at t = {cand.t[end]:.2f} s during coarse alignment: coarse window restarted"
                 )
@@ -372,6 +375,37 @@ class Aligner:
             if not len(after):
                 return
             start = end + int(after[0])
+
+    #: s, the least rest an alignment is made from when the data hold no full coarse window
+    #: (before the vehicle moves or the log ends): its sigmas are then that span's
+    MIN_REST_S = 5.0
+
+    def _keep_short_rest(self, buf: ImuBatch):
+        """Keep the longest rest span shorter than the coarse window, for :meth:`finalize`
+        when no full window comes (at most ``coarse_s`` of samples)."""
+        if len(buf) < 2:
+            return
+        have = float(buf.t[-1] - buf.t[0]) + self._dt_nominal
+        best = self._short_rest
+        if have >= self.MIN_REST_S - 1e-9 and (best is None or have > best.duration + self._dt_nominal):
+            self._short_rest = buf
+
+    def _align_short_rest(self) -> bool:
+        """At the end of data without a full coarse window: align from the longest rest
+        there was, if it reaches :attr:`MIN_REST_S`. Returns whether it did."""
+        parts = [b for b in self._coarse_buf if len(b)]
+        if parts:
+            self._keep_short_rest(ImuBatch.concat(parts))
+        buf = self._short_rest
+        if buf is None:
+            return False
+        have = float(buf.t[-1] - buf.t[0]) + self._dt_nominal
+        self.warnings.append(
+            f"only {have:.1f} s of rest before the vehicle moved or the data ended (the coarse window asks "
+            f"{self.config.coarse_s:g} s): aligned from that span, with the sigmas it allows")
+        self._coarse_buf, self._pending = [], []
+        self._do_coarse(buf)
+        return True
 
     def _do_coarse(self, buf: ImuBatch):
         s = self.sensor
@@ -382,6 +416,11 @@ class Aligner:
         excess = max(0.0, float(np.mean(np.var(resid, axis=0))) - s.accel_sample_sigma(self.rate) ** 2)
         self._disturbance = float(np.sqrt(excess))
         disturbed = self._disturbance > 5.0 * s.accel_sample_sigma(self.rate) or self._disturbance > 1e-3
+        # a rotation the gyros saw (sway): the inertial-frame solution is made for that base
+        wres = buf.gyro - buf.gyro.mean(axis=0)
+        rot_excess = max(0.0, float(np.mean(np.var(wres, axis=0))) - s.gyro_sample_sigma(self.rate) ** 2)
+        disturbed = disturbed or np.sqrt(rot_excess) > 5.0 * s.gyro_sample_sigma(self.rate)
+        w_mean_sigma = mean_standard_error(buf.t, buf.gyro)
         mag_b = None
         if a.magnetometer and buf.mag is not None:
             mag_b = np.nanmean(buf.mag, axis=0) - np.asarray(a.mag_hard_iron)
@@ -403,12 +442,17 @@ class Aligner:
                 mag_heading_sigma=self._mag_sigma(),
                 method=self.config.coarse_method,
                 disturbed=disturbed,
+                w_mean_sigma=w_mean_sigma,
             )
         for w in caught:
             if issubclass(w.category, HeadingUnavailableWarning):
                 msg = str(w.message)
-                src = {"magnetometer": "heading from magnetometer", "none": "heading unavailable"}.get(cr.heading_source, "")
-                self.warnings.append(f"{msg}: {src}" if src else msg)
+                if cr.heading_source == "none":
+                    # decided again at every report, from the fine filter's posterior
+                    self._coarse_heading_note = msg
+                else:
+                    src = {"magnetometer": "heading from magnetometer"}.get(cr.heading_source, "")
+                    self.warnings.append(f"{msg}: {src}" if src else msg)
         if a.reference_rpy is not None:
             C = euler_to_dcm(*a.reference_rpy)
             cr = CoarseResult(C, "reference", np.asarray(a.reference_sigma, float), "reference", cr.heading)
@@ -1105,13 +1149,12 @@ class Aligner:
             P[6:15, :] = 0.0
             P[:, 6:15] = 0.0
             P[6:15, 6:15] = cov
-        est = report(
+        args = dict(
             C_b_n=C_est,
             b_a=b_a,
             b_g=b_g,
             P=P,
             prior=self._prior(),
-            coarse=self.coarse,
             gravity_sigma=self._gravity_sigma(),
             mag_sigma=self._mag_sigma() if self.aiding.magnetometer else None,
             mag_tilt=self._mag_tilt if self.aiding.magnetometer else None,
@@ -1126,7 +1169,38 @@ class Aligner:
             nis=(p.nis_sum / p.nis_n) if p.nis_n else float("nan"),
             w_ie_n=earth.omega_ie_n(self.site.lat),
         )
-        return est
+        return self._heading_decided(args)
+
+    #: above this latitude the horizontal Earth rate is too small to decide a heading from
+    MAX_GYROCOMPASS_LAT = np.deg2rad(85.0)
+
+    def _heading_decided(self, args) -> Estimate:
+        """The report, with the heading decided from the posterior rather than from the
+        coarse window's prior alone.
+
+        The coarse window refuses a gyrocompass heading when the bias prior is comparable
+        to Earth rate or the measured rate exceeds it; the fine data can still resolve it
+        (a turn, a reference, or just more rest than the prior alone allowed for). So the
+        report is first made as a gyrocompass one: in one orientation its heading density
+        over the bias prior decides (no heading past its sigma limit); after a turn the
+        filter's own covariance does. A coarse refusal for a rate beyond Earth rate (a gyro
+        bias outside its prior, or motion) stands unless the posterior heading is
+        observable (a turn or a reference: then it no longer rests on that prior)."""
+        cr = self.coarse
+        note = self._coarse_heading_note
+        if cr.heading_source != "none" or note is None or abs(self.site.lat) > self.MAX_GYROCOMPASS_LAT:
+            est = report(coarse=cr, **args)
+            if note is not None and est.heading_source == "none":
+                est = replace(est, warnings=(f"{note}: heading unavailable",) + est.warnings)
+            return est
+        est = report(coarse=replace(cr, heading_source="gyrocompass"), **args)
+        beyond = not cr.heading.reason.startswith("gyros cannot see")
+        if beyond and not est.attitude_observable[2]:
+            est = report(coarse=cr, **args)
+        if est.heading_source == "none":
+            return replace(est, warnings=(f"{note}: heading unavailable",) + est.warnings)
+        return replace(est, warnings=(f"the coarse window alone gave no heading ({note}); the fine alignment "
+                                      f"resolved it",) + est.warnings)
 
     def _proposed_cov(self, p: _Pass, C):
         """Covariance of the proposed method's own estimate (one orientation).
@@ -1172,12 +1246,14 @@ class Aligner:
         orientation, and return the final estimate."""
         if self._final is not None:
             return self._final
+        if self.coarse is None and self._detector is not None:
+            self._align_short_rest()
         if self.coarse is None:
             n = self.n_samples
             have = 0.0 if not self._coarse_buf else ImuBatch.concat(self._coarse_buf).duration
             raise NoDataError(
-                f"not enough rest for coarse alignment: {have:.1f} s of the {self.config.coarse_s:g} s needed"
-                f" ({n} samples received)"
+                f"not enough rest for an alignment: {have:.1f} s of rest, at least {self.MIN_REST_S:g} s needed "
+                f"(the coarse window asks {self.config.coarse_s:g} s; {n} samples received)"
             )
         if self.phase == "fine":
             # flush: the last partial window is judged by its predecessors

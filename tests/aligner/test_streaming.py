@@ -90,10 +90,10 @@ def test_bad_input_is_refused_with_the_reason():
     al = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(), aid)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        al.feed(r.imu[:1000])
+        al.feed(r.imu[:400])
         with pytest.raises(BadInputError, match="not after the previous"):
-            al.feed(r.imu[500:1500])
-        with pytest.raises(NoDataError, match="not enough rest for coarse alignment"):
+            al.feed(r.imu[200:600])
+        with pytest.raises(NoDataError, match="not enough rest for an alignment: 1.0 s of rest, at least 5 s"):
             al.finalize()
     from aligner.imu import ImuBatch
     bad = ImuBatch(r.imu.t, r.imu.gyro, r.imu.accel / 9.80665)
