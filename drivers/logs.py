@@ -1,5 +1,6 @@
-"""Recorded logs as IMU sample sources: MAVLink telemetry logs (``.tlog``), PX4 ULog and
-ArduPilot DataFlash (``.bin``).
+"""Recorded logs as IMU sample sources: MAVLink telemetry logs (``.tlog``), PX4 ULog,
+ArduPilot DataFlash (``.bin``), BROAD benchmark trials (``.mat``, :mod:`drivers.broad`)
+and x-io sensor CSV (``.csv``, :mod:`drivers.xio`).
 
 A reader returns a :class:`LogData`: one :class:`aligner.imu.ImuBatch` per IMU stream in
 the log (SI, body FRD, the log's own timestamps), what else the log says about the
@@ -518,14 +519,23 @@ def _df_corrupt(df, buf) -> tuple[int, bool]:
 
 
 def read_log(path) -> LogData:
-    """Any supported log, by its content (ULog magic, DataFlash FMT) or extension."""
+    """Any supported log, by its content (ULog magic, DataFlash FMT, MATLAB 5 header,
+    x-io CSV header) or extension."""
     p = _check_file(path)
     with p.open("rb") as fh:
-        head = fh.read(8)
+        head = fh.read(4096)
     if head[:7] == b"ULog\x01\x12\x35":
         return read_ulog(p)
     if head[:3] == _DF_FMT_HEAD:  # an ArduPilot DataFlash log starts with its FMT messages
         return read_dataflash(p)
+    from .xio import looks_like_xio, read_xio_csv
+
+    if head[:6] == b"MATLAB" or p.suffix.lower() == ".mat":  # a BROAD trial (MATLAB 5 file)
+        from .broad import read_broad
+
+        return read_broad(p)
+    if looks_like_xio(head) or p.suffix.lower() == ".csv":
+        return read_xio_csv(p)
     if p.suffix.lower() in (".tlog", ".mavlink", ".log", ".raw") or p.suffix == "":
         return read_tlog(p)
     if p.suffix.lower() == ".ulg":

@@ -1,6 +1,7 @@
 """Replay of the real recordings in ../shared/data (read from there, never copied)."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -8,6 +9,7 @@ import numpy as np
 import pytest
 
 from aligner.earth import Site
+from aligner.errors import BadInputError, NoDataError
 from aligner.service.config import load_sensor_profile
 from aligner.service.replay import ReplayOptions, replay
 from drivers.logs import read_log
@@ -87,3 +89,114 @@ def test_replay_of_bad_files_is_one_sentence_and_a_nonzero_exit(tmp_path, conten
     assert "Traceback" not in r.stderr + r.stdout
     doc = json.loads(r.stdout)
     assert doc["status"] in ("no_data", "bad_input") and doc["message"].count(".") <= 2
+
+
+# ----------------------------------------------------------------------------- BROAD .mat and x-io .csv
+
+REST = {"broad-28-stationary-magnet.mat": (0.0, 30.0), "broad-02-slow-rotation.mat": (0.0, 35.0),
+        "xio-fusion-sensor-data.csv": (0.0, 12.0)}
+
+
+@pytest.mark.parametrize("name", sorted(REST))
+def test_new_readers_give_frd_si_and_a_northern_dip(name):
+    log = read_log(_data(name))
+    key, b = log.pick()
+    sel = (b.t - b.t[0] >= REST[name][0]) & (b.t - b.t[0] < REST[name][1])
+    f = b.accel[sel].mean(axis=0)
+    # a resting, nearly level sensor: about [0, 0, -9.8] m/s^2 in FRD
+    assert abs(f[0]) < 0.3 and abs(f[1]) < 0.3 and -9.9 < f[2] < -9.7, f
+    assert np.degrees(np.linalg.norm(b.gyro[sel].mean(axis=0))) < 1.0  # rad/s, a MEMS bias, not deg/s
+    # the field in a level NED sense: down component positive (northern site), dip 60-75 deg, tesla
+    roll, pitch = np.arctan2(-f[1], -f[2]), np.arctan2(f[0], np.hypot(f[1], f[2]))
+    m = b.mag[sel].mean(axis=0)
+    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+    down = -sp * m[0] + sr * cp * m[1] + cr * cp * m[2]
+    north = cp * m[0] + sp * sr * m[1] + sp * cr * m[2]
+    east = cr * m[1] - sr * m[2]
+    assert down > 0 and 60 < np.degrees(np.arctan2(down, np.hypot(north, east))) < 75
+    assert 30e-6 < np.linalg.norm(m) < 60e-6
+    assert not log.armed_at and log.autopilot is None
+
+
+def test_xio_csv_columns_are_converted_axis_by_axis():
+    p = _data("xio-fusion-sensor-data.csv")
+    raw = np.loadtxt(p, delimiter=",", skiprows=1, max_rows=50)
+    _, b = read_log(p).pick()
+    flip = np.array([1.0, -1.0, -1.0])  # z up -> FRD: 180 deg about x
+    np.testing.assert_allclose(b.t[:50], raw[:, 0])
+    np.testing.assert_allclose(b.gyro[:50], np.deg2rad(raw[:, 1:4]) * flip, rtol=1e-12)
+    np.testing.assert_allclose(b.accel[:50], raw[:, 4:7] * 9.80665 * flip, rtol=1e-12)
+    np.testing.assert_allclose(b.mag[:50], raw[:, 7:10] * 1e-6 * flip, rtol=1e-12)
+
+
+def test_xio_frame_is_right_handed_gyro_turns_the_field():
+    """The gyros, integrated through the motion, carry the first rest's field into the
+    field measured during the motion (which a mirrored or mixed axis would not)."""
+    from aligner.attitude import rotvec_to_dcm
+
+    _, b = read_log(_data("xio-fusion-sensor-data.csv")).pick()
+    t = b.t - b.t[0]
+    i0, i1 = np.searchsorted(t, [12.0, 60.0])  # the first rest ends; the motion, far from the magnet
+    m0 = b.mag[(t > 5) & (t < 12)].mean(axis=0)
+    C = np.eye(3)  # C_b(t0)_b(t): body axes at t resolved in those at t0
+    pred = np.empty((i1 - i0, 3))
+    for k, (w, dt) in enumerate(zip(b.gyro[i0:i1], np.diff(t[i0 - 1:i1]))):
+        C = C @ rotvec_to_dcm(w * dt)
+        pred[k] = C.T @ m0
+    m = b.mag[i0:i1]
+    ang = np.degrees(np.arccos(np.clip(np.sum(pred * m, 1) / np.linalg.norm(pred, axis=1) / np.linalg.norm(m, axis=1), -1, 1)))
+    turned = np.degrees(np.arccos(np.clip(m @ m0 / np.linalg.norm(m, axis=1) / np.linalg.norm(m0), -1, 1)))
+    assert turned.max() > 30.0  # it did turn
+    assert np.sqrt(np.mean(ang ** 2)) < 5.0, (np.sqrt(np.mean(ang ** 2)), turned.max())
+
+
+@pytest.mark.parametrize("name,cut", [("broad-28-stationary-magnet.mat", 0.5), ("broad-28-stationary-magnet.mat", 0.002),
+                                      ("xio-fusion-sensor-data.csv", 0.0001)])
+def test_truncated_mat_and_csv_are_one_sentence(tmp_path, name, cut):
+    src = _data(name).read_bytes()
+    p = tmp_path / ("cut" + _data(name).suffix)
+    p.write_bytes(src[: max(1, int(len(src) * cut))])
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ALIGNER_")}
+    r = subprocess.run([sys.executable, "-m", "aligner", "replay", str(p), "--lat", "52.5", "--headless"],
+                       capture_output=True, text=True, timeout=60, env=env)
+    assert "Traceback" not in r.stderr + r.stdout
+    doc = json.loads(r.stdout)
+    assert doc["status"] in ("bad_input", "no_data") and r.returncode in (3, 4), (r.returncode, doc["message"])
+    assert "\n" not in doc["message"] and doc["message"].count(". ") == 0, doc["message"]
+
+
+def test_csv_cut_mid_row_keeps_the_rows_before(tmp_path):
+    src = _data("xio-fusion-sensor-data.csv").read_text()
+    p = tmp_path / "cut.csv"
+    cut = src[: src.index(",", len(src) // 2) + 1]  # ends in the middle of a row, after a comma
+    p.write_text(cut)
+    log = read_log(p)
+    _, b = log.pick()
+    assert len(b) == cut.count("\n") - 1  # the header and the cut row are not samples
+    assert any("cut short" in w for w in log.warnings)
+
+
+@pytest.mark.parametrize("text,err", [("hello,world\n1,2\n", BadInputError),
+                                      ("Time (s),Gyroscope X (deg/s),Gyroscope Y (deg/s),Gyroscope Z (deg/s),"
+                                       "Accelerometer X (g),Accelerometer Y (g),Accelerometer Z (g)\n", NoDataError),
+                                      ("Time (s),Gyroscope X (deg/s),Gyroscope Y (deg/s),Gyroscope Z (deg/s),"
+                                       "Accelerometer X (g),Accelerometer Y (g),Accelerometer Z (g)\n0,1,2,x,4,5,6\n"
+                                       "0.01,1,2,3,4,5,6\n", BadInputError)])
+def test_bad_csv_is_one_sentence(tmp_path, text, err):
+    p = tmp_path / "bad.csv"
+    p.write_text(text)
+    with pytest.raises(err) as e:
+        read_log(p)
+    assert "\n" not in str(e.value) and str(p) in str(e.value)
+
+
+@pytest.mark.parametrize("name", ["broad-28-stationary-magnet.mat", "xio-fusion-sensor-data.csv"])
+def test_cli_replays_broad_and_xio_end_to_end(name):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ALIGNER_")}
+    r = subprocess.run([sys.executable, "-m", "aligner", "replay", str(_data(name)), "--lat", "52.5", "--lon", "13.4",
+                        "--headless"], capture_output=True, text=True, timeout=120, env=env)
+    assert "Traceback" not in r.stderr + r.stdout
+    doc = json.loads(r.stdout)
+    assert doc["input"]["samples"] > 10000 and doc["input"]["message"] in ("BROAD", "XIO_CSV")
+    assert doc["status"] not in ("bad_input", "no_data", "failed"), doc["message"]
+    assert doc["coarse"] is not None  # levelled: the reader's data went through the alignment
