@@ -1,0 +1,875 @@
+"""An IMU's noise measured from rest data, per axis: what the sensor adds and what the base does.
+
+Model
+-----
+For a rate series ``w(t)`` (gyro, rad/s) or a specific-force series ``f(t)`` (accelerometer,
+m/s^2) sampled at ``rate_hz``, the overlapping Allan variance at octave-spaced averaging times
+``tau = m / rate_hz`` (``m = 1, 2, 4, ...``) is fitted, weighted by its confidence interval, as
+the sum of the IEEE Std 952 / 1293 terms and of the base's periodic motion::
+
+    AVAR(tau) = 3 Q^2 / tau^2           white angle (velocity) / quantization; also a base whose
+                                        integral is bounded (sway, vibration) at taus past its period
+              + N^2 / tau               white rate (specific-force) noise: ARW, VRW -- the sensor's
+                                        own white noise, what the filter's Q needs
+              + (2 ln 2 / pi) B^2       bias instability (flicker floor: ADEV = 0.664 B)
+              + K^2 tau / 3             rate random walk (acceleration random walk)
+              + sum_j a_j^2 g(f_j, tau) a sinusoid of rate amplitude a_j at a frequency f_j seen
+                                        in the spectrum: a swaying base
+
+with, for a sampled sinusoid (the Dirichlet kernel of an ``m``-sample mean)::
+
+    g(f, tau) = sin^4(pi f tau) / (m sin(pi f / rate_hz))^2        (-> sin^4(x) / x^2, x = pi f tau)
+
+A base that really rotates or accelerates with a bounded excursion (its velocity or attitude
+oscillates about a mean) has a bounded integral, so at taus beyond its period it falls as
+``tau^-2``, not as ``tau^-1``: it does not enter N. Below its period a sinusoid rises as
+``tau^2``; the ``g`` term carries that part, so the white term is not asked to absorb it.
+
+Units: Q rad (m/s), N rad/sqrt(s) (m/s/sqrt(s)), B rad/s (m/s^2), K rad/s/sqrt(s) (m/s^2/sqrt(s)),
+a rad/s (m/s^2). The coefficients are found by non-negative least squares on the Allan
+variance, each point weighted by the variance of its estimate (Greenhall's equivalent degrees
+of freedom for the noise type that dominates it in the fit, iterated on the model's values
+rather than the observed ones, which would pull the fit low). Their intervals come from the
+fit's covariance, widened by :data:`OVERLAP_INFLATION` for the correlation between the
+overlapping estimates at neighbouring octaves (measured: see docs/noise.md).
+
+Disturbance: the per-sample variance of each axis (about its mean) less the fitted white
+noise ``N^2 rate_hz`` is what the base (and the sensor's white-angle and quantization part)
+adds per sample; its root is ``rms``. The sinusoids found in the spectrum give the dominant
+period and their own rms ``a / sqrt(2)``.
+
+The floor of any bias sigma is the standard error of the sample mean from the spread of block
+means of at least one second (:data:`BLOCK_S`); the drift of an axis's mean over the rest is
+the slope of those block means (within each rest run), with its standard error and two-sided
+p-value.
+
+Cost: an hour at 1 kHz (3.6e6 samples an axis, six axes) takes a few seconds and a few
+arrays of one axis's length; re-measuring over the stored rest is cheap enough to do at a
+coarse cadence while the rest goes on (docs/noise.md gives the figures).
+
+The core does no I/O; inputs and outputs are SI.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import units as u
+from .errors import BadInputError, NoDataError
+
+#: the confidence of every interval this module reports (two-sided)
+CONFIDENCE = 0.95
+#: s, the shortest block whose means give the standard error of the sample mean
+BLOCK_S = 1.0
+#: variance inflation of the fitted coefficients for the correlation of the overlapping
+#: Allan estimates at neighbouring octaves (the plain weighted-least-squares covariance
+#: treats them as independent); measured over simulated white, random-walk and flicker
+#: noise so that the intervals hold their confidence (tests/aligner/test_noise.py)
+OVERLAP_INFLATION = 2.0
+#: fewest samples a rest run needs to enter the measurement
+MIN_RUN_SAMPLES = 16
+#: at most this many sinusoids are taken from the spectrum of one axis
+MAX_SINUSOIDS = 2
+#: false-alarm probability of calling a spectral line a sinusoid, over the whole spectrum
+LINE_FALSE_ALARM = 1e-3
+
+TERMS = ("angle", "white", "flicker", "rrw")  # the power-law terms, in the order of AllanFit.coef
+_LN2 = 2.0 * math.log(2.0) / math.pi  # AVAR of the flicker floor per B^2
+_ALPHA = {"angle": 2, "white": 0, "flicker": -1, "rrw": -2}  # S(f) ~ f^alpha of the phase
+
+
+def _z(confidence: float = CONFIDENCE) -> float:
+    from scipy.special import ndtri
+
+    return float(ndtri(0.5 + confidence / 2.0))
+
+
+def _edf(alpha: int, m: int, n_phase: int) -> float:
+    """Greenhall's equivalent degrees of freedom of the overlapping Allan variance."""
+    from allantools import ci
+
+    try:
+        edf = float(ci.edf_greenhall(alpha=alpha, d=2, m=int(m), N=int(n_phase), overlapping=True, modified=False))
+    except (NotImplementedError, AssertionError, ZeroDivisionError, ValueError):
+        edf = float("nan")
+    if not (np.isfinite(edf) and edf > 0):
+        # the plain count of independent second differences
+        edf = max(1.0, (n_phase - 2 * m) / m)
+    return edf
+
+
+@dataclass(frozen=True)
+class AllanCurve:
+    """Overlapping Allan deviation of one series at octave taus, with what its interval needs.
+
+    Attributes
+    ----------
+    taus : (K,) s
+    adev : (K,) Allan deviation, the series' unit (rad/s or m/s^2)
+    lo, hi : (K,) the :data:`CONFIDENCE` interval of ``adev``
+    m : (K,) int, averaging factors (samples per tau)
+    n_diff : (K,) int, second differences averaged (pooled over runs)
+    edf : (K,) equivalent degrees of freedom of each Allan variance
+    rate_hz : Hz
+    """
+
+    taus: np.ndarray
+    adev: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    m: np.ndarray
+    n_diff: np.ndarray
+    edf: np.ndarray
+    rate_hz: float
+
+
+def _oadev_sums(x: np.ndarray, rate_hz: float, ms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sums of squared second differences of the phase for each ``m`` (allantools' estimator).
+
+    Returns ``(avar * n, n)`` per m, so runs can be pooled.
+    """
+    import allantools
+    from allantools.allantools import calc_adev_phase
+
+    k = len(ms)
+    s = np.zeros(k)
+    n = np.zeros(k, dtype=np.int64)
+    if len(x) < 3:
+        return s, n
+    phase = allantools.frequency2phase(np.asarray(x, dtype=float), rate_hz)
+    for i, mj in enumerate(ms):
+        if 2 * mj >= len(phase):
+            break
+        dev, _, nn = calc_adev_phase(phase, rate_hz, int(mj), 1)
+        s[i] = dev * dev * nn
+        n[i] = int(nn)
+    return s, n
+
+
+class _Runs:
+    """Contiguous runs of one series (index slices)."""
+
+    def __init__(self, starts: np.ndarray, stops: np.ndarray):
+        self.starts = np.asarray(starts, dtype=np.int64)
+        self.stops = np.asarray(stops, dtype=np.int64)
+
+    @property
+    def lengths(self) -> np.ndarray:
+        return self.stops - self.starts
+
+
+def _sums(x: np.ndarray, rate_hz: float, runs: _Runs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Octave averaging factors and the pooled sums of squared second differences."""
+    longest = int(runs.lengths.max())
+    kmax = max(0, int(math.floor(math.log2(max(1, (longest - 1) // 2)))))
+    ms = 2 ** np.arange(kmax + 1, dtype=np.int64)
+    total_s = np.zeros(len(ms))
+    total_n = np.zeros(len(ms), dtype=np.int64)
+    for a, b in zip(runs.starts, runs.stops):
+        s, n = _oadev_sums(x[a:b], rate_hz, ms)
+        total_s += s
+        total_n += n
+    keep = total_n > 1
+    return ms[keep], total_s[keep], total_n[keep]
+
+
+def _curve(x: np.ndarray, rate_hz: float, runs: _Runs, alpha=0, confidence: float = CONFIDENCE,
+           sums=None) -> AllanCurve:
+    ms, total_s, total_n = _sums(x, rate_hz, runs) if sums is None else sums
+    avar = total_s / total_n
+    alpha = np.broadcast_to(np.asarray(alpha, dtype=int), ms.shape)
+    edf = np.array([sum(_edf(int(al), int(mj), int(L) + 1) for L in runs.lengths if L + 1 > 2 * mj + 1)
+                    for al, mj in zip(alpha, ms)])
+    lo, hi = _adev_interval(avar, edf, confidence)
+    return AllanCurve(ms / rate_hz, np.sqrt(avar), lo, hi, ms, total_n, edf, float(rate_hz))
+
+
+def _adev_interval(avar: np.ndarray, edf: np.ndarray, confidence: float) -> tuple[np.ndarray, np.ndarray]:
+    """Chi-square interval of a deviation (NIST SP 1065 eq. 45, as allantools.confidence_interval)."""
+    from scipy.special import chdtri
+
+    p = (1.0 - confidence) / 2.0
+    chi_hi = chdtri(edf, p)  # upper quantile
+    chi_lo = chdtri(edf, 1.0 - p)
+    return np.sqrt(edf * avar / chi_hi), np.sqrt(edf * avar / chi_lo)
+
+
+def _runs_from_mask(mask: np.ndarray, gaps: np.ndarray | None = None) -> _Runs:
+    m = np.asarray(mask, dtype=bool).copy()
+    edges = np.diff(np.concatenate(([0], m.view(np.int8), [0])))
+    starts = np.nonzero(edges == 1)[0]
+    stops = np.nonzero(edges == -1)[0]
+    if gaps is not None and len(gaps):
+        # a gap in the timestamps splits a run: sample gaps[i] starts a new run
+        cuts = np.sort(np.asarray(gaps, dtype=np.int64))
+        ns, ne = [], []
+        for a, b in zip(starts, stops):
+            inner = cuts[(cuts > a) & (cuts < b)]
+            bounds = np.concatenate(([a], inner, [b]))
+            ns.extend(bounds[:-1])
+            ne.extend(bounds[1:])
+        starts, stops = np.array(ns, dtype=np.int64), np.array(ne, dtype=np.int64)
+    keep = (stops - starts) >= MIN_RUN_SAMPLES
+    return _Runs(starts[keep], stops[keep])
+
+
+def allan(x, rate_hz: float, alpha=0, confidence: float = CONFIDENCE):
+    """Overlapping Allan deviation at octave taus with its confidence interval.
+
+    Parameters
+    ----------
+    x : (N,) rate (rad/s) or specific force (m/s^2) samples, evenly spaced
+    rate_hz : Hz, the sample rate
+    alpha : int or (K,) ints, the noise type for the interval (phase PSD exponent:
+        2 white angle, 0 white rate, -1 flicker, -2 random walk); default white rate
+    confidence : two-sided confidence of the interval
+
+    Returns
+    -------
+    taus : (K,) s
+    adev : (K,) unit of ``x``
+    lo, hi : (K,) the interval of ``adev`` (chi-square with Greenhall's degrees of freedom)
+    """
+    x = _series(x, "x")
+    rate_hz = _rate(rate_hz)
+    c = _curve(x, rate_hz, _Runs([0], [len(x)]), alpha, confidence)
+    return c.taus, c.adev, c.lo, c.hi
+
+
+def allan_curve(x, rate_hz: float, runs=None, alpha=0, confidence: float = CONFIDENCE) -> AllanCurve:
+    """:func:`allan` pooled over runs, as an :class:`AllanCurve`.
+
+    Parameters
+    ----------
+    x : (N,) samples
+    rate_hz : Hz
+    runs : ``(starts, stops)`` index arrays of contiguous runs (default: all of ``x``)
+    """
+    x = _series(x, "x")
+    rate_hz = _rate(rate_hz)
+    r = _Runs([0], [len(x)]) if runs is None else _Runs(*runs)
+    return _curve(x, rate_hz, r, alpha, confidence)
+
+
+def _series(x, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    if a.ndim != 1:
+        raise BadInputError(f"{name} must be one series (N,), got shape {a.shape}")
+    if a.size < MIN_RUN_SAMPLES:
+        raise NoDataError(f"{name} has {a.size} samples; the Allan deviation needs at least {MIN_RUN_SAMPLES}")
+    if not np.all(np.isfinite(a)):
+        raise BadInputError(f"{name} holds NaN or infinite samples: drop them first")
+    return a
+
+
+def _rate(rate_hz) -> float:
+    r = float(rate_hz)
+    if not (np.isfinite(r) and r > 0):
+        raise BadInputError(f"rate_hz must be a positive number, got {rate_hz!r}")
+    return r
+
+
+def sine_kernel(f_hz: float, taus, rate_hz: float) -> np.ndarray:
+    """Allan variance per unit squared amplitude of a sampled sinusoid at ``f_hz``.
+
+    ``sin^4(pi f tau) / (m sin(pi f / rate_hz))^2`` with ``m = tau rate_hz`` samples per tau.
+    """
+    taus = np.asarray(taus, dtype=float)
+    m = taus * rate_hz
+    return np.sin(np.pi * f_hz * taus) ** 4 / (m * np.sin(np.pi * f_hz / rate_hz)) ** 2
+
+
+@dataclass(frozen=True)
+class AllanFit:
+    """The fitted terms of one Allan variance curve (see the module docstring).
+
+    Attributes
+    ----------
+    taus : (K,) s, the taus fitted
+    avar : (K,) observed Allan variance
+    coef : (4 + J,) AVAR coefficients ``[3 Q^2, N^2, (2 ln2 / pi) B^2, K^2 / 3, a_1^2, ...]``
+    coef_lo, coef_hi : (4 + J,) their :data:`CONFIDENCE` intervals (>= 0)
+    sine_hz : (J,) Hz, the sinusoids' frequencies
+    rate_hz : Hz
+    chi2_dof : weighted residual sum of squares per degree of freedom (1 for a good fit)
+    """
+
+    taus: np.ndarray
+    avar: np.ndarray
+    coef: np.ndarray
+    coef_lo: np.ndarray
+    coef_hi: np.ndarray
+    sine_hz: tuple
+    rate_hz: float
+    chi2_dof: float
+
+    def design(self, taus) -> np.ndarray:
+        return _design(np.asarray(taus, dtype=float), self.sine_hz, self.rate_hz)
+
+    def model(self, taus=None) -> np.ndarray:
+        """(K,) the fitted Allan variance at ``taus`` (default: the fitted taus)."""
+        return self.design(self.taus if taus is None else taus) @ self.coef
+
+    def term(self, name: str, taus=None) -> np.ndarray:
+        """(K,) one term's Allan variance (``angle``, ``white``, ``flicker``, ``rrw``, ``sine``)."""
+        A = self.design(self.taus if taus is None else taus)
+        if name == "sine":
+            return A[:, 4:] @ self.coef[4:]
+        j = TERMS.index(name)
+        return A[:, j] * self.coef[j]
+
+    def _param(self, j: int, scale: float) -> tuple[float, float, float]:
+        f = lambda c: float(np.sqrt(max(c, 0.0) / scale))  # noqa: E731
+        return f(self.coef[j]), f(self.coef_lo[j]), f(self.coef_hi[j])
+
+    @property
+    def quantization(self) -> tuple[float, float, float]:
+        """Q (rad or m/s) with its interval: ``(value, lo, hi)``."""
+        return self._param(0, 3.0)
+
+    @property
+    def white(self) -> tuple[float, float, float]:
+        """N (ARW rad/sqrt(s) or VRW m/s/sqrt(s)) with its interval."""
+        return self._param(1, 1.0)
+
+    @property
+    def bias_instability(self) -> tuple[float, float, float]:
+        """B (rad/s or m/s^2) with its interval."""
+        return self._param(2, _LN2)
+
+    @property
+    def rrw(self) -> tuple[float, float, float]:
+        """K (rad/s/sqrt(s) or m/s^2/sqrt(s)) with its interval."""
+        return self._param(3, 1.0 / 3.0)
+
+    @property
+    def sines(self) -> tuple[tuple[float, float], ...]:
+        """``((f_hz, rms), ...)`` of the fitted sinusoids (rms = amplitude / sqrt(2))."""
+        return tuple((float(f), float(np.sqrt(max(c, 0.0) / 2.0))) for f, c in zip(self.sine_hz, self.coef[4:]))
+
+
+def _design(taus: np.ndarray, sine_hz, rate_hz: float) -> np.ndarray:
+    cols = [taus**-2.0, 1.0 / taus, np.ones_like(taus), taus]
+    cols += [sine_kernel(f, taus, rate_hz) for f in sine_hz]
+    return np.column_stack(cols)
+
+
+def fit_allan(taus, adev, lo, hi, sine_hz=(), rate_hz: float | None = None, confidence: float = CONFIDENCE,
+              iterations: int = 4, span_s: float | None = None) -> AllanFit:
+    """Fit the terms of the module docstring to an Allan deviation curve.
+
+    Parameters
+    ----------
+    taus, adev, lo, hi : (K,) as returned by :func:`allan` (``lo``/``hi`` at ``confidence``)
+    sine_hz : Hz, frequencies of sinusoids to fit beside the power-law terms
+    rate_hz : Hz, the sample rate (default ``1 / taus[0]``)
+    confidence : the confidence of ``lo``/``hi`` and of the returned intervals
+    iterations : reweighting passes (weights from the model's variance, not the observed)
+    span_s : s, the longest run's duration: a sinusoid's Allan variance is known to about
+        ``1 / (pi f span_s)`` of itself (default: exactly)
+
+    Returns
+    -------
+    AllanFit
+    """
+    from scipy.optimize import nnls
+
+    taus = np.asarray(taus, dtype=float)
+    avar = np.asarray(adev, dtype=float) ** 2
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    if not (taus.shape == avar.shape == lo.shape == hi.shape) or taus.ndim != 1 or taus.size < 2:
+        raise BadInputError("taus, adev, lo and hi must be equal-length 1-D arrays of at least 2 points")
+    rate_hz = float(1.0 / taus[0]) if rate_hz is None else float(rate_hz)
+    z = _z(confidence)
+    # relative 1-sigma of each Allan variance from the width of its interval
+    rel = np.maximum((hi**2 - lo**2) / (2.0 * z * np.maximum(avar, 1e-300)), 1e-6)
+    A = _design(taus, tuple(sine_hz), rate_hz)
+    colscale = np.max(np.abs(A), axis=0)
+    colscale[colscale == 0] = 1.0
+    An = A / colscale
+    eps = 0.0 if span_s is None else 1.0 / (np.pi * span_s * np.asarray(sine_hz, dtype=float))
+
+    def sigma(c):
+        # a sinusoid is deterministic: its Allan variance is known to its cross term with the
+        # noise and to the part of a period the record leaves over, not to its own chi-square
+        noise_part = np.maximum(A[:, :4] @ c[:4], 1e-3 * avar)
+        sines = A[:, 4:] * c[None, 4:]
+        var = rel**2 * (noise_part**2 + 2.0 * noise_part * sines.sum(axis=1)) + ((sines * eps) ** 2).sum(axis=1)
+        return np.sqrt(var)
+
+    c = np.zeros(A.shape[1])
+    sig = rel * avar
+    for _ in range(max(1, iterations)):
+        cn, _ = nnls(An / sig[:, None], avar / sig)
+        c = cn / colscale
+        sig = sigma(c)
+    yhat = A @ c
+    Aw = An / sig[:, None]
+    resid = (avar - yhat) / sig
+    dof = max(1, len(taus) - int(np.count_nonzero(c)))
+    chi2_dof = float(resid @ resid / dof)
+    cov_n = np.linalg.pinv(Aw.T @ Aw) * OVERLAP_INFLATION
+    se = np.sqrt(np.maximum(np.diag(cov_n), 0.0)) / colscale
+    c_lo = np.maximum(c - z * se, 0.0)
+    c_hi = c + z * se
+    return AllanFit(taus, avar, c, c_lo, c_hi, tuple(float(f) for f in sine_hz), rate_hz, chi2_dof)
+
+
+def find_sines(x: np.ndarray, rate_hz: float, runs: _Runs | None = None, max_lines: int = MAX_SINUSOIDS) -> tuple:
+    """Frequencies (Hz) of sinusoids that stand out of one series' spectrum, and the bin width.
+
+    Welch periodogram over segments of up to 32 s (of the longest run), the floor a running
+    median; a line is a bin whose power exceeds the floor by the chi-square quantile of
+    :data:`LINE_FALSE_ALARM` over all bins. The frequency is refined by a parabola through the
+    log power of the peak and its neighbours.
+    """
+    from scipy.special import chdtri
+
+    if runs is None:
+        runs = _Runs([0], [len(x)])
+    j = int(np.argmax(runs.lengths))
+    seg = x[runs.starts[j]:runs.stops[j]]
+    n = len(seg)
+    nper = int(min(2 ** math.floor(math.log2(n)), 2 ** math.ceil(math.log2(32.0 * rate_hz))))
+    if nper < 64:
+        return (), 0.0
+    f, p, nseg = _welch(seg, rate_hz, nper)
+    k = 2 * nseg  # about 2 dof per segment (Hann, half overlap)
+    # the floor's mean from its running median (a bin's power is chi-square with k dof)
+    floor = _running_median(p, 31) / (chdtri(k, 0.5) / k)
+    thresh = chdtri(k, LINE_FALSE_ALARM / len(p)) / k
+    ratio = p / np.maximum(floor, 1e-300)
+    ratio[:2] = 0.0  # DC and the first bin belong to the bias, not to a sway
+    ratio[f > 0.45 * rate_hz] = 0.0
+    out = []
+    for _ in range(max_lines):
+        i = int(np.argmax(ratio))
+        if ratio[i] <= thresh:
+            break
+        if 0 < i < len(p) - 1 and p[i - 1] > 0 and p[i + 1] > 0:
+            a, b, cc = np.log(p[i - 1]), np.log(p[i]), np.log(p[i + 1])
+            d = 0.5 * (a - cc) / (a - 2 * b + cc) if (a - 2 * b + cc) != 0 else 0.0
+            fi = f[i] + float(np.clip(d, -0.5, 0.5)) * (f[1] - f[0])
+        else:
+            fi = f[i]
+        out.append(float(fi))
+        # a strong line's window leakage stands out of the floor far from it: the next line
+        # must lie more than a fifth of this one's frequency (and 8 bins) away
+        ratio[np.abs(f - fi) < max(8.0 * (f[1] - f[0]), 0.2 * fi)] = 0.0
+    return tuple(out), float(f[1] - f[0])
+
+
+def _welch(x: np.ndarray, rate_hz: float, nper: int, chunk: int = 32) -> tuple[np.ndarray, np.ndarray, int]:
+    """Welch's averaged periodogram: Hann segments of ``nper`` at half overlap, each less its
+    mean and trend; segments are transformed ``chunk`` at a time to bound the memory.
+
+    Returns ``(f_hz, psd, segments)``, ``psd`` one-sided (unit^2/Hz).
+    """
+    step = nper // 2
+    nseg = (len(x) - nper) // step + 1
+    win = np.hanning(nper + 1)[:-1]  # periodic
+    scale = 1.0 / (rate_hz * (win**2).sum())
+    tt = np.arange(nper) - (nper - 1) / 2.0
+    tt2 = float(tt @ tt)
+    acc = np.zeros(nper // 2 + 1)
+    segs = np.lib.stride_tricks.sliding_window_view(x, nper)[::step][:nseg]
+    for i in range(0, nseg, chunk):
+        blk = segs[i:i + chunk]
+        blk = blk - blk.mean(axis=1, keepdims=True)
+        blk = blk - np.outer(blk @ tt / tt2, tt)
+        acc += (np.abs(np.fft.rfft(blk * win, axis=1)) ** 2).sum(axis=0)
+    psd = acc * scale / nseg
+    psd[1:-1] *= 2.0
+    return np.fft.rfftfreq(nper, 1.0 / rate_hz), psd, nseg
+
+
+def _running_median(p: np.ndarray, size: int) -> np.ndarray:
+    """Running median over ``size`` bins (edges padded with the end values)."""
+    h = size // 2
+    if len(p) <= size:
+        return np.full_like(p, np.median(p))
+    q = np.concatenate([np.full(h, p[0]), p, np.full(h, p[-1])])
+    return np.median(np.lib.stride_tricks.sliding_window_view(q, size), axis=1)
+
+
+def _dominant_alpha(fit: AllanFit) -> np.ndarray:
+    """The noise type (phase PSD exponent) of the power-law term that dominates each tau."""
+    parts = fit.design(fit.taus)[:, :4] * fit.coef[None, :4]
+    idx = np.argmax(parts, axis=1)
+    return np.array([_ALPHA[TERMS[i]] for i in idx])
+
+
+def measure_axis(x, rate_hz: float, runs=None, confidence: float = CONFIDENCE) -> tuple[AllanFit, AllanCurve]:
+    """Allan curve and fit of one axis: sinusoids from the spectrum, intervals for the noise
+    type that dominates each tau in the fit.
+
+    Parameters
+    ----------
+    x : (N,) samples (rad/s or m/s^2)
+    rate_hz : Hz
+    runs : ``(starts, stops)`` of the rest runs (default: all of ``x``)
+    """
+    x = _series(x, "x")
+    rate_hz = _rate(rate_hz)
+    r = _Runs([0], [len(x)]) if runs is None else _Runs(*runs)
+    sines, df = find_sines(x, rate_hz, r)
+    span = float(r.lengths.max()) / rate_hz
+    sums = _sums(x, rate_hz, r)
+    curve = _curve(x, rate_hz, r, 0, confidence, sums)
+
+    def fit_with(freqs):
+        return fit_allan(curve.taus, curve.adev, curve.lo, curve.hi, freqs, rate_hz, confidence, span_s=span)
+
+    fit = fit_with(sines)
+    for _ in range(2):
+        sines = _refine_sines(fit_with, sines, df)
+        fit = fit_with(sines)
+        curve = _curve(x, rate_hz, r, _dominant_alpha(fit), confidence, sums)
+        fit = fit_with(sines)
+    return fit, curve
+
+
+def _refine_sines(fit_with, sines: tuple, df: float) -> tuple:
+    """Each sinusoid's frequency moved within its spectral bin to the best fit of the curve
+    (the Allan variance of a line near its zeros is sensitive to a fraction of a bin)."""
+    from scipy.optimize import minimize_scalar
+
+    freqs = list(sines)
+    for j, f0 in enumerate(sines):
+        def cost(f, j=j):
+            trial = freqs.copy()
+            trial[j] = float(f)
+            return fit_with(tuple(trial)).chi2_dof
+
+        res = minimize_scalar(cost, bounds=(max(f0 - df, 0.5 * f0), f0 + df), method="bounded",
+                              options={"xatol": 1e-4 * df})
+        if res.success and res.fun < cost(f0):
+            freqs[j] = float(res.x)
+    return tuple(freqs)
+
+
+# ----------------------------------------------------------------------------------------
+# block means: the floor of a bias sigma and the drift of the mean
+
+
+def _block_stats(x: np.ndarray, rate_hz: float, runs: _Runs) -> dict:
+    """Standard error of the mean and the slope of block means (per axis, x (N, 3))."""
+    from scipy.special import stdtr
+
+    b = max(1, int(math.ceil(BLOCK_S * rate_hz)))
+    means, times, run_id = [], [], []
+    for r, (a, e) in enumerate(zip(runs.starts, runs.stops)):
+        nb = (e - a) // b
+        if nb == 0:
+            continue
+        blk = x[a:a + nb * b].reshape(nb, b, -1).mean(axis=1)
+        means.append(blk)
+        times.append((a + b * (np.arange(nb) + 0.5)) / rate_hz)
+        run_id.append(np.full(nb, r))
+    nan3 = np.full(x.shape[1], np.nan)
+    if not means:
+        return {"se": nan3, "slope": nan3, "slope_se": nan3, "slope_p": nan3, "blocks": 0, "block_s": b / rate_hz}
+    y = np.concatenate(means)
+    t = np.concatenate(times)
+    rid = np.concatenate(run_id)
+    nblk = len(y)
+    se = y.std(axis=0, ddof=1) / math.sqrt(nblk) if nblk > 1 else nan3
+    # slope within runs (each run its own intercept)
+    nr = int(rid.max()) + 1
+    cnt = np.bincount(rid, minlength=nr).astype(float)
+    tm = np.bincount(rid, weights=t, minlength=nr) / np.maximum(cnt, 1)
+    ym = np.stack([np.bincount(rid, weights=y[:, i], minlength=nr) for i in range(y.shape[1])], axis=1) / np.maximum(cnt, 1)[:, None]
+    tc = t - tm[rid]
+    yc = y - ym[rid]
+    stt = float(tc @ tc)
+    dof = nblk - nr - 1
+    if stt <= 0 or dof < 1:
+        return {"se": se, "slope": nan3, "slope_se": nan3, "slope_p": nan3, "blocks": nblk, "block_s": b / rate_hz}
+    slope = (tc @ yc) / stt
+    res = yc - tc[:, None] * slope[None, :]
+    s2 = (res**2).sum(axis=0) / dof
+    slope_se = np.sqrt(s2 / stt)
+    tstat = np.abs(slope) / np.maximum(slope_se, 1e-300)
+    p = 2.0 * (1.0 - stdtr(dof, tstat))
+    return {"se": se, "slope": slope, "slope_se": slope_se, "slope_p": p, "blocks": nblk, "block_s": b / rate_hz}
+
+
+# ----------------------------------------------------------------------------------------
+# the measurement of an IMU
+
+
+@dataclass(frozen=True)
+class TriadNoise:
+    """The noise of one sensor triad (gyro: rad, s; accelerometer: m, s), per axis (3,).
+
+    Attributes
+    ----------
+    white, white_lo, white_hi : ARW rad/sqrt(s) or VRW m/s/sqrt(s), with its interval
+    bias_instability, bias_instability_lo, bias_instability_hi : rad/s or m/s^2 (B of IEEE 952)
+    rrw, rrw_lo, rrw_hi : rad/s/sqrt(s) or m/s^2/sqrt(s)
+    quantization, quantization_lo, quantization_hi : rad or m/s (the tau^-2 term: white angle,
+        quantization and a base's bounded motion together)
+    sample_rms : rad/s or m/s^2, per-sample standard deviation about the mean
+    disturbance_rms : rad/s or m/s^2, per-sample spread beyond the fitted white noise:
+        ``sqrt(max(0, sample_rms^2 - white^2 rate_hz))``
+    sway_rms, sway_period_s : the strongest sinusoid's rms (rad/s or m/s^2) and period (s);
+        0 and NaN where the spectrum shows none
+    mean, mean_se : the sample mean and its standard error from block means (>= 1 s):
+        the floor of any bias sigma
+    drift_slope, drift_slope_se, drift_p : slope of the block means over the rest (unit/s),
+        its standard error and two-sided p-value (small: the mean drifts)
+    fits : the three :class:`AllanFit` (x, y, z)
+    curves : the three :class:`AllanCurve`
+    """
+
+    white: np.ndarray
+    white_lo: np.ndarray
+    white_hi: np.ndarray
+    bias_instability: np.ndarray
+    bias_instability_lo: np.ndarray
+    bias_instability_hi: np.ndarray
+    rrw: np.ndarray
+    rrw_lo: np.ndarray
+    rrw_hi: np.ndarray
+    quantization: np.ndarray
+    quantization_lo: np.ndarray
+    quantization_hi: np.ndarray
+    sample_rms: np.ndarray
+    disturbance_rms: np.ndarray
+    sway_rms: np.ndarray
+    sway_period_s: np.ndarray
+    mean: np.ndarray
+    mean_se: np.ndarray
+    drift_slope: np.ndarray
+    drift_slope_se: np.ndarray
+    drift_p: np.ndarray
+    fits: tuple = field(repr=False)
+    curves: tuple = field(repr=False)
+
+
+@dataclass(frozen=True)
+class NoiseMeasurement:
+    """An IMU's noise measured at rest (SI), see the module docstring.
+
+    Attributes
+    ----------
+    gyro, accel : :class:`TriadNoise`
+    rate_hz : Hz, the sample rate
+    n_samples : samples used (at rest, in runs of at least :data:`MIN_RUN_SAMPLES`)
+    seconds : s, their duration
+    n_runs : contiguous rest runs pooled
+    confidence : the confidence of every interval
+    block_s : s, the block length of ``mean_se`` and the drift
+    """
+
+    gyro: TriadNoise
+    accel: TriadNoise
+    rate_hz: float
+    n_samples: int
+    seconds: float
+    n_runs: int
+    confidence: float
+    block_s: float
+
+    @property
+    def gyro_arw(self) -> np.ndarray:
+        """(3,) rad/sqrt(s)."""
+        return self.gyro.white
+
+    @property
+    def gyro_arw_interval(self) -> np.ndarray:
+        """(3, 2) rad/sqrt(s)."""
+        return np.column_stack([self.gyro.white_lo, self.gyro.white_hi])
+
+    @property
+    def accel_vrw(self) -> np.ndarray:
+        """(3,) m/s/sqrt(s)."""
+        return self.accel.white
+
+    @property
+    def accel_vrw_interval(self) -> np.ndarray:
+        """(3, 2) m/s/sqrt(s)."""
+        return np.column_stack([self.accel.white_lo, self.accel.white_hi])
+
+
+def _triad(x: np.ndarray, rate_hz: float, runs: _Runs, confidence: float) -> TriadNoise:
+    fits, curves = [], []
+    for i in range(3):
+        f, c = measure_axis(x[:, i], rate_hz, (runs.starts, runs.stops), confidence)
+        fits.append(f)
+        curves.append(c)
+    col = lambda attr, k: np.array([getattr(f, attr)[k] for f in fits])  # noqa: E731
+    # per-sample spread about each run's mean, pooled
+    ss = np.zeros(3)
+    n = 0
+    for a, b in zip(runs.starts, runs.stops):
+        seg = x[a:b]
+        ss += ((seg - seg.mean(axis=0)) ** 2).sum(axis=0)
+        n += b - a - 1
+    sample_rms = np.sqrt(ss / max(n, 1))
+    white = col("white", 0)
+    dist = np.sqrt(np.maximum(sample_rms**2 - white**2 * rate_hz, 0.0))
+    sway_rms = np.zeros(3)
+    sway_period = np.full(3, np.nan)
+    for i, f in enumerate(fits):
+        if f.sines:
+            fz, rms = max(f.sines, key=lambda s: s[1])
+            if rms > 0:
+                sway_rms[i], sway_period[i] = rms, 1.0 / fz
+    blk = _block_stats(x, rate_hz, runs)
+    mean = np.array([np.concatenate([x[a:b, i] for a, b in zip(runs.starts, runs.stops)]).mean() for i in range(3)])
+    return TriadNoise(
+        white=white, white_lo=col("white", 1), white_hi=col("white", 2),
+        bias_instability=col("bias_instability", 0), bias_instability_lo=col("bias_instability", 1),
+        bias_instability_hi=col("bias_instability", 2),
+        rrw=col("rrw", 0), rrw_lo=col("rrw", 1), rrw_hi=col("rrw", 2),
+        quantization=col("quantization", 0), quantization_lo=col("quantization", 1),
+        quantization_hi=col("quantization", 2),
+        sample_rms=sample_rms, disturbance_rms=dist, sway_rms=sway_rms, sway_period_s=sway_period,
+        mean=mean, mean_se=blk["se"], drift_slope=blk["slope"], drift_slope_se=blk["slope_se"],
+        drift_p=blk["slope_p"], fits=tuple(fits), curves=tuple(curves),
+    )
+
+
+def _triad_input(a, name: str, n: int) -> np.ndarray:
+    x = np.asarray(a, dtype=float)
+    if x.ndim != 2 or x.shape[1] != 3:
+        raise BadInputError(f"{name} must have shape (N, 3), got {x.shape}")
+    if len(x) != n:
+        raise BadInputError(f"{name} has {len(x)} samples but t has {n}")
+    return x
+
+
+def measure(t, gyro, accel, rest_mask=None, confidence: float = CONFIDENCE) -> NoiseMeasurement:
+    """Measure an IMU's noise over its rest.
+
+    Parameters
+    ----------
+    t : (N,) s, sample timestamps (increasing); a gap of more than 1.5 nominal steps splits a run
+    gyro : (N, 3) rad/s, body rate samples
+    accel : (N, 3) m/s^2, specific-force samples
+    rest_mask : (N,) bool, the samples at rest (default: all)
+    confidence : of every interval
+
+    Returns
+    -------
+    NoiseMeasurement
+
+    Raises
+    ------
+    BadInputError : shapes, NaN, timestamps not increasing
+    NoDataError : no rest run of at least :data:`MIN_RUN_SAMPLES` samples
+    """
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1 or t.size < 2:
+        raise BadInputError(f"t must be a series of at least 2 timestamps, got shape {t.shape}")
+    n = t.size
+    g = _triad_input(gyro, "gyro", n)
+    a = _triad_input(accel, "accel", n)
+    mask = np.ones(n, dtype=bool) if rest_mask is None else np.asarray(rest_mask, dtype=bool)
+    if mask.shape != (n,):
+        raise BadInputError(f"rest_mask must have shape ({n},), got {mask.shape}")
+    ok = np.isfinite(t) & np.all(np.isfinite(g), axis=1) & np.all(np.isfinite(a), axis=1)
+    mask = mask & ok
+    dt = np.diff(t)
+    if np.any(dt[np.isfinite(dt)] <= 0):
+        raise BadInputError("timestamps must increase: sort the samples or drop the repeated ones")
+    step = float(np.median(dt))
+    rate_hz = 1.0 / step
+    gaps = np.nonzero(dt > 1.5 * step)[0] + 1
+    runs = _runs_from_mask(mask, gaps)
+    if len(runs.starts) == 0:
+        raise NoDataError(f"no rest of at least {MIN_RUN_SAMPLES} consecutive samples to measure the noise on")
+    n_used = int(runs.lengths.sum())
+    g_t = _triad(g, rate_hz, runs, confidence)
+    a_t = _triad(a, rate_hz, runs, confidence)
+    return NoiseMeasurement(
+        gyro=g_t, accel=a_t, rate_hz=rate_hz, n_samples=n_used, seconds=n_used / rate_hz,
+        n_runs=len(runs.starts), confidence=confidence, block_s=max(1, math.ceil(BLOCK_S * rate_hz)) / rate_hz,
+    )
+
+
+# ----------------------------------------------------------------------------------------
+# reporting
+
+
+def _list(x) -> list:
+    return [None if not np.isfinite(v) else float(v) for v in np.asarray(x, dtype=float)]
+
+
+def as_dict(m: NoiseMeasurement, profile=None) -> dict:
+    """The ``noise`` block of a result (datasheet units, see docs/noise.md).
+
+    Parameters
+    ----------
+    m : the measurement
+    profile : :class:`aligner.sensor.SensorModel` to show beside it (optional)
+
+    Returns
+    -------
+    dict with ``gyro_arw_deg_rth`` and ``accel_vrw_ug_rthz`` [x, y, z], their ``_interval``
+    ([[lo, hi], ...]), ``profile`` (the same two keys from the profile, or None) and
+    ``disturbance``: per axis ``gyro_rms_dps`` / ``accel_rms_mg`` (per-sample spread beyond
+    the white noise), ``gyro_sway_rms_dps`` / ``accel_sway_rms_mg`` and ``*_sway_period_s``
+    (the strongest sinusoid; null where none), and ``samples``, ``seconds``, ``confidence``.
+    """
+    g, a = m.gyro, m.accel
+    out = {
+        "gyro_arw_deg_rth": _list(g.white / u.ARW_DEG_RTH),
+        "accel_vrw_ug_rthz": _list(a.white / u.VRW_UG_RTHZ),
+        "gyro_arw_deg_rth_interval": [list(r) for r in zip(_list(g.white_lo / u.ARW_DEG_RTH), _list(g.white_hi / u.ARW_DEG_RTH))],
+        "accel_vrw_ug_rthz_interval": [list(r) for r in zip(_list(a.white_lo / u.VRW_UG_RTHZ), _list(a.white_hi / u.VRW_UG_RTHZ))],
+        "profile": None,
+        "disturbance": {
+            "gyro_rms_dps": _list(g.disturbance_rms / u.DPS),
+            "accel_rms_mg": _list(a.disturbance_rms / u.MG),
+            "gyro_sway_rms_dps": _list(g.sway_rms / u.DPS),
+            "accel_sway_rms_mg": _list(a.sway_rms / u.MG),
+            "gyro_sway_period_s": _list(g.sway_period_s),
+            "accel_sway_period_s": _list(a.sway_period_s),
+        },
+        "gyro_mean_se_dph": _list(g.mean_se / u.DPH),
+        "accel_mean_se_ug": _list(a.mean_se / u.UG),
+        "samples": m.n_samples,
+        "seconds": m.seconds,
+        "confidence": m.confidence,
+    }
+    if profile is not None:
+        out["profile"] = {
+            "name": profile.name,
+            "gyro_arw_deg_rth": [profile.arw / u.ARW_DEG_RTH] * 3,
+            "accel_vrw_ug_rthz": [profile.vrw / u.VRW_UG_RTHZ] * 3,
+        }
+    return out
+
+
+def profile_distance(m: NoiseMeasurement, profile) -> float:
+    """Distance of a measurement from a profile: rms of the natural-log ratios of the
+    per-axis ARW and VRW (0: identical; 1: a factor e on average)."""
+    r = np.concatenate([np.log(np.maximum(m.gyro.white, 1e-30) / profile.arw),
+                        np.log(np.maximum(m.accel.white, 1e-30) / profile.vrw)])
+    return float(np.sqrt(np.mean(r**2)))
+
+
+def closest_profile(m: NoiseMeasurement, profiles):
+    """The profile whose white noise is closest to the measurement's (:func:`profile_distance`).
+
+    Parameters
+    ----------
+    m : the measurement
+    profiles : iterable of :class:`aligner.sensor.SensorModel` (or a mapping name -> model)
+
+    Returns
+    -------
+    ``(profile, distance)``
+    """
+    items = list(profiles.values()) if isinstance(profiles, dict) else list(profiles)
+    if not items:
+        raise BadInputError("no sensor profiles to compare with")
+    d = [profile_distance(m, p) for p in items]
+    i = int(np.argmin(d))
+    return items[i], d[i]

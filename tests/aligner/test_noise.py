@@ -1,0 +1,219 @@
+"""aligner.noise: Allan deviation, the IEEE 952 fit and the disturbance of the base.
+
+Statistical claims are checked over fixed seeds: each 95 % interval must hold the truth in
+at least 25 of 30 trials (the chance of fewer for an honest interval is below 1 %).
+"""
+
+import math
+
+import allantools
+import numpy as np
+import pytest
+
+from aligner import noise
+from aligner import units as u
+from aligner.errors import BadInputError, NoDataError
+from aligner.sensor import SensorModel
+from sim.imu_model import ErrorModel, apply_errors, gauss_markov
+
+MIN_HITS = 25  # of 30 trials, for a 95 % interval
+
+
+def _rest_imu(n, rate_hz, errors, seed):
+    """The simulator's error model on a level resting IMU (Earth rate and gravity as truth)."""
+    w_true = np.tile([1e-5, 0.0, -4e-5], (n, 1))
+    f_true = np.tile([0.0, 0.0, -9.79], (n, 1))
+    out = apply_errors(w_true, f_true, errors, rate_hz, np.random.default_rng(seed))
+    t = np.arange(1, n + 1) / rate_hz
+    return t, out["gyro"], out["accel"]
+
+
+def test_allan_is_allantools_overlapping_adev_and_its_interval():
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal(5000) * 1e-3 + np.cumsum(rng.standard_normal(5000)) * 1e-6
+    taus, adev, lo, hi = noise.allan(x, 50.0)
+    t_ref, ad_ref, _, _ = allantools.oadev(x, rate=50.0, data_type="freq", taus="octave")
+    k = min(len(taus), len(t_ref))
+    np.testing.assert_allclose(taus[:k], t_ref[:k], rtol=1e-12)
+    np.testing.assert_allclose(adev[:k], ad_ref[:k], rtol=1e-10)
+    from allantools import ci
+
+    for i in (0, 3, k - 2):
+        m = int(round(taus[i] * 50.0))
+        edf = ci.edf_greenhall(alpha=0, d=2, m=m, N=len(x) + 1, overlapping=True, modified=False)
+        lo_ref, hi_ref = ci.confidence_interval(adev[i], edf, ci=noise.CONFIDENCE)
+        assert lo[i] == pytest.approx(lo_ref, rel=1e-9) and hi[i] == pytest.approx(hi_ref, rel=1e-9)
+
+
+def test_simulator_white_noise_arw_and_vrw_inside_their_intervals():
+    rate, n = 100.0, 60_000
+    arw, vrw = 0.05 * u.ARW_DEG_RTH, 50.0 * u.VRW_UG_RTHZ
+    hits_g = hits_a = 0
+    widths = []
+    for seed in range(10):
+        t, g, a = _rest_imu(n, rate, ErrorModel(arw=arw, vrw=vrw), seed)
+        m = noise.measure(t, g, a)
+        lo, hi = m.gyro_arw_interval.T
+        hits_g += int(np.sum((lo <= arw) & (arw <= hi)))
+        lo, hi = m.accel_vrw_interval.T
+        hits_a += int(np.sum((lo <= vrw) & (vrw <= hi)))
+        widths.append((m.gyro.white_hi - m.gyro.white_lo) / arw)
+        assert m.n_samples == n and m.seconds == pytest.approx(600.0)
+    assert hits_g >= MIN_HITS and hits_a >= MIN_HITS, (hits_g, hits_a)
+    assert np.max(widths) < 0.1  # ten minutes at 100 Hz measure the white noise to a few percent
+
+
+def test_rate_random_walk_inside_its_interval():
+    # the simulator has no rate random walk: the random walk is added here
+    rate, n, arw, K = 100.0, 60_000, 1e-4, 2e-6
+    hits_k = hits_n = 0
+    for seed in range(30):
+        rng = np.random.default_rng(100 + seed)
+        x = rng.standard_normal(n) * arw * math.sqrt(rate) + np.cumsum(rng.standard_normal(n)) * K / math.sqrt(rate)
+        fit, _ = noise.measure_axis(x, rate)
+        hits_k += fit.rrw[1] <= K <= fit.rrw[2]
+        hits_n += fit.white[1] <= arw <= fit.white[2]
+    assert hits_k >= MIN_HITS and hits_n >= MIN_HITS, (hits_k, hits_n)
+
+
+def _flicker(n, rate, sigma, rng, ratio=4.0, tc0=0.05, k=10):
+    """Flicker rate noise over a band: the simulator's Gauss-Markov biases at correlation
+    times spaced by ``ratio``, all of one sigma."""
+    x = np.zeros(n)
+    for j in range(k):
+        x += gauss_markov(n, sigma, tc0 * ratio**j, 1.0 / rate, rng)[:, 0]
+    return x
+
+
+def _gm_avar(tau, sigma, tc):
+    """Allan variance of a first-order Gauss-Markov process (exact)."""
+    r = tau / tc
+    return 2.0 * sigma**2 * tc / tau * (1.0 - (3.0 - 4.0 * np.exp(-r) + np.exp(-2.0 * r)) / (2.0 * r))
+
+
+def test_bias_instability_of_gauss_markov_flicker_inside_its_interval():
+    rate, n, arw, sigma = 20.0, 72_000, 1e-4, 1e-5
+    tcs = 0.05 * 4.0 ** np.arange(10)
+    # the truth: the flat Allan deviation of the process over the fitted band, as B
+    taus = 2.0 ** np.arange(0, 10)
+    avar = sum(_gm_avar(taus, sigma, tc) for tc in tcs)
+    b_true = float(np.sqrt(np.mean(avar) / (2.0 * math.log(2.0) / math.pi)))
+    hits = 0
+    for seed in range(30):
+        rng = np.random.default_rng(200 + seed)
+        x = rng.standard_normal(n) * arw * math.sqrt(rate) + _flicker(n, rate, sigma, rng)
+        fit, _ = noise.measure_axis(x, rate)
+        hits += fit.bias_instability[1] <= b_true <= fit.bias_instability[2]
+    assert hits >= MIN_HITS, hits
+
+
+def test_sway_is_not_sensor_noise():
+    # a bounded-angle oscillation (0.3 deg at 0.5 Hz) and a white noise 100 times smaller
+    rate, n, theta, f0 = 100.0, 12_000, 0.3 * u.DEG, 0.5
+    t = np.arange(1, n + 1) / rate
+    hits = 0
+    for seed in range(30):
+        rng = np.random.default_rng(300 + seed)
+        ph = rng.uniform(0.0, 2.0 * math.pi)
+        w = 2.0 * math.pi * f0
+        sway = theta * (np.sin(w * t + ph) - np.sin(w * (t - 1.0 / rate) + ph)) * rate  # interval means
+        sig = np.std(sway) / 100.0
+        x = sway + rng.standard_normal(n) * sig
+        fit, _ = noise.measure_axis(x, rate)
+        arw = sig / math.sqrt(rate)
+        hits += fit.white[1] <= arw <= fit.white[2]
+        assert abs(fit.white[0] / arw - 1.0) < 0.15
+        (f_hz, rms), = fit.sines
+        assert 1.0 / f_hz == pytest.approx(2.0, rel=1e-3)
+        assert rms == pytest.approx(np.std(sway), rel=0.01)
+    assert hits >= MIN_HITS, hits
+
+
+def test_disturbance_reported_per_axis():
+    rate, n = 100.0, 12_000
+    t, g, a = _rest_imu(n, rate, ErrorModel(arw=0.05 * u.ARW_DEG_RTH, vrw=50 * u.VRW_UG_RTHZ), 7)
+    amp = 0.3 * u.DEG * 2 * math.pi * 0.5
+    g = g.copy()
+    g[:, 0] += amp * np.cos(2 * math.pi * 0.5 * t)
+    m = noise.measure(t, g, a)
+    assert m.gyro.sway_period_s[0] == pytest.approx(2.0, rel=1e-3)
+    assert m.gyro.disturbance_rms[0] == pytest.approx(amp / math.sqrt(2), rel=0.02)
+    assert np.all(np.isnan(m.gyro.sway_period_s[1:])) and np.all(m.gyro.sway_rms[1:] == 0)
+    # the quiet axes' per-sample spread is their white noise
+    assert np.all(m.gyro.disturbance_rms[1:] < 0.5 * m.gyro.sample_rms[1:])
+    d = noise.as_dict(m)["disturbance"]
+    assert d["gyro_sway_period_s"][0] == pytest.approx(2.0, rel=1e-3) and d["gyro_sway_period_s"][1] is None
+
+
+def test_thirty_seconds_give_a_usable_arw_with_a_wide_interval():
+    rate, n, arw = 100.0, 3000, 0.2 * u.ARW_DEG_RTH
+    hits, rel = 0, []
+    for seed in range(10):
+        t, g, a = _rest_imu(n, rate, ErrorModel(arw=arw, vrw=70 * u.VRW_UG_RTHZ), 400 + seed)
+        m = noise.measure(t, g, a)
+        lo, hi = m.gyro_arw_interval.T
+        hits += int(np.sum((lo <= arw) & (arw <= hi)))
+        rel.append((hi - lo) / arw)
+    assert hits >= MIN_HITS
+    assert 0.02 < np.median(rel) < 0.5
+
+
+def test_block_means_floor_and_drift():
+    rate, n = 100.0, 30_000
+    t, g, a = _rest_imu(n, rate, ErrorModel(arw=0.1 * u.ARW_DEG_RTH, vrw=50 * u.VRW_UG_RTHZ), 11)
+    g = g.copy()
+    g[:, 0] += 1e-6 * t  # a drifting x gyro mean
+    m = noise.measure(t, g, a)
+    sigma = 0.1 * u.ARW_DEG_RTH * math.sqrt(rate)
+    # white noise: the standard error of the mean is sigma / sqrt(N), to the spread of 300 blocks
+    assert m.gyro.mean_se[1] == pytest.approx(sigma / math.sqrt(n), rel=0.15)
+    assert m.gyro.drift_p[0] < 1e-6 and m.gyro.drift_slope[0] == pytest.approx(1e-6, rel=0.1)
+    assert m.gyro.drift_p[1] > 1e-3 and m.gyro.drift_p[2] > 1e-3
+
+
+def test_rest_mask_and_gaps_split_runs():
+    rate, n = 100.0, 20_000
+    t, g, a = _rest_imu(n, rate, ErrorModel(arw=0.1 * u.ARW_DEG_RTH, vrw=50 * u.VRW_UG_RTHZ), 12)
+    mask = np.ones(n, bool)
+    mask[5000:6000] = False
+    a = a.copy()
+    a[5000:6000] += 3.0  # motion: excluded by the mask
+    t = t.copy()
+    t[15000:] += 10.0  # a gap in the stamps
+    m = noise.measure(t, g, a, rest_mask=mask)
+    assert m.n_runs == 3 and m.n_samples == 19_000
+    vrw = 50 * u.VRW_UG_RTHZ
+    assert np.all((m.accel_vrw_interval[:, 0] <= vrw * 1.001) & (vrw * 0.999 <= m.accel_vrw_interval[:, 1]))
+
+
+def test_noise_block_and_closest_profile():
+    rate, n = 100.0, 30_000
+    t, g, a = _rest_imu(n, rate, ErrorModel(arw=0.005 * u.ARW_DEG_RTH, vrw=10 * u.VRW_UG_RTHZ), 13)
+    m = noise.measure(t, g, a)
+    profiles = [
+        SensorModel("navigation", 50 * u.UG, 0.01 * u.DPH, 5 * u.VRW_UG_RTHZ, 0.001 * u.ARW_DEG_RTH),
+        SensorModel("tactical", 500 * u.UG, 3 * u.DPH, 10 * u.VRW_UG_RTHZ, 0.005 * u.ARW_DEG_RTH),
+        SensorModel("industrial-mems", 3e4 * u.UG, 1800 * u.DPH, 70 * u.VRW_UG_RTHZ, 0.2 * u.ARW_DEG_RTH),
+    ]
+    best, dist = noise.closest_profile(m, profiles)
+    assert best.name == "tactical" and dist < 0.1
+    d = noise.as_dict(m, best)
+    assert d["profile"]["gyro_arw_deg_rth"] == [pytest.approx(0.005)] * 3
+    assert all(x == pytest.approx(0.005, rel=0.05) for x in d["gyro_arw_deg_rth"])
+    assert all(x == pytest.approx(10.0, rel=0.05) for x in d["accel_vrw_ug_rthz"])
+    assert set(d["disturbance"]) >= {"gyro_rms_dps", "accel_rms_mg", "gyro_sway_period_s"}
+
+
+def test_bad_input_is_one_sentence():
+    t = np.arange(100) / 100.0
+    g = np.zeros((100, 3))
+    with pytest.raises(BadInputError, match="shape"):
+        noise.measure(t, g[:, :2], g)
+    g2 = g.copy()
+    g2[3, 1] = np.nan
+    with pytest.raises(NoDataError):
+        noise.measure(t, g2, g, rest_mask=np.arange(100) < 10)
+    with pytest.raises(BadInputError, match="increase"):
+        noise.measure(t[::-1], g, g)
+    with pytest.raises(BadInputError, match="NaN"):
+        noise.allan(np.r_[np.zeros(20), np.nan], 10.0)
