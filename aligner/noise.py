@@ -31,7 +31,8 @@ variance, each point weighted by the variance of its estimate (Greenhall's equiv
 of freedom for the noise type that dominates it in the fit, iterated on the model's values
 rather than the observed ones, which would pull the fit low). Their intervals come from the
 fit's covariance, widened by :data:`OVERLAP_INFLATION` for the correlation between the
-overlapping estimates at neighbouring octaves (measured: see docs/noise.md).
+overlapping estimates at neighbouring octaves (measured: see docs/noise.md), and by the fit's
+chi-square per degree of freedom where it exceeds 1 (a curve the terms do not describe).
 
 Disturbance: the per-sample variance of each axis (about its mean) less the fitted white
 noise ``N^2 rate_hz`` is what the base (and the sensor's white-angle and quantization part)
@@ -412,7 +413,9 @@ def fit_allan(taus, adev, lo, hi, sine_hz=(), rate_hz: float | None = None, conf
     resid = (avar - yhat) / sig
     dof = max(1, len(taus) - int(np.count_nonzero(c)))
     chi2_dof = float(resid @ resid / dof)
-    cov_n = np.linalg.pinv(Aw.T @ Aw) * OVERLAP_INFLATION
+    # a curve the model does not describe (chi-square per dof above 1: a sensor's internal
+    # filter, a motion the terms miss) widens the intervals by that factor
+    cov_n = np.linalg.pinv(Aw.T @ Aw) * OVERLAP_INFLATION * max(1.0, chi2_dof)
     se = np.sqrt(np.maximum(np.diag(cov_n), 0.0)) / colscale
     c_lo = np.maximum(c - z * se, 0.0)
     c_hi = c + z * se
