@@ -39,13 +39,14 @@ import numpy as np
 from . import earth
 from . import errormodel as em
 from . import kalman
+from . import noise as noise_mod
 from . import units as u
 from .attitude import attitude_error, euler_to_dcm, rot3, skew, wrap_pi
 from .coarse import CoarseResult, coarse_align, mean_standard_error
-from .errors import BadInputError, HeadingUnavailableWarning, NoDataError
+from .errors import AlignerError, BadInputError, HeadingUnavailableWarning, NoDataError
 from .imu import ImuBatch, validate
 from .motion import RestDetector
-from .observability import Estimate, euler_jacobian, report
+from .observability import OBSERVABLE_RATIO, AxisReport, Estimate, euler_jacobian, report
 from .sensor import SensorModel
 from .strapdown import (Intervals, NavState, body_rotations, compensate_rows, forward_trajectory, held_trajectory, merge_rest, nav_step,
                         preintegrate, run_starts, sample_steps)
@@ -239,6 +240,8 @@ class Aligner:
         self._rerun: tuple | None = None  # (turn end, next due rest since it, Estimate): the last re-run after a turn
         self._coarse_heading_note: str | None = None  # why the coarse window alone gave no heading
         self._short_rest: ImuBatch | None = None  # the longest rest shorter than the coarse window
+        self.noise: noise_mod.NoiseMeasurement | None = None  # measured over the coarse window
+        self.profile = sensor  # the profile as given (self.sensor carries the measured noise)
 
     # ------------------------------------------------------------------ input
     def _setup(self, batch: ImuBatch):
@@ -407,7 +410,43 @@ class Aligner:
         self._do_coarse(buf)
         return True
 
+    #: measured white noise beyond this many times the profile's gets a warning
+    NOISY_RATIO = 3.0
+    #: a measured white noise is used for Q when its interval's upper end is within this
+    #: factor of its lower end (under sway or vibration a short window leaves it wider,
+    #: and the profile's value stands)
+    INFORMATIVE_RATIO = 3.0
+
+    def _measure_noise(self, buf: ImuBatch):
+        """Measure the sensor's white noise over the coarse window (:mod:`aligner.noise`)
+        and let the filters' Q carry it where it exceeds the profile's: a real sensor on
+        a real base is often far noisier than its datasheet, and sigmas from the datasheet
+        are then that much too small. The base's own motion (sway, vibration) is kept out
+        of it by the Allan fit; it goes into the zero-velocity noise instead."""
+        try:
+            m = noise_mod.measure(buf.t, buf.gyro, buf.accel)
+        except AlignerError:
+            return
+        self.noise = m
+        prof = self.profile
+
+        def informative(tri):
+            ok = np.isfinite(tri.white) & (tri.white_lo > 0) & (tri.white_hi < self.INFORMATIVE_RATIO * tri.white_lo)
+            return float(np.max(tri.white[ok])) if ok.any() else 0.0
+
+        arw, vrw = informative(m.gyro), informative(m.accel)
+        if arw > prof.arw or vrw > prof.vrw:
+            self.sensor = replace(self.sensor, arw=max(prof.arw, arw), vrw=max(prof.vrw, vrw))
+            self._run_const = None
+        if arw > self.NOISY_RATIO * prof.arw or vrw > self.NOISY_RATIO * prof.vrw:
+            self.warnings.append(
+                f"the measured noise is well above the '{prof.name}' profile's (gyro ARW "
+                f"{arw / u.ARW_DEG_RTH:.3g} deg/sqrt(h) against {prof.arw / u.ARW_DEG_RTH:.3g}, accelerometer VRW "
+                f"{vrw / u.VRW_UG_RTHZ:.3g} micro-g/sqrt(Hz) against {prof.vrw / u.VRW_UG_RTHZ:.3g}): vibration, a "
+                "running engine or another grade of sensor; sigmas widened to what the data show")
+
     def _do_coarse(self, buf: ImuBatch):
+        self._measure_noise(buf)
         s = self.sensor
         a = self.aiding
         g = self.site.g
@@ -1169,7 +1208,7 @@ class Aligner:
             nis=(p.nis_sum / p.nis_n) if p.nis_n else float("nan"),
             w_ie_n=earth.omega_ie_n(self.site.lat),
         )
-        return self._heading_decided(args)
+        return self._floored(self._heading_decided(args))
 
     #: above this latitude the horizontal Earth rate is too small to decide a heading from
     MAX_GYROCOMPASS_LAT = np.deg2rad(85.0)
@@ -1227,6 +1266,114 @@ class Aligner:
         P[:, 6:15] = 0.0
         P[6:15, 6:15] = Pb
         return P
+
+    #: s, the least length of the block means whose spread gives a bias sigma's floor
+    FLOOR_BLOCK_S = 1.0
+    #: a drift of the block means beyond this many of its sigmas is a bias instability
+    DRIFT_SIGMAS = 4.0
+
+    def _bias_floor(self):
+        """The least sigma the rest data allow each body-axis bias (method.md section 11):
+        the standard error of the mean from the spread of block means (blocks of at least
+        :attr:`FLOOR_BLOCK_S` over each rest segment, so that correlated noise, sway and a
+        drift are counted), segments combined by their information. A floor is taken at
+        the lower end of its own 95 % interval (a spread of ``nb`` blocks is itself known
+        to ``1/sqrt(2 (nb - 1))``), so that a white sensor, whose sigma is the same
+        number, is left as it is. A mean that drifts beyond :attr:`DRIFT_SIGMAS` adds the
+        drift over half the rest: the bias at the end is not the mean.
+
+        Returns ``(floor (6,), drift (6,) per s, rest s)`` in SI (accelerometer, then gyro),
+        or None without three blocks of rest."""
+        if not self._intervals:
+            return None
+        iv = Intervals.concat(self._intervals)
+        rest = np.concatenate(self._rest)
+        idx = np.flatnonzero(rest)
+        if len(idx) < 3:
+            return None
+        seg = np.cumsum(np.concatenate([[True], np.diff(idx) > 1]))
+        T = iv.T[idx]
+        x = np.concatenate([iv.dv_sum[idx], iv.alpha[idx]], axis=1)  # (k, 6) integrals
+        t_end = iv.t_end[idx]
+        info = np.zeros(6)
+        drift_num = np.zeros(6)
+        drift_info = np.zeros(6)
+        drift_over = np.zeros(6)
+        for sgi in np.unique(seg):
+            sel = seg == sgi
+            Ts = T[sel]
+            tau = np.cumsum(Ts) - Ts
+            blk = np.floor(tau / self.FLOOR_BLOCK_S + 1e-9).astype(np.int64)
+            starts = run_starts(blk)
+            nb = len(starts)
+            if nb < 3:
+                continue
+            bT = np.add.reduceat(Ts, starts)
+            full = bT >= 0.999 * self.FLOOR_BLOCK_S  # a short last block would weigh wrongly
+            if full.sum() < 3:
+                continue
+            bm = (np.add.reduceat(x[sel], starts, axis=0) / bT[:, None])[full]
+            bt = np.add.reduceat(t_end[sel] * Ts, starts)[full] / bT[full]
+            nb = len(bm)
+            se = np.std(bm, axis=0, ddof=1) / np.sqrt(nb)
+            se_lo = se * max(0.0, 1.0 - 2.0 / np.sqrt(2.0 * (nb - 1)))
+            info += 1.0 / np.maximum(se_lo, 1e-300) ** 2
+            if nb >= 8:
+                tc = bt - bt.mean()
+                slope = tc @ (bm - bm.mean(axis=0)) / (tc @ tc)
+                res = bm - bm.mean(axis=0) - np.outer(tc, slope)
+                sl_se = np.sqrt(np.sum(res**2, axis=0) / (nb - 2) / (tc @ tc))
+                w = 1.0 / np.maximum(sl_se, 1e-300) ** 2
+                drift_num += w * slope
+                drift_info += w
+                drift_over = np.maximum(drift_over, np.where(np.abs(slope) > self.DRIFT_SIGMAS * sl_se,
+                                                             np.abs(slope) * float(bT.sum()) / 2.0, 0.0))
+        if not np.any(info > 0):
+            return None
+        floor = np.where(info > 0, 1.0 / np.sqrt(np.maximum(info, 1e-300)), 0.0)
+        floor = np.sqrt(floor**2 + drift_over**2)
+        drift = np.where(drift_info > 0, drift_num / np.maximum(drift_info, 1e-300), 0.0)
+        return floor, drift, drift_over, float(T.sum())
+
+    def _floored(self, est: Estimate) -> Estimate:
+        """``est`` with every bias sigma at least the data's floor (:meth:`_bias_floor`),
+        and a gyrocompass heading at least the east gyro floor over ``W cos L``."""
+        if est.P is None or est.C_b_n is None:
+            return est
+        fl = self._bias_floor()
+        if fl is None:
+            return est
+        floor, _, drift_over, rest_s = fl
+        P = est.P.copy()
+        var = np.diag(P)[3:9]
+        raise_ = floor**2 > var
+        warnings_ = list(est.warnings)
+        if not raise_.any() and not np.any(drift_over > 0):
+            return est
+        P[np.arange(3, 9)[raise_], np.arange(3, 9)[raise_]] = floor[raise_] ** 2
+        prior = self._prior()[9:15]
+        axes = []
+        for i, a in enumerate(est.accel_bias + est.gyro_bias):
+            sig = float(np.sqrt(P[3 + i, 3 + i]))
+            obs = bool(a.observable and sig < OBSERVABLE_RATIO * prior[i])
+            axes.append(AxisReport(a.value if obs else None, sig, obs))
+        names = ("accelerometer x", "accelerometer y", "accelerometer z", "gyro x", "gyro y", "gyro z")
+        for i in np.flatnonzero(drift_over > 0):
+            unit, scale = ("micro-g", u.UG) if i < 3 else ("deg/h", u.DPH)
+            warnings_.append(f"the {names[i]} mean drifted by {2 * drift_over[i] / scale:.3g} {unit} over the "
+                             f"{rest_s:.0f} s of rest (bias instability): its sigma widened to {np.sqrt(P[3 + i, 3 + i]) / scale:.3g} {unit}")
+        esig = np.array(est.euler_sigma, dtype=float)
+        if "gyrocompass" in est.heading_source and est.euler[2] is not None:
+            Sn = est.C_b_n @ np.diag(floor[3:6] ** 2) @ est.C_b_n.T
+            h_floor = float(np.sqrt(Sn[1, 1])) / (earth.OMEGA_E * np.cos(self.site.lat))
+            if h_floor > esig[2]:
+                P[2, 2] += h_floor**2 - esig[2] ** 2
+                esig[2] = h_floor
+        if raise_.any():
+            warnings_.append("bias sigmas raised to the standard error of the rest's mean (block means over "
+                             f"{self.FLOOR_BLOCK_S:g} s): the data scatter more than the sensor profile's noise")
+        return replace(est, P=P, accel_bias=tuple(axes[:3]), gyro_bias=tuple(axes[3:]), euler_sigma=esig,
+                       warnings=tuple(warnings_))
 
     @staticmethod
     def _totals(p: _Pass):

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import BadInputError, NoDataError
+from ..fine import Aligner
 from ..imu import ImuBatch
 from ..motion import RestDetector
 from .result import result_dict
@@ -111,9 +112,9 @@ def replay(path, site, sensor, opts: ReplayOptions | None = None, convergence: C
     data = batch
     if log.armed_at:
         t_arm = float(min(log.armed_at))
-        if t_arm <= batch.t[0] + opts.coarse_s:
+        if t_arm <= batch.t[0] + Aligner.MIN_REST_S:
             return fail("motion", f"the vehicle is armed from t = {t_arm - batch.t[0]:.1f} s into the log, "
-                                  "before a coarse window of rest: align it disarmed and at rest")
+                                  f"before {Aligner.MIN_REST_S:g} s of rest: align it disarmed and at rest")
         data = batch.window(batch.t[0], t_arm)
         notes.append(f"armed at {t_arm - batch.t[0]:.2f} s into the log: the result is from the rest before arming")
         _, after = _motion_cut(batch.window(t_arm, batch.t[-1] + 1.0), sensor, opts)
