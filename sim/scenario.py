@@ -47,13 +47,12 @@ from aligner.earth import Site
 from aligner.errors import ConfigError
 from aligner.imu import ImuBatch
 from aligner.sensor import SensorModel
-from aligner.service.config import CONFIG_DIR, load_sensor_profile, load_toml, sensor_profile_names
+from aligner.service.config import config_files, find_config_file, load_sensor_profile, load_toml, sensor_profile_names
 
 from . import imu_model
 from .imu_model import ErrorModel, MagModel, misalignment_matrix
 from .motion import PROFILE_KINDS, Motion, Profile
 
-SCENARIO_DIR = CONFIG_DIR / "scenarios"
 MESSAGES = ("HIGHRES_IMU", "SCALED_IMU", "RAW_IMU")
 INT16_MAX = 32767
 
@@ -463,12 +462,14 @@ def scenario_from_dict(data: dict, name: str = "custom", path: str | None = None
 
 
 def scenario_names() -> list[str]:
-    """Names of the scenario files in ``config/scenarios``."""
-    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+    """Names of the scenarios, sorted: the shipped ``scenarios/*.toml`` and the user's
+    (:mod:`aligner.service.config`)."""
+    return list(config_files("scenarios"))
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """A scenario by name (``config/scenarios/NAME.toml``) or by file path.
+    """A scenario by name (``scenarios/NAME.toml``, the user's before the shipped one)
+    or by file path.
 
     Raises
     ------
@@ -477,12 +478,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     """
     if isinstance(name_or_path, Scenario):
         return name_or_path
-    p = Path(name_or_path)
-    if p.suffix != ".toml":
-        p = SCENARIO_DIR / f"{name_or_path}.toml"
-        if not p.exists():
-            raise ConfigError(f"unknown scenario {str(name_or_path)!r} (known: {', '.join(scenario_names())})")
-    return scenario_from_dict(load_toml(p), name=p.stem, path=str(p))
+    p = find_config_file("scenarios", name_or_path, "scenario")
+    return scenario_from_dict(load_toml(p), name=p.name.removesuffix(".toml"), path=str(p))
 
 
 # --------------------------------------------------------------------------- simulation

@@ -75,6 +75,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .config import shipped_dir
+
 SCHEMA = "aligner.bench/1"
 METHODS = ("proposed", "conventional")
 ROOT = Path(__file__).resolve().parents[2]
@@ -904,7 +906,7 @@ def _soak_schedule(plan: Plan):
 
 
 def _soak_scenario(path: Path, plan: Plan, turns) -> Path:
-    base = (ROOT / "config" / "scenarios" / "self-tactical.toml").read_text()
+    base = (shipped_dir() / "scenarios" / "self-tactical.toml").read_text()  # the shipped file's text, edited
     base = base.replace('name = "self-tactical"', 'name = "soak"').replace(
         "duration_s = 600.0", f"duration_s = {plan.soak_emulated_s!r}")
     for k, t in enumerate(turns):

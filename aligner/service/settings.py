@@ -30,9 +30,8 @@ from types import MappingProxyType
 from typing import Any
 
 from ..errors import ConfigError
-from .config import CONFIG_DIR, load_toml, sensor_profile_names, site_names
+from .config import load_toml, sensor_profile_names, shipped_dir, site_names
 
-DEFAULTS_PATH = CONFIG_DIR / "default.toml"
 ENV_PREFIX = "ALIGNER_"
 ENV_CONFIG = "ALIGNER_CONFIG"  # names the config file (when load_settings gets none)
 
@@ -102,23 +101,24 @@ class OneOf:
 
 
 class SiteName:
-    """"" or a site of config/sites.toml."""
+    """"" or a named site (sites.toml, shipped or the user's: ``aligner sites``)."""
 
     def __str__(self) -> str:
-        return '"" or a site of config/sites.toml'
+        return '"" or a named site (aligner sites)'
 
     def __call__(self, x) -> str | None:
         if x == "":
             return None
         names = site_names()
-        return None if x in names else f"must be \"\" or a site of config/sites.toml ({', '.join(names)}), got {x!r}"
+        return None if x in names else f"must be \"\" or a named site ({', '.join(names)}), got {x!r}"
 
 
 class SensorName:
-    """A profile of config/sensors/ or a path to a .toml profile (read when used)."""
+    """A sensor profile (shipped or the user's: ``aligner sensors``) or a path to a .toml
+    profile (read when used)."""
 
     def __str__(self) -> str:
-        return "a profile of config/sensors/ or a .toml path"
+        return "a sensor profile (aligner sensors) or a .toml path"
 
     def __call__(self, x) -> str | None:
         if Path(x).suffix == ".toml":
@@ -327,10 +327,18 @@ def read_config_file(path: str | Path, named_by: str | None = None) -> dict[str,
     return out
 
 
-def read_defaults(path: str | Path = DEFAULTS_PATH) -> dict[str, Any]:
-    """Every key's default from ``config/default.toml`` (None for the optional keys),
-    which must set every key that has a default and no optional one."""
-    vals = read_config_file(path)
+def __getattr__(name: str):
+    # DEFAULTS_PATH: the shipped default.toml (a Traversable), looked up when first used
+    if name == "DEFAULTS_PATH":
+        return shipped_dir() / "default.toml"
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def read_defaults(path=None) -> dict[str, Any]:
+    """Every key's default from ``path``, by default the shipped ``default.toml``
+    (None for the optional keys), which must set every key that has a default and no
+    optional one."""
+    vals = read_config_file(shipped_dir() / "default.toml" if path is None else path)
     missing = [k for k, s in SCHEMA.items() if not s.optional and k not in vals]
     if missing:
         raise ConfigError(f"{path}: no default for {', '.join(missing)}")

@@ -91,9 +91,9 @@ def test_after_a_turn_the_compass_heading_stands(tmp_path):
     # accelerometers are all the aiding: the solve does not see the compass, and on a MEMS
     # IMU it would hand back the coarse heading (1.4 deg RMS off over 12 seeds, at z 2)
     # where the 6-state filter with the compass updates is 0.01 deg off
-    from pathlib import Path
+    from aligner.service.config import shipped_dir
 
-    src = Path(__file__).resolve().parents[2] / "config" / "scenarios" / "mems.toml"
+    src = shipped_dir() / "scenarios" / "mems.toml"
     path = tmp_path / "mems-turn.toml"
     path.write_text(src.read_text().replace('name = "mems"', 'name = "mems-turn"')
                     + '\n[[motion]]\nkind = "yaw_turn"\nstart_s = 60.0\nangle_deg = 90.0\nrate_deg_s = 18.0\n')

@@ -50,7 +50,7 @@ def test_replay_with_a_named_site_and_bad_site_names(tmp_path):
     doc = json.loads(out.read_text())
     assert code == 0 and doc["status"] == "aligned" and abs(doc["site"]["lat_deg"] - 34.35) < 1e-9
     pr = subprocess.run([sys.executable, "-m", "aligner", "replay", str(p), "--site", "atlantis"], capture_output=True, text=True)
-    assert pr.returncode == 4 and "a site of config/sites.toml" in pr.stderr and "'atlantis'" in pr.stderr and "Traceback" not in pr.stderr
+    assert pr.returncode == 4 and "a named site (" in pr.stderr and "'atlantis'" in pr.stderr and "Traceback" not in pr.stderr
     pr = subprocess.run([sys.executable, "-m", "aligner", "replay", str(p)], capture_output=True, text=True)
     assert pr.returncode == 4 and "give the site" in pr.stderr
 

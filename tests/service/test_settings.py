@@ -245,7 +245,7 @@ def test_unknown_cli_key():
     ("[site]\nlon_deg = 360", "site.lon_deg must be within [-180, 360), got 360"),
     ("[site]\nalt_m = -501", "site.alt_m must be within [-500, 10000], got -501"),
     ("[site]\ngravity_m_s2 = 5", "site.gravity_m_s2 must be 0 (normal gravity) or within [9.7, 9.9], got 5"),
-    ("[site]\nname = 'atlantis'", "site.name must be \"\" or a site of config/sites.toml ("),
+    ("[site]\nname = 'atlantis'", "site.name must be \"\" or a named site ("),
     ("[alignment]\nmethod = 'foo'", "alignment.method must be one of 'proposed', 'conventional', got 'foo'"),
     ("[alignment]\naiding = 'ZUPT'", "alignment.aiding must be one of 'auto', 'zupt', 'reference', got 'ZUPT'"),
     ("[alignment]\nsensor = 'no-such-imu'", "alignment.sensor must be a sensor profile ("),
