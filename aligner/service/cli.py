@@ -454,7 +454,39 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--json", metavar="OUT", help="write the result")
     d.add_argument("--offline", action="store_true", help="no link: align the simulated scenario with both methods")
     d.set_defaults(func=cmd_demo)
+    _list_parsers(sub)
     return ap
+
+
+_LISTS = {  # command -> (what it lists, where the user's go in the user's configuration directory)
+    "sites": ("the named sites (--site NAME)", "[sites.NAME] tables in sites.toml"),
+    "sensors": ("the sensor profiles (--sensor NAME)", "sensors/NAME.toml"),
+    "scenarios": ("the simulator's scenarios (aligner sim/demo --scenario NAME)", "scenarios/NAME.toml"),
+}
+
+
+def _list_parsers(sub) -> None:
+    from .config import user_dir
+
+    home = user_dir() or "$XDG_CONFIG_HOME/aligner"
+    for command, (what, files) in _LISTS.items():
+        ls = sub.add_parser(command, help=f"list {what}: shipped and the user's, one line each",
+                            description=f"List {what}, one line each: name, summary, origin (shipped, user, or a "
+                                        f"user's that overrides a shipped one of its name).",
+                            epilog=f"Add your own as {files} in {home}.")
+        ls.set_defaults(func=cmd_list)
+
+
+def cmd_list(args) -> int:
+    """Print the named sites, sensor profiles or scenarios: one line each, name, summary
+    and origin (:func:`aligner.service.config.catalogue`)."""
+    from .config import catalogue
+
+    rows = catalogue(args.command)
+    width = max((len(name) for name, _, _ in rows), default=0)
+    for name, summary, origin in rows:
+        print(f"{name:<{width}}  {summary}  [{origin}]")
+    return EXIT_OK
 
 
 def main(argv=None) -> int:

@@ -11,7 +11,8 @@ import pytest
 
 from aligner import units as u
 from aligner.errors import ConfigError
-from aligner.service.config import (config_files, known_sites, load_sensor_profile, load_site, sensor_profile_names,
+from aligner.service.cli import main
+from aligner.service.config import (catalogue, config_files, known_sites, load_sensor_profile, load_site, sensor_profile_names,
                                     shipped_dir, site_names, user_dir)
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -119,6 +120,26 @@ def test_user_scenarios_resolve_their_sensor_in_the_user_directory(home):
     assert sc.name == "my-rest" and sc.sensor == "my-imu" and sc.path == str(home / "scenarios" / "my-rest.toml")
     with pytest.raises(ConfigError, match="unknown scenario 'nope' .*my-rest"):
         load_scenario("nope")
+
+
+def test_the_listings_print_one_line_per_name_with_its_origin(home, capsys):
+    (home / "sensors" / "my-imu.toml").write_text(MY_IMU)
+    (home / "sensors" / "tactical.toml").write_text(TACTICAL_OVER)
+    (home / "sites.toml").write_text(MY_SITES)
+    for command, names in (("sensors", sensor_profile_names()), ("sites", site_names()),
+                           ("scenarios", list(config_files("scenarios")))):
+        assert main([command]) == 0
+        lines = capsys.readouterr().out.splitlines()
+        assert [ln.split()[0] for ln in lines] == names  # one line each, sorted
+        assert len(lines) == len(catalogue(command))
+    assert main(["sensors"]) == 0
+    out = {ln.split()[0]: ln for ln in capsys.readouterr().out.splitlines()}
+    assert "the bench unit" in out["my-imu"] and out["my-imu"].endswith("[user]")
+    assert out["tactical"].endswith("[user, overrides shipped]") and out["navigation"].endswith("[shipped]")
+    assert main(["sites"]) == 0
+    out = {ln.split()[0]: ln for ln in capsys.readouterr().out.splitlines()}
+    assert "lat 51.5 deg, lon -0.12 deg, alt 20 m" in out["my-field"] and out["my-field"].endswith("[user]")
+    assert "lat 47.397742 deg" in out["zurich-sitl"]
 
 
 def test_a_replay_uses_the_users_site_and_profile(home, tmp_path):
