@@ -1269,21 +1269,22 @@ class Aligner:
 
     #: s, the least length of the block means whose spread gives a bias sigma's floor
     FLOOR_BLOCK_S = 1.0
+    #: the least number of blocks a block length must leave to count towards the floor
+    FLOOR_MIN_BLOCKS = 10
     #: a drift of the block means beyond this many of its sigmas is a bias instability
     DRIFT_SIGMAS = 4.0
 
     def _bias_floor(self):
         """The least sigma the rest data allow each body-axis bias (method.md section 11):
-        the standard error of the mean from the spread of block means (blocks of at least
-        :attr:`FLOOR_BLOCK_S` over each rest segment, so that correlated noise, sway and a
-        drift are counted), segments combined by their information. A floor is taken at
-        the lower end of its own 95 % interval (a spread of ``nb`` blocks is itself known
-        to ``1/sqrt(2 (nb - 1))``), so that a white sensor, whose sigma is the same
-        number, is left as it is. A mean that drifts beyond :attr:`DRIFT_SIGMAS` adds the
-        drift over half the rest: the bias at the end is not the mean.
+        the standard error of the mean from the spread of block means over each rest
+        segment, the largest over block lengths of :attr:`FLOOR_BLOCK_S` x 1, 2, 4, ...
+        that leave at least :attr:`FLOOR_MIN_BLOCKS` blocks (so that correlated noise,
+        sway and a drift are counted), segments combined by their information. A mean
+        that drifts beyond :attr:`DRIFT_SIGMAS` adds the drift over half its segment: the
+        bias at the end is not the mean.
 
-        Returns ``(floor (6,), drift (6,) per s, rest s)`` in SI (accelerometer, then gyro),
-        or None without three blocks of rest."""
+        Returns ``(floor (6,), drift_over (6,), rest s)`` in SI (accelerometer, then gyro;
+        ``drift_over`` the part a drift added), or None without enough rest."""
         if not self._intervals:
             return None
         iv = Intervals.concat(self._intervals)
@@ -1296,44 +1297,39 @@ class Aligner:
         x = np.concatenate([iv.dv_sum[idx], iv.alpha[idx]], axis=1)  # (k, 6) integrals
         t_end = iv.t_end[idx]
         info = np.zeros(6)
-        drift_num = np.zeros(6)
-        drift_info = np.zeros(6)
         drift_over = np.zeros(6)
         for sgi in np.unique(seg):
             sel = seg == sgi
-            Ts = T[sel]
+            Ts, xs, ts = T[sel], x[sel], t_end[sel]
             tau = np.cumsum(Ts) - Ts
-            blk = np.floor(tau / self.FLOOR_BLOCK_S + 1e-9).astype(np.int64)
-            starts = run_starts(blk)
-            nb = len(starts)
-            if nb < 3:
-                continue
-            bT = np.add.reduceat(Ts, starts)
-            full = bT >= 0.999 * self.FLOOR_BLOCK_S  # a short last block would weigh wrongly
-            if full.sum() < 3:
-                continue
-            bm = (np.add.reduceat(x[sel], starts, axis=0) / bT[:, None])[full]
-            bt = np.add.reduceat(t_end[sel] * Ts, starts)[full] / bT[full]
-            nb = len(bm)
-            se = np.std(bm, axis=0, ddof=1) / np.sqrt(nb)
-            se_lo = se * max(0.0, 1.0 - 2.0 / np.sqrt(2.0 * (nb - 1)))
-            info += 1.0 / np.maximum(se_lo, 1e-300) ** 2
-            if nb >= 8:
-                tc = bt - bt.mean()
-                slope = tc @ (bm - bm.mean(axis=0)) / (tc @ tc)
-                res = bm - bm.mean(axis=0) - np.outer(tc, slope)
-                sl_se = np.sqrt(np.sum(res**2, axis=0) / (nb - 2) / (tc @ tc))
-                w = 1.0 / np.maximum(sl_se, 1e-300) ** 2
-                drift_num += w * slope
-                drift_info += w
-                drift_over = np.maximum(drift_over, np.where(np.abs(slope) > self.DRIFT_SIGMAS * sl_se,
-                                                             np.abs(slope) * float(bT.sum()) / 2.0, 0.0))
+            se_max = None
+            block = self.FLOOR_BLOCK_S
+            while True:
+                blk = np.floor(tau / block + 1e-9).astype(np.int64)
+                starts = run_starts(blk)
+                bT = np.add.reduceat(Ts, starts)
+                full = bT >= 0.999 * block  # a short last block would weigh wrongly
+                nb = int(full.sum())
+                if nb < self.FLOOR_MIN_BLOCKS:
+                    break
+                bm = (np.add.reduceat(xs, starts, axis=0) / bT[:, None])[full]
+                se = np.std(bm, axis=0, ddof=1) / np.sqrt(nb)
+                se_max = se if se_max is None else np.maximum(se_max, se)
+                if block == self.FLOOR_BLOCK_S:
+                    bt = (np.add.reduceat(ts * Ts, starts) / bT)[full]
+                    tc = bt - bt.mean()
+                    slope = tc @ (bm - bm.mean(axis=0)) / (tc @ tc)
+                    res = bm - bm.mean(axis=0) - np.outer(tc, slope)
+                    sl_se = np.sqrt(np.sum(res**2, axis=0) / (nb - 2) / (tc @ tc))
+                    drift_over = np.maximum(drift_over, np.where(np.abs(slope) > self.DRIFT_SIGMAS * sl_se,
+                                                                 np.abs(slope) * float(Ts.sum()) / 2.0, 0.0))
+                block *= 2.0
+            if se_max is not None:
+                info += 1.0 / np.maximum(se_max, 1e-300) ** 2
         if not np.any(info > 0):
             return None
         floor = np.where(info > 0, 1.0 / np.sqrt(np.maximum(info, 1e-300)), 0.0)
-        floor = np.sqrt(floor**2 + drift_over**2)
-        drift = np.where(drift_info > 0, drift_num / np.maximum(drift_info, 1e-300), 0.0)
-        return floor, drift, drift_over, float(T.sum())
+        return np.sqrt(floor**2 + drift_over**2), drift_over, float(T.sum())
 
     def _floored(self, est: Estimate) -> Estimate:
         """``est`` with every bias sigma at least the data's floor (:meth:`_bias_floor`),
@@ -1343,7 +1339,7 @@ class Aligner:
         fl = self._bias_floor()
         if fl is None:
             return est
-        floor, _, drift_over, rest_s = fl
+        floor, drift_over, rest_s = fl
         P = est.P.copy()
         var = np.diag(P)[3:9]
         raise_ = floor**2 > var
