@@ -42,6 +42,13 @@ class NotConvergedError(AlignerError):
     exit_code = 2
 
 
+class NumericalError(AlignerError, ArithmeticError):
+    """The estimator's arithmetic gave no usable result (a non-finite covariance or
+    estimate): the session reports status ``failed``."""
+
+    exit_code = 7
+
+
 class LinkError(AlignerError):
     """A link could not be opened or was lost."""
 

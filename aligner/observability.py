@@ -24,21 +24,57 @@ so its raw output depends on a prior the data never tested. The report instead:
    ``OBSERVABLE_RATIO`` of its prior, it does not lie along the unobservable
    directions, and (gyro) its variance is not mostly the gyrocompass heading's bend; an
    unobservable bias is reported as ``None`` (``null``), not a number.
+
+When no heading is printed (none could be had, or a gyrocompass heading wider than
+``MAX_HEADING_SIGMA``), the covariance linearized at whatever heading the filter used
+is not believed: it shows one tight radial direction of the horizontal gyro bias that
+the data never gave. At rest the gyros fix the mean rate ``omega_b = C^T w_ie + b_g``
+and the level fixes the body down axis ``d``; with the heading free the gyro bias lies
+on a circle of radius ``W cos L`` about ``c = omega_b + W sin L d`` (the measured mean
+rate less the vertical Earth rate), in the plane normal to ``d``
+(:func:`_unknown_heading`). The report gives the centre ``c`` (which does not depend on
+the heading) and, for the heading uniform on the circle, a covariance of at least
+``(W cos L)^2 / 2`` along each horizontal direction; the circle itself is in
+``Estimate.raw["gyro_bias_circle"]`` (``center`` (3,) rad/s body axes, ``radius`` rad/s,
+``normal`` (3,) the body down axis). A body gyro axis is printed only if that sigma is
+still below ``OBSERVABLE_RATIO`` of its prior: a near-vertical axis, or a MEMS gyro whose
+prior is far above Earth rate (then the centre, to about ``W cos L / sqrt(2)``); never a
+horizontal tactical one. Its error is then bounded by the circle (at most ``sqrt(2)``
+of that share of the sigma), not Gaussian.
+
+A printed bias beyond ``PRIOR_FLAG`` (5) prior sigmas from the prior mean (zero) is
+flagged ("outside the profile's prior: wrong `--sensor`?") and its sigma widened by
+``|b| / (PRIOR_COVER sigma_prior)`` (:func:`_prior_check`): the bound on the sigma a
+report with that axis's prior widened until the estimate lies ``PRIOR_COVER`` (3) of its
+sigmas out would give.
+
+Numerics: nothing is inverted that may be singular. The unobservable directions come
+from ``eigh`` of the normalized covariance (eigenvalues floored at ``EIG_FLOOR``), the
+combinations that trade attitude against bias from an SVD of their bias part (a basis
+reduced to its independent columns: :func:`trading_directions`), and the remaining
+inverses are pseudo-inverses (``PINV_RCOND``). Finite input gives finite numbers; a
+non-finite attitude, bias or covariance raises :class:`aligner.errors.NumericalError`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from . import units as u
 from .attitude import attitude_error, dcm_to_euler, euler_to_dcm, rotvec_to_dcm, skew
 from .coarse import MAX_HEADING_SIGMA
+from .errors import NumericalError
 
 UNOBSERVABLE_INFO = 0.05  # data information below 5% of the prior's: unobservable
 OBSERVABLE_RATIO = 2**-0.5  # posterior sigma below 1/sqrt(2) of the prior: the data say more than the prior
 ALONG_UNOBSERVABLE = 0.1  # share (cos^2) of a bias axis in the unobservable span above which it is not observable
+TRADING_SHARE = 0.2  # an unobservable combination with more than this share (norm^2) in the biases is projected
+EIG_FLOOR = 1e-12  # least prior-normalized variance: below it a direction counts as fully determined
+PINV_RCOND = 1e-10  # relative cut-off of the pseudo-inverses below
+PRIOR_FLAG = 5.0  # a printed bias beyond this many prior sigmas from the prior mean (zero) is flagged
+PRIOR_COVER = 3.0  # ... and its sigma widened as if the prior were wide enough to hold it within this many
 
 
 def euler_jacobian(C_b_n):
@@ -64,17 +100,52 @@ def unobservable_basis(P, prior):
     of the posterior less the prior's; process noise on these states is small over an
     alignment). Eigen-directions of ``J`` below ``UNOBSERVABLE_INFO`` are unobservable.
 
+    ``J`` is never formed by inversion: it has the eigenvectors of ``P~`` (``eigh``) and
+    the eigenvalues ``1 / mu - 1``, with each ``mu`` floored at :data:`EIG_FLOOR`, so a
+    semidefinite or singular ``P~`` (a state the data, or a zero prior, pinned exactly)
+    gives a direction of very large information, not an error. A zero or non-finite
+    prior sigma normalizes by one instead.
+
+    Parameters
+    ----------
+    P : (n, n) filter covariance, n >= 15 (states 6:15 are ``[eps, b_a, b_g]``)
+    prior : (n,) prior sigmas of the same states (SI)
+
     Returns
     -------
     V : (9, k) orthonormal columns, prior-normalized coordinates
     lam : (9,) eigenvalues of J, ascending
     """
-    D = prior[6:15]
-    Pt = P[6:15, 6:15] / np.outer(D, D)
-    Pt = 0.5 * (Pt + Pt.T)
-    J = np.linalg.inv(Pt) - np.eye(9)  # information the data added (the prior is I)
-    lam, W = np.linalg.eigh(0.5 * (J + J.T))
+    D = _safe_scale(prior[6:15])
+    Pt = np.asarray(P, dtype=float)[6:15, 6:15] / np.outer(D, D)
+    mu, W = np.linalg.eigh(0.5 * (Pt + Pt.T))
+    lam = 1.0 / np.maximum(mu, EIG_FLOOR) - 1.0  # information the data added (the prior is I)
+    order = np.argsort(lam, kind="stable")
+    lam, W = lam[order], W[:, order]
     return W[:, lam < UNOBSERVABLE_INFO], lam
+
+
+def _safe_scale(D):
+    """Prior sigmas usable as a normalization: zero, negative or non-finite ones become 1."""
+    D = np.asarray(D, dtype=float)
+    return np.where(np.isfinite(D) & (D > 0), D, 1.0)
+
+
+def trading_directions(V, min_share=TRADING_SHARE):
+    """The combinations of span(V) that trade attitude against bias, as orthonormal
+    columns whose bias parts are mutually orthogonal: (9, k') from (9, k).
+
+    The bias rows of ``V`` are split by an SVD, ``V_b = U S W^T``; the columns of ``V W``
+    have bias parts ``U S``, and those whose bias share ``s^2`` exceeds ``min_share``
+    are kept. The pure-attitude combinations of the span (``s`` about zero) are left out
+    whatever basis ``eigh`` returned for a repeated eigenvalue: picking the eigenvectors
+    one by one could keep, say, six columns whose bias parts were linearly dependent
+    (a singular ``V_b^T V_b``). The result depends on the span alone, and its
+    ``V_b^T V_b = diag(s^2)`` is at least ``min_share`` on the diagonal."""
+    if V.shape[1] == 0:
+        return V
+    _, sv, Wt = np.linalg.svd(V[3:, :], full_matrices=False)
+    return (V @ Wt.T)[:, sv**2 > min_share]
 
 
 @dataclass(frozen=True)
@@ -124,6 +195,7 @@ class Estimate:
     motion_events: tuple = ()
     moving: bool = False
     nis: float = float("nan")
+    nis_dof: int | None = None  # degrees of freedom the mean ``nis`` is over (None: not given)
     raw: dict = field(default_factory=dict)
 
     @staticmethod
@@ -166,7 +238,7 @@ def _magnetic_heading_report(C_f, C_rep, Prep, Pn, mag_sigma, mag_tilt, w_ie_n=N
     C_new = euler_to_dcm(rr, pr, yf + a * (rr - rf) + b * (pr - pf))
     T = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [a, b, 1.0]])
     J = euler_jacobian(C_new)
-    Ji = np.linalg.inv(J)
+    Ji = np.linalg.pinv(J, rcond=PINV_RCOND)  # singular only at pitch +-90 deg (yaw undefined there)
     M = Ji @ T @ J  # eps -> eps with the heading carried by the tilt
     G = C_new.T @ skew(w_ie_n) if w_ie_n is not None else np.zeros((3, 3))
     A = np.eye(9)
@@ -290,23 +362,54 @@ def _with_heading_moments(Prep, V_lin, wc, u, v, E):
     return 0.5 * (P + P.T), M
 
 
-def _unknown_heading(C_rep, Prep, sigma_g, w_ie_n):
-    """The report's covariance when no heading could be had (the coarse check refused
-    it: a measured horizontal rate beyond Earth rate, from a gyro bias or motion): every
-    heading about the down axis is possible, and each has its own gyro bias
-    ``b_g(delta) = b_g + W cos L ((1 - cos delta) u + sin delta v)`` (as in
-    :func:`_gyrocompass_heading`). The heading's share of ``Prep`` is replaced by the
-    second moments of the errors for a heading uniform on the circle about the report
-    (``E[(1 - cos)^2] = 3/2``, ``E[sin^2] = 1/2``, ``E[delta sin] = 1``, the rest 0).
-    Returns the covariance. A gyro axis is then observable only if its sigma, the
-    missing heading included, is still well below its prior (a MEMS gyro's bias is
-    known to about Earth rate, far better than its prior; a tactical gyro's horizontal
-    biases are not)."""
+def _unknown_heading(C_rep, b_g, Prep, w_ie_n):
+    """The report when no heading is printed (none could be had, or a gyrocompass heading
+    too wide to print): every heading about the down axis is possible, and the linear
+    covariance, made at the heading the filter happened to be linearized at, is not.
+
+    At rest the data fix the mean gyro reading ``omega_b = C^T w_ie + b_g``. With
+    ``w_ie = W cos L e_N - W sin L e_D`` and the body down axis ``d = C^T e_D`` known from
+    the level, ``b_g = c - W cos L n(psi)``: the gyro bias lies on a circle of radius
+    ``W cos L`` about the centre ``c = omega_b + W sin L d`` (the measured mean rate less
+    the vertical Earth rate), in the plane normal to ``d``; ``n(psi)``, the body axes of
+    north, turns with the unknown heading. The report gives the centre, which does not
+    depend on the heading, and for a heading uniform on the circle about the report
+    (``delta``), the errors ``c - b_g = W cos L (cos delta u - sin delta v)``, ``u, v``
+    the body axes of north and east at the report: covariance ``(W cos L)^2 / 2 (u u^T
+    + v v^T)``, heading variance ``pi^2 / 3`` and the cross moment ``-W cos L v``. They
+    replace everything ``Prep`` tied to the heading (its regression on the heading is
+    taken out, which leaves the data's own share).
+
+    Parameters
+    ----------
+    C_rep : (3, 3) reported attitude (its heading arbitrary)
+    b_g : (3,) rad/s reported gyro bias at ``C_rep`` (``omega_b - C_rep^T w_ie``)
+    Prep : (9, 9) report covariance (estimate minus truth)
+    w_ie_n : (3,) rad/s Earth rate in n
+
+    Returns
+    -------
+    P : (9, 9) covariance with the heading uniform
+    c : (3,) rad/s the circle's centre, body axes (the reported gyro bias)
+    circle_share : (3,) share of each body gyro axis's variance that is the circle
+    circle : dict ``center`` (3,) rad/s, ``radius`` rad/s, ``normal`` (3,) body down axis
+    """
     wc = float(w_ie_n[0])
-    u, v = C_rep[0], C_rep[1]
-    lam = 1.0 / np.asarray(sigma_g, dtype=float) ** 2
-    V_lin = 1.0 / max(wc * wc * float(lam @ (v * v)), 1e-300)
-    return _with_heading_moments(Prep, V_lin, wc, u, v, (np.pi**2 / 3.0, 0.0, 1.0, 1.5, 0.5, 0.0))[0]
+    ws = -float(w_ie_n[2])
+    u, v, d = C_rep[0], C_rep[1], C_rep[2]
+    c = np.asarray(b_g, dtype=float) + wc * u
+    P22 = float(Prep[2, 2])
+    r = Prep[:, 2] / P22 if P22 > 0 else np.zeros(9)
+    M = np.zeros((9, 9))
+    M[2, 2] = np.pi**2 / 3.0
+    M[2, 6:9] = M[6:9, 2] = -wc * v
+    M[6:9, 6:9] = 0.5 * wc * wc * (np.outer(u, u) + np.outer(v, v))
+    P = Prep - P22 * np.outer(r, r) + M
+    P = 0.5 * (P + P.T)
+    share = np.diag(M)[6:9] / np.maximum(np.diag(P)[6:9], 1e-300)
+    omega_b = c - ws * d
+    circle = {"center": c, "radius": wc, "normal": d.copy(), "mean_rate": omega_b}
+    return P, c, share, circle
 
 
 def _heading_tied_axes(C, sigma_heading, k=2.0):
@@ -329,17 +432,75 @@ def _heading_tied_axes(C, sigma_heading, k=2.0):
     return h2 * worst >= ALONG_UNOBSERVABLE
 
 
+def _finite(*xs) -> bool:
+    return all(np.all(np.isfinite(np.asarray(x, dtype=float))) for x in xs)
+
+
+def inflated(est: Estimate, factor: float, note: str | None = None) -> Estimate:
+    """``est`` with every sigma (attitude, biases) and ``P`` widened by ``factor`` (>= 1),
+    and ``note`` added to its warnings: for a noise model the innovations showed too
+    small (the session's consistency gate)."""
+    f = float(factor)
+
+    def axes(a):
+        return tuple(AxisReport(x.value, x.sigma * f, x.observable) for x in a)
+
+    return replace(est, euler_sigma=np.asarray(est.euler_sigma, dtype=float) * f,
+                   accel_bias=axes(est.accel_bias), gyro_bias=axes(est.gyro_bias),
+                   P=None if est.P is None else est.P * f * f,
+                   warnings=tuple(est.warnings) + ((note,) if note else ()))
+
+
+_BIAS_NAMES = [f"accelerometer {a} bias" for a in "xyz"] + [f"gyro {a} bias" for a in "xyz"]
+
+
+def _prior_check(axes, Prep, bprior, warnings):
+    """Flag each printed bias beyond :data:`PRIOR_FLAG` prior sigmas from the prior mean
+    (zero) and widen its sigma (and its row and column of ``Prep``) by ``k = |b| /
+    (PRIOR_COVER sigma_prior)``: the sigma a report would have with that axis's prior
+    ``k`` times wider, so that the estimate lies ``PRIOR_COVER`` prior sigmas out, is at
+    most ``k`` times the one reported (a wider prior gives ``(P0^-1 / k^2 + J)^-1 <= k^2
+    (P0^-1 + J)^-1``), and this takes the bound. An estimate that far out says the profile
+    (the prior, and with it the noise the filter assumed) is not this sensor's."""
+    axes = list(axes)
+    for i, a in enumerate(axes):
+        if not a.observable or a.value is None or not bprior[i] > 0:
+            continue
+        z = abs(a.value) / bprior[i]
+        if z <= PRIOR_FLAG:
+            continue
+        k = z / PRIOR_COVER
+        scale, unit = (u.UG, "micro-g") if i < 3 else (u.DPH, "deg/h")
+        warnings.append(
+            f"{_BIAS_NAMES[i]} {a.value / scale:.4g} {unit} is {z:.3g} prior sigmas ({bprior[i] / scale:.3g} {unit}) "
+            f"from zero, outside the profile's prior: wrong `--sensor`? Its sigma is widened {k:.3g} times, to "
+            f"{a.sigma * k / scale:.3g} {unit}, as for a prior that holds it within {PRIOR_COVER:g} sigmas"
+        )
+        axes[i] = AxisReport(a.value, a.sigma * k, a.observable)
+        Prep[3 + i, :] *= k
+        Prep[:, 3 + i] *= k
+    return axes
+
+
 def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, method, phase, t,
            n_samples, duration, fine_rest_s, warnings, detector, nis, mag_tilt=None,
-           w_ie_n=None) -> Estimate:
-    """Turn a filter's state into the honest report described in the module docstring."""
-    D = prior[6:15]
+           w_ie_n=None, nis_dof=None) -> Estimate:
+    """Turn a filter's state into the honest report described in the module docstring.
+
+    ``nis`` is the mean normalized innovation squared per degree of freedom and
+    ``nis_dof`` the number of degrees of freedom it is the mean of (None: unknown).
+    Raises :class:`aligner.errors.NumericalError` when the filter's attitude, biases or
+    covariance are not finite (the session turns it into status ``failed``); for
+    finite inputs, however singular, the report's numbers are finite (a heading it
+    cannot give is ``None`` with an infinite sigma)."""
+    if not _finite(C_b_n, b_a, b_g, np.asarray(P, dtype=float)[6:15, 6:15]):
+        raise NumericalError("the fine filter's attitude, biases or covariance are not finite numbers")
+    D = _safe_scale(prior[6:15])
     V, lam = unobservable_basis(P, prior)
     # directions that trade attitude against bias: projected; pure-attitude ones stay
-    beta = np.sum(V[3:, :] ** 2, axis=0)
-    Vp = V[:, beta > 0.2]
+    Vp = trading_directions(V)
     b = np.concatenate([b_a, b_g])
-    P9 = P[6:15, 6:15]
+    P9 = np.asarray(P, dtype=float)[6:15, 6:15]
     Pt = P9 / np.outer(D, D)
     C_rep = C_b_n
     b_rep = b.copy()
@@ -347,7 +508,7 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     proj_b = np.zeros((6, 6))
     if Vp.shape[1]:
         Vb = Vp[3:, :]
-        Minv = np.linalg.inv(Vb.T @ Vb)
+        Minv = np.linalg.pinv(Vb.T @ Vb, rcond=PINV_RCOND, hermitian=True)  # diag(1 / s^2), s^2 > TRADING_SHARE
         alpha = -Minv @ Vb.T @ (b / D[3:])
         delta = D * (Vp @ alpha)
         C_rep = rotvec_to_dcm(delta[0:3]) @ C_b_n
@@ -381,30 +542,41 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     warnings = list(warnings)
     bent = np.zeros(6)  # share of each bias's variance from the gyrocompass heading's bend
     tied = np.zeros(6, bool)  # a gyro axis whose observability the heading's own range decides
+    linear = (C_rep, b_rep.copy(), Prep.copy())  # the report before any heading density
     if heading_source == "gyrocompass" and not att_obs[2] and w_ie_n is not None:
         # heading along an unobservable direction: weigh every heading, not the tangent
         omega_b = C_b_n.T @ w_ie_n + np.asarray(b_g, dtype=float)
-        C_rep, b_g_new, Prep, sig_h, bend = _gyrocompass_heading(C_rep, omega_b, Prep, prior[12:15], w_ie_n)
+        C_rep, b_g_new, Prep, sig_h, bend = _gyrocompass_heading(C_rep, omega_b, Prep, _safe_scale(prior[12:15]),
+                                                                 w_ie_n)
         bent = np.concatenate([np.zeros(3), bend])
         tied[3:] = _heading_tied_axes(C_rep, sig_h)
         b_rep = np.concatenate([b_rep[:3], b_g_new])
         J = euler_jacobian(C_rep)
         Pe = J @ Prep[0:3, 0:3] @ J.T
-    elif heading_source == "none" and not att_obs[2] and w_ie_n is not None:
-        # no heading at all: the body gyro biases are known only up to Earth rate turned
-        # to any heading (before, a 3-sigma tactical gyro bias that the coarse check
-        # refused left one axis reported 280 sigma off)
-        Prep = _unknown_heading(C_rep, Prep, prior[12:15], w_ie_n)
-        J = euler_jacobian(C_rep)
-        Pe = J @ Prep[0:3, 0:3] @ J.T
     esig = np.sqrt(np.maximum(np.diag(Pe), 0.0))
-    roll, pitch, yaw = (float(x) for x in dcm_to_euler(C_rep))
-    if heading_source == "gyrocompass" and esig[2] > MAX_HEADING_SIGMA:
+    if heading_source == "gyrocompass" and not esig[2] <= MAX_HEADING_SIGMA:
         warnings.append(
             f"heading not resolved: the gyrocompass heading sigma is {np.rad2deg(esig[2]):.0f} deg (above "
             f"{np.rad2deg(MAX_HEADING_SIGMA):.0f}); the measured horizontal rate is too small against the gyro bias prior"
         )
         heading_source = "none"
+        C_rep, b_rep, Prep = linear
+        bent[:], tied[:] = 0.0, False
+    circle = None
+    along = np.diag(proj_b).copy()
+    if heading_source == "none" and w_ie_n is not None:
+        # no heading printed: the gyro bias is known only up to Earth rate turned to any
+        # heading (a circle), whatever a covariance linearized at one heading says
+        Prep, b_rep[3:], share, circle = _unknown_heading(C_rep, b_rep[3:], Prep, w_ie_n)
+        circle["share"] = share
+        # the circle's covariance is the whole effect of the missing heading: a gyro axis
+        # is judged on it alone (which axis lies along east depended on the heading the
+        # filter was linearized at)
+        along[3:] = 0.0
+        J = euler_jacobian(C_rep)
+        Pe = J @ Prep[0:3, 0:3] @ J.T
+        esig = np.sqrt(np.maximum(np.diag(Pe), 0.0))
+    roll, pitch, yaw = (float(x) for x in dcm_to_euler(C_rep))
     if heading_source == "none":
         yaw_out = None
         esig[2] = np.inf
@@ -412,14 +584,19 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     else:
         yaw_out = yaw
     bsig = np.sqrt(np.maximum(np.diag(Prep)[3:], 0.0))
-    bprior = prior[9:15]
-    along = np.diag(proj_b)
+    bprior = np.asarray(prior[9:15], dtype=float)
     axes = []
     for i in range(6):
         obs = bool(bsig[i] < OBSERVABLE_RATIO * bprior[i] and along[i] < ALONG_UNOBSERVABLE and bent[i] < 0.5
                    and not tied[i])
         axes.append(AxisReport(float(b_rep[i]) if obs else None, float(bsig[i]), obs))
+    axes = _prior_check(axes, Prep, bprior, warnings)
+    if not _finite(C_rep, b_rep, Prep, esig[:2]):
+        raise NumericalError("the alignment report's attitude, biases or covariance came out non-finite")
     cr, cp, cy = (float(x) for x in dcm_to_euler(coarse.C_b_n))
+    raw = {"C_b_n": C_b_n, "b_a": np.asarray(b_a), "b_g": np.asarray(b_g), "info_eigs": lam, "b_report": b_rep}
+    if circle is not None:
+        raw["gyro_bias_circle"] = circle
     return Estimate(
         phase=phase,
         C_b_n=C_rep,
@@ -442,5 +619,6 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
         motion_events=tuple(detector.events) if detector else (),
         moving=bool(detector.moving) if detector else False,
         nis=nis,
-        raw={"C_b_n": C_b_n, "b_a": np.asarray(b_a), "b_g": np.asarray(b_g), "info_eigs": lam, "b_report": b_rep},
+        nis_dof=None if nis_dof is None else int(nis_dof),
+        raw=raw,
     )

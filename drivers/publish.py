@@ -31,7 +31,8 @@ from .links import mavlink2 as mv
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
 FORBIDDEN = {"ODOMETRY", "ATT_POS_MOCAP", "VISION_POSITION_ESTIMATE", "VISION_SPEED_ESTIMATE", "VISION_POSITION_DELTA"}
 SEVERITY = {"aligned": mv.MAV_SEVERITY_NOTICE, "not_converged": mv.MAV_SEVERITY_WARNING, "no_data": mv.MAV_SEVERITY_WARNING,
-            "bad_input": mv.MAV_SEVERITY_ERROR, "motion": mv.MAV_SEVERITY_WARNING, "link_lost": mv.MAV_SEVERITY_ERROR}
+            "bad_input": mv.MAV_SEVERITY_ERROR, "motion": mv.MAV_SEVERITY_WARNING, "link_lost": mv.MAV_SEVERITY_ERROR,
+            "failed": mv.MAV_SEVERITY_ERROR}
 
 
 def check_component(compid: int) -> int:

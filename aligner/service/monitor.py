@@ -92,7 +92,7 @@ class RemoteAligner:
         del self.texts[:-20]
         if full.startswith("ALN "):
             head, _, rest = full[4:].partition(": ")
-            if head in ("aligned", "not_converged", "no_data", "bad_input", "motion", "link_lost"):
+            if head in ("aligned", "not_converged", "no_data", "bad_input", "motion", "link_lost", "failed"):
                 self.final_status, self.message = head, rest
                 self.results += 1
 

@@ -17,6 +17,19 @@ or when not converged, at ``max_fine_s`` (or the user's ``--fine-s``) or at the 
 the data, with status ``aligned`` if every sigma is below its threshold or settled and
 ``not_converged`` if not.
 
+Consistency: the mean normalized innovation squared (NIS) per degree of freedom of the
+fine filter's updates is tested against its two-sided chi-square interval for the
+number of degrees of freedom (significance :data:`NIS_ALPHA`). Real data with
+correlated noise (vibration, sway, a sensor's own filtering) have a NIS above that
+interval even when they are alignable: the noise model does not fit, so every sigma is
+widened by ``sqrt(NIS)`` (what scaling the measurement and process noise by the NIS
+would give, to first order) and a warning says so; the status is then judged on the
+widened sigmas. Only a gross misfit (a mean NIS above :data:`NIS_GROSS`) counts as
+diverged. A NIS below the interval leaves the sigmas conservative and is not acted on.
+A result whose sigmas are not finite or exceed their physical range (level 90 deg,
+heading 180 deg) is never ``aligned``: it is ``failed``, as is any numerical failure of
+the estimator (a singular matrix, a non-finite estimate), with a one-sentence message.
+
 Motion during fine alignment is carried through (a turn then a rest is a second
 orientation). Motion that lasts longer than ``max_motion_s`` (a takeoff, a drive) ends
 the session with the result of the rest before it: the aligner is copied when the
@@ -30,13 +43,47 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import AlignerError, BadInputError, NoDataError
+from ..errors import AlignerError, BadInputError, NoDataError, NumericalError
 from ..fine import AlignConfig, Aiding, Aligner
 from ..imu import ImuBatch
+from ..kalman import chi2_ppf
+from ..observability import inflated
 from .result import result_dict
 
+#: significance of the consistency test: a filter whose noise model fits has its mean
+#: NIS outside the two-sided chi-square interval for its degrees of freedom this often
+NIS_ALPHA = 1e-3
+#: mean NIS per degree of freedom beyond which the filter has diverged: innovations ten
+#: times the size its covariance predicts are a broken linearization or a gross model
+#: error, not a noise level to scale the sigmas by
+NIS_GROSS = 100.0
+#: the physical range of a sigma: a level angle is within +-90 deg, a heading within 180
+LEVEL_SIGMA_MAX_DEG = 90.0
+HEADING_SIGMA_MAX_DEG = 180.0
+#: what the estimator's linear algebra raises on matrices it cannot handle; at the
+#: session boundary each becomes status ``failed``, never a traceback
+NUMERICAL_ERRORS = (NumericalError, np.linalg.LinAlgError, FloatingPointError, ZeroDivisionError, OverflowError,
+                    ValueError)
 
-NIS_DIVERGED = 10.0  # mean normalized innovation squared per dof beyond which the filter has diverged
+
+def nis_interval(dof: int, alpha: float = NIS_ALPHA) -> tuple[float, float]:
+    """The two-sided ``1 - alpha`` interval of the mean NIS per degree of freedom of a
+    consistent filter over ``dof`` degrees of freedom (chi-square / dof)."""
+    lo, hi = chi2_ppf([alpha / 2, 1 - alpha / 2], dof) / dof
+    return float(lo), float(hi)
+
+
+def is_numerical(exc) -> bool:
+    """Whether ``exc`` is a numerical failure of the estimator (not a user's mistake: the
+    ``aligner.errors`` ones that are ValueErrors, bad input or configuration, are not)."""
+    return isinstance(exc, NUMERICAL_ERRORS) and (isinstance(exc, NumericalError) or not isinstance(exc, AlignerError))
+
+
+def _numerical_message(exc) -> str:
+    what = {np.linalg.LinAlgError: "a singular or non-finite matrix"}.get(type(exc), type(exc).__name__)
+    detail = str(exc).rstrip(".")
+    return (f"the estimator's arithmetic failed on these data ({what}{': ' + detail if detail else ''}): no "
+            "attitude is given; check that --sensor matches the IMU and that the data are a rest")
 
 
 @dataclass(frozen=True)
@@ -260,6 +307,10 @@ class Session:
                 al.feed(batch)
         except BadInputError as exc:
             return self._end("bad_input", str(exc))
+        except Exception as exc:
+            if not is_numerical(exc):
+                raise
+            return self._fail(exc)
         self.t_last = float(batch.t[-1])
         if al.phase == "fine" and self._fine_t0 is None:
             self._fine_t0 = al.coarse_t_end
@@ -303,7 +354,13 @@ class Session:
 
     # ------------------------------------------------------------------ convergence
     def _check(self):
-        est = self.aligner.estimate()
+        try:
+            est = self.aligner.estimate()
+        except Exception as exc:
+            if not is_numerical(exc):
+                raise
+            self._fail(exc)
+            return
         self.doc = self._doc("running", "aligning", est)
         q = _quantities(self.doc)
         t = self.fine_elapsed_s
@@ -335,7 +392,12 @@ class Session:
             with _warnings.catch_warnings():
                 _warnings.simplefilter("ignore")
                 est = trial.finalize()
-        except AlignerError:
+        except Exception as exc:
+            if is_numerical(exc):
+                self._fail(exc)
+                return
+            if not isinstance(exc, AlignerError):
+                raise
             self._trial_backoff()
             return
         q = _quantities(self._doc("aligned", "", est))
@@ -433,6 +495,53 @@ class Session:
             self._end(None, reason, final=True)
         return self.result
 
+    def _fail(self, exc) -> dict:
+        """A numerical failure of the estimator: status ``failed``, one sentence."""
+        self.result = self._doc("failed", _numerical_message(exc), None)
+        return self.result
+
+    def _consistency(self, est):
+        """The chi-square test of the mean NIS (module docstring): ``(est, diverged)``,
+        ``est`` with its sigmas widened and a warning when the NIS is above its interval."""
+        nis = getattr(est, "nis", float("nan"))
+        if not np.isfinite(nis):
+            return est, bool(nis == np.inf)
+        dof = est.nis_dof
+        if dof is None:
+            p = getattr(self.aligner, "_pass", None)
+            dof = getattr(p, "nis_n", 0) if p is not None else 0
+        if nis > NIS_GROSS:
+            return est, True
+        if not dof:
+            return est, False
+        lo, hi = nis_interval(int(dof))
+        if nis <= hi:
+            return est, False
+        f = float(np.sqrt(nis))
+        note = (f"mean normalized innovation {nis:.3g} over {int(dof)} degrees of freedom is above its "
+                f"{100 * (1 - NIS_ALPHA):g} % chi-square interval ({lo:.3g}-{hi:.3g}): the noise model does not fit "
+                f"these data (noise larger or more correlated than the profile's), so every sigma is widened "
+                f"{f:.3g} times (sqrt of the NIS)")
+        return inflated(est, f, note), False
+
+    @staticmethod
+    def _unphysical(est) -> str | None:
+        """Why ``est``'s numbers are outside their physical range, or None."""
+        sig = np.rad2deg(np.asarray(est.euler_sigma, dtype=float))
+        names = ("roll", "pitch", "heading")
+        for i in range(3):
+            limit = HEADING_SIGMA_MAX_DEG if i == 2 else LEVEL_SIGMA_MAX_DEG
+            if i == 2 and est.euler[2] is None:
+                continue
+            if not np.isfinite(sig[i]) or sig[i] > limit:
+                return f"{names[i]} sigma {sig[i]:.6g} deg is beyond its physical range ({limit:g} deg)"
+        vals = [x for x in est.euler if x is not None] + [a.value for a in est.accel_bias + est.gyro_bias
+                                                          if a.value is not None]
+        sigs = [a.sigma for a in est.accel_bias + est.gyro_bias]
+        if not np.all(np.isfinite(vals)) or not np.all(np.isfinite(sigs)):
+            return "an estimate or a bias sigma is not a finite number"
+        return None
+
     def _end(self, status, message, final=False):
         al = self.aligner
         est = None
@@ -441,26 +550,34 @@ class Session:
                 with _warnings.catch_warnings():
                     _warnings.simplefilter("ignore")
                     est = al.finalize()
-            except NoDataError as exc:
-                moved = bool(al.detector and al.detector.events)
-                self.result = self._doc("motion" if moved else "no_data",
-                                        str(exc) + ("; the vehicle moved" if moved else ""), al.estimate())
+            except Exception as exc:
+                if is_numerical(exc):
+                    return self._fail(exc)
+                if not isinstance(exc, AlignerError):
+                    raise
+                moved = isinstance(exc, NoDataError) and bool(al.detector and al.detector.events)
+                status = ("motion" if moved else "no_data") if isinstance(exc, NoDataError) else "bad_input"
+                self.result = self._doc(status, str(exc) + ("; the vehicle moved" if moved else ""),
+                                        self._running(al))
                 return self.result
-            except AlignerError as exc:
-                self.result = self._doc("bad_input", str(exc), al.estimate())
-                return self.result
-            doc = self._doc("aligned", "", est)
-            nis = (doc.get("consistency") or {}).get("nis")
-            if nis is not None and nis > NIS_DIVERGED:
+            est, diverged = self._consistency(est)
+            if diverged:
                 # innovations far larger than the filter's own covariance predicts: it has
                 # diverged (a wrong linearization), and its sigmas mean nothing
                 self.result = self._doc(
                     "not_converged",
-                    f"the fine filter diverged (mean normalized innovation {nis:.3g}, about 1 expected): the attitude "
-                    "and its sigma are not trustworthy; align again at rest", est)
+                    f"the fine filter diverged (mean normalized innovation {est.nis:.3g}, about 1 expected): the "
+                    "attitude and its sigma are not trustworthy; align again at rest", est)
                 self.result["attitude"] = None
                 self.result["accel_bias"] = self.result["gyro_bias"] = None
                 return self.result
+            why = self._unphysical(est)
+            if why is not None:
+                self.result = self._doc("failed", f"the estimator gave no physical result ({why}): no attitude is "
+                                                  "given; check that --sensor matches the IMU and align again at rest",
+                                        None)
+                return self.result
+            doc = self._doc("aligned", "", est)
             q = _quantities(doc)
             self._record(est, q)
             state = self._judge(q, self.fine_elapsed_s)
@@ -489,8 +606,19 @@ class Session:
                 head += f" ({message})"
             self.result = self._doc(status, head, est)
             return self.result
-        self.result = self._doc(status, message, est if est is not None else al.estimate())
+        self.result = self._doc(status, message, est if est is not None else self._running(al))
         return self.result
+
+    @staticmethod
+    def _running(al):
+        """The running estimate for a result that ends early, or None when the estimator
+        cannot give one (a numerical failure)."""
+        try:
+            return al.estimate()
+        except Exception as exc:
+            if not (is_numerical(exc) or isinstance(exc, AlignerError)):
+                raise
+            return None
 
     def _doc(self, status, message, est):
         info = dict(self.input_info)

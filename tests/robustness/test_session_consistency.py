@@ -1,0 +1,97 @@
+"""The session's boundary (issue 19, points 5 and 6): a numerical failure of the estimator
+is status ``failed`` with its own exit code, never a traceback; an unphysical result is
+never ``aligned``; a NIS above its chi-square interval widens the sigmas and says so."""
+
+import warnings
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from aligner.fine import Aiding, Aligner
+from aligner.service.config import load_convergence
+from aligner.service.result import STATUS_EXIT
+from aligner.service.session import NIS_GROSS, Session, SessionOptions, nis_interval
+from sim.scenario import load_scenario, simulate
+
+
+@pytest.fixture(scope="module")
+def rest():
+    sc = load_scenario("self-tactical")
+    return sc, simulate(sc, 0, duration_s=150.0)
+
+
+def _session(sc, r, sensor=None, feed=True):
+    s = Session(r.truth.site, sensor or sc.sensor_model(), Aiding(), SessionOptions(early_stop=False),
+                load_convergence("tactical"))
+    if feed:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for i0 in range(0, len(r.imu), 100):
+                s.feed(r.imu[i0:i0 + 100])
+    return s
+
+
+def test_a_noise_model_too_small_for_the_data_widens_every_sigma_and_says_so(rest):
+    sc, r = rest
+    good = _session(sc, r).finish()
+    assert good["status"] == "aligned" and not any("chi-square" in w for w in good["warnings"])
+    sens = sc.sensor_model()
+    s = _session(sc, r, replace(sens, vrw=sens.vrw / 30, arw=sens.arw / 30))
+    doc = s.finish()
+    nis = doc["consistency"]["nis"]
+    lo, hi = nis_interval(4500)
+    assert hi < nis < NIS_GROSS  # (about 1.4: above the interval, far from divergence)
+    assert doc["status"] == "aligned"
+    assert any("chi-square interval" in w and "widened" in w for w in doc["warnings"])
+    core = s.aligner.estimate()  # the core's own, before the session's widening
+    f = np.sqrt(core.nis)
+    assert doc["attitude"]["sigma_deg"][0] == pytest.approx(np.rad2deg(core.euler_sigma[0]) * f, rel=1e-4)
+    gz = core.gyro_bias[2]
+    assert doc["gyro_bias"]["sigma_dph"][2] == pytest.approx(gz.sigma * f / (np.pi / 180 / 3600), rel=1e-4)
+
+
+def test_the_interval_is_the_chi_square_one_for_the_degrees_of_freedom():
+    lo, hi = nis_interval(1000)
+    assert 0.85 < lo < 0.9 < 1.1 < hi < 1.16
+    lo2, hi2 = nis_interval(100000)
+    assert hi2 - lo2 < 0.1 * (hi - lo)  # more updates, a narrower interval
+
+
+@pytest.mark.parametrize("exc", [np.linalg.LinAlgError("Singular matrix"), FloatingPointError("overflow"),
+                                 ValueError("array must not contain infs or NaNs")])
+def test_a_numerical_failure_is_status_failed_with_its_own_exit_code(rest, monkeypatch, exc):
+    sc, r = rest
+
+    def broken(self):
+        raise exc
+
+    monkeypatch.setattr(Aligner, "finalize", broken)
+    doc = _session(sc, r).finish()
+    assert doc["status"] == "failed" and doc["attitude"] is None
+    assert doc["message"].count(". ") == 0 and "arithmetic failed" in doc["message"]
+    assert STATUS_EXIT["failed"] == 7 and 7 not in [v for k, v in STATUS_EXIT.items() if k != "failed"]
+
+
+def test_a_failure_while_running_ends_the_session_failed(rest, monkeypatch):
+    sc, r = rest
+
+    def broken(self):
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    monkeypatch.setattr(Aligner, "estimate", broken)
+    s = _session(sc, r)
+    assert s.done and s.result["status"] == "failed"
+
+
+def test_an_unphysical_sigma_is_never_aligned(rest, monkeypatch):
+    sc, r = rest
+    real = Aligner.finalize
+
+    def wide(self):
+        est = real(self)
+        return replace(est, euler_sigma=np.array([np.deg2rad(19655.0), est.euler_sigma[1], est.euler_sigma[2]]))
+
+    monkeypatch.setattr(Aligner, "finalize", wide)
+    doc = _session(sc, r).finish()
+    assert doc["status"] == "failed" and "roll sigma 19655 deg" in doc["message"] and doc["attitude"] is None
