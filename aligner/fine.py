@@ -1206,6 +1206,7 @@ class Aligner:
             warnings=list(self.warnings),
             detector=self._detector,
             nis=(p.nis_sum / p.nis_n) if p.nis_n else float("nan"),
+            nis_dof=p.nis_n,
             w_ie_n=earth.omega_ie_n(self.site.lat),
         )
         return self._floored(self._heading_decided(args))

@@ -38,7 +38,9 @@ def test_a_short_rest_is_aligned_with_the_sigmas_it_allows(method):
     assert 10.0 <= est.fine_rest_s <= 10.6  # the fine filter ran over that span
     short = np.array([a.sigma for a in est.accel_bias + est.gyro_bias])
     long_ = np.array([a.sigma for a in full.accel_bias + full.gyro_bias])
-    assert np.all(short >= 0.95 * long_) and np.all(short[[3, 5]] > 1.5 * long_[[3, 5]])  # less data (y: heading-limited)
+    assert np.all(short >= 0.95 * long_)  # less data: no sigma narrower
+    if method == "proposed":  # its vertical gyro bias is noise-limited (x, y: by the missing heading)
+        assert short[5] > 1.5 * long_[5]
 
 
 def test_below_the_minimum_rest_there_is_no_result():

@@ -158,7 +158,9 @@ def test_coarsened_stored_rest_gives_the_same_second_pass(method, monkeypatch):
             assert abs(x.value - y.value) < 0.5 * y.sigma, (x, y)
             # a little less efficient (the 15-state filter's steps over the merged rest), and it
             # says so; the proposed method's eq. 23 solve sees the same sums: the same sigma
-            assert y.sigma * (1.0 - 1e-9) <= x.sigma < 1.1 * y.sigma
+            # (the data's floor, from 1-s block means, is taken of 1-s and 0.2-s intervals
+            # alike, to within the last block's edge)
+            assert y.sigma * (1.0 - 5e-3) <= x.sigma < 1.1 * y.sigma
 
 
 @pytest.mark.parametrize("method", ["conventional", "proposed"])

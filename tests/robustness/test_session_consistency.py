@@ -32,10 +32,24 @@ def _session(sc, r, sensor=None, feed=True):
     return s
 
 
-def test_a_noise_model_too_small_for_the_data_widens_every_sigma_and_says_so(rest):
+def test_a_profile_far_below_the_measured_noise_gives_way_to_the_measurement(rest):
+    sc, r = rest
+    good = _session(sc, r).finish()
+    sens = sc.sensor_model()
+    doc = _session(sc, r, replace(sens, vrw=sens.vrw / 30, arw=sens.arw / 30)).finish()
+    assert doc["status"] == "aligned" and any("measured noise is well above" in w for w in doc["warnings"])
+    assert not any("chi-square" in w for w in doc["warnings"])  # the filters' noise is the data's
+    # the sigmas are those of the right profile (the measurement has its own scatter), not 30 times smaller
+    g, b = np.array(good["gyro_bias"]["sigma_dph"]), np.array(doc["gyro_bias"]["sigma_dph"])
+    assert np.all(b > 0.8 * g), (b, g)
+
+
+def test_a_noise_model_too_small_for_the_data_widens_every_sigma_and_says_so(rest, monkeypatch):
     sc, r = rest
     good = _session(sc, r).finish()
     assert good["status"] == "aligned" and not any("chi-square" in w for w in good["warnings"])
+    # no measurement taken as informative: the profile's noise stands, 30 times too small
+    monkeypatch.setattr(Aligner, "INFORMATIVE_RATIO", 0.0)
     sens = sc.sensor_model()
     s = _session(sc, r, replace(sens, vrw=sens.vrw / 30, arw=sens.arw / 30))
     doc = s.finish()
