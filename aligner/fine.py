@@ -38,6 +38,7 @@ import numpy as np
 
 from . import earth
 from . import errormodel as em
+from . import checks
 from . import kalman
 from . import noise as noise_mod
 from . import units as u
@@ -182,6 +183,8 @@ class _Pass:
     nis_sum: float = 0.0
     nis_n: int = 0
     rejected: int = 0
+    mag_skipped: int = 0  # compass updates skipped for a disturbed field
+    moved: bool = False  # a motion has been carried through in this pass
     last_mag_t: float = -np.inf
     cache_key: tuple | None = None
     cache_val: tuple | None = None
@@ -241,6 +244,7 @@ class Aligner:
         self._coarse_heading_note: str | None = None  # why the coarse window alone gave no heading
         self._short_rest: ImuBatch | None = None  # the longest rest shorter than the coarse window
         self.noise: noise_mod.NoiseMeasurement | None = None  # measured over the coarse window
+        self._field_seen: tuple | None = None  # (T, rad): the compass field's strength and dip over the coarse window
         self.profile = sensor  # the profile as given (self.sensor carries the measured noise)
 
     # ------------------------------------------------------------------ input
@@ -448,7 +452,6 @@ class Aligner:
     def _do_coarse(self, buf: ImuBatch):
         self._measure_noise(buf)
         s = self.sensor
-        a = self.aiding
         g = self.site.g
         # vibration and sway beyond the sensor noise (inflates the zero-velocity noise)
         resid = buf.accel - buf.accel.mean(axis=0)
@@ -460,43 +463,162 @@ class Aligner:
         rot_excess = max(0.0, float(np.mean(np.var(wres, axis=0))) - s.gyro_sample_sigma(self.rate) ** 2)
         disturbed = disturbed or np.sqrt(rot_excess) > 5.0 * s.gyro_sample_sigma(self.rate)
         w_mean_sigma = mean_standard_error(buf.t, buf.gyro)
-        mag_b = None
-        if a.magnetometer and buf.mag is not None:
-            mag_b = np.nanmean(buf.mag, axis=0) - np.asarray(a.mag_hard_iron)
+
+        def run(mag_b):
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", HeadingUnavailableWarning)
+                cr = coarse_align(
+                    buf.t,
+                    buf.gyro,
+                    buf.accel,
+                    self.site.lat,
+                    g,
+                    gyro_bias_sigma=s.gyro_bias_sigma,
+                    arw=s.effective_arw(self.rate),
+                    vrw=s.effective_vrw(self.rate),
+                    accel_bias_sigma=s.accel_bias_sigma,
+                    mag_b=mag_b,
+                    declination=self.aiding.declination,
+                    mag_heading_sigma=self._mag_sigma(),
+                    method=self.config.coarse_method,
+                    disturbed=disturbed,
+                    w_mean_sigma=w_mean_sigma,
+                )
+            return cr, [str(w.message) for w in caught if issubclass(w.category, HeadingUnavailableWarning)]
+
+        cr, msgs = run(None)  # the gyros alone first: the aids are checked against them
+        self._check_site(buf, w_mean_sigma)
+        if self.aiding.magnetometer and buf.mag is not None and np.isfinite(buf.mag).all(axis=1).any():
+            mag_b = np.nanmean(buf.mag, axis=0) - np.asarray(self.aiding.mag_hard_iron)
             self._mag_update_sigma = self._mag_scatter(buf)
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", HeadingUnavailableWarning)
-            cr = coarse_align(
-                buf.t,
-                buf.gyro,
-                buf.accel,
-                self.site.lat,
-                g,
-                gyro_bias_sigma=s.gyro_bias_sigma,
-                arw=s.effective_arw(self.rate),
-                vrw=s.effective_vrw(self.rate),
-                accel_bias_sigma=s.accel_bias_sigma,
-                mag_b=mag_b,
-                declination=a.declination,
-                mag_heading_sigma=self._mag_sigma(),
-                method=self.config.coarse_method,
-                disturbed=disturbed,
-                w_mean_sigma=w_mean_sigma,
-            )
-        for w in caught:
-            if issubclass(w.category, HeadingUnavailableWarning):
-                msg = str(w.message)
-                if cr.heading_source == "none":
-                    # decided again at every report, from the fine filter's posterior
-                    self._coarse_heading_note = msg
-                else:
-                    src = {"magnetometer": "heading from magnetometer"}.get(cr.heading_source, "")
-                    self.warnings.append(f"{msg}: {src}" if src else msg)
+            if self._check_compass(buf, mag_b, cr) and cr.heading_source == "none":
+                cr, msgs = run(mag_b)
+        for msg in msgs:
+            if cr.heading_source == "none":
+                # decided again at every report, from the fine filter's posterior
+                self._coarse_heading_note = msg
+            else:
+                src = {"magnetometer": "heading from magnetometer"}.get(cr.heading_source, "")
+                self.warnings.append(f"{msg}: {src}" if src else msg)
+        if self.aiding.reference_rpy is not None:
+            self._check_reference(buf, cr)
+        a = self.aiding
         if a.reference_rpy is not None:
             C = euler_to_dcm(*a.reference_rpy)
             cr = CoarseResult(C, "reference", np.asarray(a.reference_sigma, float), "reference", cr.heading)
         self.coarse = cr
         self._start_fine(buf)
+
+    # ------------------------------------------------------------------ checks of the aids and the site
+    #: a compass field that moves from the coarse window's (which passed the WMM check) by
+    #: more than this share of its strength, or this dip, is disturbed: that update is skipped
+    MAG_DISTURBED_STRENGTH = 0.05
+    MAG_DISTURBED_DIP = np.deg2rad(2.0)
+
+    def _check_site(self, buf: ImuBatch, w_mean_sigma):
+        """The stated latitude against the one the gyros imply, and gravity against the
+        measured specific force (:mod:`aligner.checks`): a warning naming what the data
+        show; the stated site is still what is used, and the warning says so."""
+        s, site = self.sensor, self.site
+        T = buf.duration + self._dt_nominal
+        f, w = buf.accel.mean(axis=0), buf.gyro.mean(axis=0)
+        arw = s.effective_arw(self.rate)
+        if np.all(np.isfinite(w_mean_sigma)):
+            arw = max(arw, float(np.max(w_mean_sigma)) * np.sqrt(T))  # the scatter the data show
+        try:
+            sc = checks.site_from_rates(w, f, T, arw, s.gyro_bias_sigma, site.lat,
+                                        accel_bias_sigma=s.accel_bias_sigma, vrw=s.effective_vrw(self.rate))
+            if sc.available and not sc.ok:
+                self.warnings.append(f"{sc.message}; the stated latitude {np.rad2deg(site.lat):.4f} deg is the one used")
+            gc = checks.gravity_check(f, site.g, s.accel_bias_sigma, s.effective_vrw(self.rate), T,
+                                      gravity_sigma=max(self._gravity_sigma(), checks.GRAVITY_MODEL_SIGMA)
+                                      if not site.g_measured else self._gravity_sigma())
+            if not gc.ok:
+                self.warnings.append(gc.message)
+        except BadInputError:
+            pass  # a window the checks cannot judge (the coarse step has validated it for its own use)
+
+    def _check_compass(self, buf: ImuBatch, mag_b, cr: CoarseResult) -> bool:
+        """The compass checked before it is believed (method.md section 11): its field's
+        strength and dip against the WMM at the site, and its heading against the
+        gyrocompass where the gyros give one, within their joint sigma. A disagreeing
+        compass is dropped, or widened to what the disagreement shows, with a warning
+        giving the numbers; nothing else depends on it. Returns whether it is kept."""
+        from .attitude import dcm_to_euler
+        from .coarse import level, magnetic_heading
+        from .magnetic import earth_field
+
+        a, site = self.aiding, self.site
+        try:
+            field_n, _ = earth_field(np.rad2deg(site.lat), np.rad2deg(site.lon), site.alt)
+        except AlignerError:
+            return True  # no model to check against: the compass is used as configured
+        f = buf.accel.mean(axis=0)
+        n = int(np.isfinite(buf.mag).all(axis=1).sum())
+        try:
+            fc = checks.compass_field_check(mag_b, f, field_n, self.sensor.mag_noise, n)
+        except BadInputError as exc:
+            fc = None
+            self.warnings.append(f"compass not used: {exc}")
+            self.aiding = replace(a, magnetometer=False)
+            return False
+        sigma_mag = float(np.hypot(a.mag_heading_sigma, self._mag_update_sigma))
+        agreement = None
+        if cr.heading_source == "gyrocompass" and np.isfinite(cr.sigma[2]):
+            roll, pitch = level(f)
+            psi_mag = magnetic_heading(mag_b, roll, pitch, a.declination)
+            agreement = checks.heading_agreement(float(dcm_to_euler(cr.C_b_n)[2]), float(cr.sigma[2]), psi_mag,
+                                                 sigma_mag)
+        act = checks.compass_action(agreement, fc, sigma_mag=sigma_mag)
+        if act.action == "drop":
+            self.aiding = replace(a, magnetometer=False)
+            self.warnings.append(f"{act.message}: the compass is not used, and nothing else depends on it")
+            return False
+        if act.action == "widen":
+            self.aiding = replace(a, mag_heading_sigma=float(act.sigma_mag))
+            self.warnings.append(act.message)
+        m_n = euler_to_dcm(*level(f), 0.0) @ np.asarray(mag_b, dtype=float)
+        self._field_seen = (float(np.linalg.norm(m_n)), float(np.arctan2(m_n[2], np.hypot(m_n[0], m_n[1]))))
+        return True
+
+    def _field_disturbed(self, mag_b, C_level, turned=False) -> bool:
+        """Whether one compass reading (tesla, body) is off the coarse window's field by
+        more than :attr:`MAG_DISTURBED_STRENGTH` or :attr:`MAG_DISTURBED_DIP`. After a
+        motion (``turned``) the dip is levelled with a tilt whose accelerometer-bias error
+        has turned with the body, so its allowance grows by three of that error's sigmas
+        on either side (a MEMS accelerometer's 30 mg: 7 deg; the strength does not turn)."""
+        if self._field_seen is None:
+            return False
+        m = C_level @ (np.asarray(mag_b, dtype=float) - np.asarray(self.aiding.mag_hard_iron))
+        st = float(np.linalg.norm(m))
+        dip = float(np.arctan2(m[2], np.hypot(m[0], m[1])))
+        st0, dip0 = self._field_seen
+        dip_tol = self.MAG_DISTURBED_DIP
+        if turned:
+            dip_tol = max(dip_tol, 3.0 * np.sqrt(2.0) * self.sensor.accel_bias_sigma / self.site.g)
+        return abs(st / st0 - 1.0) > self.MAG_DISTURBED_STRENGTH or abs(dip - dip0) > dip_tol
+
+    def _check_reference(self, buf: ImuBatch, cr: CoarseResult):
+        """A reference attitude checked against the accelerometers' level (and its heading
+        against a gyrocompass heading where one exists): one the data contradict is not
+        used, with a warning."""
+        from .attitude import dcm_to_euler
+
+        s, a = self.sensor, self.aiding
+        T = buf.duration + self._dt_nominal
+        gyro = cr.heading_source == "gyrocompass" and np.isfinite(cr.sigma[2])
+        try:
+            rc = checks.reference_check(euler_to_dcm(*a.reference_rpy), buf.accel.mean(axis=0),
+                                        np.asarray(a.reference_sigma, float), s.accel_bias_sigma, self.site.g,
+                                        vrw=s.effective_vrw(self.rate), T=T,
+                                        psi_gyro=float(dcm_to_euler(cr.C_b_n)[2]) if gyro else None,
+                                        sigma_gyro=float(cr.sigma[2]) if gyro else None)
+        except BadInputError as exc:
+            rc = None
+            msg = str(exc)
+        if rc is None or not rc.ok:
+            self.aiding = replace(a, reference_rpy=None)
+            self.warnings.append(f"{rc.message if rc is not None else msg}: the reference attitude is not used")
 
     def _mag_scatter(self, buf: ImuBatch) -> float:
         """Scatter (rad) of the magnetic heading of 1-s means over a resting window: real
@@ -815,6 +937,7 @@ class Aligner:
                 p.P = kalman.predict_cov(p.P, Phi, Qd)
             if moving:
                 p.ref_valid = False
+                p.moved = True
                 continue
             if not conv and t_end > p.t_preloaded + 1e-9:
                 # eq. 24: this interval joins the running means (eq. 23 per sample,
@@ -833,6 +956,10 @@ class Aligner:
             # -------- measurements at rest
             ref = C_ref is not None and p.ref_valid
             mag = a.magnetometer and t_end - p.last_mag_t >= 1.0 - 1e-9 and np.all(np.isfinite(iv.mag[k]))
+            if mag and self._field_disturbed(iv.mag[k], p.C_lin, turned=p.moved):
+                p.last_mag_t = t_end
+                p.mag_skipped += 1
+                mag = False
             if not (a.zupt or (a.position and conv) or ref or mag):
                 continue
             ys = []  # in the order of the stacks' rows
@@ -1209,7 +1336,19 @@ class Aligner:
             nis_dof=p.nis_n,
             w_ie_n=earth.omega_ie_n(self.site.lat),
         )
-        return self._floored(self._heading_decided(args))
+        est = self._heading_decided(args)
+        extra = []
+        if est.heading_source == "gyrocompass" and self.aiding.magnetometer:
+            est = replace(est, heading_source="gyrocompass+magnetometer")  # the compass agreed and was used
+        if p.mag_skipped:
+            st0, dip0 = self._field_seen
+            extra.append(f"{p.mag_skipped} compass update(s) skipped: the field moved more than "
+                         f"{100 * self.MAG_DISTURBED_STRENGTH:g} % or {np.rad2deg(self.MAG_DISTURBED_DIP):g} deg of dip "
+                         f"from the coarse window's ({st0 / u.UT_T:.1f} micro-T, dip {np.rad2deg(dip0):.1f} deg): a magnetic "
+                         "disturbance")
+        if extra:
+            est = replace(est, warnings=est.warnings + tuple(extra))
+        return self._floored(est)
 
     #: above this latitude the horizontal Earth rate is too small to decide a heading from
     MAX_GYROCOMPASS_LAT = np.deg2rad(85.0)
@@ -1238,6 +1377,8 @@ class Aligner:
         if beyond and not est.attitude_observable[2]:
             est = report(coarse=cr, **args)
         if est.heading_source == "none":
+            if any(w.startswith("heading not resolved") for w in est.warnings):
+                return est  # the posterior's own reason, from the data, says it better than the prior's
             return replace(est, warnings=(f"{note}: heading unavailable",) + est.warnings)
         return replace(est, warnings=(f"the coarse window alone gave no heading ({note}); the fine alignment "
                                       f"resolved it",) + est.warnings)
@@ -1355,7 +1496,7 @@ class Aligner:
             obs = bool(a.observable and sig < OBSERVABLE_RATIO * prior[i])
             axes.append(AxisReport(a.value if obs else None, sig, obs))
         names = ("accelerometer x", "accelerometer y", "accelerometer z", "gyro x", "gyro y", "gyro z")
-        for i in np.flatnonzero(drift_over > 0):
+        for i in np.flatnonzero((drift_over > 0) & np.array([a.observable for a in axes])):
             unit, scale = ("micro-g", u.UG) if i < 3 else ("deg/h", u.DPH)
             warnings_.append(f"the {names[i]} mean drifted by {2 * drift_over[i] / scale:.3g} {unit} over the "
                              f"{rest_s:.0f} s of rest (bias instability): its sigma widened to {np.sqrt(P[3 + i, 3 + i]) / scale:.3g} {unit}")

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 PHASES = ("connecting", "waiting_for_imu", "waiting_for_rest", "coarse", "fine", "result", "monitoring")
 
 # ALN_HSRC's numbering
-HEADING_SOURCES = ("none", "gyrocompass", "magnetometer", "reference")
+HEADING_SOURCES = ("none", "gyrocompass", "magnetometer", "reference", "gyrocompass+magnetometer")
 
 PHASE_LABEL = {
     "connecting": "connecting",
