@@ -1473,6 +1473,50 @@ class Aligner:
         floor = np.where(info > 0, 1.0 / np.sqrt(np.maximum(info, 1e-300)), 0.0)
         return np.sqrt(floor**2 + drift_over**2), drift_over, float(T.sum())
 
+    def _vertical_rate_checked(self, est: Estimate, floor) -> Estimate:
+        """The conventional filter's gyro bias along the measured down, held against what
+        the vertical gyro's own mean shows in one orientation: the rate along down is
+        ``-W sin L + b . d`` whatever the heading, so the mean gives ``b . d`` to its standard
+        error. The 15-state filter cannot use that (the gyros are its input, not a
+        measurement): with a compass it reads the vertical bias from the compass heading's
+        rate, and a compass that drifts sets it wrongly at a sigma that takes the compass
+        to be white (both read the same samples, so they should agree well within their joint
+        sigma). Beyond it the filter's sigma along down is widened to the disagreement, with
+        a warning."""
+        if self.config.method != "conventional" or not self.aiding.magnetometer or est.P is None or floor is None:
+            return est  # (without a compass the filter's weak heading coupling is consistent)
+        if any(e.max_rotation_deg > TURN_DEG for e in self._fine_motion()):
+            return est  # after a turn the filter sees the vertical bias through the turn
+        iv = Intervals.concat(self._intervals)
+        rest = np.concatenate(self._rest)
+        if not rest.any():
+            return est
+        T = float(iv.T[rest].sum())
+        w = iv.alpha[rest].sum(axis=0) / T
+        f = iv.dv_sum[rest].sum(axis=0) / T
+        d = -f / np.linalg.norm(f)
+        direct = float(w @ d) + earth.OMEGA_E * np.sin(self.site.lat)
+        var_direct = float(d @ (floor[3:6] ** 2 * d))
+        b = np.asarray(est.raw.get("b_report", np.zeros(6)), dtype=float)[3:6]
+        Pg = est.P[6:9, 6:9]
+        var_f = float(d @ Pg @ d)
+        diff = float(b @ d) - direct
+        if diff * diff <= var_f + var_direct:
+            return est
+        P = est.P.copy()
+        P[6:9, 6:9] = Pg + (diff * diff - var_f) * np.outer(d, d)
+        prior = self._prior()[12:15]
+        axes = []
+        for i, a in enumerate(est.gyro_bias):
+            sig = float(np.sqrt(P[6 + i, 6 + i]))
+            obs = bool(a.observable and sig < OBSERVABLE_RATIO * prior[i])
+            axes.append(AxisReport(a.value if obs else None, sig, obs))
+        note = (f"the conventional filter's gyro bias along down ({float(b @ d) / u.DPH:.3g} deg/h, set by the "
+                f"compass heading's drift) disagrees with the "
+                f"vertical gyro's own mean ({direct / u.DPH:.3g} +- {np.sqrt(var_direct) / u.DPH:.2g} deg/h) by "
+                f"{abs(diff) / np.sqrt(var_f + var_direct):.1f} joint sigma: its sigma widened to the disagreement")
+        return replace(est, P=P, gyro_bias=tuple(axes), warnings=est.warnings + (note,))
+
     def _floored(self, est: Estimate) -> Estimate:
         """``est`` with every bias sigma at least the data's floor (:meth:`_bias_floor`),
         and a gyrocompass heading at least the east gyro floor over ``W cos L``."""
@@ -1482,6 +1526,7 @@ class Aligner:
         if fl is None:
             return est
         floor, drift_over, rest_s = fl
+        est = self._vertical_rate_checked(est, floor)
         P = est.P.copy()
         var = np.diag(P)[3:9]
         raise_ = floor**2 > var

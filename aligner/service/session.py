@@ -625,5 +625,7 @@ class Session:
         if self.aligner.t_first is not None and self.t_last is not None:
             info["aligned_s"] = round(self.t_last - self.aligner.t_first, 3)
         info["fine_s"] = round(self.fine_elapsed_s, 3)
+        if est is not None and est.fine_rest_s:
+            info["rest_s"] = round(float(est.fine_rest_s), 3)  # the rest the estimate is made of
         return result_dict(status=status, message=message, method=self.opts.method, aiding=self.aiding.names(),
                            site=self.site, input_info=info, est=est, warnings=self.notes)

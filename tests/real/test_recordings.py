@@ -204,11 +204,28 @@ def test_result_is_produced(case):
     assert doc["attitude"] is not None, (doc["status"], doc["message"])
 
 
+def _check_rest_s(name, aligned_s):
+    """Seconds of the spans the check's bias floors are taken over."""
+    r = RECORDINGS[name]
+    t0, t1 = r["rest"]
+    if aligned_s is not None:
+        t1 = min(t1, aligned_s)
+    return sum(max(0.0, min(b, t1) - a) for a, b in r.get("bias_spans", [(t0, t1)]))
+
+
 @pytest.mark.parametrize("case", CASES, ids=IDS)
 def test_no_sigma_below_the_data_floor(case):
     doc, _, q = evaluate(*case)
     assert q, f"nothing printed to hold against the floor ({doc['status']}: {doc['message']})"
-    low = [(lab, sg, fl) for lab, _, sg, fl, _ in q if fl is not None and not sg >= fl]
+    # the floor of a mean scales as 1/sqrt(T): where the product used more rest than the
+    # check's spans (x-io: its own rest window holds 6 s the check leaves out), the floor of
+    # what it used is the check's times sqrt(T_check / T_used); and the same statistic made
+    # from the product's 0.2-s interval sums differs from the check's per-sample one by the
+    # blocks' edges (a few parts in 1e6)
+    inp = doc.get("input") or {}
+    used = inp.get("rest_s")
+    scale = min(1.0, math.sqrt(_check_rest_s(case[0], inp.get("aligned_s")) / used)) if used else 1.0
+    low = [(lab, sg, fl) for lab, _, sg, fl, _ in q if fl is not None and not sg >= fl * scale * (1 - 1e-4)]
     assert not low, "sigma below the data's floor (label, sigma, floor): " + repr(low)
 
 
