@@ -27,8 +27,12 @@ Schema (every table but ``[imu]`` optional; defaults are the site and attitude o
     [mag]       hard_iron_mgauss (3), noise_mgauss, year (decimal year of the WMM)
     [[motion]]  kind = "yaw_turn": start_s, angle_deg, rate_deg_s, ramp_s (opt.)
                 kind = "push": start_s, yaw_deg, duration_s
-                kind = "sway": amplitude_deg, freq_hz, phase_deg (3, opt.)
+                kind = "sway": amplitude_deg (1, or 3: roll, pitch, yaw), freq_hz,
+                               phase_deg (3, opt.)
                 kind = "vibration": amplitude_m_s2, freq_hz, phase_deg (3, opt.)
+                kind = "random_vibration": rate_rms_deg_s, accel_rms_mg, band_hz (2, opt.,
+                               default [10, 80]), tones (opt., 24), seed (opt.: else the
+                               simulation's seed draws the tones)
                 kind = "rest"
     [aiding]    zupt, position, reference, magnetometer (bools),
                 reference_error_deg (3: roll, pitch, yaw error of the reference)
@@ -301,10 +305,29 @@ def _parse_motion(i: int, data) -> Profile:
             duration_s=t.number("duration_s", 0.0, 600.0, lo_open=True, required=True),
         )
     elif kind == "sway":
+        amp = (t.vector("amplitude_deg", (3,), 30.0) if isinstance(t.data.get("amplitude_deg"), list)
+               else t.number("amplitude_deg", 0.0, 30.0, required=True))
         p = PROFILE_KINDS["sway"](
-            amplitude_deg=t.number("amplitude_deg", 0.0, 30.0, required=True),
+            amplitude_deg=amp,
             freq_hz=t.number("freq_hz", 0.0, 1000.0, lo_open=True, required=True),
             phase_deg=t.vector("phase_deg", (3,), 360.0, (0.0, 120.0, 240.0)),
+        )
+    elif kind == "random_vibration":
+        band = t.vector("band_hz", (2,), 5000.0, (10.0, 80.0))
+        if not 0 < band[0] <= band[1]:
+            raise ConfigError(f"{t._key('band_hz')} = {list(band)} must be [f_lo, f_hi] with 0 < f_lo <= f_hi")
+        tones = t.number("tones", 1.0, 1000.0, 24.0)
+        if tones != int(tones):
+            raise ConfigError(f"{t._key('tones')} = {tones} must be a whole number")
+        seed = t.number("seed", 0.0, 2.0**53, None)
+        if seed is not None and seed != int(seed):
+            raise ConfigError(f"{t._key('seed')} = {seed} must be a whole number")
+        p = PROFILE_KINDS["random_vibration"](
+            rate_rms_deg_s=t.number("rate_rms_deg_s", 0.0, 100.0, 0.0),
+            accel_rms_m_s2=t.number("accel_rms_mg", 0.0, 1e4, 0.0) * u.MG,
+            band_hz=band,
+            tones=int(tones),
+            seed=None if seed is None else int(seed),
         )
     else:  # vibration
         p = PROFILE_KINDS["vibration"](
@@ -577,7 +600,7 @@ def simulate(
     ----------
     scenario : a :class:`Scenario`, or a name / path for :func:`load_scenario`
     seed : seed of ``np.random.default_rng``; the draws are split into independent
-        streams (IMU noise, magnetometer noise, bias prior), so the same seed gives the
+        streams (IMU noise, magnetometer noise, bias prior, random motion), so the same seed gives the
         same noise with and without ``randomize_biases``
     duration_s : s, overrides the scenario's duration (motion after it is cut)
     randomize_biases : draw the constant biases from the sensor prior,
@@ -596,7 +619,8 @@ def simulate(
             raise ConfigError(f"duration_s = {duration_s!r} gives no sample at {sc.rate_hz} Hz")
         sc = replace(sc, duration_s=float(duration_s))
     root = np.random.default_rng(seed)
-    r_imu, r_mag, r_bias = root.spawn(3)
+    # a fourth stream for random motion: the first three draw what they always drew
+    r_imu, r_mag, r_bias, r_motion = root.spawn(4)
 
     errors = sc.errors
     if randomize_biases:
@@ -612,7 +636,7 @@ def simulate(
     rate = sc.rate_hz
     n = sc.n_samples
     t = np.arange(1, n + 1, dtype=float) / rate
-    motion = sc.motion_model
+    motion = Motion(sc.attitude, tuple(p.realize(r_motion) for p in sc.motion))
     w_true, f_true, kin = imu_model.true_imu(motion, site, t, 1.0 / rate)
     meas = imu_model.apply_errors(w_true, f_true, errors, rate, r_imu)
 

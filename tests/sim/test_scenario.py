@@ -12,7 +12,7 @@ from aligner.errors import ConfigError
 from aligner.imu import ImuBatch, validate
 from aligner.service.config import load_sensor_profile
 from sim.imu_model import ErrorModel
-from sim.motion import Push, Sway, Vibration, YawTurn, euler_to_dcm
+from sim.motion import Push, RandomVibration, Sway, Vibration, YawTurn, euler_to_dcm
 from sim.scenario import load_scenario, scenario_from_dict, scenario_names, simulate
 
 DEG = np.pi / 180
@@ -62,6 +62,15 @@ EXPECTED = {
     "gusty": dict(TACT, motion=[Sway(0.02, 0.7), Vibration(0.05, 12.0)], aiding=NO_REF),
     "bumped": dict(TACT, motion=[Push(200.0, 5.0, 1.0)], aiding=NO_REF),
 }
+NAV = dict(EXPECTED["nav-grade"], duration=900.0)
+EXPECTED["sway"] = dict(
+    NAV, motion=[Sway((0.25, 0.22, 0.03), 0.35, (0.0, 90.0, 30.0)), Sway((0.06, 0.08, 0.01), 0.55, (40.0, 130.0, 200.0))]
+)
+EXPECTED["engine"] = dict(
+    NAV, motion=[Sway((0.1, 0.08, 0.01), 0.45, (0.0, 90.0, 30.0)), RandomVibration(0.055, 22.0 * u.MG, (10.0, 80.0), 24)]
+)
+# the declared profile's noise times 30 (ARW) and 40 (VRW)
+EXPECTED["noise-mismatch"] = dict(TACT, arw=30 * 0.005 * u.ARW_DEG_RTH, vrw=40 * 10.0 * u.VRW_UG_RTHZ, motion=[], aiding=NO_REF)
 
 
 def test_every_scenario_has_a_file():
@@ -167,6 +176,10 @@ def test_good_dict_loads_with_defaults():
         ({"motion": [{"kind": "push", "start_s": 1.0, "yaw_deg": 5.0, "duration_s": 1.0, "speed": 2}]}, "motion[0].speed"),
         ({"motion": [{"kind": "push", "start_s": 20.0, "yaw_deg": 5.0, "duration_s": 1.0}]}, "motion[0].start_s"),
         ({"motion": {"kind": "push"}}, "motion"),
+        ({"motion": [{"kind": "sway", "amplitude_deg": [0.1, 0.2], "freq_hz": 0.5}]}, "motion[0].amplitude_deg"),
+        ({"motion": [{"kind": "random_vibration", "rate_rms_deg_s": 0.05, "band_hz": [80.0, 10.0]}]}, "motion[0].band_hz"),
+        ({"motion": [{"kind": "random_vibration", "accel_rms_mg": 20.0, "tones": 2.5}]}, "motion[0].tones"),
+        ({"motion": [{"kind": "random_vibration", "accel_rms_ug": 20.0}]}, "motion[0].accel_rms_ug"),
     ],
 )
 def test_bad_scenario_names_the_key(changes, key):
