@@ -33,6 +33,8 @@ class SensorModel:
     rest_window : s, the window of the stationarity detector
     rest_max_rotation : rad, largest net rotation over a window still called rest
     rest_max_accel_change : m/s^2, largest change of the window-mean specific force
+    rest_max_excursion : rad, largest attitude excursion about the rest attitude that a
+        swaying base may make and still be at rest
     """
 
     name: str
@@ -50,6 +52,7 @@ class SensorModel:
     rest_window: float = 0.5
     rest_max_rotation: float = 0.2 * u.DEG
     rest_max_accel_change: float = 0.05
+    rest_max_excursion: float = 1.0 * u.DEG
 
     def with_quantization(self, accel_lsb: float, gyro_lsb: float) -> "SensorModel":
         return replace(self, accel_lsb=float(accel_lsb), gyro_lsb=float(gyro_lsb))

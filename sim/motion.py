@@ -16,8 +16,8 @@ The body rate ``w_nb_b`` follows from the Euler angles and rates exactly (ZYX):
 Profiles
 --------
 :class:`Rest`, :class:`YawTurn`, :class:`Sway`, :class:`Vibration`, :class:`RandomVibration`,
-:class:`Push`.
-Turns and pushes are "real motion" (:meth:`Profile.intervals`); sway and vibration are
+:class:`Push`, :class:`Drive`.
+Turns, pushes and drives are "real motion" (:meth:`Profile.intervals`); sway and vibration are
 disturbances of a vehicle that is still at rest.
 """
 
@@ -306,6 +306,92 @@ class Push(_Transient):
     @property
     def is_rotating(self):
         return self.yaw_deg != 0
+
+
+@dataclass(frozen=True)
+class Drive(Profile):
+    """The vehicle drives off: a level acceleration ``accel_m_s2`` toward ``heading_deg``
+    (from north, clockwise) for ``duration_s`` from ``start_s``, then constant velocity.
+
+    The acceleration rises and falls along raised-cosine ramps of ``ramp_s`` (within the
+    duration), so it is continuous; the net speed is ``accel (duration - ramp)``. It is
+    real motion from ``start_s`` to the end of the run.
+
+    Parameters
+    ----------
+    start_s : s
+    accel_m_s2 : m/s^2, the held acceleration (signed: negative backs away)
+    duration_s : s (> 0)
+    heading_deg : deg, direction of the acceleration in the level plane
+    ramp_s : s, each ramp (0 <= 2 ramp_s <= duration_s)
+    """
+
+    start_s: float
+    accel_m_s2: float
+    duration_s: float
+    heading_deg: float = 0.0
+    ramp_s: float = 0.2
+    kind = "drive"
+
+    def __post_init__(self):
+        if not self.duration_s > 0:
+            raise ValueError(f"drive duration_s must be > 0, got {self.duration_s}")
+        if not 0 <= 2 * self.ramp_s <= self.duration_s:
+            raise ValueError(f"drive ramp_s must be in [0, duration_s / 2], got {self.ramp_s}")
+
+    def intervals(self):
+        return [(float(self.start_s), float("inf"))]
+
+    def varying(self, t0, t1):
+        return np.asarray(t1) > self.start_s
+
+    def _speed(self, s):
+        """Acceleration, speed and distance along the heading at ``s`` s after the start."""
+        A, D, R = float(self.accel_m_s2), float(self.duration_s), float(self.ramp_s)
+        s = np.clip(s, 0.0, None)
+        a = np.zeros_like(s)
+        v = np.zeros_like(s)
+        x = np.zeros_like(s)
+        if R > 0:
+            k = np.pi / R
+            up = s < R
+            su = s[up]
+            a[up] = 0.5 * A * (1 - np.cos(k * su))
+            v[up] = 0.5 * A * (su - np.sin(k * su) / k)
+            x[up] = 0.5 * A * (su * su / 2 + (np.cos(k * su) - 1) / k**2)
+        vR, xR = 0.5 * A * R, 0.5 * A * R * R / 2 - A / (np.pi / R) ** 2 if R > 0 else 0.0
+        hold = (s >= R) & (s < D - R)
+        sh = s[hold] - R
+        a[hold] = A
+        v[hold] = vR + A * sh
+        x[hold] = xR + vR * sh + 0.5 * A * sh * sh
+        # the down ramp mirrors the up ramp: a = A - a_up(s'), s' = s - (D - R)
+        Th = D - 2 * R
+        vH, xH = vR + A * Th, xR + vR * Th + 0.5 * A * Th * Th
+        down = (s >= D - R) & (s < D)
+        sd = s[down] - (D - R)
+        if R > 0:
+            k = np.pi / R
+            a[down] = A - 0.5 * A * (1 - np.cos(k * sd))
+            v[down] = vH + A * sd - 0.5 * A * (sd - np.sin(k * sd) / k)
+            x[down] = xH + vH * sd + 0.5 * A * sd * sd - 0.5 * A * (sd * sd / 2 + (np.cos(k * sd) - 1) / k**2)
+        vE = vH + A * R - vR
+        xE = xH + vH * R + 0.5 * A * R * R - (xR if R > 0 else 0.0)
+        after = s >= D
+        v[after] = vE
+        x[after] = xE + vE * (s[after] - D)
+        return a, v, x
+
+    def linear(self, t):
+        t = _t(t)
+        a, v, x = self._speed(t - self.start_s)
+        h = np.deg2rad(self.heading_deg)
+        u = np.array([np.cos(h), np.sin(h), 0.0])
+        return a[:, None] * u, v[:, None] * u, x[:, None] * u
+
+    @property
+    def is_translating(self):
+        return self.accel_m_s2 != 0
 
 
 def _phases(p) -> tuple[float, float, float]:
@@ -619,4 +705,5 @@ PROFILE_KINDS = {
     "sway": Sway,
     "vibration": Vibration,
     "random_vibration": RandomVibration,
+    "drive": Drive,
 }

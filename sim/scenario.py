@@ -30,6 +30,8 @@ Schema (every table but ``[imu]`` optional; defaults are the site and attitude o
                 kind = "sway": amplitude_deg (1, or 3: roll, pitch, yaw), freq_hz,
                                phase_deg (3, opt.)
                 kind = "vibration": amplitude_m_s2, freq_hz, phase_deg (3, opt.)
+                kind = "drive": start_s, accel_m_s2, duration_s, heading_deg (opt.),
+                               ramp_s (opt., 0.2)
                 kind = "random_vibration": rate_rms_deg_s, accel_rms_mg, band_hz (2, opt.,
                                default [10, 80]), tones (opt., 24), seed (opt.: else the
                                simulation's seed draws the tones)
@@ -311,6 +313,18 @@ def _parse_motion(i: int, data) -> Profile:
             amplitude_deg=amp,
             freq_hz=t.number("freq_hz", 0.0, 1000.0, lo_open=True, required=True),
             phase_deg=t.vector("phase_deg", (3,), 360.0, (0.0, 120.0, 240.0)),
+        )
+    elif kind == "drive":
+        duration = t.number("duration_s", 0.0, 3600.0, lo_open=True, required=True)
+        ramp = t.number("ramp_s", 0.0, 60.0, min(0.2, duration / 2))
+        if 2 * ramp > duration:
+            raise ConfigError(f"{t._key('ramp_s')} = {ramp} is more than half of duration_s = {duration}")
+        p = PROFILE_KINDS["drive"](
+            start_s=t.number("start_s", 0.0, 1e6, required=True),
+            accel_m_s2=t.number("accel_m_s2", -100.0, 100.0, required=True),
+            duration_s=duration,
+            heading_deg=t.number("heading_deg", -360.0, 360.0, 0.0),
+            ramp_s=ramp,
         )
     elif kind == "random_vibration":
         band = t.vector("band_hz", (2,), 5000.0, (10.0, 80.0))

@@ -39,6 +39,7 @@ _SENSOR_KEYS = {
         "window_s": (1.0, "rest_window", 0.05, 60.0),
         "max_rotation_deg": (u.DEG, "rest_max_rotation", 1e-4, 90.0),
         "max_accel_change_m_s2": (1.0, "rest_max_accel_change", 1e-5, 50.0),
+        "max_excursion_deg": (u.DEG, "rest_max_excursion", 1e-3, 90.0),
     },
 }
 _REQUIRED = {("accel", "bias_sigma_ug"), ("accel", "vrw_ug_rthz"), ("gyro", "bias_sigma_dph"), ("gyro", "arw_deg_rth")}
