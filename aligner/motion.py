@@ -32,8 +32,10 @@ within ``max_accel_change`` (or six sigma of the window mean's noise). Motion en
 the reference rate), or when over the last ``settle_s`` the integrated angle has stayed
 within ``0.75 max_excursion`` of its middle (a base that sways again once stopped); in
 both cases with no acceleration left: the specific force must be gravity as the rest
-attitude, carried through the motion by the gyros, sees it. The reference then starts
-afresh, its rate carried over as a prior.
+attitude, carried through the motion by the gyros, sees it. As a last resort, windows
+that stay still with an unchanged specific force over the whole ``settle_s`` end it too
+(after a long or violent motion the carried attitude can be off by more than allowed
+for). The reference then starts afresh, its rate carried over as a prior.
 
 Limits: a rotation slower than about ``max_excursion / ref_horizon_s`` (0.03 deg/s by
 default) is taken for a change of the gyro bias; once moving, a rotation of less than
@@ -190,6 +192,8 @@ class RestDetector:
     _Cm: np.ndarray | None = None  # during a motion: the body now from the rest attitude
     _turned: float = 0.0  # rad turned since the motion started
     _k_moving: int = 0  # windows since the motion started
+    _cone: float = 0.0  # rad, how much the motion's window rotations failed to commute
+    _dw_prev: list | None = None
     _recent: deque | None = None
     _stat: list | None = None
     _ramps: dict = field(default_factory=dict)
@@ -353,8 +357,10 @@ class RestDetector:
             self._Cm = _rotation(np.array(x_end))  # the body at this window's end from the rest attitude
             self._turned = math.sqrt(xe2)
             self._k_moving = 0
+            self._cone = 0.0
+            self._dw_prev = d_w
             self.events.append(MotionEvent(t_end - T, None, math.degrees(rot), dfa, math.degrees(exc)))
-        self._recent.append((t_end, E_end, rot, dfa))
+        self._recent.append((t_end, E_end, rot, dfa, f))
         self._b = b
         if self.moving and self._k_moving > 0:
             ev = self.events[-1]
@@ -412,24 +418,39 @@ class RestDetector:
         self._Cm = self._Cm @ _rotation(np.array(d_w))
         self._turned += rot
         self._k_moving += 1
+        # composing window rotations drops the coning within them: as much as the
+        # windows' rotations fail to commute with each other, allowed for
+        p = self._dw_prev
+        c = (p[1] * d_w[2] - p[2] * d_w[1], p[2] * d_w[0] - p[0] * d_w[2], p[0] * d_w[1] - p[1] * d_w[0])
+        self._cone += math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
+        self._dw_prev = d_w
         f_ref = np.array(sf) / s0
         d_f = np.array(f) - f_ref @ C_mid
         dfa = math.sqrt(float(d_f @ d_f))
-        # what the gyro noise and a 0.2 % scale factor let the carried attitude err by
+        # what the gyro noise, a 0.2 % scale factor and that coning let the carried
+        # attitude err by
         g_ref = math.sqrt(float(f_ref @ f_ref))
-        return dfa, max(acc_thr, g_ref * (6.0 * sig_win * math.sqrt(self._k_moving) + 2e-3 * self._turned))
+        err = 6.0 * sig_win * math.sqrt(self._k_moving) + 2e-3 * self._turned + self._cone
+        return dfa, max(acc_thr, g_ref * err)
 
     def _settled(self, b, rot_thr, exc_thr, acc_thr) -> bool:
         """Whether the motion has ended with this window (the newest in ``_recent``):
         ``settle_windows`` still windows in a row, or a base swaying within bounds over
-        the last ``settle_s``; either with no acceleration left (the specific force is
-        gravity carried through the motion by the gyros)."""
-        t_new, _, rot, dfa = self._recent[-1]
+        the last ``settle_s``, either with no acceleration left (the specific force is
+        gravity carried through the motion by the gyros); or, as a last resort, windows
+        still and a specific force unchanged over the whole ``settle_s`` (after a long or
+        violent motion the carried attitude can be off by more than allowed for)."""
+        t_new, _, rot, dfa, f_new = self._recent[-1]
         self._quiet_run = self._quiet_run + 1 if (rot < rot_thr and dfa < acc_thr) else 0
         if self._quiet_run >= self.settle_windows:
             return True
         if self._k_moving < self._recent.maxlen:  # the span holds only windows of the motion
             return False
+        if max(r[2] for r in self._recent) < rot_thr:
+            lim = self.max_accel_change * self.max_accel_change
+            if all((r[4][0] - f_new[0]) ** 2 + (r[4][1] - f_new[1]) ** 2 + (r[4][2] - f_new[2]) ** 2 < lim
+                   for r in self._recent):
+                return True
         if max(r[3] for r in self._recent) >= acc_thr:
             return False
         dt = np.array([r[0] for r in self._recent]) - t_new
