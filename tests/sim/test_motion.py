@@ -123,3 +123,20 @@ def test_composition_and_intervals():
     assert v.all()  # sway varies everywhere
     m2 = Motion((0, 0, 0), (YawTurn(10, 90, 30),))
     assert list(m2.varying(np.array([0.0, 11.0, 20.0]), np.array([1.0, 11.1, 21.0]))) == [False, True, False]
+
+
+def test_drive_accelerates_then_keeps_its_speed():
+    from sim.motion import Drive
+
+    d = Drive(1.0, 0.5, 3.0, 30.0, 0.2)
+    m = Motion((0, 0, 0), (d,))
+    t = np.linspace(0.0, 6.0, 6001)
+    k = m.evaluate(t)
+    np.testing.assert_allclose(k.a_n, _num_deriv(lambda s: m.evaluate(s).v_n, t, 1e-6), atol=1e-6)
+    np.testing.assert_allclose(k.v_n, _num_deriv(lambda s: m.evaluate(s).p_n, t, 1e-6), atol=1e-8)
+    assert np.linalg.norm(k.v_n[-1]) == pytest.approx(0.5 * (3.0 - 0.2))  # the ramps lose half each
+    assert np.degrees(np.arctan2(k.v_n[-1, 1], k.v_n[-1, 0])) == pytest.approx(30.0)
+    assert np.max(np.abs(k.a_n[t < 1.0])) == 0 and np.all(k.v_n[:, 2] == 0)
+    assert d.intervals() == [(1.0, float("inf"))] and m.intervals(t_end=6.0) == [(1.0, 6.0)]
+    with pytest.raises(ValueError):
+        Drive(1.0, 0.5, 0.3, ramp_s=0.2)

@@ -180,6 +180,9 @@ def test_good_dict_loads_with_defaults():
         ({"motion": [{"kind": "random_vibration", "rate_rms_deg_s": 0.05, "band_hz": [80.0, 10.0]}]}, "motion[0].band_hz"),
         ({"motion": [{"kind": "random_vibration", "accel_rms_mg": 20.0, "tones": 2.5}]}, "motion[0].tones"),
         ({"motion": [{"kind": "random_vibration", "accel_rms_ug": 20.0}]}, "motion[0].accel_rms_ug"),
+        ({"motion": [{"kind": "drive", "start_s": 1.0, "accel_m_s2": 0.5}]}, "motion[0].duration_s"),
+        ({"motion": [{"kind": "drive", "start_s": 1.0, "accel_m_s2": 0.5, "duration_s": 1.0, "ramp_s": 0.8}]},
+         "motion[0].ramp_s"),
     ],
 )
 def test_bad_scenario_names_the_key(changes, key):
