@@ -5,10 +5,9 @@ and accelerates, but its attitude stays within a bounded excursion about a mean 
 velocity averages zero: that is rest. A vehicle that turns, drives, is carried or takes
 off leaves that bound: that is motion.
 
-Each window (``SensorModel.rest_window``, 0.5 s by default) gives, vectorized over the
-windows of a feed, the net gyro angle, the window means of the integrated gyro angle,
-of the time and of the specific force, and the spread of the samples about their window
-means. Per window, then:
+Each window (``SensorModel.rest_window``, 0.5 s by default) gives, vectorized over its
+samples, the net gyro angle, the window means of the integrated gyro angle, of the time
+and of the specific force. Per window, then:
 
 - the *reference* is a straight line fitted (exponentially weighted, horizon
   ``ref_horizon_s``) to the integrated gyro angle of the rest windows: its slope is the
@@ -237,8 +236,8 @@ class RestDetector:
         t_mean = np.add.reduceat(tt[:j], starts) / n
         mean_f = np.add.reduceat(aa[:j], starts, axis=0) / n[:, None]
         E = self._E
-        for i, (s0, m, te, tm, Ti, f) in enumerate(zip(starts.tolist(), n.tolist(), tt[ends].tolist(), t_mean.tolist(),
-                                                        T.tolist(), mean_f.tolist())):
+        for s0, m, te, tm, Ti, f in zip(starts.tolist(), n.tolist(), tt[ends].tolist(), t_mean.tolist(), T.tolist(),
+                                        mean_f.tolist()):
             # the gyro angle: its net change over the window, and its mean over the window
             # (E_k = E_start + sum_{i <= k} g_i dt_i, averaged over the window's samples)
             gs, ds = g[s0:s0 + m], dt[s0:s0 + m]
@@ -288,7 +287,7 @@ class RestDetector:
             self._recent = deque(maxlen=max(self.settle_windows, int(math.ceil(self.settle_s / self.window))))
         if self._f0 is None:
             self._f0 = f
-            self._f0_2 = f[0] * f[0] + f[1] * f[1] + f[2] * f[2]
+            self._f0_2 = max(f[0] * f[0] + f[1] * f[1] + f[2] * f[2], 1e-12)  # (no free fall at rest)
             r = 1.0 / math.sqrt(self._f0_2)
             self._u0 = [f[0] * r, f[1] * r, f[2] * r]
             bp = self._bp
@@ -372,8 +371,6 @@ class RestDetector:
                 ev.t_end = t_end
                 # new orientation: learn the reference afresh from this window
                 self._restart(t_end - T, b)
-                self._f0 = None
-                self.moving = False
                 self._judge_seed(t_mean, E_mean, f)
                 self.history_t.append(t_end)
                 self.history_rest.append(True)
@@ -397,7 +394,7 @@ class RestDetector:
     def _judge_seed(self, t_mean, E, f) -> None:
         """Seed a fresh reference with one window (the one that ended a motion)."""
         self._f0 = f
-        self._f0_2 = f[0] * f[0] + f[1] * f[1] + f[2] * f[2]
+        self._f0_2 = max(f[0] * f[0] + f[1] * f[1] + f[2] * f[2], 1e-12)
         r = 1.0 / math.sqrt(self._f0_2)
         u0 = self._u0 = [f[0] * r, f[1] * r, f[2] * r]
         bp = self._bp
