@@ -852,10 +852,14 @@ def as_dict(m: NoiseMeasurement, profile=None) -> dict:
 
 def profile_distance(m: NoiseMeasurement, profile) -> float:
     """Distance of a measurement from a profile: rms of the natural-log ratios of the
-    per-axis ARW and VRW (0: identical; 1: a factor e on average)."""
-    r = np.concatenate([np.log(np.maximum(m.gyro.white, 1e-30) / profile.arw),
-                        np.log(np.maximum(m.accel.white, 1e-30) / profile.vrw)])
-    return float(np.sqrt(np.mean(r**2)))
+    per-axis ARW and VRW (0: identical; 1: a factor e on average). An axis whose white
+    noise the fit put at zero (a curve bent by an on-board filter) says nothing about the
+    grade and is left out; inf when every axis is."""
+    r = np.concatenate([m.gyro.white / profile.arw, m.accel.white / profile.vrw])
+    r = r[np.isfinite(r) & (r > 0)]
+    if not r.size:
+        return float("inf")
+    return float(np.sqrt(np.mean(np.log(r) ** 2)))
 
 
 def closest_profile(m: NoiseMeasurement, profiles):

@@ -441,6 +441,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .bench import add_parser as _bench_parser
 
     _bench_parser(sub)
+    from .noise_cmd import add_parser as _noise_parser
+
+    _noise_parser(sub)
     m = sub.add_parser("sim", help="the emulated vehicle: stream a scenario over a link, or write it as a tlog",
                        add_help=False)
     m.add_argument("sim_args", nargs=argparse.REMAINDER)  # (main() hands these to sim.vehicle)

@@ -1,0 +1,744 @@
+"""``aligner noise``: characterise an IMU from a long rest and write its sensor profile.
+
+``aligner noise PATH | --connect URL [--duration S] [--out PROFILE.toml] [--plot FILE.png] [--json OUT]``
+
+Input: every log the aligner reads (:func:`drivers.logs.read_log`: tlog, ULog, DataFlash,
+BROAD ``.mat``, x-io CSV), or a live MAVLink link for ``--duration`` seconds of the
+vehicle's clock (the link, the stream request and its fallback are
+:class:`aligner.service.live.LiveAligner`'s, with the estimator replaced by a recorder
+that sends nothing but its heartbeat and the stream request).
+
+Rest: the rest detector of the alignment (:class:`aligner.motion.RestDetector`, built
+from ``--sensor``'s thresholds as :class:`aligner.fine.Aligner` builds it), fed in
+chunks; a log's samples from the first arming on and a BROAD trial's ``movement`` flags
+are left out too. What the detector calls rest goes to :func:`aligner.noise.measure`,
+which pools the rest runs (docs/noise.md).
+
+Output: tables of the angle and velocity random walk, bias instability and rate random
+walk per axis with their intervals, the closest sensor profile, and optionally the JSON
+document ``aligner.noise/1`` (:func:`noise_document`), a log-log Allan plot with the
+fitted lines (matplotlib) and a sensor profile TOML that ``--sensor FILE`` accepts
+(:func:`profile_toml`, the Gauss-Markov conversion in :func:`gauss_markov_from_allan`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .. import units as u
+from ..errors import AlignerError, BadInputError, LinkError, NoDataError
+from .result import STATUS_EXIT
+
+SCHEMA = "aligner.noise/1"
+#: the profile whose rest detector finds the rest first (the aligner's default profile)
+DEFAULT_SENSOR = "industrial-mems"
+#: a progress bar is shown (on a terminal) from this many samples on: a few seconds of work
+LONG_SAMPLES = 500_000
+#: ... and a spinner while reading a file of at least this many bytes
+LONG_BYTES = 20_000_000
+#: s, the least rest to measure on (the detector calls its first window rest; the
+#: Allan deviation needs a few octaves of taus)
+MIN_REST_S = 10.0
+#: s of samples fed to the rest detector at a time
+CHUNK_S = 10.0
+#: ADEV of the flicker floor per unit bias instability B (IEEE 952): sqrt(2 ln 2 / pi)
+FLICKER_ADEV = math.sqrt(2.0 * math.log(2.0) / math.pi)
+#: a first-order Gauss-Markov process of 1-sigma s and correlation time T has its largest
+#: Allan deviation, GM_PEAK_ADEV * s, at tau = GM_PEAK_TAU * T (maximum of
+#: 2 s^2 T / tau * (1 - T / (2 tau) * (3 - 4 exp(-tau/T) + exp(-2 tau/T))))
+GM_PEAK_ADEV = 0.6173643
+GM_PEAK_TAU = 1.8926177
+#: what the recorder of a live link sends: its heartbeat and the stream request
+_RECORDER_SENDS = frozenset({"HEARTBEAT", "COMMAND_LONG", "REQUEST_DATA_STREAM"})
+# the sensor profile file's ranges (aligner.service.config._SENSOR_KEYS), file units
+_ARW_RANGE, _VRW_RANGE, _TAU_RANGE = (1e-6, 1e3), (1e-4, 1e5), (1e-3, 1e9)
+
+
+# ----------------------------------------------------------------------------------------
+# input
+
+
+@dataclass
+class NoiseInput:
+    """IMU samples and which of them are at rest.
+
+    Attributes
+    ----------
+    t : (N,) s, increasing
+    gyro : (N, 3) rad/s, FRD body
+    accel : (N, 3) m/s^2, FRD body
+    usable : (N,) bool, the samples not excluded before the rest detector (armed, a
+        trial's own movement flags)
+    source : the file or the link
+    stream : the IMU stream (``str`` of a :class:`drivers.decode.StreamKey`)
+    message : its message name
+    notes : what was left out and why
+    """
+
+    t: np.ndarray
+    gyro: np.ndarray
+    accel: np.ndarray
+    usable: np.ndarray
+    source: str
+    stream: str
+    message: str
+    notes: list = field(default_factory=list)
+
+    @property
+    def rate_hz(self) -> float:
+        return float(1.0 / np.median(np.diff(self.t))) if len(self.t) > 1 else float("nan")
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1] - self.t[0] + 1.0 / self.rate_hz) if len(self.t) > 1 else 0.0
+
+
+class _Progress:
+    """A rich progress bar on stderr, shown only when stderr is a terminal and the work
+    is long (:meth:`enable`); otherwise every call is a no-op."""
+
+    def __init__(self, allowed: bool = True):
+        self.allowed = bool(allowed) and sys.stderr.isatty()
+        self.bar = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.enable(False)
+
+    def enable(self, yes: bool):
+        """Show (``yes``: long work ahead) or stop showing."""
+        if yes and self.allowed and self.bar is None:
+            from rich.console import Console
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self.bar = Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                                TimeElapsedColumn(), console=Console(stderr=True), transient=True)
+            self.bar.start()
+        elif not yes and self.bar is not None:
+            self.bar.stop()
+            self.bar = None
+
+    def task(self, what: str, total: float | None):
+        """A task; returns ``advance(to=None)``: ``to`` the amount done so far, None: all."""
+        if self.bar is None:
+            return lambda to=None: None
+        bar = self.bar
+        tid = bar.add_task(what, total=total)
+
+        def advance(to=None):
+            if to is None:
+                bar.update(tid, total=1.0 if total is None else total, completed=1.0 if total is None else total)
+            else:
+                bar.update(tid, completed=to)
+
+        return advance
+
+
+def rest_mask(t, gyro, accel, sensor, progress=None) -> np.ndarray:
+    """The rest detector's verdict for each sample.
+
+    Parameters
+    ----------
+    t : (N,) s; gyro : (N, 3) rad/s; accel : (N, 3) m/s^2
+    sensor : :class:`aligner.sensor.SensorModel`, whose thresholds and white noise build
+        the detector (as :class:`aligner.fine.Aligner` does)
+    progress : called with the samples done so far
+
+    Returns
+    -------
+    (N,) bool, True where the window containing the sample was judged at rest
+    """
+    from ..motion import RestDetector
+
+    n = len(t)
+    if n < 2:
+        return np.zeros(n, dtype=bool)
+    rate = float(1.0 / np.median(np.diff(t)))
+    det = RestDetector(window=sensor.rest_window, max_rotation=sensor.rest_max_rotation,
+                       max_accel_change=sensor.rest_max_accel_change, gyro_sigma=sensor.gyro_sample_sigma(rate),
+                       accel_sigma=sensor.accel_sample_sigma(rate))
+    step = max(1, int(round(CHUNK_S * rate)))
+    for i in range(0, n, step):
+        det.feed(t[i:i + step], gyro[i:i + step], accel[i:i + step])
+        if progress is not None:
+            progress(min(n, i + step))
+    # the samples of the last, incomplete window have no verdict: not rest
+    return det.rest_at(t)
+
+
+def _read(path):
+    """``drivers.logs.read_log``, any failure of a reader one sentence."""
+    import struct
+
+    from drivers.logs import read_log
+
+    try:
+        return read_log(path)
+    except AlignerError:
+        raise
+    except (OSError, ValueError, KeyError, IndexError, EOFError, struct.error, TypeError) as exc:
+        raise BadInputError(f"{path}: not a log the aligner can read ({type(exc).__name__}: {exc})") from None
+
+
+def load_file(path, message=None, sysid=None, progress: _Progress | None = None) -> NoiseInput:
+    """A log's IMU stream and the samples that may be at rest (see the module docstring).
+
+    Raises
+    ------
+    BadInputError : not a readable log
+    NoDataError : no IMU stream, or too few samples
+    """
+    progress = progress or _Progress(False)
+    p = Path(path)
+    big = p.is_file() and p.stat().st_size >= LONG_BYTES
+    progress.enable(big)
+    done = progress.task(f"reading {p.name}", None)
+    log = _read(path)
+    key, b = log.pick(message, sysid)
+    done()
+    progress.enable(False)
+    notes = list(log.warnings)
+    if len(b) < 2:
+        raise NoDataError(f"{p}: {key} has {len(b)} sample(s), nothing to measure")
+    keep = np.ones(len(b), dtype=bool)
+    if log.armed_at:
+        t_arm = float(min(log.armed_at))
+        keep &= b.t < t_arm
+        notes.append(f"armed at {t_arm - b.t[0]:.1f} s into the log: the samples from there on are not used")
+    if key.message == "BROAD":
+        from drivers.broad import load_broad
+
+        moving = load_broad(p).moving
+        if len(moving) == len(b):
+            keep &= ~moving
+            if moving.any():
+                notes.append(f"the trial's own movement flags leave out {moving.mean() * 100:.0f} % of the samples")
+    return NoiseInput(b.t, b.gyro, b.accel, keep, str(p), str(key), key.message, notes)
+
+
+def _recorder_class():
+    from .live import LiveAligner
+
+    class Recorder(LiveAligner):
+        """:class:`LiveAligner`'s link, stream choice and request, its watchdog and signals;
+        instead of aligning, the chosen stream's samples are kept until ``duration_s`` of
+        the vehicle's clock have arrived. A reboot's samples follow the earlier ones after a
+        gap (the clock restarts), so the measurement keeps them as a separate run."""
+
+        def __init__(self, opts, sensor, duration_s, on_progress=None):
+            super().__init__(opts, None, sensor)
+            self.duration_s = float(duration_s)
+            self.on_progress = on_progress or (lambda s: None)
+            self.parts: list = []  # (t, gyro, accel)
+            self.span_s = 0.0  # s of the vehicle's clock recorded, over every boot
+            self._before = 0.0  # ... before the latest reboot
+            self._seg_first = None  # the first time since it
+            self._offset = 0.0  # s added to the times after a reboot
+
+        def _send(self, msg):
+            if msg.get_type() in _RECORDER_SENDS:
+                super()._send(msg)
+
+        async def _publish_loop(self):
+            while True:
+                self._send(self._own_heartbeat())
+                await asyncio.sleep(1.0)
+
+        async def _estimate_loop(self):
+            while True:
+                await asyncio.sleep(self.opts.estimate_every_s)
+                if self.link is not None:
+                    self.link.drain(kernel=True)
+                self._choose()
+                if self.key is None:
+                    continue
+                reboots = self.assembler.reboots.get(self.key, 0)
+                if reboots != self._reboots_seen:
+                    self._reboots_seen = reboots
+                    self.warnings.append("the vehicle rebooted (its clock went back): the samples after it are a "
+                                         "separate rest run")
+                    if self.parts:
+                        self._offset = float(self.parts[-1][0][-1]) + 1.0
+                        self._before = self.span_s
+                    self._seg_first = None
+                    self._request()
+                batch = self.assembler.take(self.key)
+                if batch is None or len(batch) == 0:
+                    continue
+                self._count(batch)
+                t = batch.t + self._offset
+                if self.parts and t[0] <= self.parts[-1][0][-1]:
+                    keep = t > self.parts[-1][0][-1]
+                    t, g, a = t[keep], batch.gyro[keep], batch.accel[keep]
+                else:
+                    g, a = batch.gyro, batch.accel
+                if not len(t):
+                    continue
+                if self._seg_first is None:
+                    self._seg_first = float(t[0])
+                self.parts.append((t, np.array(g), np.array(a)))
+                self.span_s = self._before + float(t[-1]) - self._seg_first
+                self.on_progress(min(self.span_s, self.duration_s))
+                if self.span_s >= self.duration_s:
+                    self.stop("duration")
+                    return
+
+    return Recorder
+
+
+def record_live(url, duration_s, sensor, message=None, sysid=None, imu_rate_hz=100.0, timeout_s=5.0,
+                send=True, progress: _Progress | None = None) -> NoiseInput:
+    """``duration_s`` of the vehicle's clock from a live link.
+
+    Raises
+    ------
+    ConfigError : a malformed URL
+    LinkError : no IMU data within ``timeout_s``
+    """
+    from drivers.links import parse_url
+
+    from .live import RunOptions
+
+    parse_url(url)
+    if not (duration_s > 0 and math.isfinite(duration_s)):
+        raise BadInputError(f"--duration must be a positive number of seconds, got {duration_s!r}")
+    progress = progress or _Progress(False)
+    progress.enable(True)
+    adv = progress.task(f"recording {url}", float(duration_s))
+    opts = RunOptions(connect=url, message=message, sysid=sysid, imu_rate_hz=imu_rate_hz, timeout_s=timeout_s,
+                      send=send)
+    rec = _recorder_class()(opts, sensor, duration_s, adv)
+    doc = asyncio.run(rec.run())
+    progress.enable(False)
+    notes = list(rec.warnings)
+    if not rec.parts:
+        status = doc.get("status")
+        if rec._stop_reason == "link_lost" or status == "link_lost":
+            raise LinkError(rec._lost_message())
+        raise NoDataError(f"no IMU data arrived from {url}" + (f" (stopped by {rec._stop_reason})"
+                                                                if rec._stop_reason else ""))
+    if rec._stop_reason != "duration":
+        why = {"link_lost": "the link went silent"}.get(rec._stop_reason, f"stopped by {rec._stop_reason}")
+        notes.append(f"{why} after {rec.span_s:.1f} of the {duration_s:g} s asked for: measured on what arrived")
+    t = np.concatenate([p[0] for p in rec.parts])
+    g = np.concatenate([p[1] for p in rec.parts])
+    a = np.concatenate([p[2] for p in rec.parts])
+    return NoiseInput(t, g, a, np.ones(len(t), dtype=bool), url, str(rec.key), rec.key.message, notes)
+
+
+# ----------------------------------------------------------------------------------------
+# the figures
+
+
+def _vi(v, lo, hi, scale, nd=6) -> dict:
+    def r(x):
+        x = float(x) / scale
+        return round(x, nd - 1 - int(math.floor(math.log10(abs(x))))) if x and math.isfinite(x) else (
+            0.0 if x == 0 else None)
+
+    return {"value": r(v), "interval": [r(lo), r(hi)]}
+
+
+# (JSON key, TriadNoise attribute, datasheet unit) per sensor
+_GYRO_FIGURES = (("arw_deg_rth", "white", u.ARW_DEG_RTH), ("bias_instability_dph", "bias_instability", u.DPH),
+                 ("rrw_deg_h_rth", "rrw", u.RRW_DEG_H_RTH))
+_ACCEL_FIGURES = (("vrw_ug_rthz", "white", u.VRW_UG_RTHZ), ("bias_instability_ug", "bias_instability", u.UG),
+                  ("rrw_ug_rth", "rrw", u.ACCEL_RW_UG_RTH))
+
+
+def _sig(x, nd=6) -> list:
+    return [float(f"{v:.{nd}g}") if math.isfinite(v) else None for v in np.asarray(x, dtype=float)]
+
+
+def _triad_doc(tri, figures, adev_scale) -> dict:
+    out = {}
+    for i, ax in enumerate("xyz"):
+        d = {key: _vi(getattr(tri, attr)[i], getattr(tri, attr + "_lo")[i], getattr(tri, attr + "_hi")[i], scale)
+             for key, attr, scale in figures}
+        c = tri.curves[i]
+        d["fit_chi2_dof"] = round(float(tri.fits[i].chi2_dof), 3)
+        d["allan"] = {"tau_s": _sig(c.taus), "adev": _sig(c.adev / adev_scale), "lo": _sig(c.lo / adev_scale),
+                      "hi": _sig(c.hi / adev_scale)}
+        out[ax] = d
+    return out
+
+
+def gauss_markov_from_allan(B: float, N: float, K: float, taus) -> tuple[float, float, str]:
+    """The first-order Gauss-Markov bias of the profile format from a measured bias instability.
+
+    The process's Allan deviation peaks at ``GM_PEAK_ADEV * sigma`` at ``tau = GM_PEAK_TAU
+    * T``; the peak is put on the flicker floor ``FLICKER_ADEV * B`` where the measured
+    curve is lowest: ``tau_min = sqrt(3) N / K``, where the white and rate random walk
+    lines cross, or the longest tau measured when there is no rate random walk (T is then
+    a lower bound). So ``sigma = FLICKER_ADEV B / GM_PEAK_ADEV = 1.076 B`` and
+    ``T = tau_min / GM_PEAK_TAU``.
+
+    Parameters
+    ----------
+    B : bias instability (rad/s or m/s^2); N : white noise (rad/sqrt(s) or m/s/sqrt(s));
+    K : rate random walk (rad/s/sqrt(s) or m/s^2/sqrt(s)); taus : (K,) s, the measured taus
+
+    Returns
+    -------
+    ``(sigma, T_s, basis)``: the 1-sigma (unit of ``B``), the correlation time (s) and
+    where ``tau_min`` came from (``"white/rrw crossing"``, ``"longest tau"``);
+    ``(0, nan, "none")`` when ``B`` is 0
+    """
+    if not B > 0:
+        return 0.0, float("nan"), "none"
+    longest = float(np.max(taus))
+    if K > 0 and N > 0:
+        tau_min, basis = min(math.sqrt(3.0) * N / K, longest), "white/rrw crossing"
+    else:
+        tau_min, basis = longest, "longest tau"
+    return FLICKER_ADEV * B / GM_PEAK_ADEV, tau_min / GM_PEAK_TAU, basis
+
+
+def _profiles():
+    """Every sensor profile that loads, by name (a broken user's file is skipped, said)."""
+    from .config import load_sensor_profile, sensor_profile_names
+
+    out, bad = {}, []
+    for name in sensor_profile_names():
+        try:
+            out[name] = load_sensor_profile(name)
+        except AlignerError as exc:
+            bad.append(f"sensor profile {name} not compared: {exc}")
+    return out, bad
+
+
+def noise_document(m, inp: NoiseInput, profiles: dict) -> dict:
+    """The ``aligner.noise/1`` document.
+
+    Parameters
+    ----------
+    m : :class:`aligner.noise.NoiseMeasurement`
+    inp : the input it was measured on
+    profiles : name -> :class:`aligner.sensor.SensorModel`, to find the closest
+
+    Returns
+    -------
+    dict: ``schema``, ``input``, ``rest`` (``seconds`` used of ``of_seconds``, ``runs``),
+    ``confidence``, ``gyro`` and ``accel`` with ``x``/``y``/``z`` each holding its figures
+    as ``{"value", "interval": [lo, hi]}`` (gyro ``arw_deg_rth``, ``bias_instability_dph``,
+    ``rrw_deg_h_rth``; accelerometer ``vrw_ug_rthz``, ``bias_instability_ug``,
+    ``rrw_ug_rth``), ``fit_chi2_dof`` and the ``allan`` curve (``tau_s``; ``adev``,
+    ``lo``, ``hi`` in deg/h or micro-g), ``closest_profile``, ``profile_distances``,
+    ``warnings``.
+    """
+    from ..noise import closest_profile, profile_distance
+
+    doc = {
+        "schema": SCHEMA,
+        "input": {"source": inp.source, "stream": inp.stream, "message": inp.message, "samples": int(len(inp.t)),
+                  "rate_hz": round(inp.rate_hz, 3), "duration_s": round(inp.duration_s, 3)},
+        "rest": {"seconds": round(m.seconds, 3), "of_seconds": round(inp.duration_s, 3), "samples": int(m.n_samples),
+                 "runs": int(m.n_runs)},
+        "confidence": m.confidence,
+        "gyro": _triad_doc(m.gyro, _GYRO_FIGURES, u.DPH),
+        "accel": _triad_doc(m.accel, _ACCEL_FIGURES, u.UG),
+        "closest_profile": None,
+        "profile_distances": {},
+        "warnings": list(inp.notes),
+    }
+    if profiles:
+        prof, dist = closest_profile(m, list(profiles.values()))
+        doc["closest_profile"] = {"name": prof.name, "distance": round(dist, 4),
+                                  "arw_deg_rth": prof.arw / u.ARW_DEG_RTH, "vrw_ug_rthz": prof.vrw / u.VRW_UG_RTHZ}
+        doc["profile_distances"] = {n: round(profile_distance(m, p), 4) for n, p in profiles.items()}
+    chi = [doc[s][ax]["fit_chi2_dof"] for s in ("gyro", "accel") for ax in "xyz"]
+    if max(chi) > 5.0:
+        doc["warnings"].append(f"the Allan curves are not all described by the noise terms (chi-square per dof up to "
+                               f"{max(chi):.0f}): an on-board filter or a disturbance; the intervals are widened by it")
+    return doc
+
+
+# ----------------------------------------------------------------------------------------
+# the profile
+
+
+def _num(x: float) -> str:
+    return f"{float(x):.6g}"
+
+
+def _clamp(x, rng):
+    return min(max(x, rng[0]), rng[1])
+
+
+def profile_toml(m, doc: dict, name: str = "measured") -> str:
+    """A sensor profile (the format of config/sensors/*.toml) from a measurement.
+
+    White noise: the largest axis (a filter whose Q is below an axis's noise reports
+    sigmas too small). Bias instability: the largest axis's, as the profile's first-order
+    Gauss-Markov ``bias_instability_*`` and ``bias_tau_s`` (:func:`gauss_markov_from_allan`).
+    Bias priors, the magnetometer, the rest detector and the convergence thresholds: the
+    closest profile's, and the file says so.
+    """
+    from .config import find_config_file, load_toml
+
+    closest = (doc.get("closest_profile") or {}).get("name")
+    if closest is None:
+        raise NoDataError("no sensor profile to take the bias priors from: the profile cannot be written")
+    base = load_toml(find_config_file("sensors", closest, "sensor profile"))
+    lines = [f"# Sensor profile measured by `aligner noise` from {doc['input']['source']}",
+             f"# ({doc['rest']['seconds']:g} s of rest of {doc['rest']['of_seconds']:g} s, {doc['input']['rate_hz']:g} Hz,"
+             f" {doc['input']['stream']}).",
+             f"# Noise: measured, the largest of the three axes ({m.confidence * 100:g} % intervals in the comments).",
+             f"# Bias priors (bias_sigma_*), [mag], [rest] and [converge]: taken from the closest profile,",
+             f"# '{closest}' (distance {doc['closest_profile']['distance']:g}); the measurement says nothing about a",
+             "# turn-on bias. Set them from the datasheet if it gives them.",
+             f'name = "{name}"',
+             f'description = "measured: {_num(np.max(m.gyro.white) / u.ARW_DEG_RTH)} deg/sqrt(h) ARW, '
+             f'{_num(np.max(m.accel.white) / u.VRW_UG_RTHZ)} micro-g/sqrt(Hz) VRW"', ""]
+    sections = (("accel", m.accel, "vrw_ug_rthz", u.VRW_UG_RTHZ, _VRW_RANGE, "bias_sigma_ug", "bias_instability_ug",
+                 u.UG, "micro-g"),
+                ("gyro", m.gyro, "arw_deg_rth", u.ARW_DEG_RTH, _ARW_RANGE, "bias_sigma_dph", "bias_instability_dph",
+                 u.DPH, "deg/h"))
+    for sec, tri, wkey, wscale, wrng, pkey, bkey, bscale, bunit in sections:
+        btab = base.get(sec, {})
+        lines.append(f"[{sec}]")
+        lines.append(f"{pkey} = {_num(btab[pkey])}  # from '{closest}'")
+        i = int(np.argmax(np.nan_to_num(tri.white)))
+        w = float(tri.white[i]) / wscale
+        if w > 0 and math.isfinite(w):
+            lines.append(f"{wkey} = {_num(_clamp(w, wrng))}  # measured, axis {'xyz'[i]}: "
+                         f"[{_num(tri.white_lo[i] / wscale)}, {_num(tri.white_hi[i] / wscale)}]")
+        else:
+            lines.append(f"{wkey} = {_num(btab[wkey])}  # from '{closest}': the measurement found no white noise")
+        rscale = u.RRW_DEG_H_RTH if sec == "gyro" else u.ACCEL_RW_UG_RTH
+        runit = "deg/h/sqrt(h)" if sec == "gyro" else "micro-g/sqrt(h)"
+        gms = [gauss_markov_from_allan(float(tri.bias_instability[j]), float(tri.white[j]), float(tri.rrw[j]),
+                                       tri.curves[j].taus) for j in range(3)]
+        j = int(np.argmax([g[0] for g in gms]))
+        s, T, basis = gms[j]
+        if s > 0 and math.isfinite(s):
+            lines.append(f"# bias instability B = {_num(tri.bias_instability[j] / bscale)} {bunit} (axis {'xyz'[j]}, "
+                         f"the largest; [{_num(tri.bias_instability_lo[j] / bscale)}, "
+                         f"{_num(tri.bias_instability_hi[j] / bscale)}]) as a first-order Gauss-Markov bias:")
+            lines.append(f"# sigma = {FLICKER_ADEV:.4f} B / {GM_PEAK_ADEV:.4f}, T = tau_min / {GM_PEAK_TAU:.4f}, "
+                         f"tau_min from the {basis} (docs/noise.md)")
+            lines.append(f"{bkey} = {_num(min(s / bscale, 1e6))}")
+            lines.append(f"bias_tau_s = {_num(_clamp(T, _TAU_RANGE))}")
+        else:
+            lines.append("# no bias instability above the white noise: the bias is modelled as a constant")
+        k = int(np.argmax(np.nan_to_num(tri.rrw)))
+        if tri.rrw[k] > 0:
+            lines.append(f"# rate random walk {_num(tri.rrw[k] / rscale)} {runit} (axis {'xyz'[k]}, "
+                         f"[{_num(tri.rrw_lo[k] / rscale)}, {_num(tri.rrw_hi[k] / rscale)}]): the profile has no term "
+                         "of its own for it")
+        lines.append("")
+    for sec in ("mag", "rest", "converge"):
+        if isinstance(base.get(sec), dict):
+            lines.append(f"[{sec}]  # from '{closest}'")
+            lines += [f"{k} = {_num(v)}" for k, v in base[sec].items()]
+            lines.append("")
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------
+# plot and table
+
+
+def write_plot(m, path) -> bool:
+    """The log-log Allan deviation of each axis with its interval and the fitted lines.
+    False (and one sentence on stderr) when matplotlib is missing."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("aligner: --plot needs matplotlib (pip install 'aligner[report]'): no plot written", file=sys.stderr)
+        return False
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
+    for ax_plot, tri, scale, unit, title in ((axes[0], m.gyro, u.DPH, "deg/h", "gyro"),
+                                             (axes[1], m.accel, u.UG, "micro-g", "accelerometer")):
+        for i, (c, f, col) in enumerate(zip(tri.curves, tri.fits, ("C0", "C1", "C2"))):
+            y = c.adev / scale
+            ax_plot.errorbar(c.taus, y, yerr=[y - c.lo / scale, c.hi / scale - y], fmt="o", ms=3, color=col,
+                             label=f"{'xyz'[i]}", capsize=2)
+            tt = np.geomspace(c.taus[0], c.taus[-1], 200)
+            ax_plot.plot(tt, np.sqrt(f.model(tt)) / scale, "-", color=col, lw=1)
+            for term, ls in (("white", "--"), ("flicker", ":"), ("rrw", "-.")):
+                v = f.term(term, tt)
+                if np.any(v > 0):
+                    ax_plot.plot(tt, np.sqrt(v) / scale, ls, color=col, lw=0.8, alpha=0.7)
+        lo = min(float(np.min(c.lo[c.lo > 0])) for c in tri.curves if np.any(c.lo > 0)) / scale
+        hi = max(float(np.max(c.hi)) for c in tri.curves) / scale
+        ax_plot.set_ylim(lo / 3.0, hi * 3.0)  # the fitted lines beyond the data's range say nothing
+        ax_plot.set_xscale("log")
+        ax_plot.set_yscale("log")
+        ax_plot.set_xlabel("tau (s)")
+        ax_plot.set_ylabel(f"Allan deviation ({unit})")
+        ax_plot.set_title(f"{title}: points {m.confidence * 100:g} %, fit -, white --, bias instability :, "
+                          "rate random walk -.", fontsize=8)
+        ax_plot.grid(True, which="both", alpha=0.3)
+        ax_plot.legend()
+    fig.tight_layout()
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=110)
+    except OSError as exc:
+        raise BadInputError(f"cannot write the plot {path}: {exc.strerror}") from None
+    finally:
+        plt.close(fig)
+    return True
+
+
+def _cell(f: dict, nd=3) -> str:
+    v, (lo, hi) = f["value"], f["interval"]
+    if v is None:
+        return "-"
+    g = lambda x: "?" if x is None else f"{x:.{nd}g}"  # noqa: E731
+    return f"{g(v)} [{g(lo)}, {g(hi)}]"
+
+
+def print_tables(doc: dict, console=None) -> None:
+    """The figures of :func:`noise_document` as rich tables."""
+    from rich.console import Console
+    from rich.table import Table
+
+    con = console or Console()
+    i, r = doc["input"], doc["rest"]
+    con.print(f"[bold]{i['source']}[/]: {i['stream']}, {i['rate_hz']:g} Hz; rest used [cyan]{r['seconds']:.1f} s of "
+              f"{r['of_seconds']:.1f} s[/] ({r['samples']} samples, {r['runs']} run{'s' if r['runs'] != 1 else ''})")
+    pc = f"{doc['confidence'] * 100:g} %"
+    for sensor, cols in (("gyro", (("arw_deg_rth", "ARW deg/√h"), ("bias_instability_dph", "bias instability deg/h"),
+                                   ("rrw_deg_h_rth", "rate random walk deg/h/√h"))),
+                         ("accel", (("vrw_ug_rthz", "VRW µg/√Hz"), ("bias_instability_ug", "bias instability µg"),
+                                    ("rrw_ug_rth", "random walk µg/√h")))):
+        t = Table(title=f"{'gyros' if sensor == 'gyro' else 'accelerometers'} (value [{pc} interval])",
+                  title_justify="left")
+        t.add_column("axis")
+        for _, label in cols:
+            t.add_column(label, justify="right")
+        t.add_column("fit χ²/dof", justify="right")
+        for ax in "xyz":
+            d = doc[sensor][ax]
+            t.add_row(ax, *[_cell(d[k]) for k, _ in cols], f"{d['fit_chi2_dof']:.2g}")
+        con.print(t)
+    cp = doc.get("closest_profile")
+    if cp:
+        con.print(f"closest profile: [green]{cp['name']}[/] (ARW {cp['arw_deg_rth']:g} deg/√h, VRW "
+                  f"{cp['vrw_ug_rthz']:g} µg/√Hz; distance {cp['distance']:.2f}, the rms natural-log ratio of the white "
+                  "noise)")
+    for w in doc["warnings"]:
+        con.print(f"[yellow]note:[/] {w}")
+
+
+# ----------------------------------------------------------------------------------------
+# the command
+
+
+def _write_text(path, text: str) -> None:
+    p = Path(path)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text)
+    except OSError as exc:
+        raise BadInputError(f"cannot write {p}: {exc.strerror}") from None
+
+
+def _measure_rest(inp: NoiseInput, detector, progress: _Progress):
+    """:func:`aligner.noise.measure` over what ``detector``'s rest detector calls rest."""
+    from ..noise import measure
+
+    long = len(inp.t) >= LONG_SAMPLES
+    progress.enable(long)
+    rest = rest_mask(inp.t, inp.gyro, inp.accel, detector, progress.task(f"rest ({detector.name})", len(inp.t)))
+    rest &= inp.usable
+    rest_s = float(rest.sum()) / inp.rate_hz
+    if rest_s < MIN_REST_S:
+        raise NoDataError(f"{inp.source}: the rest detector found {rest_s:.1f} s of rest in {inp.duration_s:.1f} s of "
+                          f"{inp.stream}, the measurement needs {MIN_REST_S:g} s (the vehicle moved, or was armed): "
+                          "record it standing still")
+    done = progress.task("Allan deviations and fits", None)
+    try:
+        m = measure(inp.t, inp.gyro, inp.accel, rest)
+    except NoDataError as exc:
+        raise NoDataError(f"{inp.source}: {exc} ({rest.sum() / max(inp.rate_hz, 1e-9):.1f} s called rest by the "
+                          f"detector, in pieces too short)") from None
+    done()
+    progress.enable(False)
+    return m
+
+
+def cmd_noise(args) -> int:
+    """Measure the noise of an IMU at rest (module docstring)."""
+    import json
+
+    from .config import load_sensor_profile
+
+    if (args.path is None) == (args.connect is None):
+        raise BadInputError("give a log file or --connect URL (one of them)")
+    if args.out and Path(args.out).suffix != ".toml":
+        raise BadInputError(f"--out {args.out}: a sensor profile must end in .toml (--sensor FILE reads it as a path)")
+    detector = load_sensor_profile(args.sensor or DEFAULT_SENSOR)
+    profiles, bad = _profiles()
+    with _Progress(True) as progress:
+        if args.connect:
+            inp = record_live(args.connect, args.duration, detector, args.message, args.sysid or None,
+                              args.imu_rate_hz, args.timeout_s, progress=progress)
+        else:
+            inp = load_file(args.path, args.message, args.sysid or None, progress=progress)
+        m = _measure_rest(inp, detector, progress)
+        if args.sensor is None and profiles:
+            # the rest detector's thresholds are a grade's: find the rest again with the
+            # closest grade's when it is another one
+            from ..noise import closest_profile
+
+            prof, _ = closest_profile(m, list(profiles.values()))
+            if prof.name != detector.name:
+                detector = prof
+                m = _measure_rest(inp, detector, progress)
+    doc = noise_document(m, inp, profiles)
+    doc["rest"]["detector"] = detector.name
+    doc["warnings"] += bad
+    doc["profile_written"] = None
+    if args.out:
+        _write_text(args.out, profile_toml(m, doc, name=Path(args.out).stem) + "\n")
+        doc["profile_written"] = str(args.out)
+    if args.plot:
+        write_plot(m, args.plot)
+    if args.json:
+        _write_text(args.json, json.dumps(doc, indent=2) + "\n")
+    print_tables(doc)
+    for what, p in (("sensor profile", args.out), ("JSON", args.json)):
+        if p:
+            print(f"wrote the {what} {p}")
+    if args.plot and Path(args.plot).exists():
+        print(f"wrote the Allan plot {args.plot}")
+    return STATUS_EXIT["aligned"]
+
+
+def add_parser(subparsers):
+    """Register ``aligner noise`` on an argparse subparsers object."""
+    p = subparsers.add_parser(
+        "noise", help="characterise an IMU from a long rest (Allan deviation) and write its sensor profile",
+        description="Measure the angle and velocity random walk, bias instability and rate random walk of each axis "
+                    "from the rest in a log or a live link (JSON aligner.noise/1).")
+    p.add_argument("path", nargs="?", help="a log: .tlog, .ulg, .bin, BROAD .mat, x-io .csv")
+    p.add_argument("--connect", metavar="URL", help="a live link instead: udpin:HOST:PORT, tcp:HOST:PORT, DEVICE[,BAUD]")
+    p.add_argument("--duration", type=float, default=600.0, metavar="S",
+                   help="with --connect: seconds of the vehicle's clock to record (default 600)")
+    p.add_argument("--out", metavar="PROFILE.toml", help="write a sensor profile (--sensor FILE accepts it)")
+    p.add_argument("--plot", metavar="FILE.png", help="write the log-log Allan plot with the fitted lines (matplotlib)")
+    p.add_argument("--json", metavar="OUT", help="write the figures (aligner.noise/1)")
+    p.add_argument("--sensor", help=f"the profile whose rest detector decides what is rest (default: "
+                                    f"{DEFAULT_SENSOR}, then the closest profile's)")
+    p.add_argument("--message", choices=("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU",
+                                         "sensor_combined", "IMU"))
+    p.add_argument("--sysid", type=int)
+    p.add_argument("--imu-rate-hz", type=float, default=100.0, help="with --connect: IMU rate to ask for (default 100)")
+    p.add_argument("--timeout-s", type=float, default=5.0,
+                   help="with --connect: wall seconds without IMU data before giving up (default 5)")
+    p.set_defaults(func=cmd_noise)
+    return p

@@ -1,0 +1,245 @@
+"""``aligner noise`` on simulator tlogs written by ``aligner sim``, and on bad input."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from aligner import units as u
+from aligner.service.cli import main
+from aligner.service.config import load_sensor_profile, sensor_profile_names
+
+from ._peer import free_port
+
+ARW, VRW = 0.3, 120.0  # deg/sqrt(h), micro-g/sqrt(Hz): the simulated sensor's white noise
+RATE, DURATION = 200.0, 300.0
+
+SCENARIO = f"""
+name = "noise-bench"
+description = "industrial MEMS IMU at rest, for aligner noise"
+sensor = "industrial-mems"
+rate_hz = {RATE}
+duration_s = {DURATION}
+message = "HIGHRES_IMU"
+
+[site]
+lat_deg = 34.35
+lon_deg = 58.68
+alt_m = 1100.0
+
+[attitude]
+roll_deg = 2.0
+pitch_deg = -1.5
+yaw_deg = 45.0
+
+[imu]
+accel_bias_mg = [20.0, -15.0, 30.0]
+gyro_bias_dps = [0.3, -0.2, 0.25]
+arw_deg_rth = {ARW}
+vrw_ug_rthz = {VRW}
+
+[mag]
+hard_iron_mgauss = [30.0, -20.0, 10.0]
+noise_mgauss = 2.0
+year = 2026.5
+
+[aiding]
+zupt = true
+position = true
+reference = false
+magnetometer = true
+"""
+
+MOTION = """
+[[motion]]
+kind = "yaw_turn"
+start_s = 100.0
+angle_deg = 90.0
+rate_deg_s = 18.0
+ramp_s = 0.5
+"""
+
+
+def _scenario(tmp_path, extra=""):
+    p = tmp_path / "noise-bench.toml"
+    p.write_text(SCENARIO + extra)
+    return p
+
+
+def _sim_tlog(tmp_path, seed, extra=""):
+    out = tmp_path / f"s{seed}.tlog"
+    assert main(["sim", "--scenario", str(_scenario(tmp_path, extra)), "--seed", str(seed), "--out", str(out)]) == 0
+    return out
+
+
+def _noise(path, tmp_path, *more):
+    js = tmp_path / f"{path.stem}.json"
+    code = main(["noise", str(path), "--json", str(js), *more])
+    return code, json.loads(js.read_text()) if js.exists() else None
+
+
+def test_white_noise_inside_its_intervals_over_seeds(tmp_path, capsys):
+    # 4 seeds x 3 axes x 2 sensors: each 95 % interval holds the simulated value; 20 of 24
+    # at least (P(fewer) = 0.6 % if the intervals hold their confidence)
+    inside, n, err = 0, 0, []
+    for seed in range(4):
+        code, doc = _noise(_sim_tlog(tmp_path, seed), tmp_path)
+        assert code == 0
+        for sensor, key, truth in (("gyro", "arw_deg_rth", ARW), ("accel", "vrw_ug_rthz", VRW)):
+            for ax in "xyz":
+                f = doc[sensor][ax][key]
+                lo, hi = f["interval"]
+                inside += lo <= truth <= hi
+                n += 1
+                err.append(f["value"] / truth - 1.0)
+    assert inside >= 20, (inside, n)
+    # 60 000 samples: the white noise to a few per cent (its 1-sigma is about 0.5 %)
+    assert np.max(np.abs(err)) < 0.03, err
+    out = capsys.readouterr().out
+    assert "rest used 300.0 s of 300.0 s" in out and "closest profile: industrial-mems" in out
+
+
+def test_json_schema_keys_and_intervals(tmp_path):
+    code, doc = _noise(_sim_tlog(tmp_path, 7), tmp_path)
+    assert code == 0 and doc["schema"] == "aligner.noise/1"
+    keys = {"gyro": ("arw_deg_rth", "bias_instability_dph", "rrw_deg_h_rth"),
+            "accel": ("vrw_ug_rthz", "bias_instability_ug", "rrw_ug_rth")}
+    for sensor, names in keys.items():
+        assert set(doc[sensor]) == {"x", "y", "z"}
+        for ax in "xyz":
+            for k in names:
+                f = doc[sensor][ax][k]
+                lo, hi = f["interval"]
+                assert 0.0 <= lo <= f["value"] <= hi, (sensor, ax, k, f)
+            c = doc[sensor][ax]["allan"]
+            assert len(c["tau_s"]) == len(c["adev"]) == len(c["lo"]) == len(c["hi"]) >= 10
+            assert all(a <= b for a, b in zip(c["tau_s"], c["tau_s"][1:]))
+    assert doc["rest"]["seconds"] == pytest.approx(DURATION, abs=1.0) and doc["rest"]["runs"] == 1
+    assert doc["input"]["rate_hz"] == pytest.approx(RATE) and doc["input"]["message"] == "HIGHRES_IMU"
+    assert doc["closest_profile"]["name"] in sensor_profile_names()
+    assert set(doc["profile_distances"]) == set(sensor_profile_names())
+    assert doc["confidence"] == 0.95
+
+
+def test_only_the_rest_is_used(tmp_path):
+    # a 90 deg turn at 100 s: its 5.5 s (and the detector's settling) are left out, two runs
+    code, doc = _noise(_sim_tlog(tmp_path, 3, MOTION), tmp_path)
+    assert code == 0
+    r = doc["rest"]
+    assert r["runs"] == 2 and DURATION - 10.0 < r["seconds"] < DURATION - 5.0, r
+    for ax in "xyz":  # the turn's 18 deg/s would swamp a 0.3 deg/sqrt(h) white noise
+        lo, hi = doc["gyro"][ax]["arw_deg_rth"]["interval"]
+        assert lo <= ARW * 1.05 and hi >= ARW * 0.95
+
+
+def test_written_profile_loads_and_replay_runs_on_it(tmp_path):
+    tlog = _sim_tlog(tmp_path, 11)
+    prof = tmp_path / "my-imu.toml"
+    code, doc = _noise(tlog, tmp_path, "--out", str(prof))
+    assert code == 0 and doc["profile_written"] == str(prof)
+    s = load_sensor_profile(prof)
+    closest = load_sensor_profile(doc["closest_profile"]["name"])
+    # the largest axis's white noise, and the closest profile's bias priors (said in the file)
+    assert s.arw / u.ARW_DEG_RTH == pytest.approx(max(doc["gyro"][a]["arw_deg_rth"]["value"] for a in "xyz"), rel=1e-4)
+    assert s.vrw / u.VRW_UG_RTHZ == pytest.approx(max(doc["accel"][a]["vrw_ug_rthz"]["value"] for a in "xyz"), rel=1e-4)
+    assert s.gyro_bias_sigma == closest.gyro_bias_sigma and s.accel_bias_sigma == closest.accel_bias_sigma
+    assert s.rest_window == closest.rest_window
+    text = prof.read_text()
+    assert f"from '{closest.name}'" in text and "Bias priors" in text
+    out = tmp_path / "r.json"
+    code = main(["replay", str(tlog), "--sensor", str(prof), "--site", "scenario", "--coarse-s", "10", "--json",
+                 str(out), "--headless"])
+    r = json.loads(out.read_text())
+    assert code == 0 and r["status"] == "aligned", r["message"]
+
+
+def test_gauss_markov_constants_are_the_processes_peak():
+    from scipy.optimize import minimize_scalar
+
+    from aligner.service.noise_cmd import GM_PEAK_ADEV, GM_PEAK_TAU, gauss_markov_from_allan
+
+    def gm_adev(tau, s, T):  # the exact Allan deviation of a first-order Gauss-Markov process
+        x = tau / T
+        return math.sqrt(2 * s * s * T / tau * (1 - (3 - 4 * math.exp(-x) + math.exp(-2 * x)) / (2 * x)))
+
+    res = minimize_scalar(lambda x: -gm_adev(x, 1.0, 1.0), bounds=(0.1, 10.0), method="bounded",
+                          options={"xatol": 1e-9})
+    assert res.x == pytest.approx(GM_PEAK_TAU, rel=1e-5) and -res.fun == pytest.approx(GM_PEAK_ADEV, rel=1e-6)
+    # the converted process peaks at the flicker floor, where white and rate random walk cross
+    B, N, K = 1e-5, 1e-4, 1e-7
+    s, T, basis = gauss_markov_from_allan(B, N, K, [1.0, 1e6])
+    tau_min = math.sqrt(3) * N / K
+    assert basis == "white/rrw crossing" and T * GM_PEAK_TAU == pytest.approx(tau_min)
+    assert gm_adev(tau_min, s, T) == pytest.approx(math.sqrt(2 * math.log(2) / math.pi) * B, rel=1e-5)
+    assert gauss_markov_from_allan(B, N, 0.0, [1.0, 500.0])[1] == pytest.approx(500.0 / GM_PEAK_TAU)
+    assert gauss_markov_from_allan(0.0, N, K, [1.0, 500.0])[0] == 0.0
+
+
+def test_plot_and_its_missing_matplotlib(tmp_path, monkeypatch, capsys):
+    pytest.importorskip("matplotlib")
+    png = tmp_path / "allan.png"
+    code, _ = _noise(_sim_tlog(tmp_path, 5), tmp_path, "--plot", str(png))
+    assert code == 0 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    png.unlink()
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # an import of it now fails
+    capsys.readouterr()
+    code, _ = _noise(tmp_path / "s5.tlog", tmp_path, "--plot", str(png))
+    err = capsys.readouterr().err
+    assert code == 0 and not png.exists()
+    assert err.count("\n") == 1 and "matplotlib" in err and "no plot written" in err
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "aligner", "noise", *args], capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_bad_input_is_one_sentence_and_its_exit_code(tmp_path):
+    junk = tmp_path / "junk.tlog"
+    junk.write_bytes(np.random.default_rng(0).integers(0, 256, 3000, dtype=np.uint8).tobytes())
+    empty = tmp_path / "empty.tlog"
+    empty.write_bytes(b"")
+    cases = [((str(junk),), 4, "junk.tlog"), ((str(tmp_path / "none.tlog"),), 4, "no such file"),
+             ((str(empty),), 3, "empty"), ((), 4, "give a log file or --connect"),
+             ((str(junk), "--out", "x.txt"), 4, ".toml"), (("--connect", "nonsense"), 4, "connection string")]
+    for args, rc, words in cases:
+        p = _run(*args)
+        assert p.returncode == rc, (args, p.returncode, p.stderr)
+        assert words in p.stderr and "Traceback" not in p.stderr, (args, p.stderr)
+        assert p.stderr.count("\n") == 1 and p.stdout == "", (args, p.stderr, p.stdout)
+
+
+def test_a_log_in_motion_throughout_is_no_data(tmp_path):
+    # rocking by 5 deg all the time: no rest to measure on
+    turn = '\n[[motion]]\nkind = "sway"\namplitude_deg = 5.0\nfreq_hz = 0.5\n'
+    out = tmp_path / "turning.tlog"
+    assert main(["sim", "--scenario", str(_scenario(tmp_path, turn)), "--out", str(out), "--duration-s", "150"]) == 0
+    p = _run(str(out))
+    assert p.returncode == 3 and "s of rest in 150.0 s" in p.stderr and "Traceback" not in p.stderr, p.stderr
+    assert p.stderr.count("\n") == 1
+
+
+def test_live_link_for_a_duration(tmp_path):
+    # the emulated vehicle at 20x over loopback UDP; the recorder asks for 200 Hz and keeps
+    # 60 s of the vehicle's clock
+    port = free_port()
+    veh = subprocess.Popen([sys.executable, "-m", "aligner", "sim", "--connect", f"udpout:127.0.0.1:{port}",
+                            "--scenario", str(_scenario(tmp_path)), "--seed", "4", "--speed", "20", "--loop"],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        js = tmp_path / "live.json"
+        code = main(["noise", "--connect", f"udpin:127.0.0.1:{port}", "--duration", "60", "--imu-rate-hz", "200",
+                     "--timeout-s", "20", "--json", str(js)])
+    finally:
+        veh.terminate()
+        veh.wait(10)
+    doc = json.loads(js.read_text())
+    assert code == 0 and doc["input"]["message"] == "HIGHRES_IMU"
+    assert doc["input"]["rate_hz"] == pytest.approx(RATE, rel=0.01)
+    assert 60.0 <= doc["input"]["duration_s"] < 70.0 and doc["rest"]["seconds"] > 55.0
+    for ax in "xyz":
+        assert doc["gyro"][ax]["arw_deg_rth"]["value"] == pytest.approx(ARW, rel=0.1)
+        assert doc["accel"][ax]["vrw_ug_rthz"]["value"] == pytest.approx(VRW, rel=0.1)
