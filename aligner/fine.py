@@ -243,7 +243,7 @@ class Aligner:
         self._rerun: tuple | None = None  # (turn end, next due rest since it, Estimate): the last re-run after a turn
         self._coarse_heading_note: str | None = None  # why the coarse window alone gave no heading
         self._short_rest: ImuBatch | None = None  # the longest rest shorter than the coarse window
-        self.noise: noise_mod.NoiseMeasurement | None = None  # measured over the coarse window
+        self.noise: noise_mod.WhiteNoise | None = None  # measured over the coarse window (gyro x, y, z, accel x, y, z)
         self._field_seen: tuple | None = None  # (T, rad): the compass field's strength and dip over the coarse window
         self.profile = sensor  # the profile as given (self.sensor carries the measured noise)
 
@@ -422,23 +422,21 @@ class Aligner:
     INFORMATIVE_RATIO = 3.0
 
     def _measure_noise(self, buf: ImuBatch):
-        """Measure the sensor's white noise over the coarse window (:mod:`aligner.noise`)
-        and let the filters' Q carry it where it exceeds the profile's: a real sensor on
-        a real base is often far noisier than its datasheet, and sigmas from the datasheet
-        are then that much too small. The base's own motion (sway, vibration) is kept out
-        of it by the Allan fit; it goes into the zero-velocity noise instead."""
+        """Measure the sensor's white noise over the coarse window
+        (:func:`aligner.noise.white_noise`) and let the filters' Q carry it where it
+        exceeds the profile's: a real sensor on a real base is often far noisier than its
+        datasheet, and sigmas from the datasheet are then that much too small. The base's
+        own motion (sway, vibration) is kept out of it by the fit's bounded-motion term;
+        where that term dominates, the interval is wide and the profile's value stands."""
         try:
-            m = noise_mod.measure(buf.t, buf.gyro, buf.accel)
+            m = noise_mod.white_noise((buf.gyro, buf.accel), self.rate)
         except AlignerError:
             return
         self.noise = m
         prof = self.profile
-
-        def informative(tri):
-            ok = np.isfinite(tri.white) & (tri.white_lo > 0) & (tri.white_hi < self.INFORMATIVE_RATIO * tri.white_lo)
-            return float(np.max(tri.white[ok])) if ok.any() else 0.0
-
-        arw, vrw = informative(m.gyro), informative(m.accel)
+        ok = np.isfinite(m.density) & (m.lo > 0) & (m.hi < self.INFORMATIVE_RATIO * m.lo)
+        arw = float(np.max(m.density[:3][ok[:3]])) if ok[:3].any() else 0.0
+        vrw = float(np.max(m.density[3:][ok[3:]])) if ok[3:].any() else 0.0
         if arw > prof.arw or vrw > prof.vrw:
             self.sensor = replace(self.sensor, arw=max(prof.arw, arw), vrw=max(prof.vrw, vrw))
             self._run_const = None
@@ -459,9 +457,7 @@ class Aligner:
         self._disturbance = float(np.sqrt(excess))
         disturbed = self._disturbance > 5.0 * s.accel_sample_sigma(self.rate) or self._disturbance > 1e-3
         # a rotation the gyros saw (sway): the inertial-frame solution is made for that base
-        wres = buf.gyro - buf.gyro.mean(axis=0)
-        rot_excess = max(0.0, float(np.mean(np.var(wres, axis=0))) - s.gyro_sample_sigma(self.rate) ** 2)
-        disturbed = disturbed or np.sqrt(rot_excess) > 5.0 * s.gyro_sample_sigma(self.rate)
+        disturbed = disturbed or bool(self._detector.swaying)
         w_mean_sigma = mean_standard_error(buf.t, buf.gyro)
 
         def run(mag_b):
@@ -1434,28 +1430,55 @@ class Aligner:
         idx = np.flatnonzero(rest)
         if len(idx) < 3:
             return None
+        # rest segments, and groups of them in one orientation (a motion between them that
+        # turned the body by less than TURN_DEG leaves the body-frame means as they were,
+        # so their blocks pool: a knock splits a rest, not its statistics)
+        brk = np.flatnonzero(np.diff(idx) > 1)
         seg = np.cumsum(np.concatenate([[True], np.diff(idx) > 1]))
+        group = seg.copy()
+        if len(brk):
+            w_rest = iv.alpha[idx].sum(axis=0) / iv.T[idx].sum()
+            same = []
+            for b in brk:
+                mv = slice(idx[b] + 1, idx[b + 1])
+                turn = iv.alpha[mv].sum(axis=0) - w_rest * iv.T[mv].sum()
+                same.append(np.linalg.norm(turn) < np.deg2rad(TURN_DEG))
+            grp_of_seg = np.cumsum(np.concatenate([[1], ~np.asarray(same, bool)]))
+            group = grp_of_seg[seg - 1]
         T = iv.T[idx]
         x = np.concatenate([iv.dv_sum[idx], iv.alpha[idx]], axis=1)  # (k, 6) integrals
         t_end = iv.t_end[idx]
         info = np.zeros(6)
         drift_over = np.zeros(6)
-        for sgi in np.unique(seg):
-            sel = seg == sgi
-            Ts, xs, ts = T[sel], x[sel], t_end[sel]
+        for gi in np.unique(group):
+            sel = group == gi
+            Ts, xs, ts, sg = T[sel], x[sel], t_end[sel], seg[sel]
+            # time within each segment, so that no block spans a gap
             tau = np.cumsum(Ts) - Ts
+            first = run_starts(sg)
+            tau = tau - np.repeat(tau[first], np.diff(np.append(first, len(tau))))
+            tau = np.round(tau, 6)  # (the same blocks whatever the batching: sums differ in the last bits)
             se_max = None
             block = self.FLOOR_BLOCK_S
             while True:
-                blk = np.floor(tau / block + 1e-9).astype(np.int64)
+                blk = np.floor(tau / block + 1e-9).astype(np.int64) + (sg - sg[0]) * (1 << 40)
                 starts = run_starts(blk)
                 bT = np.add.reduceat(Ts, starts)
-                full = bT >= 0.999 * block  # a short last block would weigh wrongly
+                full = np.round(bT, 6) >= 0.75 * block  # (whole intervals; a short first or last block would weigh wrongly)
                 nb = int(full.sum())
                 if nb < self.FLOOR_MIN_BLOCKS:
                     break
                 bm = (np.add.reduceat(xs, starts, axis=0) / bT[:, None])[full]
                 se = np.std(bm, axis=0, ddof=1) / np.sqrt(nb)
+                # and the same blocks half a block later: a spread of some tens of block means is
+                # itself uncertain by 10-20 %, and a floor must not hang on where the blocks fall
+                blk2 = np.floor(tau / block + 0.5 + 1e-9).astype(np.int64) + (sg - sg[0]) * (1 << 40)
+                st2 = run_starts(blk2)
+                bT2 = np.add.reduceat(Ts, st2)
+                f2 = np.round(bT2, 6) >= 0.75 * block
+                if f2.sum() >= self.FLOOR_MIN_BLOCKS:
+                    bm2 = (np.add.reduceat(xs, st2, axis=0) / bT2[:, None])[f2]
+                    se = np.maximum(se, np.std(bm2, axis=0, ddof=1) / np.sqrt(len(bm2)))
                 se_max = se if se_max is None else np.maximum(se_max, se)
                 if block == self.FLOOR_BLOCK_S:
                     bt = (np.add.reduceat(ts * Ts, starts) / bT)[full]

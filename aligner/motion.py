@@ -235,18 +235,21 @@ class RestDetector:
         T = np.add.reduceat(dt, starts)
         t_mean = np.add.reduceat(tt[:j], starts) / n
         mean_f = np.add.reduceat(aa[:j], starts, axis=0) / n[:, None]
-        E = self._E
-        for s0, m, te, tm, Ti, f in zip(starts.tolist(), n.tolist(), tt[ends].tolist(), t_mean.tolist(), T.tolist(),
-                                        mean_f.tolist()):
-            # the gyro angle: its net change over the window, and its mean over the window
-            # (E_k = E_start + sum_{i <= k} g_i dt_i, averaged over the window's samples)
-            gs, ds = g[s0:s0 + m], dt[s0:s0 + m]
-            w = (ds @ gs).tolist()
-            e = ((ds * self._ramp(m)) @ gs).tolist()
-            E_mean = [E[0] + e[0], E[1] + e[1], E[2] + e[2]]
-            E = [E[0] + w[0], E[1] + w[1], E[2] + w[2]]
+        # the gyro angle: its net change over each window, and its mean over the window
+        # (E_k = E_start + sum_{i <= k} g_i dt_i, averaged over the window's samples: each
+        # sample's increment reaches (m - r) / m of them, r its index in the window)
+        gdt = g * dt[:, None]
+        n_rep = np.repeat(n, n)
+        ramp = (n_rep - (np.arange(j) - np.repeat(starts, n))) / n_rep
+        w_all = np.add.reduceat(gdt, starts, axis=0)
+        e_all = np.add.reduceat(gdt * ramp[:, None], starts, axis=0)
+        E_before = np.asarray(self._E, dtype=float) + np.concatenate([np.zeros((1, 3)), np.cumsum(w_all, axis=0)])
+        E_means = (E_before[:-1] + e_all).tolist()
+        E_ends = E_before[1:].tolist()
+        for m, te, tm, Ti, f, w, E, E_mean in zip(n.tolist(), tt[ends].tolist(), t_mean.tolist(), T.tolist(),
+                                                  mean_f.tolist(), w_all.tolist(), E_ends, E_means):
             out.append(self._judge(te, tm, Ti, m, w, E, E_mean, f))
-        self._E = E
+        self._E = E_ends[-1]
         self.t_window_start += nwin * self.window
         self._buf_t = [tt[j:]]
         self._buf_g = [gg[j:]]

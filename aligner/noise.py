@@ -602,6 +602,102 @@ def _block_stats(x: np.ndarray, rate_hz: float, runs: _Runs) -> dict:
 
 
 # ----------------------------------------------------------------------------------------
+# the white noise alone, cheaply: what the alignment's Q needs
+
+
+#: points of the phase :func:`white_noise` works on at most (longer windows are strided)
+WHITE_POINTS = 2048
+
+
+@dataclass(frozen=True)
+class WhiteNoise:
+    """White-noise densities of the columns of a series, with their intervals (SI).
+
+    Attributes
+    ----------
+    density, lo, hi : (k,) ARW rad/sqrt(s) or VRW m/s/sqrt(s), and its interval
+    bounded : (k,) the tau^-2 coefficient's square root (unit x s): a base's bounded
+        motion (sway, vibration) and white angle noise together
+    """
+
+    density: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    bounded: np.ndarray
+
+
+def white_noise(x, rate_hz: float, confidence: float = CONFIDENCE, min_segments: int = 8) -> WhiteNoise:
+    """The white-noise density of each column of ``x`` (N, k), or of the columns of a tuple
+    of such arrays side by side (no joined copy is made), from the overlapping Allan
+    variance at octave taus fitted as ``q / tau^2 + w / tau`` (the tau^-1 term is the
+    sensor's white noise; the tau^-2 term holds a base's bounded motion, which is not).
+
+    The cheap estimator of the alignment path (a 30-s window at 1 kHz in a few ms):
+    the phase's second differences at ``m = 1, 2, 4, ...`` samples (as :func:`allan`,
+    against which the tests hold it), all columns at once, up to taus that leave
+    ``min_segments`` independent spans; weights from the count of independent second
+    differences (``(N - 2m) / m``), the interval from the fit's covariance times
+    :data:`OVERLAP_INFLATION`. Where the bounded term dominates every tau the interval
+    is wide, and a caller should keep its prior value.
+    """
+    parts = [np.asarray(p, dtype=float) for p in (x if isinstance(x, (tuple, list)) else (x,))]
+    if any(p.ndim != 2 or len(p) != len(parts[0]) for p in parts) or len(parts[0]) < 4 * min_segments:
+        raise NoDataError("too few samples to measure the white noise")
+    rate = _rate(rate_hz)
+    n = len(parts[0])
+    k = sum(p.shape[1] for p in parts)
+    tau0 = 1.0 / rate
+    # the phase at every `stride`-th sample: the same estimator at taus of `stride`
+    # samples and up, overlapping at that stride (the white term is fitted over octaves,
+    # so the shortest taus are not needed; a long window costs no more than
+    # WHITE_POINTS points beyond one pass of block sums)
+    stride = max(1, n // WHITE_POINTS)
+    nb = n // stride
+    n = nb * stride
+    blocks = np.concatenate([p[:n].reshape(nb, stride, p.shape[1]).sum(axis=1) for p in parts], axis=1)
+    blocks -= blocks.mean(axis=0)
+    ph = np.zeros((nb + 1, k))
+    np.cumsum(blocks, axis=0, out=ph[1:])
+    ph *= tau0
+    ms = []
+    m = 1
+    while (n + 1 - 2 * m * stride) / (m * stride) >= min_segments:
+        ms.append(m)
+        m *= 2
+    if len(ms) < 3:
+        raise NoDataError("too few samples to measure the white noise")
+    span = np.array(ms, dtype=float) * stride  # samples
+    taus = span * tau0
+    avar = np.empty((len(ms), k))
+    for i, m in enumerate(ms):
+        d = ph[2 * m:] - 2.0 * ph[m:-m] + ph[:-2 * m]
+        avar[i] = np.einsum("ij,ij->j", d, d) / (len(d) * 2.0 * taus[i] ** 2)
+    dof = np.maximum((n + 1 - 2.0 * span) / span, 1.0)
+    A = np.column_stack([taus**-2, taus**-1])
+    z = _z(confidence)
+    dens, lo, hi, bnd = (np.empty(k) for _ in range(4))
+    for j in range(k):
+        y = avar[:, j]
+        model = y.copy()
+        for _ in range(2):  # weights from the model, not from the scatter of the observations
+            wgt = np.sqrt(dof / 2.0) / np.maximum(model, 1e-300)
+            coef, *_ = np.linalg.lstsq(A * wgt[:, None], y * wgt, rcond=None)
+            coef = np.maximum(coef, 0.0)
+            model = np.maximum(A @ coef, 1e-300)
+        Aw = A * wgt[:, None]
+        cov = np.linalg.pinv(Aw.T @ Aw)
+        r = (y - model) * wgt
+        chi = float(r @ r) / max(len(y) - 2, 1)
+        sw = OVERLAP_INFLATION * np.sqrt(max(cov[1, 1], 0.0) * max(chi, 1.0))
+        w = coef[1]
+        dens[j] = np.sqrt(w)
+        lo[j] = np.sqrt(max(w - z * sw, 0.0))
+        hi[j] = np.sqrt(w + z * sw)
+        bnd[j] = np.sqrt(coef[0])
+    return WhiteNoise(dens, lo, hi, bnd)
+
+
+# ----------------------------------------------------------------------------------------
 # the measurement of an IMU
 
 

@@ -217,15 +217,21 @@ def _check_rest_s(name, aligned_s):
 def test_no_sigma_below_the_data_floor(case):
     doc, _, q = evaluate(*case)
     assert q, f"nothing printed to hold against the floor ({doc['status']}: {doc['message']})"
-    # the floor of a mean scales as 1/sqrt(T): where the product used more rest than the
-    # check's spans (x-io: its own rest window holds 6 s the check leaves out), the floor of
-    # what it used is the check's times sqrt(T_check / T_used); and the same statistic made
-    # from the product's 0.2-s interval sums differs from the check's per-sample one by the
-    # blocks' edges (a few parts in 1e6)
     inp = doc.get("input") or {}
-    used = inp.get("rest_s")
-    scale = min(1.0, math.sqrt(_check_rest_s(case[0], inp.get("aligned_s")) / used)) if used else 1.0
-    low = [(lab, sg, fl) for lab, _, sg, fl, _ in q if fl is not None and not sg >= fl * scale * (1 - 1e-4)]
+    used, end = inp.get("rest_s"), inp.get("aligned_s")
+    if used and end and used > 1.05 * _check_rest_s(case[0], end):
+        # the product used more rest than the check's spans (x-io: its own rest window
+        # holds knocks the check leaves out): the floor of what it used is the check's
+        # statistic over that span, the last `rest_s` of its data
+        span = (end - used, end)
+        q = quantities(doc, ind.check(recording(case[0]), span, RECORDINGS[case[0]]["site"], [span]))
+    # the product makes the same statistic from its 0.2-s interval sums, with blocks whose
+    # edges fall elsewhere; a spread of nb block means is itself uncertain by
+    # 1/sqrt(2 (nb - 1)) (nb of the 2-s blocks the check's longest usable length leaves,
+    # at least 10), so a floor is "below" only beyond that
+    span_s = used if used else _check_rest_s(case[0], end)
+    tol = 1.0 / math.sqrt(2.0 * (max(10, int(span_s / 2.0)) - 1))
+    low = [(lab, sg, fl) for lab, _, sg, fl, _ in q if fl is not None and not sg >= (1.0 - tol) * fl]
     assert not low, "sigma below the data's floor (label, sigma, floor): " + repr(low)
 
 
