@@ -1415,9 +1415,10 @@ class Aligner:
     def _bias_floor(self):
         """The least sigma the rest data allow each body-axis bias (method.md section 11):
         the standard error of the mean from the spread of block means over each rest
-        segment, the largest over block lengths of :attr:`FLOOR_BLOCK_S` x 1, 2, 4, ...
-        that leave at least :attr:`FLOOR_MIN_BLOCKS` blocks (so that correlated noise,
-        sway and a drift are counted), segments combined by their information. A mean
+        segment: at :attr:`FLOOR_BLOCK_S`, or at a longer block of x 2, 4, ... (that
+        leaves at least :attr:`FLOOR_MIN_BLOCKS` blocks) where its spread is larger beyond
+        its own uncertainty (so that correlated noise, sway and a drift are counted),
+        segments in one orientation pooled and groups combined by their information. A mean
         that drifts beyond :attr:`DRIFT_SIGMAS` adds the drift over half its segment: the
         bias at the end is not the mean.
 
@@ -1469,17 +1470,25 @@ class Aligner:
                 if nb < self.FLOOR_MIN_BLOCKS:
                     break
                 bm = (np.add.reduceat(xs, starts, axis=0) / bT[:, None])[full]
-                se = np.std(bm, axis=0, ddof=1) / np.sqrt(nb)
-                # and the same blocks half a block later: a spread of some tens of block means is
-                # itself uncertain by 10-20 %, and a floor must not hang on where the blocks fall
+                var = np.var(bm, axis=0, ddof=1) / nb
+                # and the same blocks half a block later, averaged: a spread of some tens of
+                # block means is itself uncertain by 10-20 %, and a floor must not hang on
+                # where the blocks fall
                 blk2 = np.floor(tau / block + 0.5 + 1e-9).astype(np.int64) + (sg - sg[0]) * (1 << 40)
                 st2 = run_starts(blk2)
                 bT2 = np.add.reduceat(Ts, st2)
                 f2 = np.round(bT2, 6) >= 0.75 * block
                 if f2.sum() >= self.FLOOR_MIN_BLOCKS:
                     bm2 = (np.add.reduceat(xs, st2, axis=0) / bT2[:, None])[f2]
-                    se = np.maximum(se, np.std(bm2, axis=0, ddof=1) / np.sqrt(len(bm2)))
-                se_max = se if se_max is None else np.maximum(se_max, se)
+                    var = 0.5 * (var + np.var(bm2, axis=0, ddof=1) / len(bm2))
+                se = np.sqrt(var)
+                if se_max is None:
+                    se_max = se
+                else:
+                    # a longer block counts where its spread exceeds the shorter ones' beyond
+                    # its own uncertainty (correlated noise, a drift); for white noise it is
+                    # the same number, and the largest of noisy estimates would only inflate it
+                    se_max = np.where(se > se_max * (1.0 + 2.0 / np.sqrt(2.0 * (nb - 1))), se, se_max)
                 if block == self.FLOOR_BLOCK_S:
                     bt = (np.add.reduceat(ts * Ts, starts) / bT)[full]
                     tc = bt - bt.mean()

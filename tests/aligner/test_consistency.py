@@ -28,17 +28,39 @@ def nees(est, truth):
     return float(x @ np.linalg.solve(P, x)), len(keep)
 
 
+#: seeds of the NEES test: with 2-3 degrees of freedom a seed, 30 seeds catch a sigma 1.5
+#: times too small (NEES 2.25 per dof) far outside the interval, where 5 seeds left it inside
+NEES_SEEDS = range(30)
+
+
+def heading_z2(est, truth):
+    """The printed heading's squared error over its sigma (0 dof where none is printed):
+    in one orientation the attitude block is prior-limited and left out of the NEES, but
+    a printed heading claims its own sigma."""
+    if est.euler[2] is None or not np.isfinite(est.euler_sigma[2]):
+        return 0.0, 0
+    d = (est.euler[2] - truth.euler_rad[-1][2] + np.pi) % (2 * np.pi) - np.pi
+    return float((d / est.euler_sigma[2]) ** 2), 1
+
+
 @pytest.mark.parametrize("name", ["paper", "self-tactical", "two-position"])
 @pytest.mark.parametrize("method", ["conventional", "proposed"])
 def test_nees_inside_the_95_percent_interval(name, method):
-    total, dof = 0.0, 0
-    for seed in SEEDS:
+    total, dof, worst = 0.0, 0, []
+    for seed in NEES_SEEDS:
         est, tr, _ = run(name, method, seed, randomize=True, measured_gravity=True)
         v, k = nees(est, tr)
+        if k < 3 or not all(est.attitude_observable):  # the heading, where the NEES left it out
+            h, kh = heading_z2(est, tr)
+            v, k = v + h, k + kh
         total += v
         dof += k
+        # a per-seed tail bound (0.1 % over all the seeds): one seed far out is a bug the
+        # mean over the seeds would hide
+        worst.append((v - chi2.ppf(1 - 1e-3 / len(NEES_SEEDS), max(k, 1)), seed))
     lo, hi = chi2.ppf([0.025, 0.975], dof)
     assert lo <= total <= hi, (total / dof, lo / dof, hi / dof)
+    assert max(worst)[0] <= 0.0, max(worst)
 
 
 def test_after_a_turn_the_proposed_heading_and_vertical_gyro_sigmas_are_the_errors_made():

@@ -226,11 +226,12 @@ def test_no_sigma_below_the_data_floor(case):
         span = (end - used, end)
         q = quantities(doc, ind.check(recording(case[0]), span, RECORDINGS[case[0]]["site"], [span]))
     # the product makes the same statistic from its 0.2-s interval sums, with blocks whose
-    # edges fall elsewhere; a spread of nb block means is itself uncertain by
+    # edges fall elsewhere, and takes a longer block only where its spread is larger beyond
+    # its own uncertainty; a spread of nb block means is itself uncertain by
     # 1/sqrt(2 (nb - 1)) (nb of the 2-s blocks the check's longest usable length leaves,
-    # at least 10), so a floor is "below" only beyond that
+    # at least 10), so a floor is "below" only beyond twice that
     span_s = used if used else _check_rest_s(case[0], end)
-    tol = 1.0 / math.sqrt(2.0 * (max(10, int(span_s / 2.0)) - 1))
+    tol = 2.0 / math.sqrt(2.0 * (max(10, int(span_s / 2.0)) - 1))
     low = [(lab, sg, fl) for lab, _, sg, fl, _ in q if fl is not None and not sg >= (1.0 - tol) * fl]
     assert not low, "sigma below the data's floor (label, sigma, floor): " + repr(low)
 
