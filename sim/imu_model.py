@@ -36,6 +36,7 @@ import numpy as np
 from aligner import earth
 from aligner.attitude import skew
 
+from . import wgs84
 from .motion import Kinematics, Motion
 
 #: decimal year of the WMM evaluation (fixed, so scenarios are reproducible)
@@ -193,21 +194,27 @@ def point_imu(kin: Kinematics, site: earth.Site) -> tuple[np.ndarray, np.ndarray
     Parameters
     ----------
     kin : kinematics at N times (:meth:`sim.motion.Motion.evaluate`)
-    site : the site; latitude, height and gravity ``site.g`` are those of the site
-        (the micrometre displacements of vibration are ignored)
+    site : the site's latitude and height (the micrometre displacements of vibration
+        are ignored); its gravity when measured (``site.g_measured``), else WGS-84
+        normal gravity
 
     Returns
     -------
     w_ib_b : (N, 3) rad/s
     f_b : (N, 3) m/s^2 (a level resting IMU: ``[0, 0, -g]``)
+
+    Notes
+    -----
+    The Earth here is :mod:`sim.wgs84`, the simulator's own, not the estimator's
+    :mod:`aligner.earth`, so that an error in either shows in the alignment.
     """
-    w_ie = earth.omega_ie_n(site.lat)
-    w_en = earth.omega_en_n(site.lat, site.alt, kin.v_n.T).T  # (N, 3)
+    w_ie = wgs84.earth_rate_n(site.lat)
+    w_en = wgs84.transport_rate_n(site.lat, site.alt, kin.v_n.T).T  # (N, 3)
     w_in = w_ie[None, :] + w_en
     C = kin.C_b_n
     w_ib_b = kin.w_nb_b + _to_body(C, w_in)
     f_n = kin.a_n + np.cross(2.0 * w_ie[None, :] + w_en, kin.v_n)
-    f_n[:, 2] -= site.g
+    f_n[:, 2] -= site.g if site.g_measured else wgs84.normal_gravity(site.lat, site.alt)
     f_b = _to_body(C, f_n)
     return w_ib_b, f_b
 

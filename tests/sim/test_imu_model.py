@@ -4,10 +4,10 @@ saturation, scale factor and misalignment, interval means, magnetometer."""
 import numpy as np
 import pytest
 
-from aligner import earth
 from aligner import units as u
 from aligner.earth import Site
 from sim import imu_model as im
+from sim import wgs84
 from sim.motion import Motion, YawTurn, euler_to_dcm
 
 SITE = Site(34.35, 58.68, 1100.0)
@@ -20,18 +20,24 @@ def _rest(euler=(0.0, 0.0, 0.0), n=1000, rate=100.0, site=SITE):
 
 def test_level_rest_reads_minus_g_and_earth_rate():
     w, f, kin = _rest()
-    g = earth.gravity(SITE.lat, SITE.alt)
+    g = wgs84.normal_gravity(SITE.lat, SITE.alt)
     np.testing.assert_allclose(f, np.tile([0, 0, -g], (len(f), 1)), atol=1e-12)
     assert f[0, 2] == pytest.approx(-9.7934, abs=1e-3)  # a level resting IMU reads about -9.8
-    np.testing.assert_allclose(w, np.tile(earth.omega_ie_n(SITE.lat), (len(w), 1)), atol=1e-18)
+    np.testing.assert_allclose(w, np.tile(wgs84.earth_rate_n(SITE.lat), (len(w), 1)), atol=1e-18)
+
+
+def test_measured_gravity_of_the_site_is_the_truths():
+    site = Site(34.35, 58.68, 1100.0, gravity_m_s2=9.79)
+    _, f, _ = _rest(n=10, site=site)
+    np.testing.assert_allclose(f[:, 2], -9.79, rtol=0, atol=1e-12)
 
 
 def test_tilted_rest_is_rotated_gravity_and_earth_rate():
     e = np.deg2rad([2.0, -1.5, 45.0])
     w, f, kin = _rest(tuple(e))
     C = euler_to_dcm(e)
-    np.testing.assert_allclose(f[0], C.T @ [0, 0, -SITE.g], atol=1e-12)
-    np.testing.assert_allclose(w[0], C.T @ earth.omega_ie_n(SITE.lat), atol=1e-18)
+    np.testing.assert_allclose(f[0], C.T @ [0, 0, -wgs84.normal_gravity(SITE.lat, SITE.alt)], atol=1e-12)
+    np.testing.assert_allclose(w[0], C.T @ wgs84.earth_rate_n(SITE.lat), atol=1e-18)
     np.testing.assert_allclose(kin.C_b_n[-1], C, atol=1e-15)
 
 
@@ -152,8 +158,8 @@ def test_interval_mean_of_a_yaw_turn_is_the_angle_increment():
     w, f, kin = im.true_imu(m, site, t, 1 / rate)
     yaw_prev = m.evaluate(t - 1 / rate).euler[:, 2]
     dpsi = kin.euler[:, 2] - yaw_prev
-    np.testing.assert_allclose(w[:, 2] / rate, dpsi - earth.OMEGA_E / rate, atol=2e-9)
-    assert np.sum(w[:, 2] + earth.OMEGA_E) / rate == pytest.approx(np.pi, abs=1e-8)
+    np.testing.assert_allclose(w[:, 2] / rate, dpsi - wgs84.OMEGA / rate, atol=2e-9)
+    assert np.sum(w[:, 2] + wgs84.OMEGA) / rate == pytest.approx(np.pi, abs=1e-8)
     np.testing.assert_allclose(w[:, :2], 0, atol=1e-15)
 
 
