@@ -66,3 +66,15 @@ def test_missing_and_repeated_samples_are_counted():
     assert a.missing[key] == len(lost)
     assert a.repeated[key] == 3 and a.dropped[key] == 3
     assert len(a.take(key)) == 400 - len(lost)
+
+
+@pytest.mark.xfail(strict=True, reason="drivers.decode: one early sample sets the nominal period for good, so "
+                                       "every later regular step counts one missing sample (157 counted, 5 true)")
+def test_one_early_sample_does_not_make_every_later_step_a_gap():
+    """A 1 kHz stream with one extra sample 400 us after its predecessor (an out-of-cadence
+    frame) and a five-sample gap later: exactly five samples never came."""
+    a = StreamAssembler()
+    stamps = [1000 * k for k in range(1, 50)] + [49_400] + [1000 * k for k in range(50, 200) if not 120 <= k < 125]
+    for us in stamps:
+        key = a.add(_highres(us))
+    assert a.missing[key] == 5

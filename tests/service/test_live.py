@@ -158,8 +158,9 @@ def test_sigterm_to_the_process_exits_143_with_the_partial_result(tmp_path):
         if p.poll() is None:
             p.kill()
     assert p.returncode == 143 and "Traceback" not in err
-    assert json.loads(out.read_text())["interrupted"] == "SIGTERM"
-    os.environ.get("CI")  # (no vehicle: the partial result is a no_data one)
+    doc = json.loads(out.read_text())
+    assert doc["interrupted"] == "SIGTERM"
+    assert doc["status"] == "no_data"  # no vehicle: the partial result has no IMU data
 
 
 def test_a_20_khz_flood_does_not_block_the_reader_and_drops_are_counted():
@@ -377,7 +378,8 @@ def test_imu_blocks_and_messages_give_the_same_samples_and_counts():
     for name in ("counts", "nonfinite", "saturated", "dropped", "repeated", "missing", "reboots"):
         assert getattr(a, name) == getattr(b, name), name
     assert len(a.counts) == 4 and sum(a.nonfinite.values()) == 1 and sum(a.saturated.values()) == 1
-    assert sum(a.reboots.values()) == 3 and sum(a.repeated.values()) == 1  # (both vehicles use the clock that goes back) and sum(a.missing.values()) >= 5
+    assert sum(a.reboots.values()) == 3 and sum(a.repeated.values()) == 1  # (both vehicles use the clock that goes back)
+    assert sum(a.missing.values()) >= 5  # the five-sample gap at least
     for key in a.counts:
         x, y = a.take(key), b.take(key)
         assert len(x) > 0
