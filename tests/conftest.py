@@ -1,11 +1,26 @@
-"""The suite reads the shipped configuration only: the user's configuration directory
+"""Suite-wide settings.
+
+The suite reads the shipped configuration only: the user's configuration directory
 (aligner.service.config.user_dir) is pointed at an empty directory for every test and
 every interpreter a test starts, so the user's own sites, sensor profiles and scenarios
-cannot change a result. A test of the user's directory sets XDG_CONFIG_HOME itself."""
+cannot change a result. A test of the user's directory sets XDG_CONFIG_HOME itself.
+
+Hypothesis draws the same examples on every run (profile ``ci``, derandomized, no example
+database), so a failure in CI is one a developer sees again; ``HYPOTHESIS_PROFILE=explore``
+draws new examples for a local hunt.
+"""
 
 import os
 import shutil
+import sys
 import tempfile
+
+import pytest
+from hypothesis import settings
+
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 _XDG = tempfile.mkdtemp(prefix="aligner-tests-xdg-")
 
@@ -16,3 +31,26 @@ def pytest_configure(config):
 
 def pytest_unconfigure(config):
     shutil.rmtree(_XDG, ignore_errors=True)
+
+
+@pytest.fixture
+def python_calls():
+    """``python_calls(f)`` runs ``f()`` and returns how many Python function calls it made:
+    a measure of cost that does not depend on the machine or its load (a vectorized path
+    makes as many calls for 600 s of samples as for 60 s)."""
+    def count(f):
+        n = 0
+
+        def profile(frame, event, arg):
+            nonlocal n
+            if event == "call":
+                n += 1
+
+        sys.setprofile(profile)
+        try:
+            f()
+        finally:
+            sys.setprofile(None)
+        return n
+
+    return count

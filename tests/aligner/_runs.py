@@ -9,6 +9,7 @@ import numpy as np
 
 from aligner.attitude import attitude_error
 from aligner.earth import Site
+from aligner.errors import HeadingUnavailableWarning
 from aligner.fine import AlignConfig, align
 from aligner.service.bench import _aiding_for, declination_error_for, reference_error_for
 from sim.scenario import load_scenario, simulate
@@ -35,8 +36,8 @@ def run(name: str, method: str, seed: int, randomize: bool = False, measured_gra
     if measured_gravity:
         s = site.as_dict()
         site = Site(s["lat_deg"], s["lon_deg"], s["alt_m"], gravity_m_s2=s["gravity_m_s2"])
-    with warnings.catch_warnings(record=True):
-        warnings.simplefilter("always")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HeadingUnavailableWarning)
         est = align(r.imu, site, sc.sensor_model(), AlignConfig(method=method),
                     aiding_for(sc, r.truth, reference_error=ref_err, declination_error=decl_err))
     return est, r.truth, sc

@@ -14,6 +14,7 @@ import numpy as np
 from aligner import units as u
 from aligner.attitude import attitude_error, euler_to_dcm
 from aligner.earth import omega_ie_n
+from aligner.errors import HeadingUnavailableWarning
 from aligner.observability import _fiber_errors, _gyrocompass_heading
 
 LAT = np.deg2rad(34.35)
@@ -97,8 +98,8 @@ def _align_with_gyro_bias(Dg_dph, seconds=120.0):
     b = tuple(C.T @ (np.asarray(Dg_dph) * u.DPH))
     sc = replace(sc, errors=replace(sc.errors, gyro_bias=b))
     r = simulate(sc, 0, duration_s=seconds)
-    with warnings.catch_warnings(record=True):
-        warnings.simplefilter("always")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HeadingUnavailableWarning)
         est = align(r.imu, r.truth.site, sc.sensor_model(), AlignConfig(method="proposed"), aiding_for(sc, r.truth))
     return est, r.truth
 
@@ -177,7 +178,7 @@ def test_no_heading_keeps_what_a_mems_gyro_bias_is_known_to():
     for seed in range(6):
         rr = simulate(sc, seed, randomize_biases=True, duration_s=60.0)
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+            warnings.simplefilter("ignore", HeadingUnavailableWarning)
             est = align(rr.imu, rr.truth.site, sc.sensor_model(), AlignConfig(), Aiding(magnetometer=False))
         assert est.heading_source == "none" and est.euler[2] is None
         for i, ax in enumerate(est.gyro_bias):

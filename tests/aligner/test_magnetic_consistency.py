@@ -12,6 +12,7 @@ import pytest
 
 from aligner.attitude import attitude_error, skew
 from aligner.earth import omega_ie_n
+from aligner.errors import HeadingUnavailableWarning
 from aligner.fine import AlignConfig, Aiding, align
 from sim.scenario import load_scenario, simulate
 
@@ -28,7 +29,7 @@ def test_magnetic_heading_covariance_follows_the_tilt():
         decl = r.truth.declination_rad + declination_error_for(sc, seed)
         aid = Aiding(magnetometer=True, declination=decl, mag_hard_iron=tuple(r.truth.hard_iron))
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+            warnings.simplefilter("ignore", HeadingUnavailableWarning)
             est = align(r.imu, r.truth.site, sc.sensor_model(), AlignConfig(), aid)
         eps = attitude_error(est.C_b_n, r.truth.C_b_n[-1])
         P = est.P[0:3, 0:3]
@@ -76,7 +77,7 @@ def test_the_gyro_biases_carry_the_heading_error_the_tilt_gives_the_compass(meth
         r = simulate(sc, seed, randomize_biases=True, duration_s=60.0)
         aid = Aiding(magnetometer=True, declination=r.truth.declination_rad, mag_hard_iron=tuple(r.truth.hard_iron))
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+            warnings.simplefilter("ignore", HeadingUnavailableWarning)
             est = align(r.imu, r.truth.site, model, AlignConfig(method=method), aid)
         C = r.truth.C_b_n[-1]
         u = C.T @ skew(omega_ie_n(r.truth.site.lat)) @ np.array([0.0, 0.0, 1.0])
@@ -102,7 +103,7 @@ def test_after_a_turn_the_compass_heading_stands(tmp_path):
         r = simulate(sc, seed, randomize_biases=True)
         aid = Aiding(magnetometer=True, declination=r.truth.declination_rad, mag_hard_iron=tuple(r.truth.hard_iron))
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+            warnings.simplefilter("ignore", HeadingUnavailableWarning)
             est = align(r.imu, r.truth.site, sc.sensor_model(), AlignConfig(method="proposed"), aid, chunk_s=1.0)
         assert any("changed orientation" in w for w in est.warnings)
         dy = (est.euler[2] - r.truth.euler_rad[-1][2] + np.pi) % (2 * np.pi) - np.pi

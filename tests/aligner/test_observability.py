@@ -11,6 +11,7 @@ from aligner import units as u
 from aligner.attitude import attitude_error, euler_to_dcm
 from aligner.coarse import CoarseResult, heading_check
 from aligner.earth import omega_ie_n
+from aligner.errors import HeadingUnavailableWarning
 from aligner.fine import Aiding, AlignConfig, align
 from aligner.kalman import chi2_ppf
 from aligner.observability import report
@@ -108,7 +109,7 @@ def _property_run(prof, method, seed):
     sens = load_sensor_profile(prof)
     r = simulate(sc, seed, randomize_biases=True, sensor=sens)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore", HeadingUnavailableWarning)
         est = align(r.imu, r.truth.site, sens, AlignConfig(method=method), Aiding(zupt=True, position=True))
     tr = r.truth
     vals = [a.value for a in est.accel_bias + est.gyro_bias]

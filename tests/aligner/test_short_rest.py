@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from aligner.attitude import attitude_error
-from aligner.errors import NoDataError
+from aligner.errors import HeadingUnavailableWarning, NoDataError
 from aligner.fine import AlignConfig, Aiding, Aligner
 from aligner.service.config import load_convergence
 from aligner.service.session import Session, SessionOptions
@@ -17,7 +17,7 @@ from sim.scenario import load_scenario, scenario_from_dict, simulate
 def _finalize(sc, r, n, method):
     al = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(method=method), Aiding())
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore", HeadingUnavailableWarning)
         for i0 in range(0, n, 200):
             al.feed(r.imu[i0:min(i0 + 200, n)])
         return al.finalize()
@@ -60,7 +60,7 @@ def test_a_vehicle_that_drives_off_after_ten_seconds_gets_the_rest_before():
     s = Session(r.truth.site, sc.sensor_model(), Aiding(), SessionOptions(), load_convergence(sc.sensor))
     doc = None
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore", HeadingUnavailableWarning)
         for i0 in range(0, len(r.imu), 10):
             doc = s.feed(r.imu[i0:i0 + 10]) or doc
     doc = doc or s.finish()

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from aligner import magnetic
-from aligner.errors import BadInputError, NoDataError
+from aligner.errors import BadInputError, HeadingUnavailableWarning, NoDataError
 from aligner.attitude import attitude_error
 from aligner.fine import AlignConfig, Aiding, Aligner, align
 from aligner.strapdown import Intervals
@@ -27,7 +27,7 @@ def _setup(name="mems", seed=0, duration_s=None):
 def test_batches_of_any_size_give_the_whole_array_result(method):
     sc, r, aid = _setup()
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore", HeadingUnavailableWarning)
         whole = align(r.imu, r.truth.site, sc.sensor_model(), AlignConfig(method=method), aid)
         chunked = align(r.imu, r.truth.site, sc.sensor_model(), AlignConfig(method=method), aid, chunk_s=0.737)
     assert np.allclose(whole.C_b_n, chunked.C_b_n, atol=1e-9)
@@ -48,7 +48,7 @@ def test_batches_of_one_to_four_samples_give_the_whole_array_result(method):
     r = simulate(sc, 1, duration_s=230.0)
     cfg = AlignConfig(method=method, coarse_s=20.0)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore", HeadingUnavailableWarning)
         whole = align(r.imu, r.truth.site, sc.sensor_model(), cfg)
         al = Aligner(r.truth.site, sc.sensor_model(), cfg)
         sizes = np.random.default_rng(3).integers(1, 5, len(r.imu))
@@ -72,7 +72,7 @@ def test_estimate_can_be_read_during_the_run():
     al = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(), aid)
     assert al.estimate().phase == "waiting"
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore", HeadingUnavailableWarning)
         al.feed(r.imu[:400])  # 1 s: still collecting the coarse window
         assert al.estimate().phase == "coarse" and al.estimate().C_b_n is None
         al.feed(r.imu[400:20000])  # 50 s
@@ -89,7 +89,7 @@ def test_bad_input_is_refused_with_the_reason():
     sc, r, aid = _setup(duration_s=20.0)
     al = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(), aid)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore", HeadingUnavailableWarning)
         al.feed(r.imu[:400])
         with pytest.raises(BadInputError, match="not after the previous"):
             al.feed(r.imu[200:600])
@@ -139,7 +139,7 @@ def test_coarsened_stored_rest_gives_the_same_second_pass(method, monkeypatch):
     def run(keep_s):
         monkeypatch.setattr(Aligner, "KEEP_FULL_S", keep_s)
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+            warnings.simplefilter("ignore", HeadingUnavailableWarning)
             a = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(method=method), aid)
             for i in range(0, len(r.imu), 50):  # 0.5 s per feed, as a live link
                 a.feed(r.imu[i:i + 50])
@@ -175,7 +175,7 @@ def test_the_running_estimate_after_a_turn_is_the_honest_re_run(method):
         r = simulate(sc, seed, duration_s=450.0, randomize_biases=True)
         al = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(method=method), Aiding())
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+            warnings.simplefilter("ignore", HeadingUnavailableWarning)
             for i0 in range(0, len(r.imu), 1000):
                 al.feed(r.imu[i0:i0 + 1000])
                 if 310.0 < r.imu.t[min(i0 + 999, len(r.imu) - 1)] < 330.0:
@@ -217,7 +217,7 @@ def test_the_joint_solve_over_many_motions_is_the_dense_least_squares():
     sc = load_scenario("two-position")
     r = simulate(sc, 0, duration_s=400.0)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore", HeadingUnavailableWarning)
         a = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(method="proposed"), Aiding(zupt=True, position=True))
         for i in range(0, len(r.imu), 100):
             a.feed(r.imu[i:i + 100])

@@ -68,7 +68,7 @@ def _spoil(rng, t, gyro, accel):
     return t, gyro, accel
 
 
-@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # (the 1e308 batches overflow in the norms)
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")  # (the 1e308 batches overflow in the norms)
 def test_the_quick_path_refuses_exactly_what_the_exact_checks_refuse():
     rng = np.random.default_rng(11)
     seen = set()

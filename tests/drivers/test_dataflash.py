@@ -1,6 +1,5 @@
 """ArduPilot DataFlash (.bin): the sim writer, read back by pymavlink and by read_dataflash."""
 
-import time
 
 import numpy as np
 import pytest
@@ -93,11 +92,13 @@ def test_messages_are_interleaved_in_time_order(tmp_path):
     assert seen[:4] == [(5000, "IMU"), (5000, "IMU"), (5000, "MAG"), (5000, "MAG")]
 
 
-def test_writing_60k_samples_is_fast(tmp_path):
+def test_writing_60k_samples_is_vectorized(tmp_path, python_calls):
     b = _batch(60000, rate=400.0)
-    t0 = time.perf_counter()
-    info = write_dataflash(tmp_path / "big.bin", b)
-    assert time.perf_counter() - t0 < 1.0
+    write_dataflash(tmp_path / "warm.bin", _batch(100, rate=400.0))  # (imports outside the count)
+    info = {}
+    short = python_calls(lambda: write_dataflash(tmp_path / "short.bin", _batch(6000, rate=400.0)))
+    calls = python_calls(lambda: info.update(write_dataflash(tmp_path / "big.bin", b)))
+    assert calls <= short + 20, (short, calls)  # no Python call per sample
     assert info["bytes"] == 89 * 3 + 60000 * (3 + 33) + 60000 * (3 + 21)
 
 

@@ -15,6 +15,10 @@ from drivers.links import MavLink, load_key, mavlink2, parse_url
 
 KEY = bytes(range(32))
 
+#: a datagram's stamp is the kernel's real-time receive time moved onto the monotonic
+#: clock; the move can put it up to a thread switch early
+_STAMP_S = 0.01
+
 
 def _free_port(kind=socket.SOCK_DGRAM):
     s = socket.socket(socket.AF_INET, kind)
@@ -364,17 +368,18 @@ def test_udp_reader_thread_batches_but_keeps_the_kernel_arrival_time():
         await asyncio.sleep(0.05)
         t_sent = time.monotonic()
         tx.sendto(_hr(1).pack(enc), ("127.0.0.1", port))  # waits in the kernel through the pause
+        t_queued = time.monotonic()  # (loopback: in the receiving socket once sendto returns)
         got = await _collect(link, 2, timeout=3.0)
         t_got = time.monotonic()
         tx.close()
         await link.close()
-        return got, t_sent, t_got
+        return got, t_sent, t_queued, t_got
 
-    got, t_sent, t_got = asyncio.run(main())
+    got, t_sent, t_queued, t_got = asyncio.run(main())
     assert [m.time_usec for _, m in got] == [0, 1000]
     t_arr = got[1][0]
-    assert t_got - t_sent > 0.2  # it was read after the pause ...
-    assert -0.005 < t_arr - t_sent < 0.05  # ... and stamped when it arrived
+    assert t_got - t_sent > 0.2  # it was read after the pause (a sleep is never short) ...
+    assert t_sent - _STAMP_S <= t_arr <= t_queued  # ... and stamped when it arrived
 
 
 def test_udp_drain_hands_over_at_once_and_backlog_counts_what_waits():
@@ -415,8 +420,8 @@ def test_udp_drain_from_the_kernel_takes_what_the_reader_thread_has_not_read_in_
             await asyncio.sleep(0.005)
         t_sent = []
         for k in (1, 2, 3):
-            t_sent.append(time.monotonic())
             tx.sendto(_hr(k).pack(enc), ("127.0.0.1", port))
+            t_sent.append(time.monotonic())  # (loopback: queued once sendto returns)
             await asyncio.sleep(0.03)
         plain = link.drain()  # what the thread has read only: #0
         n = link.drain(kernel=True)
@@ -430,8 +435,10 @@ def test_udp_drain_from_the_kernel_takes_what_the_reader_thread_has_not_read_in_
     plain, n, got, t_sent, later = asyncio.run(main())
     assert plain == 1 and n == 3 and later == 0
     assert [m.time_usec for _, m in got] == [0, 1000, 2000, 3000]
-    for (t_arr, _), ts in zip(got[1:], t_sent):
-        assert -0.005 < t_arr - ts < 0.02  # stamped when it arrived, 30 ms apart
+    # stamped when it arrived: each after the one before was sent, and by its own sendto's
+    # return (the three were read in one round, so a read-time stamp would be one time)
+    t_arr = [t for t, _ in got[1:]]
+    assert t_arr[0] <= t_sent[0] and t_sent[0] < t_arr[1] <= t_sent[1] and t_sent[1] < t_arr[2] <= t_sent[2]
 
 
 def test_udp_datagrams_that_arrive_as_the_link_closes_are_still_handed_over():

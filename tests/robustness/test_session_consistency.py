@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from aligner.errors import HeadingUnavailableWarning
 from aligner.fine import Aiding, Aligner
 from aligner.service.config import load_convergence
 from aligner.service.result import STATUS_EXIT
@@ -26,7 +27,7 @@ def _session(sc, r, sensor=None, feed=True):
                 load_convergence("tactical"))
     if feed:
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+            warnings.simplefilter("ignore", HeadingUnavailableWarning)
             for i0 in range(0, len(r.imu), 100):
                 s.feed(r.imu[i0:i0 + 100])
     return s

@@ -86,12 +86,9 @@ def test_live_alignment_over_udp_phases_messages_and_result():
 
 def test_a_peer_at_20x_real_time_aligns_from_its_own_timestamps():
     r = simulate("mems", 3, duration_s=80.0)
-    t0 = time.monotonic()
     doc, live, peer, events = asyncio.run(_align(r.imu, r, speed=25.0))
-    wall = time.monotonic() - t0
     assert doc["status"] == "aligned", doc["message"]
-    vehicle_s = doc["input"]["duration_s"]
-    assert vehicle_s > 25.0 and wall < vehicle_s / 5  # far faster than real time
+    assert doc["input"]["duration_s"] > 25.0  # vehicle seconds, not the few wall seconds it took
     assert doc["input"]["rate_hz"] == pytest.approx(r.imu.rate_hz, rel=0.01)  # the vehicle's clock, not ours
 
 

@@ -1,6 +1,5 @@
 """Scenario files against shared/scenarios.md, config errors, and the simulation."""
 
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -399,17 +398,13 @@ def test_mems_magnetometer_and_declination():
     assert load_scenario("mems").n_samples == 48000
 
 
-def test_paper_is_fast_enough():
+def test_simulation_is_vectorized_over_the_samples(python_calls):
+    """600 s at 100 Hz costs no more Python calls than 60 s: no loop per sample."""
     sc = load_scenario("paper")
-    simulate(sc, seed=0)
-    best = min(_timed(lambda: simulate(sc, seed=1)) for _ in range(3))
-    assert best < 0.5, f"600 s at 100 Hz took {best:.3f} s"
-
-
-def _timed(f):
-    t0 = time.perf_counter()
-    f()
-    return time.perf_counter() - t0
+    simulate(sc, seed=0, duration_s=60.0)  # (imports and caches outside the count)
+    short = python_calls(lambda: simulate(sc, seed=1, duration_s=60.0))
+    full = python_calls(lambda: simulate(sc, seed=1))
+    assert full <= short + 50, (short, full)
 
 
 def test_bad_simulate_arguments():

@@ -5,7 +5,6 @@ import os
 os.environ.setdefault("MAVLINK20", "1")
 
 import struct  # noqa: E402
-import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -136,11 +135,14 @@ def test_bad_message(tmp_path):
         write_tlog(tmp_path / "x.tlog", b, "ATTITUDE")
 
 
-def test_sixty_thousand_samples_in_a_few_seconds(tmp_path):
+def test_sixty_thousand_samples_at_a_bounded_cost_each(tmp_path, python_calls):
+    """Each message is packed by pymavlink (a few Python calls per sample); the cost per
+    sample stays bounded and grows linearly, not with the log's length."""
     b = simulate("paper", seed=0).imu  # 600 s at 100 Hz
     assert len(b) == 60000
-    t0 = time.perf_counter()
-    stats = write_tlog(tmp_path / "big.tlog", b)
-    dt = time.perf_counter() - t0
+    stats = {}
+    small = python_calls(lambda: write_tlog(tmp_path / "small.tlog", b[:6000]))
+    big = python_calls(lambda: stats.update(write_tlog(tmp_path / "big.tlog", b)))
     assert stats["imu"] == 60000 and stats["heartbeat"] == 601
-    assert dt < 5.0, f"{dt:.2f} s"
+    assert big < 15 * 60000, big  # (about 11 calls a sample: the pack and the write)
+    assert big < 10.5 * small, (small, big)  # linear in the samples
