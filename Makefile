@@ -1,11 +1,12 @@
 # make demo: the main job (emulated vehicle + live aligner + dashboard; ARGS="--headless" for JSON lines).
-# make test: the whole suite. Both build or reuse .venv from pyproject.toml.
+# make test: the whole suite (what CI runs); make test-fast: all but the tests marked slow
+# (under a minute, the loop while editing). All build or reuse .venv from pyproject.toml.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test demo clean
+.PHONY: setup test test-fast demo clean
 
 setup: $(STAMP)
 
@@ -15,8 +16,12 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[test]'
 	@touch $(STAMP)
 
+# --dist loadfile: a file's tests share their module-level fixtures and simulations
 test: setup
-	$(BIN)/python -m pytest -n 2 --dist loadgroup tests
+	$(BIN)/python -m pytest -n 2 --dist loadfile tests
+
+test-fast: setup
+	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not slow" tests
 
 demo: setup
 	$(BIN)/aligner demo $(ARGS)

@@ -7,6 +7,8 @@ import pytest
 from aligner import units as u
 from _runs import SEEDS, errors, euler_error, run, single_position_prediction
 
+pytestmark = pytest.mark.slow
+
 METHODS = ["conventional", "proposed"]
 Z_MAX = 3.5
 

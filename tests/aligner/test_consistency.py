@@ -13,6 +13,8 @@ from scipy.stats import chi2
 
 from _runs import SEEDS, errors, run
 
+pytestmark = pytest.mark.slow
+
 
 def nees(est, truth):
     eps, ba, bg = errors(est, truth)

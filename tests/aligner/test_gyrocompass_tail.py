@@ -10,6 +10,7 @@ moments over many draws those the report claims.
 """
 
 import numpy as np
+import pytest
 
 from aligner import units as u
 from aligner.attitude import attitude_error, euler_to_dcm
@@ -50,6 +51,7 @@ def test_the_heading_is_the_exact_gyrocompass_relation_and_the_bias_follows_it()
         assert abs((C @ b_g)[1]) < 1e-3 * u.DPH  # Dg_E = 0 at the report
 
 
+@pytest.mark.slow
 def test_printed_covariance_is_the_error_made_over_the_prior():
     rng = np.random.default_rng(11)
     z2, nees, lin_z2 = [], [], []
@@ -104,6 +106,7 @@ def _align_with_gyro_bias(Dg_dph, seconds=120.0):
     return est, r.truth
 
 
+@pytest.mark.slow
 def test_a_bias_that_cancels_most_of_earth_rate_withholds_the_heading():
     # north gyro bias -9.5 deg/h against 12.4 deg/h: the heading is about 30 deg wide
     est, _ = _align_with_gyro_bias([-9.5, 1.0, 0.5])
@@ -143,6 +146,7 @@ def test_a_gyro_axis_that_only_bends_with_the_heading_is_not_reported():
     assert np.sqrt(Pn[7, 7]) < 0.7 * SIG_G  # the ratio test alone would call it observable
 
 
+@pytest.mark.slow
 def test_no_heading_leaves_the_gyro_biases_known_only_up_to_earth_rate_turned():
     # self-tactical seed 299 (biases drawn from the prior): a 3.3-sigma gyro bias makes the
     # measured horizontal rate 23 deg/h, beyond Earth rate, and the coarse check refuses
@@ -188,6 +192,7 @@ def test_no_heading_keeps_what_a_mems_gyro_bias_is_known_to():
     assert np.max(np.abs(z)) < 3.5 and np.sqrt(np.mean(z**2)) < 1.5, np.round(z, 2)
 
 
+@pytest.mark.slow
 def test_a_gyro_axis_along_north_only_at_the_reported_heading_is_not_reported():
     # judged at the reported heading alone, a body axis came out along north (and its
     # bias observable) just when that heading was about two of its sigmas off: on

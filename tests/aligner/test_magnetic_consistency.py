@@ -17,6 +17,7 @@ from aligner.fine import AlignConfig, Aiding, align
 from sim.scenario import load_scenario, simulate
 
 
+@pytest.mark.slow
 def test_magnetic_heading_covariance_follows_the_tilt():
     from aligner.service.bench import declination_error_for
 
@@ -44,6 +45,7 @@ def test_magnetic_heading_covariance_follows_the_tilt():
     assert np.max(np.abs(z)) < 3.5 and np.sqrt(np.mean(np.square(z))) < 1.5
 
 
+@pytest.mark.slow
 def test_the_conventional_vertical_gyro_bias_is_not_pulled_by_the_moving_tilt():
     # the 15-state filter's tilt converges during the run; a magnetometer levelled with that
     # moving tilt moves the measured heading by tan(dip) per radian of it, which reads as
@@ -60,6 +62,7 @@ def test_the_conventional_vertical_gyro_bias_is_not_pulled_by_the_moving_tilt():
     assert np.max(np.abs(z)) < 3.0 and np.sqrt(np.mean(z**2)) < 1.4, np.round(z, 2)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["proposed", "conventional"])
 def test_the_gyro_biases_carry_the_heading_error_the_tilt_gives_the_compass(method):
     # a gyro bias read at rest is the mean rate less Earth rate at the reported attitude, so

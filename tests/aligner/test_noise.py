@@ -45,6 +45,7 @@ def test_allan_is_allantools_overlapping_adev_and_its_interval():
         assert lo[i] == pytest.approx(lo_ref, rel=1e-9) and hi[i] == pytest.approx(hi_ref, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_simulator_white_noise_arw_and_vrw_inside_their_intervals():
     rate, n = 100.0, 60_000
     arw, vrw = 0.05 * u.ARW_DEG_RTH, 50.0 * u.VRW_UG_RTHZ
@@ -91,6 +92,7 @@ def _gm_avar(tau, sigma, tc):
     return 2.0 * sigma**2 * tc / tau * (1.0 - (3.0 - 4.0 * np.exp(-r) + np.exp(-2.0 * r)) / (2.0 * r))
 
 
+@pytest.mark.slow
 def test_bias_instability_of_gauss_markov_flicker_inside_its_interval():
     rate, n, arw, sigma = 20.0, 72_000, 1e-4, 1e-5
     tcs = 0.05 * 4.0 ** np.arange(10)

@@ -119,6 +119,7 @@ def _property_run(prof, method, seed):
     return est, err, printed
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("prof", ["tactical", "industrial-mems"])
 def test_printed_components_are_within_their_sigmas_at_any_heading_attitude_and_latitude(prof):
     # 2 methods x 10 seeds per profile. Every printed component within 4 sigmas; the NEES

@@ -23,6 +23,7 @@ def _finalize(sc, r, n, method):
         return al.finalize()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["proposed", "conventional"])
 def test_a_short_rest_is_aligned_with_the_sigmas_it_allows(method):
     sc = load_scenario("mems")  # noise-limited gyro biases: their sigmas show the span

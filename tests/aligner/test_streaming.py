@@ -23,6 +23,7 @@ def _setup(name="mems", seed=0, duration_s=None):
     return sc, r, aid
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["conventional", "proposed"])
 def test_batches_of_any_size_give_the_whole_array_result(method):
     sc, r, aid = _setup()
@@ -38,6 +39,7 @@ def test_batches_of_any_size_give_the_whole_array_result(method):
             assert a.value == pytest.approx(b.value, rel=1e-6, abs=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["conventional", "proposed"])
 def test_batches_of_one_to_four_samples_give_the_whole_array_result(method):
     """A feed of a sample or two completes no detector window and no filter interval
@@ -125,6 +127,7 @@ def test_increments_and_rates_are_the_same_input():
         ImuBatch.from_increments([1.0, 1.0], np.zeros((2, 3)), np.zeros((2, 3)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["conventional", "proposed"])
 def test_coarsened_stored_rest_gives_the_same_second_pass(method, monkeypatch):
     """A long stream's stored rest is merged into 1-s intervals (memory flat in the
@@ -163,6 +166,7 @@ def test_coarsened_stored_rest_gives_the_same_second_pass(method, monkeypatch):
             assert y.sigma * (1.0 - 5e-3) <= x.sigma < 1.1 * y.sigma
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["conventional", "proposed"])
 def test_the_running_estimate_after_a_turn_is_the_honest_re_run(method):
     """two-position with prior-drawn biases (seeds 22 and 48: the first orientation's

@@ -217,6 +217,7 @@ def test_bin_extension_in_either_case_and_content_sniffing(tmp_path):
 # --------------------------------------------------------------------------- replay
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["conventional", "proposed"])
 def test_replay_two_position_bin(tmp_path, two_position, method):
     sc, r = two_position

@@ -147,6 +147,7 @@ def test_serial_over_a_pseudo_terminal():
     _check_scaling(msgs)
 
 
+@pytest.mark.slow
 def test_serial_stream_at_1khz_is_read_in_pauses_and_loses_nothing():
     """Between reads of a serial device the link pauses (bytes gather in the kernel, one
     wake per pause instead of one per frame): a 1 kHz stream of 2000 frames over a
@@ -195,6 +196,7 @@ def test_serial_stream_at_1khz_is_read_in_pauses_and_loses_nothing():
     assert len(reads) < 1000  # (2000 frames over 2 s in 10-ms pauses: about 200 reads)
 
 
+@pytest.mark.slow
 def test_tcp_stream_at_1khz_is_read_in_pauses_and_loses_nothing():
     """The same over TCP, from a sender that makes a segment of every frame (TCP_NODELAY):
     the link pauses reading after each segment it takes, and 2000 frames at 1 kHz still

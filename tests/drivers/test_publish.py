@@ -32,6 +32,7 @@ def doc(tmp_path_factory):
     return replay(p, Site(s["lat_deg"], s["lon_deg"], s["alt_m"]), load_sensor_profile("tactical"))
 
 
+@pytest.mark.slow
 def test_result_messages_match_the_result(doc):
     assert doc["status"] == "aligned"
     got = {m.get_type(): m for m in _roundtrip(publish.result_messages(doc, 123_000_000))}

@@ -31,6 +31,7 @@ def _px4_attitude_before(log, t):
     return np.rad2deg(np.mean(r[sel])), np.rad2deg(np.mean(p[sel]))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["proposed", "conventional"])
 def test_px4_bench_sample_levels_like_px4(method):
     path = _data("px4-bench-sample.ulg")
@@ -190,6 +191,7 @@ def test_bad_csv_is_one_sentence(tmp_path, text, err):
     assert "\n" not in str(e.value) and str(p) in str(e.value)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["broad-28-stationary-magnet.mat", "xio-fusion-sensor-data.csv"])
 def test_cli_replays_broad_and_xio_end_to_end(name):
     env = {k: v for k, v in os.environ.items() if not k.startswith("ALIGNER_")}

@@ -8,6 +8,8 @@ from aligner.service.replay import ReplayOptions, replay
 from sim.scenario import load_scenario, simulate
 from sim.tlog import write_tlog
 
+pytestmark = pytest.mark.slow
+
 
 def _replay(tmp_path, name, message, seed=0, **opts):
     sc = load_scenario(name)

@@ -14,6 +14,8 @@ from sim.vehicle import Vehicle, VehicleOptions
 
 from ._harness import free_port
 
+pytestmark = pytest.mark.slow
+
 
 async def _align(vehicle, port, **opts):
     sc = load_scenario("mems")

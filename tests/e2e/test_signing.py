@@ -13,6 +13,8 @@ from sim.vehicle import Vehicle, VehicleOptions
 
 from ._harness import free_port
 
+pytestmark = pytest.mark.slow
+
 KEY = bytes(range(32))
 
 

@@ -26,6 +26,8 @@ from aligner.service.status import PHASES
 
 from ._harness import check_vehicle_got_the_result, run_pair
 
+pytestmark = pytest.mark.slow
+
 Z_BIAS = 3.5  # as the core's paper test: 3.5 sigma per value
 
 

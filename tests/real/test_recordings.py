@@ -54,6 +54,8 @@ from sim.shared_data import shared_data
 
 from . import _independent as ind
 
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[2]
 DATA = shared_data()
 N_SIGMA = 4.0

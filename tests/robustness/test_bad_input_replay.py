@@ -14,6 +14,8 @@ from aligner.service.replay import ReplayOptions, replay
 from sim.scenario import load_scenario, simulate
 from sim.tlog import write_tlog
 
+pytestmark = pytest.mark.slow
+
 SC = load_scenario("mems")
 SITE = Site(34.35, 58.68, 1100.0)
 

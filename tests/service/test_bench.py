@@ -11,6 +11,8 @@ import pytest
 from aligner.fine import AlignConfig
 from aligner.service.bench import METHODS, SCHEMA, STATES, add_parser, cmd_bench
 
+pytestmark = pytest.mark.slow
+
 
 def _pos(x):
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0

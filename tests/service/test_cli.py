@@ -2,9 +2,12 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from aligner.service.cli import main
 
 
+@pytest.mark.slow
 def test_paper_json_schema_and_numbers(tmp_path):
     out = tmp_path / "paper.json"
     assert main(["paper", "--seed", "1", "--json", str(out)]) == 0
@@ -30,6 +33,7 @@ def test_demo_runs_offline(capsys):
     assert "magnetometer" in out and "unobservable" in out
 
 
+@pytest.mark.slow
 def test_user_mistakes_give_one_sentence_and_an_exit_code():
     p = subprocess.run([sys.executable, "-m", "aligner", "demo", "--scenario", "no-such"], capture_output=True, text=True)
     assert p.returncode == 4
@@ -55,6 +59,7 @@ def test_replay_with_a_named_site_and_bad_site_names(tmp_path):
     assert pr.returncode == 4 and "give the site" in pr.stderr
 
 
+@pytest.mark.slow
 def test_aligner_sim_writes_a_log_and_refuses_an_unknown_scenario(tmp_path):
     out = tmp_path / "v.tlog"
     pr = subprocess.run([sys.executable, "-m", "aligner", "sim", "--scenario", "mems", "--out", str(out),

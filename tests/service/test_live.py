@@ -21,6 +21,8 @@ from sim.scenario import load_scenario, simulate
 
 from ._peer import Peer, free_port
 
+pytestmark = pytest.mark.slow
+
 
 def _site(r):
     return r.truth.site
