@@ -11,9 +11,6 @@ import pytest
 from aligner.fine import AlignConfig
 from aligner.service.bench import METHODS, SCHEMA, STATES, add_parser, cmd_bench
 
-pytestmark = pytest.mark.slow
-
-
 def _pos(x):
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x > 0
 
@@ -22,9 +19,9 @@ def _nonneg(x):
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0
 
 
-# one worker runs this module, so the quick bench (the fixture) runs once per suite, not
-# once per xdist worker (make test: --dist loadgroup)
-pytestmark = pytest.mark.xdist_group("bench")
+# one worker runs this module (make test: --dist loadfile), so the quick bench (the
+# module fixture) runs once per suite, not once per xdist worker
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
