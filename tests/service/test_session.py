@@ -40,6 +40,7 @@ def _run(name, seed=0, batch=None, chunk_s=0.1, conv=None, **opts):
     return doc, r, phases, trace
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("early_stop", [True, False])
 def test_paper_early_stop_ends_once_converged(early_stop):
     doc, r, phases, trace = _run("paper", early_stop=early_stop)
@@ -61,6 +62,7 @@ def test_paper_early_stop_ends_once_converged(early_stop):
     assert all(e is not None and np.isfinite(e) for _, e, _ in trace[10:])
 
 
+@pytest.mark.slow
 def test_one_position_tactical_heading_does_not_stop_early_and_says_why():
     doc, r, _, _ = _run("self-tactical")
     assert doc["status"] == "aligned" and doc["input"]["fine_s"] == pytest.approx(570.0, abs=0.2)
@@ -124,6 +126,7 @@ def test_a_diverged_filter_prints_no_attitude():
     assert doc["attitude"] is None and doc["consistency"]["nis"] > 100
 
 
+@pytest.mark.slow
 def test_the_stop_after_a_turn_does_not_depend_on_how_the_samples_were_batched():
     # after the turn the running estimate is a re-run at fixed rests (5 s x 2^k); the
     # trend that decides "settled" is taken between estimates, not between checks, so a
