@@ -16,12 +16,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[test]'
 	@touch $(STAMP)
 
-# --dist loadfile: a file's tests share their module-level fixtures and simulations
+# --dist loadgroup: tests spread one by one, except a group (pytest.mark.xdist_group) that
+# shares an expensive module fixture and runs on one worker (the quick bench in test_bench)
 test: setup
-	$(BIN)/python -m pytest -n 2 --dist loadfile tests
+	$(BIN)/python -m pytest -n 2 --dist loadgroup tests
 
 test-fast: setup
-	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not slow" tests
+	$(BIN)/python -m pytest -n 2 --dist loadgroup -m "not slow" tests
 
 demo: setup
 	$(BIN)/aligner demo $(ARGS)

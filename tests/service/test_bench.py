@@ -19,9 +19,9 @@ def _nonneg(x):
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0
 
 
-# one worker runs this module (make test: --dist loadfile), so the quick bench (the
+# one worker runs this module (make test: --dist loadgroup), so the quick bench (the
 # module fixture) runs once per suite, not once per xdist worker
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("bench")]
 
 
 @pytest.fixture(scope="module")
