@@ -28,7 +28,9 @@ def _site(r):
     return r.truth.site
 
 
-async def _align(batch, r, speed=20.0, daemon=False, run_for_s=None, stop_reason="SIGTERM", results=None, **opts):
+async def _align(batch, r, speed=20.0, daemon=False, stop_on=None, stop_reason="SIGTERM", results=None, **opts):
+    """Align ``batch`` sent by a Peer; stop once ``results`` results are in, or once
+    ``stop_on(events)`` holds (both bounded: 60 s), else at the end of the data."""
     port = free_port()
     events = []
     sc_sensor = load_scenario("mems")
@@ -44,8 +46,10 @@ async def _align(batch, r, speed=20.0, daemon=False, run_for_s=None, stop_reason
         while len(live.results) < results and time.monotonic() < t_end and not run.done():
             await asyncio.sleep(0.05)
         live.stop(stop_reason)
-    elif run_for_s is not None:
-        await asyncio.sleep(run_for_s)
+    elif stop_on is not None:
+        t_end = time.monotonic() + 60.0
+        while not stop_on(events) and time.monotonic() < t_end and not run.done():
+            await asyncio.sleep(0.05)
         live.stop(stop_reason)
     doc = await asyncio.wait_for(run, 60)
     ptask.cancel()
@@ -97,8 +101,11 @@ def test_a_peer_at_20x_real_time_aligns_from_its_own_timestamps():
 @pytest.mark.parametrize("reason, code", [("SIGTERM", 143), ("quit", 130)])
 def test_sigterm_or_q_in_fine_alignment_writes_a_partial_result(reason, code):
     r = simulate("mems", 1, duration_s=200.0)
-    doc, live, peer, events = asyncio.run(_align(r.imu, r, speed=10.0, run_for_s=3.0, stop_reason=reason,
-                                                 early_stop=False))
+    def fine_with_an_attitude(events):
+        return any(e["event"] == "status" and e["phase"] == "fine" and e["attitude"] for e in events)
+
+    doc, live, peer, events = asyncio.run(_align(r.imu, r, speed=10.0, stop_on=fine_with_an_attitude,
+                                                 stop_reason=reason, early_stop=False))
     assert doc["interrupted"] == reason and exit_code(doc, live) == code
     assert doc["attitude"] is not None and f"interrupted ({reason})" in doc["message"]
     assert any(e["event"] == "phase" and e["phase"] == "fine" for e in events)  # it was in fine alignment
