@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from aligner import magnetic
-from aligner.errors import BadInputError, NoDataError
+from aligner.errors import BadInputError, HeadingUnavailableWarning, NoDataError
 from aligner.attitude import attitude_error
 from aligner.fine import AlignConfig, Aiding, Aligner, align
 from aligner.strapdown import Intervals
@@ -23,11 +23,12 @@ def _setup(name="mems", seed=0, duration_s=None):
     return sc, r, aid
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["conventional", "proposed"])
 def test_batches_of_any_size_give_the_whole_array_result(method):
     sc, r, aid = _setup()
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore", HeadingUnavailableWarning)
         whole = align(r.imu, r.truth.site, sc.sensor_model(), AlignConfig(method=method), aid)
         chunked = align(r.imu, r.truth.site, sc.sensor_model(), AlignConfig(method=method), aid, chunk_s=0.737)
     assert np.allclose(whole.C_b_n, chunked.C_b_n, atol=1e-9)
@@ -38,6 +39,7 @@ def test_batches_of_any_size_give_the_whole_array_result(method):
             assert a.value == pytest.approx(b.value, rel=1e-6, abs=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["conventional", "proposed"])
 def test_batches_of_one_to_four_samples_give_the_whole_array_result(method):
     """A feed of a sample or two completes no detector window and no filter interval
@@ -48,7 +50,7 @@ def test_batches_of_one_to_four_samples_give_the_whole_array_result(method):
     r = simulate(sc, 1, duration_s=230.0)
     cfg = AlignConfig(method=method, coarse_s=20.0)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore", HeadingUnavailableWarning)
         whole = align(r.imu, r.truth.site, sc.sensor_model(), cfg)
         al = Aligner(r.truth.site, sc.sensor_model(), cfg)
         sizes = np.random.default_rng(3).integers(1, 5, len(r.imu))
@@ -72,7 +74,7 @@ def test_estimate_can_be_read_during_the_run():
     al = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(), aid)
     assert al.estimate().phase == "waiting"
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore", HeadingUnavailableWarning)
         al.feed(r.imu[:400])  # 1 s: still collecting the coarse window
         assert al.estimate().phase == "coarse" and al.estimate().C_b_n is None
         al.feed(r.imu[400:20000])  # 50 s
@@ -89,7 +91,7 @@ def test_bad_input_is_refused_with_the_reason():
     sc, r, aid = _setup(duration_s=20.0)
     al = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(), aid)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore", HeadingUnavailableWarning)
         al.feed(r.imu[:400])
         with pytest.raises(BadInputError, match="not after the previous"):
             al.feed(r.imu[200:600])
@@ -125,6 +127,7 @@ def test_increments_and_rates_are_the_same_input():
         ImuBatch.from_increments([1.0, 1.0], np.zeros((2, 3)), np.zeros((2, 3)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["conventional", "proposed"])
 def test_coarsened_stored_rest_gives_the_same_second_pass(method, monkeypatch):
     """A long stream's stored rest is merged into 1-s intervals (memory flat in the
@@ -139,7 +142,7 @@ def test_coarsened_stored_rest_gives_the_same_second_pass(method, monkeypatch):
     def run(keep_s):
         monkeypatch.setattr(Aligner, "KEEP_FULL_S", keep_s)
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+            warnings.simplefilter("ignore", HeadingUnavailableWarning)
             a = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(method=method), aid)
             for i in range(0, len(r.imu), 50):  # 0.5 s per feed, as a live link
                 a.feed(r.imu[i:i + 50])
@@ -163,6 +166,7 @@ def test_coarsened_stored_rest_gives_the_same_second_pass(method, monkeypatch):
             assert y.sigma * (1.0 - 5e-3) <= x.sigma < 1.1 * y.sigma
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["conventional", "proposed"])
 def test_the_running_estimate_after_a_turn_is_the_honest_re_run(method):
     """two-position with prior-drawn biases (seeds 22 and 48: the first orientation's
@@ -175,7 +179,7 @@ def test_the_running_estimate_after_a_turn_is_the_honest_re_run(method):
         r = simulate(sc, seed, duration_s=450.0, randomize_biases=True)
         al = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(method=method), Aiding())
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+            warnings.simplefilter("ignore", HeadingUnavailableWarning)
             for i0 in range(0, len(r.imu), 1000):
                 al.feed(r.imu[i0:i0 + 1000])
                 if 310.0 < r.imu.t[min(i0 + 999, len(r.imu) - 1)] < 330.0:
@@ -217,7 +221,7 @@ def test_the_joint_solve_over_many_motions_is_the_dense_least_squares():
     sc = load_scenario("two-position")
     r = simulate(sc, 0, duration_s=400.0)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore", HeadingUnavailableWarning)
         a = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(method="proposed"), Aiding(zupt=True, position=True))
         for i in range(0, len(r.imu), 100):
             a.feed(r.imu[i:i + 100])

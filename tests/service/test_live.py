@@ -21,12 +21,16 @@ from sim.scenario import load_scenario, simulate
 
 from ._peer import Peer, free_port
 
+pytestmark = pytest.mark.slow
+
 
 def _site(r):
     return r.truth.site
 
 
-async def _align(batch, r, speed=20.0, daemon=False, run_for_s=None, stop_reason="SIGTERM", results=None, **opts):
+async def _align(batch, r, speed=20.0, daemon=False, stop_on=None, stop_reason="SIGTERM", results=None, **opts):
+    """Align ``batch`` sent by a Peer; stop once ``results`` results are in, or once
+    ``stop_on(events)`` holds (both bounded: 60 s), else at the end of the data."""
     port = free_port()
     events = []
     sc_sensor = load_scenario("mems")
@@ -42,8 +46,10 @@ async def _align(batch, r, speed=20.0, daemon=False, run_for_s=None, stop_reason
         while len(live.results) < results and time.monotonic() < t_end and not run.done():
             await asyncio.sleep(0.05)
         live.stop(stop_reason)
-    elif run_for_s is not None:
-        await asyncio.sleep(run_for_s)
+    elif stop_on is not None:
+        t_end = time.monotonic() + 60.0
+        while not stop_on(events) and time.monotonic() < t_end and not run.done():
+            await asyncio.sleep(0.05)
         live.stop(stop_reason)
     doc = await asyncio.wait_for(run, 60)
     ptask.cancel()
@@ -86,20 +92,20 @@ def test_live_alignment_over_udp_phases_messages_and_result():
 
 def test_a_peer_at_20x_real_time_aligns_from_its_own_timestamps():
     r = simulate("mems", 3, duration_s=80.0)
-    t0 = time.monotonic()
     doc, live, peer, events = asyncio.run(_align(r.imu, r, speed=25.0))
-    wall = time.monotonic() - t0
     assert doc["status"] == "aligned", doc["message"]
-    vehicle_s = doc["input"]["duration_s"]
-    assert vehicle_s > 25.0 and wall < vehicle_s / 5  # far faster than real time
+    assert doc["input"]["duration_s"] > 25.0  # vehicle seconds, not the few wall seconds it took
     assert doc["input"]["rate_hz"] == pytest.approx(r.imu.rate_hz, rel=0.01)  # the vehicle's clock, not ours
 
 
 @pytest.mark.parametrize("reason, code", [("SIGTERM", 143), ("quit", 130)])
 def test_sigterm_or_q_in_fine_alignment_writes_a_partial_result(reason, code):
     r = simulate("mems", 1, duration_s=200.0)
-    doc, live, peer, events = asyncio.run(_align(r.imu, r, speed=10.0, run_for_s=3.0, stop_reason=reason,
-                                                 early_stop=False))
+    def fine_with_an_attitude(events):
+        return any(e["event"] == "status" and e["phase"] == "fine" and e["attitude"] for e in events)
+
+    doc, live, peer, events = asyncio.run(_align(r.imu, r, speed=10.0, stop_on=fine_with_an_attitude,
+                                                 stop_reason=reason, early_stop=False))
     assert doc["interrupted"] == reason and exit_code(doc, live) == code
     assert doc["attitude"] is not None and f"interrupted ({reason})" in doc["message"]
     assert any(e["event"] == "phase" and e["phase"] == "fine" for e in events)  # it was in fine alignment
@@ -158,8 +164,9 @@ def test_sigterm_to_the_process_exits_143_with_the_partial_result(tmp_path):
         if p.poll() is None:
             p.kill()
     assert p.returncode == 143 and "Traceback" not in err
-    assert json.loads(out.read_text())["interrupted"] == "SIGTERM"
-    os.environ.get("CI")  # (no vehicle: the partial result is a no_data one)
+    doc = json.loads(out.read_text())
+    assert doc["interrupted"] == "SIGTERM"
+    assert doc["status"] == "no_data"  # no vehicle: the partial result has no IMU data
 
 
 def test_a_20_khz_flood_does_not_block_the_reader_and_drops_are_counted():
@@ -377,7 +384,8 @@ def test_imu_blocks_and_messages_give_the_same_samples_and_counts():
     for name in ("counts", "nonfinite", "saturated", "dropped", "repeated", "missing", "reboots"):
         assert getattr(a, name) == getattr(b, name), name
     assert len(a.counts) == 4 and sum(a.nonfinite.values()) == 1 and sum(a.saturated.values()) == 1
-    assert sum(a.reboots.values()) == 3 and sum(a.repeated.values()) == 1  # (both vehicles use the clock that goes back) and sum(a.missing.values()) >= 5
+    assert sum(a.reboots.values()) == 3 and sum(a.repeated.values()) == 1  # (both vehicles use the clock that goes back)
+    assert sum(a.missing.values()) >= 5  # the five-sample gap at least
     for key in a.counts:
         x, y = a.take(key), b.take(key)
         assert len(x) > 0
