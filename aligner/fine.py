@@ -560,7 +560,7 @@ class Aligner:
             return False
         sigma_mag = float(np.hypot(a.mag_heading_sigma, self._mag_update_sigma))
         agreement = None
-        if cr.heading_source == "gyrocompass" and np.isfinite(cr.sigma[2]):
+        if self._gyro_heading_decides(cr):
             roll, pitch = level(f)
             psi_mag = magnetic_heading(mag_b, roll, pitch, a.declination)
             agreement = checks.heading_agreement(float(dcm_to_euler(cr.C_b_n)[2]), float(cr.sigma[2]), psi_mag,
@@ -576,6 +576,14 @@ class Aligner:
         m_n = euler_to_dcm(*level(f), 0.0) @ np.asarray(mag_b, dtype=float)
         self._field_seen = (float(np.linalg.norm(m_n)), float(np.arctan2(m_n[2], np.hypot(m_n[0], m_n[1]))))
         return True
+
+    #: a coarse gyrocompass heading checks an aid's heading only with a sigma below this: a
+    #: wider one is prior-limited (a tactical gyro's east bias against Earth rate), its
+    #: error far from Gaussian, and it must not veto a compass or a reference
+    AGREEMENT_MAX_SIGMA = np.deg2rad(5.0)
+
+    def _gyro_heading_decides(self, cr: CoarseResult) -> bool:
+        return cr.heading_source == "gyrocompass" and bool(cr.sigma[2] < self.AGREEMENT_MAX_SIGMA)
 
     def _field_disturbed(self, mag_b, C_level, turned=False) -> bool:
         """Whether one compass reading (tesla, body) is off the coarse window's field by
@@ -602,7 +610,7 @@ class Aligner:
 
         s, a = self.sensor, self.aiding
         T = buf.duration + self._dt_nominal
-        gyro = cr.heading_source == "gyrocompass" and np.isfinite(cr.sigma[2])
+        gyro = self._gyro_heading_decides(cr)
         try:
             rc = checks.reference_check(euler_to_dcm(*a.reference_rpy), buf.accel.mean(axis=0),
                                         np.asarray(a.reference_sigma, float), s.accel_bias_sigma, self.site.g,
