@@ -348,10 +348,15 @@ def read_defaults(path=None) -> dict[str, Any]:
     return {k: vals.get(k) for k in SCHEMA}
 
 
+#: the project's own variables that are not settings (the test data's location, read by
+#: sim.shared_data): never refused as unknown
+OTHER_ENV = ("ALIGNER_SHARED_DATA",)
+
+
 def _read_env(env: Mapping[str, str]) -> dict[str, tuple[Any, str]]:
     out = {}
     for name in sorted(env):
-        if not name.startswith(ENV_PREFIX) or name == ENV_CONFIG:
+        if not name.startswith(ENV_PREFIX) or name in (ENV_CONFIG, *OTHER_ENV):
             continue
         spec = _BY_ENV.get(name)
         if spec is None:
