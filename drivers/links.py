@@ -23,6 +23,7 @@ signed-only mode unsigned or wrongly signed input is refused and counted.
 from __future__ import annotations
 
 import asyncio
+import errno
 import hashlib
 import os
 import socket
@@ -79,6 +80,31 @@ def parse_url(url: str) -> Endpoint:
             raise ConfigError(f"connection string {url!r}: the baud rate must be a positive integer")
         return Endpoint("serial", device=dev, baud=int(baud) if baud else 115200)
     raise ConfigError(f"connection string {url!r} not understood: use udpin:, udpout:, tcp:, tcpin: or DEVICE[,BAUD]")
+
+
+def describe_link_error(endpoint: Endpoint, exc: OSError) -> str:
+    """One sentence for an error opening a link: what it is and what to do."""
+    code = getattr(exc, "errno", None)
+    if endpoint.kind == "serial":
+        dev = endpoint.device
+        if code == errno.ENOENT:
+            return f"no such device {dev}: check the cable and the name (ls /dev/ttyACM* /dev/ttyUSB* /dev/serial/by-id)"
+        if code in (errno.EACCES, errno.EPERM):
+            try:
+                import grp
+
+                group = grp.getgrgid(os.stat(dev).st_gid).gr_name
+            except (OSError, KeyError, ImportError):
+                group = "dialout"
+            return (f"permission denied on {dev}: join its group {group} (sudo usermod -aG {group} $USER, "
+                    "then log in again)")
+        if code == errno.EBUSY:
+            return f"{dev} is busy: another program (a ground station, ModemManager) has it open"
+    if code == errno.ECONNREFUSED:
+        return (f"connection refused by {endpoint.host}:{endpoint.port}: nothing listens there (is the autopilot or "
+                "SITL running, on that port?)")
+    what = exc.strerror or str(exc) or type(exc).__name__
+    return f"cannot open {endpoint}: {what}"
 
 
 def load_key(path) -> bytes:
@@ -267,6 +293,9 @@ class MavLink:
         #: UDP datagrams the reader thread dropped unread because the loop was that far
         #: behind (``queue_size`` waiting): in ``dropped`` too, and not in ``stats``
         self.reader_dropped = 0
+        #: the latest error opening or reading the link (a missing device, a refused
+        #: connection; :func:`describe_link_error` words it), None once it works again
+        self.last_error: OSError | None = None
 
     # ----------------------------------------------------------------- input
     def _decode(self, frame: bytearray):
@@ -642,6 +671,12 @@ class MavLink:
             else:
                 self._task = asyncio.create_task(self._serial_reader())
         except OSError as exc:
+            if e.kind in ("udpin", "tcpin") and exc.errno in (errno.EADDRINUSE, errno.EACCES, errno.EADDRNOTAVAIL):
+                # our mistake to fix, not a link that failed: bad input
+                hint = {errno.EADDRINUSE: "another program listens there: stop it or choose another port",
+                        errno.EACCES: "ports below 1024 need privileges: choose a port above 1023",
+                        errno.EADDRNOTAVAIL: "that address is not one of this machine's"}[exc.errno]
+                raise ConfigError(f"cannot listen on {e}: {exc.strerror} ({hint})") from None
             raise LinkError(f"cannot open {e}: {exc.strerror or exc}") from None
         return self
 
@@ -684,7 +719,9 @@ class MavLink:
                     await loop.create_connection(proto, self.endpoint.host, self.endpoint.port)
                     delay = backoff[0]
                     self.stats.reconnects += 1
-                except OSError:
+                    self.last_error = None
+                except OSError as exc:
+                    self.last_error = exc
                     await asyncio.sleep(delay)
                     delay = min(delay * 2, backoff[1])
                     continue
@@ -698,11 +735,13 @@ class MavLink:
         while not self._closing:
             try:
                 self._serial = serial.Serial(self.endpoint.device, self.endpoint.baud, timeout=0)
-            except (OSError, serial.SerialException):
+            except (OSError, serial.SerialException) as exc:
+                self.last_error = exc if isinstance(exc, OSError) else OSError(None, str(exc))
                 await asyncio.sleep(delay)
                 delay = min(delay * 2, backoff[1])
                 continue
             delay = backoff[0]
+            self.last_error = None
             self.stats.reconnects += 1
             gone = asyncio.Event()
             fd = self._serial.fileno()

@@ -1,14 +1,15 @@
 """The ``aligner`` command line.
 
-Every user mistake ends in one clear sentence on stderr and a documented exit code,
-never a traceback: 0 aligned; 2 not converged; 3 no usable data; 4 bad input or
-configuration; 5 motion; 6 link lost; 130 interrupted.
+Every user mistake ends in one clear sentence on stderr and a documented exit code
+(:mod:`aligner.service.exits`), never a traceback; stdout carries the results.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import logging
+import os
 import sys
 import time
 import warnings
@@ -19,13 +20,40 @@ import numpy as np
 from .. import __version__
 from ..errors import AlignerError
 
-EXIT_OK, EXIT_NOT_CONVERGED, EXIT_NO_DATA, EXIT_BAD_INPUT, EXIT_MOTION, EXIT_LINK_LOST, EXIT_INTERRUPTED = 0, 2, 3, 4, 5, 6, 130
+from .exits import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK, STATUS_EXIT, help_epilog
+
+EXIT_NO_DATA = STATUS_EXIT["no_data"]
 
 
 def _console():
     from rich.console import Console
 
-    return Console()
+    # no wrapping into a file or a pipe: one result line stays one line
+    return Console(soft_wrap=not sys.stdout.isatty())
+
+
+def _say(msg: str) -> None:
+    """One line on stderr (a warning or an error, never wrapped)."""
+    print(f"aligner: {' '.join(str(msg).split())}", file=sys.stderr, flush=True)
+
+
+def _out_path(path, what="--json"):
+    """Check an output file before a run (a long alignment must not end in "cannot
+    write"): its directory must exist (none is created unasked) and be writable."""
+    if not path:
+        return path
+    p = Path(path)
+    d = p.parent if str(p.parent) else Path(".")
+    if p.is_dir():
+        raise _UserError(f"cannot write {what} {p}: Is a directory", EXIT_BAD_INPUT)
+    if not d.exists():
+        raise _UserError(f"cannot write {what} {p}: No such file or directory ({d} does not exist: create it first)",
+                         EXIT_BAD_INPUT)
+    if not d.is_dir():
+        raise _UserError(f"cannot write {what} {p}: Not a directory ({d} is a file)", EXIT_BAD_INPUT)
+    if not os.access(d, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise _UserError(f"cannot write {what} {p}: Permission denied", EXIT_BAD_INPUT)
+    return path
 
 
 def _align_scenario(name, method, seed, measured_gravity=True):
@@ -117,14 +145,21 @@ def cmd_paper(args) -> int:
 def cmd_demo(args) -> int:
     """The emulated vehicle and the live aligner together (``--offline``: both methods on
     the simulated scenario, no link)."""
+    if args.speed <= 0:
+        raise _UserError(f"--speed {args.speed:g}: the vehicle's time factor must be positive", EXIT_BAD_INPUT)
+    _out_path(args.json)
     if not args.offline:
         from .demo import run_demo
         from .live import exit_code
 
-        doc, live, _ = run_demo(args.scenario, args.seed, args.speed, args.flavor, args.method,
-                                headless=args.headless, json_out=args.json)
-        if not args.headless:
-            _print_result(doc)
+        from .live import hold_signals
+
+        with hold_signals():
+            doc, live, _ = run_demo(args.scenario, args.seed, args.speed, args.flavor, args.method,
+                                    headless=args.headless, json_out=args.json,
+                                    plain=not args.headless and not sys.stdout.isatty())
+            if not args.headless:
+                _print_result(doc)
         return exit_code(doc, live)
     return _demo_offline(args)
 
@@ -205,6 +240,9 @@ def _resolve(args):
         raise _UserError("give the site: --lat DEG [--lon DEG] [--alt M] or --site NAME (heading and gravity depend on it)",
                          EXIT_BAD_INPUT)
     else:
+        if st.source("site.lon_deg") == "default" and not si.lon_deg:
+            _say(f"warning: no --lon: longitude 0 is assumed; only the magnetometer's declination depends on it (a "
+                 f"magnetic heading can be off by degrees): give --lon DEG")
         site = Site(si.lat_deg, si.lon_deg, si.alt_m, gravity_m_s2=si.gravity_m_s2 or None)
     sensor = load_sensor_profile(st.alignment.sensor)
     conv = load_convergence(st.alignment.sensor)
@@ -216,12 +254,16 @@ def cmd_replay(args) -> int:
     from .replay import ReplayOptions, replay
     from .result import STATUS_EXIT
 
+    if args.speed < 0:
+        raise _UserError(f"--speed {args.speed:g}: the real-time factor must be 0 (as fast as possible) or positive",
+                         EXIT_BAD_INPUT)
     st, site, sensor, conv = _resolve(args)
+    _out_path(st.output.json)
     a = st.alignment
     opts = ReplayOptions(method=a.method, aiding=a.aiding, reference_rpy_deg=a.reference_rpy_deg,
                          reference_sigma_deg=a.reference_sigma_deg, message=st.input.message or None,
                          sysid=st.input.sysid or None, coarse_s=a.coarse_s, fine_s=a.fine_s, early_stop=a.early_stop,
-                         max_motion_s=a.max_motion_s, speed=max(0.0, args.speed))
+                         max_motion_s=a.max_motion_s, speed=args.speed)
     doc = replay(args.path, site, sensor, opts, conv)
     if st.output.json:
         _write_json(st.output.json, doc)
@@ -237,7 +279,12 @@ def cmd_run(args) -> int:
     from .live import RunOptions, exit_code, run_live
     from .session import SessionOptions
 
+    if args.dry_run and not args.write_params:
+        raise _UserError("--dry-run shows what --write-params would write: give both", EXIT_BAD_INPUT)
     st, site, sensor, conv = _resolve(args)
+    _setup_logging(args.log_level or ("info" if st.daemon.enabled else "warning"))
+    _out_path(st.output.json)
+    _out_path(st.output.log_tlog, "--log-tlog")
     a, ln = st.alignment, st.link
     if not ln.connect:
         raise _UserError("give the link: --connect URL (e.g. udpin:0.0.0.0:14550, tcp:127.0.0.1:5760, "
@@ -261,10 +308,37 @@ def cmd_run(args) -> int:
         signed_only=ln.signed_only, write_params=args.write_params or args.dry_run, dry_run=args.dry_run)
     if opts.write_params and not ln.send:
         raise _UserError("--write-params needs to send: drop --no-send", EXIT_BAD_INPUT)
-    doc, live, _ = run_live(opts, site, sensor, conv, headless=st.output.headless, json_out=st.output.json or None)
-    if not st.output.headless:
-        _print_result(doc)
+    from .live import hold_signals
+
+    with hold_signals():
+        doc, live, _ = run_live(opts, site, sensor, conv, headless=st.output.headless, json_out=st.output.json or None,
+                                plain=not st.output.headless and not sys.stdout.isatty())
+        if not st.output.headless:
+            _print_result(doc)
     return exit_code(doc, live)
+
+
+def _setup_logging(level: str) -> None:
+    """Log lines on stderr; under systemd (JOURNAL_STREAM set) with the syslog priority
+    prefix journald reads (``<4>`` warning), so no timestamps of our own."""
+    if getattr(_setup_logging, "done", False):
+        return
+    _setup_logging.done = True
+    h = logging.StreamHandler(sys.stderr)
+    if os.environ.get("JOURNAL_STREAM"):
+        prio = {"DEBUG": 7, "INFO": 6, "WARNING": 4, "ERROR": 3, "CRITICAL": 2}
+
+        class _Journal(logging.Formatter):
+            def format(self, rec):
+                return f"<{prio.get(rec.levelname, 6)}>{super().format(rec)}"
+
+        h.setFormatter(_Journal("%(name)s: %(message)s"))
+    else:
+        h.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger("aligner")
+    root.addHandler(h)
+    root.setLevel(level.upper())
+    root.propagate = False
 
 
 def cmd_monitor(args) -> int:
@@ -329,8 +403,11 @@ def _print_result(doc):
     from .result import fmt
 
     con = _console()
-    colour = "green" if doc["status"] == "aligned" else "red"
-    con.print(f"[{colour}]{doc['status']}[/]: {doc['message']}")
+    if doc["status"] == "aligned":
+        msg = doc["message"]
+        con.print(f"[green]{msg}[/]" if msg.startswith("aligned") else f"[green]aligned[/]: {msg}", highlight=False)
+    else:  # an error: one line on stderr; what estimate there is still goes to stdout
+        _say(f"{doc['status']}: {doc['message']}")
     if doc["attitude"]:
         t = Table(show_header=True)
         t.add_column("")
@@ -358,11 +435,18 @@ def _print_result(doc):
 
 
 def _write_json(path, doc):
+    """Write ``doc`` atomically (a temporary file renamed over ``path``); the directory
+    must exist."""
     p = Path(path)
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
     try:
-        p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(json.dumps(doc, indent=2) + "\n")
+        tmp.write_text(json.dumps(doc, indent=2) + "\n")
+        os.replace(tmp, p)
     except OSError as exc:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
         raise _UserError(f"cannot write {p}: {exc.strerror}", EXIT_BAD_INPUT) from None
 
 
@@ -372,70 +456,136 @@ class _UserError(Exception):
         self.code = code
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with usage errors as bad input (exit 4, the exit table's), in one line."""
+
+    def error(self, message):
+        _say(f"{self.prog.removeprefix('aligner ') if self.prog != 'aligner' else 'usage'}: {message} "
+             f"(see {self.prog} --help)")
+        sys.exit(EXIT_BAD_INPUT)
+
+
+#: set by main() when help is asked for: the option help then lists the names
+#: (sites, sensors, scenarios) found in the configuration, shipped and the user's
+_HELP_NAMES = False
+
+
+def _names(kind: str) -> str:
+    if not _HELP_NAMES:
+        return f"aligner {kind} lists them"
+    try:
+        from .config import catalogue
+
+        return "one of " + ", ".join(name for name, _, _ in catalogue(kind)) + f" (aligner {kind})"
+    except Exception:  # noqa: BLE001 - a broken user configuration must not break --help
+        return f"aligner {kind} lists them"
+
+
+_FORMATTER = argparse.RawDescriptionHelpFormatter
+
+_REPLAY_EXAMPLES = """examples:
+  aligner replay flight.tlog --site zurich-sitl
+  aligner replay log.ulg --lat 47.397 --lon 8.546 --alt 488 --sensor tactical --json result.json
+  aligner replay log.bin --lat 34.35 --lon 108.9 --headless | jq .status
+"""
+_RUN_EXAMPLES = """examples:
+  aligner run --connect /dev/ttyACM0,115200 --site zurich-sitl
+  aligner run --connect udpin:0.0.0.0:14550 --lat -35.363 --lon 149.165 --alt 584
+  aligner run --connect tcp:127.0.0.1:5760 --site canberra-sitl --headless --json result.json
+  aligner run --daemon --headless --connect /dev/ttyAMA0,921600 --site my-field --json /var/lib/aligner/result.json
+"""
+
+
 def _alignment_options(r):
     """Options shared by replay and run; None means "not given" (settings decide)."""
-    r.add_argument("--config", metavar="FILE", help="a TOML config (see config/default.toml)")
-    r.add_argument("--site", help="a named site of config/sites.toml")
-    r.add_argument("--lat", type=float, help="latitude, deg")
-    r.add_argument("--lon", type=float, help="longitude, deg")
-    r.add_argument("--alt", type=float, help="height above the ellipsoid, m")
-    r.add_argument("--gravity", type=float, help="measured local gravity, m/s^2 (default: WGS-84 normal gravity)")
-    r.add_argument("--method", choices=("proposed", "conventional"))
-    r.add_argument("--aiding", choices=("auto", "zupt", "reference"))
-    r.add_argument("--reference-rpy", metavar="R,P,Y", help="reference attitude, degrees")
-    r.add_argument("--reference-sigma-deg", type=float)
+    r.add_argument("--config", metavar="FILE", help="a TOML config file (every key: config/default.toml)")
+    r.add_argument("--site", metavar="NAME", help=f"a named site: {_names('sites')}")
+    r.add_argument("--lat", type=float, metavar="DEG", help="latitude, degrees north (-90..90)")
+    r.add_argument("--lon", type=float, metavar="DEG", help="longitude, degrees east (the magnetometer's declination "
+                                                              "depends on it)")
+    r.add_argument("--alt", type=float, metavar="M", help="height above the WGS-84 ellipsoid, m (default 0)")
+    r.add_argument("--gravity", type=float, metavar="M/S2",
+                   help="measured local gravity, m/s^2 (default: WGS-84 normal gravity at the site)")
+    r.add_argument("--method", choices=("proposed", "conventional"),
+                   help="fine-alignment method (default proposed; conventional: the paper's baseline)")
+    r.add_argument("--aiding", choices=("auto", "zupt", "reference"),
+                   help="auto: zero velocity, the site and the magnetometer when present; zupt: no magnetometer; "
+                        "reference: a known attitude (--reference-rpy) (default auto)")
+    r.add_argument("--reference-rpy", metavar="R,P,Y", help="reference attitude: roll, pitch, yaw in degrees")
+    r.add_argument("--reference-sigma-deg", type=float, metavar="DEG",
+                   help="1-sigma of the reference attitude, degrees (default 1e-5)")
     r.add_argument("--message", choices=("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU",
-                                         "sensor_combined", "IMU"))
-    r.add_argument("--sysid", type=int)
-    r.add_argument("--sensor", help="sensor profile name or .toml path (default industrial-mems)")
-    r.add_argument("--coarse-s", type=float, help="coarse window, s of vehicle time (default 30)")
-    r.add_argument("--fine-s", type=float,
+                                         "sensor_combined", "IMU"),
+                   help="the IMU message to use (default: the best stream present)")
+    r.add_argument("--sysid", type=int, metavar="N", help="the vehicle's MAVLink system id (default: the first seen)")
+    r.add_argument("--sensor", metavar="NAME|FILE",
+                   help=f"sensor profile (noise and convergence targets): {_names('sensors')}, or a .toml path "
+                        "(default industrial-mems)")
+    r.add_argument("--coarse-s", type=float, metavar="S", help="coarse window, s of vehicle time (default 30)")
+    r.add_argument("--fine-s", type=float, metavar="S",
                    help="longest fine alignment, s of vehicle time (default: the sensor profile's max_fine_s)")
     r.add_argument("--no-early-stop", dest="early_stop", action="store_const", const=False,
                    help="keep filtering to the end of the data (or of --fine-s) after convergence")
-    r.add_argument("--json", metavar="OUT", help="write the result (aligner.result/1)")
-    r.add_argument("--headless", action="store_const", const=True, help="no tables or dashboard: JSON only")
+    r.add_argument("--json", metavar="OUT", help="write the result (aligner.result/1) here; the directory must exist")
+    r.add_argument("--headless", action="store_const", const=True,
+                   help="no tables or dashboard: JSON lines on stdout")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="aligner", description="Static pre-flight alignment of a strapdown INS.")
+    ap = _Parser(prog="aligner", description="Static pre-flight alignment of a strapdown INS.",
+                 epilog=help_epilog(), formatter_class=_FORMATTER)
     ap.add_argument("--version", action="version", version=f"aligner {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
-    p = sub.add_parser("paper", help="the paper's Tables 2 and 3 beside ours (scenario 'paper')")
-    p.add_argument("--seed", type=int, default=0)
+    p = sub.add_parser("paper", help="the paper's Tables 2 and 3 beside ours (scenario 'paper')",
+                       epilog="example:\n  aligner paper --seed 3 --json paper.json\n\n" + help_epilog(),
+                       formatter_class=_FORMATTER)
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="the simulation's random seed (default 0)")
     p.add_argument("--json", metavar="OUT", help="write the comparison as JSON (schema aligner.paper/1)")
     p.add_argument("--normal-gravity", action="store_true", help="use the WGS-84 normal gravity model, not the measured value")
     p.set_defaults(func=cmd_paper)
-    r = sub.add_parser("replay", help="align a recorded log (MAVLink .tlog, PX4 .ulg, ArduPilot .bin)")
-    r.add_argument("path")
+    r = sub.add_parser("replay", help="align a recorded log (MAVLink .tlog, PX4 .ulg, ArduPilot .bin)",
+                       epilog=_REPLAY_EXAMPLES + "\n" + help_epilog(), formatter_class=_FORMATTER)
+    r.add_argument("path", help="the log: .tlog (MAVLink), .ulg (PX4) or .bin (ArduPilot DataFlash)")
     _alignment_options(r)
-    r.add_argument("--speed", type=float, default=0.0, help="real-time factor (default 0: as fast as possible)")
+    r.add_argument("--speed", type=float, default=0.0, metavar="X",
+                   help="real-time factor: 1 replays at the log's pace (default 0: as fast as possible)")
     r.set_defaults(func=cmd_replay)
-    n = sub.add_parser("run", help="align a vehicle over a live MAVLink link (dashboard, or --headless JSON lines)")
+    n = sub.add_parser("run", help="align a vehicle over a live MAVLink link (dashboard, or --headless JSON lines)",
+                       epilog=_RUN_EXAMPLES + "\n" + help_epilog(), formatter_class=_FORMATTER)
     n.add_argument("--connect", metavar="URL", help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT "
-                                                    "or DEVICE[,BAUD]")
+                                                    "or DEVICE[,BAUD] (e.g. /dev/ttyACM0,115200)")
     _alignment_options(n)
-    n.add_argument("--imu-rate-hz", type=float, help="IMU message rate to ask the autopilot for (default 100)")
+    n.add_argument("--imu-rate-hz", type=float, metavar="HZ", help="IMU message rate to ask the autopilot for, Hz "
+                                                                   "(default 100)")
     n.add_argument("--daemon", action="store_const", const=True,
-                   help="after a result keep watching: publish it at 1 Hz, align again after the vehicle moves and rests")
+                   help="stay up: wait for the vehicle however long, reconnect, publish the result at 1 Hz, align "
+                        "again after the vehicle moves and rests or reboots; --json keeps the best result (marked "
+                        "stale while the link is quiet)")
     n.add_argument("--no-send", dest="send", action="store_const", const=False, help="listen only: send nothing")
-    n.add_argument("--timeout-s", type=float, help="wall seconds without IMU data before link_lost (default 5)")
-    n.add_argument("--log-tlog", metavar="FILE", help="record the raw link, both directions")
-    n.add_argument("--component-id", type=int, help="our MAVLink component id (default 191, never 255)")
+    n.add_argument("--timeout-s", type=float, metavar="S",
+                   help="wall seconds without IMU data before link_lost (default 5); with --daemon: before the link "
+                        "counts as quiet (the daemon waits on)")
+    n.add_argument("--log-tlog", metavar="FILE", help="record the raw link, both directions (the directory must exist)")
+    n.add_argument("--log-level", choices=("debug", "info", "warning", "error"),
+                   help="log lines on stderr from this level (default info with --daemon, else warning)")
+    n.add_argument("--component-id", type=int, metavar="N", help="our MAVLink component id, 1-254 (default 191)")
     n.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing secret (file readable by its owner only)")
     n.add_argument("--signed-only", action="store_const", const=True, help="refuse unsigned or wrongly signed input")
-    n.add_argument("--attitude-rate-hz", type=float, help="ATTITUDE_QUATERNION_COV rate (default 2)")
+    n.add_argument("--attitude-rate-hz", type=float, metavar="HZ", help="ATTITUDE_QUATERNION_COV rate, Hz (default 2)")
     n.add_argument("--write-params", action="store_true",
                    help="after a converged result, write the gyro offsets (ArduPilot INS_GYROFFS_*, PX4 CAL_GYRO0_*OFF): "
                         "the current value plus the residual, confirmed by the echo")
     n.add_argument("--dry-run", action="store_true", help="with --write-params: show what would be written, write nothing")
     n.set_defaults(func=cmd_run)
-    o = sub.add_parser("monitor", help="watch aligners on a link (estimates nothing): the operator's dashboard")
-    o.add_argument("--connect", metavar="URL", required=True)
-    o.add_argument("--signing-key", metavar="FILE")
+    o = sub.add_parser("monitor", help="watch aligners on a link (estimates nothing): the operator's dashboard",
+                       epilog="examples:\n  aligner monitor --connect udpin:0.0.0.0:14550\n"
+                              "  aligner monitor --connect udpin:127.0.0.1:14551 --headless --until-result\n\n"
+                              + help_epilog(), formatter_class=_FORMATTER)
+    o.add_argument("--connect", metavar="URL", required=True, help="where the aligners publish (as for run --connect)")
+    o.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing secret (file readable by its owner only)")
     o.add_argument("--headless", action="store_true", help="JSON lines instead of the dashboard")
     o.add_argument("--json", metavar="OUT", help="write what was seen at the end (aligner.monitor/1)")
-    o.add_argument("--duration-s", type=float, help="stop after this many seconds")
+    o.add_argument("--duration-s", type=float, metavar="S", help="stop after this many wall seconds")
     o.add_argument("--until-result", action="store_true", help="stop once every aligner seen has published a result")
     o.set_defaults(func=cmd_monitor)
     from .bench import add_parser as _bench_parser
@@ -444,17 +594,23 @@ def build_parser() -> argparse.ArgumentParser:
     from .noise_cmd import add_parser as _noise_parser
 
     _noise_parser(sub)
-    m = sub.add_parser("sim", help="the emulated vehicle: stream a scenario over a link, or write it as a tlog",
-                       add_help=False)
+    m = sub.add_parser("sim", help="the emulated vehicle: stream a scenario over a link, or write it as a tlog "
+                                   "(aligner sim --help)", add_help=False)
     m.add_argument("sim_args", nargs=argparse.REMAINDER)  # (main() hands these to sim.vehicle)
-    d = sub.add_parser("demo", help="the emulated vehicle and the live aligner together, with the dashboard")
-    d.add_argument("--scenario", default="two-position")
-    d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--speed", type=float, default=10.0, help="the vehicle's time factor (default 10)")
-    d.add_argument("--flavor", choices=("px4", "ardupilot"), default="px4")
-    d.add_argument("--method", choices=("proposed", "conventional"), default="proposed")
+    d = sub.add_parser("demo", help="the emulated vehicle and the live aligner together, with the dashboard",
+                       epilog="examples:\n  aligner demo\n  aligner demo --scenario mems --speed 20 --headless\n"
+                              "  aligner demo --offline --scenario paper\n\n" + help_epilog(),
+                       formatter_class=_FORMATTER)
+    d.add_argument("--scenario", default="two-position", metavar="NAME",
+                   help=f"the simulated scenario: {_names('scenarios')} (default two-position)")
+    d.add_argument("--seed", type=int, default=0, metavar="N", help="the simulation's random seed (default 0)")
+    d.add_argument("--speed", type=float, default=10.0, metavar="X",
+                   help="the vehicle's time factor, vehicle s per wall s (default 10)")
+    d.add_argument("--flavor", choices=("px4", "ardupilot"), default="px4", help="the emulated autopilot (default px4)")
+    d.add_argument("--method", choices=("proposed", "conventional"), default="proposed",
+                   help="fine-alignment method (default proposed)")
     d.add_argument("--headless", action="store_true", help="JSON lines instead of the dashboard")
-    d.add_argument("--json", metavar="OUT", help="write the result")
+    d.add_argument("--json", metavar="OUT", help="write the result (aligner.result/1); the directory must exist")
     d.add_argument("--offline", action="store_true", help="no link: align the simulated scenario with both methods")
     d.set_defaults(func=cmd_demo)
     _list_parsers(sub)
@@ -498,6 +654,8 @@ def main(argv=None) -> int:
         from sim.vehicle import main as sim_main
 
         return sim_main(argv[1:])
+    global _HELP_NAMES
+    _HELP_NAMES = any(a in ("-h", "--help") for a in argv)
     ap = build_parser()
     args = ap.parse_args(argv)
     if not getattr(args, "func", None):
@@ -506,13 +664,13 @@ def main(argv=None) -> int:
     try:
         return args.func(args)
     except AlignerError as exc:
-        print(f"aligner: {exc}", file=sys.stderr)
+        _say(exc)
         return getattr(exc, "exit_code", 1)
     except _UserError as exc:
-        print(f"aligner: {exc}", file=sys.stderr)
+        _say(exc)
         return exc.code
     except KeyboardInterrupt:
-        print("aligner: interrupted", file=sys.stderr)
+        _say("interrupted")
         return EXIT_INTERRUPTED
 
 

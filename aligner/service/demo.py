@@ -23,7 +23,7 @@ def _free_udp_port() -> int:
 
 
 def run_demo(scenario="two-position", seed=0, speed=10.0, flavor="px4", method="proposed", headless=False,
-             json_out=None, console=None):
+             json_out=None, console=None, plain=False):
     """Run the demo to its result; returns ``(result document, LiveAligner, vehicle report)``."""
     from sim.scenario import load_scenario
     from sim.vehicle import Vehicle, VehicleOptions
@@ -37,4 +37,4 @@ def run_demo(scenario="two-position", seed=0, speed=10.0, flavor="px4", method="
     opts = RunOptions(connect=f"udpin:127.0.0.1:{port}", session=SessionOptions(method=method),
                       imu_rate_hz=min(sc.rate_hz, 100.0), timeout_s=max(5.0, 60.0 / speed))
     return run_live(opts, site, sensor, load_convergence(sc.sensor), headless=headless, json_out=json_out,
-                    console=console, companion=vehicle)
+                    console=console, companion=vehicle, plain=plain)

@@ -26,9 +26,13 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import contextlib
 import json
+import logging
 import math
+import os
 import signal
+import socket
 import struct
 import sys
 import time
@@ -44,8 +48,10 @@ from .result import result_dict
 from .session import Convergence, Session, SessionOptions, aiding_for
 from .status import HEADING_SOURCES, PHASES, LinkView, Status
 
+from .exits import SIGNAL_EXIT, exit_for
+
 AUTOPILOTS = {3: "ArduPilot", 12: "PX4"}  # MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
-SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143, "quit": 130}  # "quit": the dashboard's q
+log = logging.getLogger("aligner.live")
 
 
 @dataclass(frozen=True)
@@ -74,6 +80,7 @@ class RunOptions:
     queue_size: int = 10000  # messages between the reader and the decoder; beyond: dropped, counted
     write_params: bool = False  # opt-in: write the gyro offsets after a converged result
     dry_run: bool = False  # with write_params: read and show what would be written, write nothing
+    json_out: str | None = None  # the result file (aligner.result/1), see :class:`ResultFile`
 
 
 class _Tlog:
@@ -98,6 +105,118 @@ class _Tlog:
     def close(self):
         self.fh.flush()
         self.fh.close()
+
+
+#: how good a result is, for :class:`ResultFile`: a result replaces the file's only when
+#: at least as good (an aligned result is never overwritten by a lost link)
+RESULT_RANK = {"aligned": 3, "not_converged": 2, "interrupted": 1}
+
+
+class ResultFile:
+    """The ``--json`` file: written atomically (a temporary file in the same directory,
+    renamed over it), and only with a result at least as good as the one it holds
+    (:data:`RESULT_RANK`); every document carries ``stale`` (false when written, true
+    once :meth:`mark_stale` says the link went quiet: the vehicle may have moved since).
+
+    Parameters
+    ----------
+    path : the file; its directory must exist (nothing is created unasked)
+    keep : take the file's present result as the one to beat (a daemon restarted by its
+        supervisor keeps the last good result, marked stale)
+    """
+
+    def __init__(self, path, keep=False):
+        self.path = Path(path)
+        self.doc: dict | None = None
+        if keep:
+            try:
+                doc = json.loads(self.path.read_text())
+            except (OSError, ValueError):
+                doc = None
+            if isinstance(doc, dict) and doc.get("schema") == "aligner.result/1":
+                self.doc = doc
+                self.mark_stale()
+
+    @staticmethod
+    def rank(doc) -> int:
+        return RESULT_RANK.get((doc or {}).get("status"), 0)
+
+    def offer(self, doc) -> bool:
+        """Write ``doc`` if it is at least as good as the file's; True when written."""
+        if self.doc is not None and self.rank(doc) < self.rank(self.doc):
+            return False
+        self._write(dict(doc, stale=False))
+        return True
+
+    def mark_stale(self) -> None:
+        """The link went quiet: the result stays, marked stale (rewritten once)."""
+        if self.doc is not None and not self.doc.get("stale"):
+            self._write(dict(self.doc, stale=True))
+
+    def _write(self, doc):
+        from ..errors import BadInputError
+
+        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        try:
+            tmp.write_text(json.dumps(doc, indent=2, default=_json_default) + "\n")
+            os.replace(tmp, self.path)
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+            raise BadInputError(f"cannot write {self.path}: {exc.strerror}") from None
+        self.doc = doc
+
+
+def sd_notify(state: str) -> bool:
+    """Tell systemd (``Type=notify``) ``state`` ("READY=1", "WATCHDOG=1", "STOPPING=1",
+    "STATUS=..."), when it gave a ``NOTIFY_SOCKET``; True when sent."""
+    addr = os.environ.get("NOTIFY_SOCKET")
+    if not addr:
+        return False
+    if addr[0] == "@":  # an abstract socket
+        addr = "\0" + addr[1:]
+    try:
+        with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as s:
+            s.connect(addr)
+            s.sendall(state.encode())
+    except OSError:
+        return False
+    return True
+
+
+def watchdog_period_s() -> float | None:
+    """Half of systemd's ``WATCHDOG_USEC`` (how often to send WATCHDOG=1), or None."""
+    try:
+        usec = int(os.environ.get("WATCHDOG_USEC", ""))
+    except ValueError:
+        return None
+    pid = os.environ.get("WATCHDOG_PID")
+    if usec <= 0 or (pid and pid != str(os.getpid())):
+        return None
+    return usec / 2e6
+
+
+@contextlib.contextmanager
+def hold_signals():
+    """SIGINT and SIGTERM noted, not acted on, while a result is written: a second signal
+    (a double Ctrl-C, ``timeout``'s) must not cut the shutdown short. Yields the list of
+    the names of the signals held. Only in the main thread (elsewhere: no effect)."""
+    held: list = []
+
+    def note(signum, _frame):
+        held.append(signal.Signals(signum).name)
+
+    prev = {}
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            prev[sig] = signal.signal(sig, note)
+    except ValueError:  # not the main thread
+        pass
+    try:
+        yield held
+    finally:
+        for sig, h in prev.items():
+            signal.signal(sig, h)
 
 
 class LiveAligner:
@@ -163,6 +282,10 @@ class LiveAligner:
         self._param_task = None
         self.kernel_dropped = 0
         self._kernel_read_at = -1.0
+        # the daemon's state: the result file, the link quiet (no IMU data for timeout_s)
+        self.file = ResultFile(opts.json_out, keep=opts.daemon) if opts.json_out else None
+        self.quiet = False
+        self._link_note = None  # the link's latest error, as logged
 
     # ------------------------------------------------------------------ control
     def stop(self, reason: str = "stopped"):
@@ -191,11 +314,15 @@ class LiveAligner:
                             deliver_s=0.1, read_batch_s=min(0.05, o.estimate_every_s / 2))
         await self.link.open()
         loop = asyncio.get_running_loop()
+        prev_handlers = {}  # restored after: a hold_signals() around the run keeps holding them
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
+                prev_handlers[sig] = signal.getsignal(sig)
                 loop.add_signal_handler(sig, self.stop, sig.name)
             except (NotImplementedError, RuntimeError, ValueError):
-                pass
+                prev_handlers.pop(sig, None)
+        log.info("listening on %s%s", o.connect, " (daemon)" if o.daemon else "")
+        sd_notify(f"READY=1\nSTATUS=listening on {o.connect}")
         self._set_phase("waiting_for_imu" if o.connect else "connecting")
         tasks = [asyncio.create_task(self._guard(c)) for c in (self._ingest(), self._estimate_loop(),
                                                                self._publish_loop(), self._watchdog())]
@@ -205,11 +332,13 @@ class LiveAligner:
             for t in tasks:
                 t.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
-            for sig in (signal.SIGINT, signal.SIGTERM):
+            for sig, prev in prev_handlers.items():
                 try:
                     loop.remove_signal_handler(sig)
-                except (NotImplementedError, RuntimeError, ValueError):
+                    signal.signal(sig, prev if prev is not None else signal.SIG_DFL)
+                except (NotImplementedError, RuntimeError, ValueError, TypeError):
                     pass
+        sd_notify(f"STOPPING=1\nSTATUS=stopping ({self._stop_reason})")
         doc = self._with_counts(self._final_doc())
         if o.send:
             from drivers.publish import heartbeat, result_messages, statustext
@@ -227,6 +356,9 @@ class LiveAligner:
         self._pool.shutdown(wait=True)
         if self._tlog:
             self._tlog.close()
+        if self.file is not None:
+            self.file.offer(doc)
+        log.info("%s: %s", doc["status"], doc["message"])  # (an error is the CLI's line on stderr)
         self.on_event({"event": "result", "result": doc})
         return doc
 
@@ -246,8 +378,9 @@ class LiveAligner:
         """The result to hand back: the latest one, or a partial one when stopped early."""
         reason = self._stop_reason
         if self.session is not None and not self.session.done and reason in SIGNAL_EXIT:
-            doc = self.session.finish(reason=f"interrupted by {reason}")
-            doc = dict(doc, message=f"interrupted ({reason}): {doc['message']}", interrupted=reason)
+            doc = self.session.interrupt(reason)
+            if self.result is not None:  # (a daemon's earlier result is the one that stands)
+                return dict(self.result, interrupted=reason)
             self._remember(doc)
             return doc
         if reason == "link_lost":
@@ -259,9 +392,12 @@ class LiveAligner:
             self._remember(doc)
             return doc
         if self.result is not None:
-            return self.result
+            return dict(self.result, interrupted=reason) if reason in SIGNAL_EXIT else self.result
         status = "no_data" if self._first_imu_wall is None else "not_converged"
-        why = self.warnings[-1] if reason == "error" and self.warnings else f"stopped ({reason})"
+        if reason in SIGNAL_EXIT:
+            status = "interrupted"
+        why = self.warnings[-1] if reason == "error" and self.warnings else (
+            f"interrupted by {reason}" if reason in SIGNAL_EXIT else f"stopped ({reason})")
         doc = self._doc(status, f"{why} before a result"
                         + ("" if self._first_imu_wall is not None else ": no IMU data had arrived"))
         if reason in SIGNAL_EXIT:
@@ -276,6 +412,9 @@ class LiveAligner:
 
     def _lost_message(self):
         t = self.opts.timeout_s
+        err = getattr(self.link, "last_error", None) if self.link is not None else None
+        if err is not None and (self._first_imu_wall is None or self.quiet):
+            return f"no IMU data on {self.opts.connect} within {t:g} s: {self._link_error_text(err)}"
         if self._first_imu_wall is None:
             who = f"vehicle {self.opts.sysid}" if self.opts.sysid else "the vehicle"
             seen = "heard" if self.vehicle else "no HEARTBEAT either"
@@ -286,7 +425,8 @@ class LiveAligner:
                         "vehicle signs with the same key")
             return (f"no IMU data from {who} on {self.opts.connect} within {t:g} s ({seen}; stream asked for by "
                     f"{self.requested or 'nothing yet'}): check the link and that the autopilot streams IMU messages")
-        return f"the IMU stream stopped: no data for {t:g} s on {self.opts.connect} (link lost)"
+        why = f": {self._link_error_text(err)}" if err is not None else ""
+        return f"the IMU stream stopped: no data for {t:g} s on {self.opts.connect} (link lost){why}"
 
     def _with_counts(self, doc):
         from drivers.decode import screen_note
@@ -517,6 +657,8 @@ class LiveAligner:
             batch = self.assembler.take(self.key)
             if batch is None or len(batch) == 0:
                 continue
+            if self.quiet:
+                self._daemon_back()
             self._count(batch)
             if self.result is not None and (self.session is None or self.session.done):
                 if not self.opts.daemon:
@@ -571,6 +713,11 @@ class LiveAligner:
     def _on_result(self, doc):
         doc = self._with_counts(doc)
         self._remember(doc)
+        if self.opts.daemon:
+            if self.file is not None and self.file.offer(doc):
+                log.info("wrote %s: %s", self.file.path, doc["status"])
+            log.log(logging.INFO if doc["status"] == "aligned" else logging.WARNING, "result %d, %s: %s",
+                    len(self.results), doc["status"], doc["message"])
         self._set_phase("result")
         self._publish_result(doc)
         if self.opts.write_params and self._param_task is None:
@@ -630,9 +777,14 @@ class LiveAligner:
 
     # ------------------------------------------------------------------ watchdog
     async def _watchdog(self):
+        wd_period = watchdog_period_s()
+        next_wd = time.monotonic()
         while True:
             await asyncio.sleep(0.1)
             now = time.monotonic()
+            if wd_period is not None and now >= next_wd:  # systemd's watchdog: the event loop is alive
+                next_wd = now + wd_period
+                sd_notify("WATCHDOG=1")
             last = self._last_imu_wall if self._last_imu_wall is not None else self._start_wall
             silent = now - last
             # lost: silent for the timeout, and everything that came has been used (a
@@ -640,8 +792,11 @@ class LiveAligner:
             # have read it from the kernel yet)
             if (silent > self.opts.timeout_s and not self._busy
                     and not (self.link is not None and (self.link.backlog() > 0 or self.link.unread_bytes() > 0))):
-                self.stop("link_lost")
-                return
+                if not self.opts.daemon:
+                    self.stop("link_lost")
+                    return
+                self._daemon_quiet(silent)
+            self._note_link_error()
             if (self.opts.send and self._last_request_wall is not None and silent > self.opts.rerequest_after_s
                     and now - self._last_request_wall > self.opts.rerequest_after_s):
                 self._request()  # asked again when the stream goes silent
@@ -653,6 +808,50 @@ class LiveAligner:
                 self._pending_ack = None
                 self._send(request_data_stream(sysid, compid, self.opts.imu_rate_hz))
                 self.requested = f"REQUEST_DATA_STREAM RAW_SENSORS {self.opts.imu_rate_hz:g} Hz (no answer to the interval)"
+
+    def _daemon_quiet(self, silent):
+        """Daemon: the link is quiet. It waits on (the link reconnects by itself); the last
+        result stays in the file, marked stale; data that come back align again."""
+        if self.quiet:
+            return
+        self.quiet = True
+        log.warning("%s: waiting for the vehicle", self._lost_message())
+        sd_notify("STATUS=waiting for the vehicle (link quiet)")
+        if self.file is not None:
+            self.file.mark_stale()
+        if self.result is not None:
+            self.result = dict(self.result, stale=True)
+        self.on_event({"event": "link", "state": "quiet", "silent_s": round(silent, 1)})
+
+    def _daemon_back(self):
+        """Daemon: IMU data again after a quiet link: whatever the vehicle did meanwhile
+        (a reboot, a move), the alignment starts again."""
+        self.quiet = False
+        log.info("IMU data again on %s: aligning again", self.opts.connect)
+        sd_notify("STATUS=aligning")
+        self.on_event({"event": "link", "state": "back"})
+        if self.session is not None and not self.session.done:
+            return  # (an alignment in progress: its own gap rule decides)
+        if self.result is not None:
+            self.warnings = [w for w in self.warnings if "link was quiet" not in w]
+            self.warnings.append(f"the link was quiet after result {len(self.results)}: aligning again")
+        self._monitor = None
+        self._monitor_moved = False
+        self._new_session()
+
+    def _note_link_error(self):
+        """Log the link's latest error (a missing device, a refused connection) once."""
+        err = getattr(self.link, "last_error", None) if self.link is not None else None
+        note = None if err is None else self._link_error_text(err)
+        if note != self._link_note:
+            self._link_note = note
+            if note is not None:
+                log.log(logging.WARNING if self.opts.daemon else logging.INFO, "%s (retrying)", note)
+
+    def _link_error_text(self, err):
+        from drivers.links import describe_link_error
+
+        return describe_link_error(self.link.endpoint, err)
 
     # ------------------------------------------------------------------ publish
     def _send(self, msg):
@@ -832,23 +1031,51 @@ class LiveAligner:
                       alignments=len(self.results), final_status=self.result["status"] if self.result else None)
 
 
+def _plain_line(ev) -> str | None:
+    """An event as one line of plain text (no TTY for the dashboard), or None."""
+    kind = ev.get("event")
+    if kind == "phase":
+        from .status import PHASE_LABEL
+
+        t = ev.get("t_vehicle")
+        return f"{PHASE_LABEL.get(ev['phase'], ev['phase'])}" + (f" (vehicle t = {t:.1f} s)" if t is not None else "")
+    if kind == "link":
+        return "link quiet: waiting for the vehicle" if ev["state"] == "quiet" else "IMU data again"
+    if kind == "reboot":
+        return "the vehicle rebooted: aligning again"
+    if kind == "motion":
+        return f"the vehicle moved (vehicle t = {ev['t']:.1f} s)"
+    if kind == "result" and ev.get("final") is False:
+        r = ev["result"]
+        return f"result: {r['status']}: {r['message']}"
+    return None
+
+
 def run_live(opts: RunOptions, site, sensor, convergence=None, headless=False, json_out=None, console=None,
-             companion=None):
+             companion=None, plain=False):
     """Run the service to its end in this thread (the CLI's entry); returns ``(result,
     LiveAligner, companion's return)``. ``companion``: something with ``async run()`` and
-    ``stop()`` to run beside it in the same loop (the demo's emulated vehicle)."""
+    ``stop()`` to run beside it in the same loop (the demo's emulated vehicle). ``plain``:
+    no dashboard, a plain line per phase change on stdout (no terminal to draw on)."""
 
     def emit(ev):
         if headless:
             sys.stdout.write(json.dumps(ev, default=_json_default) + "\n")
             sys.stdout.flush()
+        elif plain:
+            line = _plain_line(ev)
+            if line:
+                print(line, flush=True)
 
     dash = keys = None
-    if not headless:
+    if not headless and not plain:
         from .dashboard import Dashboard, KeyReader
 
         dash = Dashboard(console)
         keys = KeyReader()
+
+    if json_out:
+        opts = replace(opts, json_out=str(json_out))
 
     async def main():
         live = LiveAligner(opts, site, sensor, convergence, on_status=None, on_event=emit)
@@ -869,16 +1096,14 @@ def run_live(opts: RunOptions, site, sensor, convergence=None, headless=False, j
             if ctask is not None:
                 companion.stop()
         other = (await asyncio.gather(ctask, return_exceptions=True))[0] if ctask is not None else None
-        if json_out:
-            Path(json_out).parent.mkdir(parents=True, exist_ok=True)
-            Path(json_out).write_text(json.dumps(doc, indent=2, default=_json_default) + "\n")
         return doc, live, other
 
     if dash is not None:
         dash.start()
         keys.start()
     try:
-        return asyncio.run(main())
+        with hold_signals():  # (the run's own handlers while it runs; held after, till the result is out)
+            return asyncio.run(main())
     finally:
         if dash is not None:
             keys.stop()
@@ -894,11 +1119,9 @@ def _json_default(x):
 
 
 def exit_code(doc, live) -> int:
-    from .result import STATUS_EXIT
-
-    if live._stop_reason in SIGNAL_EXIT:
-        return SIGNAL_EXIT[live._stop_reason]
-    return STATUS_EXIT.get(doc["status"], 1)
+    """The run's exit code (:mod:`aligner.service.exits`): the result's, or the signal's
+    when a signal ended the run."""
+    return exit_for(doc["status"], live._stop_reason)
 
 
 __all__ = ["RunOptions", "LiveAligner", "run_live", "exit_code", "replace"]

@@ -70,8 +70,7 @@ def fmt(value, sigma=None, nd=3, observable=True):
     return f"{value:.{nd}f} ± {sigma:.{max(1, nd - 1)}g}"
 
 
-STATUS_EXIT = {"aligned": 0, "not_converged": 2, "no_data": 3, "bad_input": 4, "motion": 5, "link_lost": 6,
-               "failed": 7}  # failed: a numerical failure of the estimator (no result)
+from .exits import STATUS_EXIT  # noqa: E402,F401  (the one table: aligner.service.exits)
 
 
 def result_dict(*, status, message, method, aiding, site, input_info, est=None, warnings=()) -> dict:

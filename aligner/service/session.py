@@ -452,10 +452,10 @@ class Session:
             thr = getattr(c, key)
             below = sig <= thr
             ref = self._past(name, span) if span >= 5.0 else None
-            # settled: at its floor, or improving by less than settle_tol per settle_s
-            # after min_fine_s
-            settled = floor or (t >= c.min_fine_s and ref is not None and ref[1] > 0
-                                and (ref[1] - sig) / ref[1] < c.settle_tol * ref[0] / c.settle_s)
+            # settled, after min_fine_s (before it a sigma still at its prior would look
+            # "at its floor"): at its floor, or improving by less than settle_tol per settle_s
+            settled = t >= c.min_fine_s and (floor or (ref is not None and ref[1] > 0
+                                                       and (ref[1] - sig) / ref[1] < c.settle_tol * ref[0] / c.settle_s))
             if not (below or settled):
                 unmet.append((name, sig, thr))
                 if name in ("level", "heading"):
@@ -493,6 +493,29 @@ class Session:
         """End now (end of a log, a signal, link loss is the caller's): the result."""
         if self.result is None:
             self._end(None, reason, final=True)
+        return self.result
+
+    def interrupt(self, reason: str) -> dict:
+        """End now because the run was stopped before its result (``reason``: "SIGINT",
+        "SIGTERM", "quit"): status ``interrupted``, never ``aligned``, with the estimate so
+        far (the fine alignment's, finalized, or the coarse one's) and what the targets
+        said of it. A finding about the data (``bad_input``, ``failed``) stands."""
+        if self.result is not None:
+            return self.result
+        fine = self.fine_elapsed_s
+        where = f"after {fine:.1f} s of fine alignment" if self._fine_t0 is not None else f"in phase {self.phase}"
+        self._end(None, f"{fine:.1f} s of fine alignment", final=True)
+        r = self.result
+        if r["status"] in ("bad_input", "failed"):
+            return r
+        judged = {"aligned": "its targets were met", "not_converged": "not converged yet"}.get(r["status"])
+        if judged is None:  # (no fine alignment yet: the core had no result to give)
+            judged = f"{r['status'].replace('_', ' ')}: {r['message']}"
+        elif r["status"] == "not_converged" and "; not yet: " in r["message"]:
+            judged += " (" + r["message"].split("; not yet: ", 1)[1] + ")"
+        what = "the estimate so far is attached" if r.get("attitude") else "no estimate yet"
+        self.result = dict(r, status="interrupted", interrupted=reason,
+                           message=f"interrupted by {reason} {where}: {what}; {judged}")
         return self.result
 
     def _fail(self, exc) -> dict:

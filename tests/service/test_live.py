@@ -107,7 +107,11 @@ def test_sigterm_or_q_in_fine_alignment_writes_a_partial_result(reason, code):
     doc, live, peer, events = asyncio.run(_align(r.imu, r, speed=10.0, stop_on=fine_with_an_attitude,
                                                  stop_reason=reason, early_stop=False))
     assert doc["interrupted"] == reason and exit_code(doc, live) == code
-    assert doc["attitude"] is not None and f"interrupted ({reason})" in doc["message"]
+    # its own status, never "aligned": a few seconds of fine alignment, sigmas above target
+    assert doc["status"] == "interrupted" and f"interrupted by {reason} after" in doc["message"]
+    assert doc["attitude"] is not None and "the estimate so far is attached" in doc["message"]
+    level = max(doc["attitude"]["sigma_deg"][:2])
+    assert level > load_convergence("industrial-mems").level_sigma_deg and "not converged yet" in doc["message"]
     assert any(e["event"] == "phase" and e["phase"] == "fine" for e in events)  # it was in fine alignment
     texts = " ".join(m.text for m in peer.of("STATUSTEXT"))
     assert f"stopped by {reason}" in texts
