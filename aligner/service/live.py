@@ -286,6 +286,7 @@ class LiveAligner:
         self.file = ResultFile(opts.json_out, keep=opts.daemon) if opts.json_out else None
         self.quiet = False
         self._link_note = None  # the link's latest error, as logged
+        self._realign = False  # daemon: align again from the next batch (a reboot, a quiet link)
 
     # ------------------------------------------------------------------ control
     def stop(self, reason: str = "stopped"):
@@ -358,7 +359,7 @@ class LiveAligner:
             self._tlog.close()
         if self.file is not None:
             self.file.offer(doc)
-        log.info("%s: %s", doc["status"], doc["message"])  # (an error is the CLI's line on stderr)
+        log.info("end: %s: %s", doc["status"], doc["message"])  # (an error is the CLI's line on stderr)
         self.on_event({"event": "result", "result": doc})
         return doc
 
@@ -653,6 +654,7 @@ class LiveAligner:
                 # the input block describes the data after the reboot (its clock restarted)
                 self._t0_vehicle = None
                 self.input_info["samples"] = 0
+                self._realign = self.opts.daemon  # (a daemon aligns again after a reboot)
                 self._request()  # a reboot forgets SET_MESSAGE_INTERVAL: ask for our rate again
             batch = self.assembler.take(self.key)
             if batch is None or len(batch) == 0:
@@ -660,12 +662,13 @@ class LiveAligner:
             if self.quiet:
                 self._daemon_back()
             self._count(batch)
-            if self.result is not None and (self.session is None or self.session.done):
+            if self.result is not None and (self.session is None or self.session.done) and not self._realign:
                 if not self.opts.daemon:
                     continue
                 self._watch(batch)
                 continue
-            if self.session is None:
+            if self.session is None or (self._realign and self.session.done):
+                self._realign = False
                 self.session = Session(self.site, self.sensor, self._aiding(batch), self.opts.session, self.conv,
                                        input_info=self.input_info, notes=list(self.warnings))
                 self._set_phase("waiting_for_rest")  # data: now the rest detector's verdict
@@ -716,8 +719,9 @@ class LiveAligner:
         if self.opts.daemon:
             if self.file is not None and self.file.offer(doc):
                 log.info("wrote %s: %s", self.file.path, doc["status"])
-            log.log(logging.INFO if doc["status"] == "aligned" else logging.WARNING, "result %d, %s: %s",
-                    len(self.results), doc["status"], doc["message"])
+            log.log(logging.INFO if doc["status"] == "aligned" else logging.WARNING, "result %d: %s",
+                    len(self.results), doc["message"] if doc["message"].startswith(doc["status"].replace("_", " "))
+                    else f"{doc['status']}: {doc['message']}")
         self._set_phase("result")
         self._publish_result(doc)
         if self.opts.write_params and self._param_task is None:
@@ -838,6 +842,7 @@ class LiveAligner:
         self._monitor = None
         self._monitor_moved = False
         self._new_session()
+        self._realign = True
 
     def _note_link_error(self):
         """Log the link's latest error (a missing device, a refused connection) once."""
