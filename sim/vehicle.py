@@ -76,6 +76,7 @@ import asyncio
 import json
 import math
 import os
+import shutil
 import signal
 import sys
 import time
@@ -852,8 +853,45 @@ def _fmt_counts(d: dict) -> str:
     return ", ".join(f"{v} {k}" for k, v in sorted(d.items())) or "nothing"
 
 
+#: the other end of each kind of link (the aligner's side of the vehicle's URL)
+_PEER_KIND = {"udpout": "udpin", "udpin": "udpout", "tcpin": "tcp", "tcp": "tcpin"}
+
+
+def matching_run_line(vehicle: Vehicle) -> str:
+    """The ``aligner run`` command that aligns what ``vehicle`` streams: the other end of
+    its link, the scenario's site and its sensor profile."""
+    e, sc = vehicle.endpoint, vehicle.scenario
+    if e.kind == "serial":
+        connect = "OTHER-END-OF-" + e.device + f",{e.baud}"
+    else:
+        connect = f"{_PEER_KIND[e.kind]}:{e.host}:{e.port}"
+    site = sc.site
+    words = ["aligner", "run", "--connect", connect, "--lat", f"{site.lat_deg:.8g}", "--lon", f"{site.lon_deg:.8g}",
+             "--alt", f"{site.alt_m:.6g}"]
+    if site.gravity_m_s2 is not None:
+        words += ["--gravity", f"{site.gravity_m_s2:.9g}"]
+    return " ".join(words + ["--sensor", sc.sensor])
+
+
+async def _progress(vehicle: Vehicle, every_s: float = 0.5) -> None:
+    """One line on stderr, rewritten in place (a terminal only): vehicle time, IMU
+    messages sent, the streams, requests heard."""
+    while True:
+        await asyncio.sleep(every_s)
+        imu = sum(n for k, n in vehicle.sent.items() if k in MESSAGE_IDS)
+        streams = ", ".join(f"{k} {r:g} Hz" for k, r in vehicle.streams.items()) or "no stream on"
+        state = "done, heartbeats only" if vehicle.ended else streams
+        line = (f"sim: t = {vehicle.time_s:7.1f} of {vehicle.duration_s:g} s vehicle time, {imu} IMU messages sent "
+                f"({state}), {len(vehicle.received)} messages received")
+        sys.stderr.write("\r" + line[:max(20, shutil.get_terminal_size().columns - 1)] + "\x1b[K")
+        sys.stderr.flush()
+
+
 async def _run_cli(vehicle: Vehicle, args) -> int:
     loop = asyncio.get_running_loop()
+    print(f"sim: scenario {vehicle.scenario.name} ({vehicle.options.flavor}, {vehicle.options.speed:g}x) on "
+          f"{vehicle.url}; align it with:\n  {matching_run_line(vehicle)}", flush=True)
+    progress = asyncio.create_task(_progress(vehicle)) if sys.stderr.isatty() else None
     installed = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
@@ -870,6 +908,9 @@ async def _run_cli(vehicle: Vehicle, args) -> int:
     finally:
         for sig in installed:
             loop.remove_signal_handler(sig)
+        if progress is not None:
+            progress.cancel()
+            sys.stderr.write("\n")
     wall = time.monotonic() - wall0
     o = vehicle.options
     f = rep["faults"]

@@ -264,7 +264,8 @@ def cmd_replay(args) -> int:
                          reference_sigma_deg=a.reference_sigma_deg, message=st.input.message or None,
                          sysid=st.input.sysid or None, coarse_s=a.coarse_s, fine_s=a.fine_s, early_stop=a.early_stop,
                          max_motion_s=a.max_motion_s, speed=args.speed)
-    doc = replay(args.path, site, sensor, opts, conv)
+    with _replay_progress(enabled=not st.output.headless and sys.stderr.isatty()) as progress:
+        doc = replay(args.path, site, sensor, opts, conv, on_progress=progress)
     if st.output.json:
         _write_json(st.output.json, doc)
     if st.output.headless:
@@ -272,6 +273,36 @@ def cmd_replay(args) -> int:
     else:
         _print_result(doc)
     return STATUS_EXIT[doc["status"]]
+
+
+class _replay_progress:
+    """A progress bar on stderr for a replay on a terminal (none when piped): log seconds
+    aligned of the log's, and the wall seconds left at the pace so far."""
+
+    def __init__(self, enabled):
+        self.enabled, self.bar, self.task = enabled, None, None
+
+    def __enter__(self):
+        if not self.enabled:
+            return None
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self.bar = Progress(TextColumn("replay"), BarColumn(), TextColumn("{task.completed:.0f} of {task.total:.0f} s "
+                                                                          "of the log"),
+                            TimeRemainingColumn(), console=Console(stderr=True), transient=True)
+        self.bar.start()
+        return self
+
+    def __call__(self, done_s, total_s):
+        if self.task is None:
+            self.task = self.bar.add_task("replay", total=max(total_s, 1e-9))
+        self.bar.update(self.task, completed=done_s)
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.stop()
+        return False
 
 
 def cmd_run(args) -> int:
@@ -370,7 +401,7 @@ def cmd_monitor(args) -> int:
             state["next_line"] = time.monotonic() + 1.0
             print(json.dumps({"event": "status", "aligners": [_status_json(s) for s in sts]}), flush=True)
 
-    if not args.headless:
+    if not args.headless and sys.stdout.isatty():  # (no terminal: the plain lines below)
         from .dashboard import Dashboard, KeyReader
 
         dash, keys = Dashboard(), KeyReader()

@@ -387,6 +387,14 @@ class LiveAligner:
         if reason == "link_lost":
             lost = self._lost_message()
             partial = None
+            s = self.session
+            if s is not None and not s.done and s.phase == "fine" and s.fine_elapsed_s >= self.conv.min_fine_s:
+                # the stream ended after enough fine alignment: what replay of the same data
+                # gives at their end (the session's own rule for a gap), not a lost link
+                s.notes.append(f"{lost}: the result is from the data before it")
+                doc = s.finish(reason="the end of the IMU stream")
+                self._remember(doc)
+                return doc
             if self.session is not None and not self.session.done and self.session.phase == "fine":
                 partial = self.session.finish(reason="link lost")
             doc = self._doc("link_lost", lost, partial)
@@ -819,7 +827,14 @@ class LiveAligner:
         if self.quiet:
             return
         self.quiet = True
-        log.warning("%s: waiting for the vehicle", self._lost_message())
+        lost = self._lost_message()
+        log.warning("%s: waiting for the vehicle", lost)
+        ses = self.session
+        if ses is not None and not ses.done and ses.phase == "fine" and ses.fine_elapsed_s >= self.conv.min_fine_s:
+            # enough fine alignment before the stream stopped: its result now (as at the end
+            # of a log), not when, or if, the vehicle comes back
+            ses.notes.append(f"{lost}: the result is from the data before it")
+            self._on_result(ses.finish(reason="the end of the IMU stream"))
         sd_notify("STATUS=waiting for the vehicle (link quiet)")
         if self.file is not None:
             self.file.mark_stale()

@@ -57,10 +57,12 @@ def _motion_cut(batch: ImuBatch, sensor, opts: ReplayOptions):
     return None, d.events
 
 
-def replay(path, site, sensor, opts: ReplayOptions | None = None, convergence: Convergence | None = None) -> dict:
+def replay(path, site, sensor, opts: ReplayOptions | None = None, convergence: Convergence | None = None,
+           on_progress=None) -> dict:
     """Align a log; returns the ``aligner.result/1`` document (never raises for a bad
     file or bad data: the status and message say what was wrong). ``convergence``: the
-    sensor profile's thresholds (defaults when None)."""
+    sensor profile's thresholds (defaults when None). ``on_progress(done_s, total_s)``:
+    called after each chunk with the log seconds aligned so far and in all."""
     from drivers.logs import read_log
 
     opts = opts or ReplayOptions()
@@ -140,7 +142,10 @@ def replay(path, site, sensor, opts: ReplayOptions | None = None, convergence: C
             wait = (part.t[-1] - t0) / opts.speed - (time.monotonic() - wall0)
             if wait > 0:
                 time.sleep(wait)
-        if sess.feed(part) is not None:
+        done = sess.feed(part) is not None
+        if on_progress is not None:
+            on_progress(float(part.t[-1] - t0), float(data.t[-1] - t0))
+        if done:
             break
     doc = sess.finish()
     if doc["status"] == "no_data" and events:

@@ -21,8 +21,11 @@ import math
 import numpy as np
 import pytest
 
+from aligner.service.config import load_convergence
+from aligner.service.exits import STATUS_EXIT
 from aligner.service.session import SessionOptions
 from aligner.service.status import PHASES
+from sim.vehicle import VehicleOptions
 
 from ._harness import check_vehicle_got_the_result, run_pair
 
@@ -352,3 +355,28 @@ def test_tcp_peer_reset_in_fine_alignment_reconnects_and_aligns():
     inp = out.doc["input"]
     restarted = any("restart" in w for w in out.doc["warnings"])
     assert inp["missing"] > 0 or restarted, (inp, out.doc["warnings"])
+
+
+def test_when_the_emulated_stream_ends_the_live_result_is_replays(tmp_path):
+    """A tactical IMU at one orientation never stops early (gyrocompass heading above its
+    target): the emulator's 130 s end first. After min_fine_s of fine alignment the end of
+    the stream is the end of the data, as for replay of the same data, not a lost link."""
+    from aligner.service.replay import ReplayOptions, replay
+    from sim.vehicle import write_log
+
+    vopts = dict(flavor="ardupilot", boot_message="HIGHRES_IMU", duration_s=130.0)
+    out = run_pair("self-tactical", transport="udp", speed=20.0, timeout_s=2.0, **vopts)
+    live = out.doc
+    path = tmp_path / "same.tlog"
+    write_log(VehicleOptions("self-tactical", flavor="ardupilot", message="HIGHRES_IMU", duration_s=130.0), path)
+    sc = out.vehicle.scenario
+    rep = replay(path, sc.site.site, sc.sensor_model(), ReplayOptions(), load_convergence(sc.sensor))
+    assert rep["status"] in ("aligned", "not_converged"), rep["message"]
+    assert live["status"] == rep["status"], (live["message"], rep["message"])
+    assert out.code == STATUS_EXIT[rep["status"]]
+    assert any("the result is from the data before it" in w for w in live["warnings"])
+    # the same data (the live stream starts at the stream request, a fraction of a second
+    # in): the attitude agrees to a small part of its sigma
+    for i, n in enumerate(("roll", "pitch", "yaw")):
+        d = live["attitude"][f"{n}_deg"] - rep["attitude"][f"{n}_deg"]
+        assert abs((d + 180) % 360 - 180) < 0.3 * rep["attitude"]["sigma_deg"][i], (n, d)

@@ -68,3 +68,37 @@ def test_aligner_sim_writes_a_log_and_refuses_an_unknown_scenario(tmp_path):
     pr = subprocess.run([sys.executable, "-m", "aligner", "sim", "--scenario", "nonesuch", "--out", str(out)],
                         capture_output=True, text=True, timeout=120)
     assert pr.returncode == 4 and "nonesuch" in pr.stderr and "Traceback" not in pr.stderr
+
+
+def test_a_replay_shows_progress_on_a_terminal_and_nothing_when_piped(tmp_path):
+    import os
+    import pty
+    import select
+
+    from sim.scenario import simulate
+    from sim.tlog import write_tlog
+
+    r = simulate("mems", 0, duration_s=120.0)
+    log = tmp_path / "m.tlog"
+    write_tlog(log, r.imu)
+    argv = [sys.executable, "-m", "aligner", "replay", str(log), "--site", "scenario", "--no-early-stop", "--coarse-s", "10"]
+    m, s = pty.openpty()  # stderr on a terminal
+    p = subprocess.Popen(argv + ["--json", str(tmp_path / "a.json")], stdin=s, stdout=subprocess.DEVNULL, stderr=s)
+    os.close(s)
+    seen = b""
+    for _ in range(10000):  # bounded: reads
+        if not select.select([m], [], [], 60)[0]:
+            break
+        try:
+            chunk = os.read(m, 65536)
+        except OSError:  # the terminal closed with the process
+            break
+        if not chunk:
+            break
+        seen += chunk
+    os.close(m)
+    assert p.wait(timeout=60) == 0
+    assert b"of 120 s of the log" in seen or b"of 119 s of the log" in seen, seen[-400:]
+    pr = subprocess.run(argv + ["--json", str(tmp_path / "b.json")], capture_output=True, text=True, timeout=120)
+    assert pr.returncode == 0 and pr.stderr == "" and "of the log" not in pr.stdout
+    assert json.loads((tmp_path / "a.json").read_text())["attitude"] == json.loads((tmp_path / "b.json").read_text())["attitude"]
