@@ -163,3 +163,30 @@ def test_the_daemon_tells_systemd_ready_and_watchdog_and_logs_for_journald(tmp_p
     assert "<4>aligner.live: no IMU data" in se and "waiting for the vehicle" in se  # quiet, not ended
     assert json.loads(so.strip().splitlines()[-1])["result"]["status"] == "interrupted"
     assert json.loads(out.read_text())["interrupted"] == "SIGTERM"
+
+
+@pytest.mark.parametrize("connect, words", [
+    ("/dev/ttyNO-SUCH-DEVICE,115200", "no such device /dev/ttyNO-SUCH-DEVICE"),
+    ("tcp:127.0.0.1:{port}", "connection refused by 127.0.0.1:{port}"),
+])
+def test_link_errors_are_named(connect, words):
+    port = free_port()  # (a UDP port: nothing listens on its TCP twin either)
+    connect, words = connect.format(port=port), words.format(port=port)
+    pr = subprocess.run(CMD + ["run", "--connect", connect, "--lat", "47", "--lon", "8", "--timeout-s", "1"],
+                        capture_output=True, text=True, timeout=60)
+    assert pr.returncode == 6, pr.stderr
+    last = pr.stderr.strip().splitlines()[-1]
+    assert last.startswith("aligner: link_lost") and words in last, pr.stderr
+
+
+def test_permission_denied_names_the_group_to_join(tmp_path):
+    import errno
+    import grp
+
+    from drivers.links import describe_link_error, parse_url
+
+    dev = tmp_path / "ttyUSB9"
+    dev.write_bytes(b"")
+    group = grp.getgrgid(dev.stat().st_gid).gr_name
+    text = describe_link_error(parse_url(f"{dev},57600"), OSError(errno.EACCES, "Permission denied"))
+    assert f"permission denied on {dev}" in text and f"usermod -aG {group} $USER" in text
