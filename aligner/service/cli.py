@@ -396,6 +396,8 @@ def cmd_monitor(args) -> int:
                     state["selected"] = min(int(k) - 1, len(sts) - 1) if k != "0" else 0
                 if k == "\t" and sts:
                     state["selected"] = (state["selected"] + 1) % len(sts)
+                if k == "w":
+                    dash.key_w(sts, state["selected"])
             dash.update(sts, selected=state["selected"])
         elif time.monotonic() >= state["next_line"]:
             state["next_line"] = time.monotonic() + 1.0

@@ -2,7 +2,12 @@
 
 :func:`render` turns one or several statuses into a renderable that fits 80 columns by
 24 rows; :class:`Dashboard` keeps it on screen with ``rich.live.Live``; :class:`KeyReader`
-hands the caller the keys pressed (``q`` quit, ``r`` restart), without blocking.
+hands the caller the keys pressed (``q`` quit, ``r`` restart, ``w`` the warnings page by
+page), without blocking.
+
+Numbers carry the digits their sigma allows (two significant digits of the sigma, the
+value to the same decimal place: ``35 ± 14``, ``1.235 ± 0.012``); a one-line legend says
+what the marks mean.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ BLOCKS = "▁▂▃▄▅▆▇█"
 STALE_S = 2.0  # seconds without an IMU sample before the link is shown red
 MAX_WARNINGS = 3
 FOOTER = "q quit  r restart"
+LEGEND = "± 1 sigma  ✓ determined by the data  unobservable: not separable at this orientation (turn and rest)"
 
 _SHORT_PHASE = {
     "connecting": "connecting",
@@ -103,12 +109,21 @@ def _at(seq, i):
     return seq[i] if seq is not None and i < len(seq) else None
 
 
+def with_sigma(value, sigma, nd=3) -> str:
+    """``value ± sigma`` with the digits the sigma allows: two significant digits of the
+    sigma, the value to the same decimal place (``nd`` decimals without a sigma)."""
+    if not _finite(sigma) or sigma <= 0:
+        return f"{value:.{nd}f}"
+    d = min(max(1 - math.floor(math.log10(sigma)), 0), 6)
+    return f"{value:.{d}f} ± {sigma:.{d}f}"
+
+
 def _angle_cell(value, sigma, unavailable=False) -> Text:
     if unavailable:
         return Text("unavailable", style="yellow")
     if not _finite(value):
         return Text("--")
-    return Text(f"{value:.3f}" + (f" ± {sig3(sigma)}" if _finite(sigma) else ""))
+    return Text(with_sigma(value, sigma))
 
 
 def _bias_cell(value, sigma, observable, nd) -> Text:
@@ -117,7 +132,7 @@ def _bias_cell(value, sigma, observable, nd) -> Text:
     if not _finite(value):
         return Text("--")
     mark = ("✓ ", "green") if observable else ""
-    return Text.assemble(mark, f"{value:.{nd}f}" + (f" ± {sig3(sigma)}" if _finite(sigma) else ""))
+    return Text.assemble(mark, with_sigma(value, sigma, nd))
 
 
 def _estimate_table(doc) -> Table:
@@ -149,7 +164,12 @@ def _phase_line(st: Status, width: int) -> Text:
     label = PHASE_LABEL.get(st.phase, st.phase)
     p = min(max(float(st.progress or 0.0), 0.0), 1.0)
     pct = f"{p:4.0%}"
-    eta = f"ETA {st.eta_s:.0f} s" if _finite(st.eta_s) else "ETA --"
+    if _finite(st.eta_wall_s):
+        eta = f"ETA {st.eta_wall_s:.0f} s"
+    elif _finite(st.eta_s):  # (no wall pace known: the vehicle's seconds, said so)
+        eta = f"ETA {st.eta_s:.0f} s vehicle time"
+    else:
+        eta = "ETA --"
     bar_w = max(5, min(30, width - len(label) - len(pct) - len(eta) - 12))
     full = round(p * bar_w)
     return _line("phase ", (label, "bold"), "  ", ("█" * full, "green"), ("░" * (bar_w - full), "dim"),
@@ -162,8 +182,10 @@ def _state_line(st: Status, doc) -> Text:
         parts.append(("MOVING", "bold red"))
     elif st.phase in _NO_DATA_PHASES:
         parts.append(("rest --", "dim"))
-    else:
+    elif _finite(st.rest_s):
         parts.append((f"at rest ({st.rest_s:.1f} s)", "green"))
+    else:
+        parts.append(("at rest", "green"))
     att = (doc or {}).get("attitude") or {}
     if att.get("heading_source"):
         parts.append(f"  heading: {att['heading_source']}")
@@ -184,7 +206,13 @@ def _link_lines(st: Status) -> list[Text]:
         last = (f"last {since:.1f} s ago", "bold red" if since > STALE_S else "")
     else:
         last = "last --"
-    imu = _line("imu   ", (ln.message or "--", "bold"), f"  {ln.rate_hz:.1f} Hz  dropped {ln.dropped}  corrupt {ln.corrupt}  ", last)
+    if _finite(ln.imu_rate_hz):  # the IMU's own rate; what arrives per wall second when it differs
+        rate = f"{ln.imu_rate_hz:.1f} Hz"
+        if _finite(ln.rate_hz) and ln.rate_hz > 0 and abs(ln.rate_hz - ln.imu_rate_hz) > 0.1 * ln.imu_rate_hz:
+            rate += f" (arriving {ln.rate_hz:.0f}/s)"
+    else:
+        rate = f"{ln.rate_hz:.1f} Hz" if _finite(ln.rate_hz) else "-- Hz"
+    imu = _line("imu   ", (ln.message or "--", "bold"), f"  {rate}  dropped {ln.dropped}  corrupt {ln.corrupt}  ", last)
     return [_line(*link), imu]
 
 
@@ -226,7 +254,8 @@ def _compact_line(st: Status, index: int) -> Text:
     if _finite(st.link.since_last_s) and st.link.since_last_s > STALE_S:
         parts.append((f"  no data {st.link.since_last_s:.0f} s", "bold red"))
     if st.link.message:
-        parts.append(f"  {st.link.message} {st.link.rate_hz:.0f} Hz")
+        rate = st.link.imu_rate_hz if _finite(st.link.imu_rate_hz) else st.link.rate_hz
+        parts.append(f"  {st.link.message} {rate:.0f} Hz" if _finite(rate) else f"  {st.link.message}")
     return _line(*parts)
 
 
@@ -237,7 +266,8 @@ def _warnings(st: Status, doc) -> list[str]:
     return list(dict.fromkeys(str(w) for w in out))
 
 
-def render(statuses: list[Status] | Status, width: int = 80, *, selected: int = 0, height: int = 24):
+def render(statuses: list[Status] | Status, width: int = 80, *, selected: int = 0, height: int = 24,
+           warn_page: int | None = None):
     """The dashboard for one status, or for several with ``selected`` shown in full.
 
     Parameters
@@ -249,6 +279,9 @@ def render(statuses: list[Status] | Status, width: int = 80, *, selected: int = 
         fit ``height``; the selected status needs 12 or 13 rows and up to 3 of warnings.
     selected : int
         Index of the status shown in full (clamped to the list).
+    warn_page : int or None
+        None: the newest warnings, one line each; a number: that page of the warnings in
+        full (wrapped) in place of the estimate (key ``w``; pages wrap around).
 
     Returns
     -------
@@ -261,12 +294,14 @@ def render(statuses: list[Status] | Status, width: int = 80, *, selected: int = 
     index = min(max(selected, 0), len(statuses) - 1)
     st = statuses[index]
     doc = st.doc or {}
+    if warn_page is not None:
+        return Constrain(_warning_page(st, doc, warn_page, width, height), width)
     core = [_title(st, index, len(statuses)), *_link_lines(st), _phase_line(st, width), _state_line(st, doc)]
     if st.final_status is not None and doc.get("message"):
         core.append(_line("      ", str(doc["message"])))
     table = _estimate_table(doc)
     sparks = [_spark_line("heading σ", st.heading_sigma_hist, width), _spark_line("level σ", st.level_sigma_hist, width)]
-    core_rows = len(core) + 4 + len(sparks) + 1  # the table is a header and three rows; the footer
+    core_rows = len(core) + 4 + 1 + len(sparks) + 1  # the table is a header and three rows; the legend; the footer
 
     warns = _warnings(st, doc)
     others = [_compact_line(s, i) for i, s in enumerate(statuses) if i != index]
@@ -277,11 +312,43 @@ def render(statuses: list[Status] | Status, width: int = 80, *, selected: int = 
         others = others[:n_other] + [_line((f"+{len(others) - n_other} more", "dim"))]
     n_warn = min(len(warns), MAX_WARNINGS, max(0, room - len(others)))
 
-    footer = [(FOOTER, "dim")]
+    footer = [(st.keys + ("  w warnings" if warns else ""), "dim")]
     if n_warn < len(warns):
         footer.append((f"   +{len(warns) - n_warn} more warnings", "yellow"))
-    rows = [*others, *core, table, *sparks, *(_line(("! ", "bold yellow"), w) for w in warns[:n_warn]), _line(*footer)]
+    rows = [*others, *core, table, _line((LEGEND, "dim")), *sparks,
+            *(_line(("! ", "bold yellow"), w) for w in warns[:n_warn]), _line(*footer)]
     return Constrain(Group(*rows), width)
+
+
+def warning_pages(warns: list[str], width: int, rows: int) -> list[list[str]]:
+    """The warnings in pages of at most ``rows`` lines of ``width`` columns, each warning
+    whole (wrapped), newest first; one that needs more rows than a page is cut there."""
+    import textwrap
+
+    pages, page, used = [], [], 0
+    for w in warns:
+        lines = textwrap.wrap(w, width - 2) or [""]
+        lines = [("! " if i == 0 else "  ") + ln for i, ln in enumerate(lines)][:rows]
+        if page and used + len(lines) > rows:
+            pages.append(page)
+            page, used = [], 0
+        page += lines
+        used += len(lines)
+    if page:
+        pages.append(page)
+    return pages
+
+
+def _warning_page(st: Status, doc, page: int, width: int, height: int):
+    warns = _warnings(st, doc)
+    pages = warning_pages(warns, width, max(1, height - 3))
+    if not pages:
+        return Group(_line(("no warnings", "dim")), _line(("w back", "dim")))
+    k = page % len(pages)
+    title = Rule(f"warnings, page {k + 1} of {len(pages)} (newest first)", style="dim")
+    body = [Text(ln, style="yellow" if ln.startswith("! ") else "") for ln in pages[k]]
+    keys = "w next page" if k + 1 < len(pages) else "w back"
+    return Group(title, *body, _line((f"{keys}  q quit", "dim")))
 
 
 class KeyReader:
@@ -359,7 +426,24 @@ class Dashboard:
 
     def update(self, statuses: list[Status] | Status, selected: int = 0) -> None:
         """Show ``statuses`` (drawn at the next refresh)."""
-        self._live.update(render(statuses, self.console.width, selected=selected, height=self.console.height))
+        self._live.update(render(statuses, self.console.width, selected=selected, height=self.console.height,
+                                 warn_page=self.warn_page))
+
+    #: None: the dashboard; a number: that page of the warnings (:meth:`key_w`)
+    warn_page = None
+
+    def key_w(self, statuses: list[Status] | Status, selected: int = 0) -> None:
+        """Key ``w``: the next page of the warnings, and back to the dashboard after the last."""
+        if isinstance(statuses, Status):
+            statuses = [statuses]
+        if not statuses:
+            return
+        st = statuses[min(max(selected, 0), len(statuses) - 1)]
+        n = len(warning_pages(_warnings(st, st.doc or {}), self.console.width, max(1, self.console.height - 3)))
+        if self.warn_page is None:
+            self.warn_page = 0 if n else None
+        else:
+            self.warn_page = self.warn_page + 1 if self.warn_page + 1 < n else None
 
     def stop(self) -> None:
         self._live.stop()

@@ -627,7 +627,7 @@ class LiveAligner:
         if ap:
             self.input_info["autopilot"] = ap
             self.warnings.append(f"{ap} already calibrates its IMU: the biases are the residuals on top of the "
-                                 "autopilot's own")
+                                 "autopilot's own calibration")
         for other in self.assembler.counts:
             if other != key:
                 self.assembler.take(other)  # not kept: only the chosen stream is aligned
@@ -962,6 +962,7 @@ class LiveAligner:
                 for m in named_values(doc or {}, self.phase, self._progress(), self._time_usec() // 1000) + extra:
                     self._send(m)
                 self._send_extras(doc)
+                self._send_warnings(doc)
                 self.on_event({"event": "status", **self._status_line()})
             if now >= next_att and doc is not None:
                 next_att = now + period
@@ -985,6 +986,29 @@ class LiveAligner:
         self._send(mv.MAVLink_named_value_float_message(tb, b"ALN_HSRC", float(hs)))
         eta = self.session.eta_s if self.session is not None and not self.session.done else None
         self._send(mv.MAVLink_named_value_float_message(tb, b"ALN_ETA", float("nan") if eta is None else float(eta)))
+        weta, imu = self._wall_eta(eta), self.input_info.get("rate_hz")
+        self._send(mv.MAVLink_named_value_float_message(tb, b"ALN_ETAW", float("nan") if weta is None else weta))
+        self._send(mv.MAVLink_named_value_float_message(tb, b"ALN_IMUHZ", float("nan") if not imu else float(imu)))
+
+    def _wall_eta(self, eta_s):
+        """``eta_s`` (vehicle s) in wall seconds, at the vehicle's pace so far: its clock's
+        seconds per wall second of arrival (a SITL at 10x: a tenth)."""
+        vs, t0, t1 = self.input_info.get("duration_s"), self._first_imu_wall, self._last_imu_wall
+        if eta_s is None or not vs or t0 is None or t1 is None or t1 - t0 < 1.0:
+            return None
+        return float(eta_s) * (t1 - t0) / vs
+
+    def _send_warnings(self, doc):
+        """Each warning once as a STATUSTEXT "ALN ! ..." (MAV_SEVERITY_WARNING): a monitor
+        shows them as the aligner's."""
+        from drivers.publish import statustext
+
+        sent = self.__dict__.setdefault("_warned", set())
+        for w in list(self.warnings) + list((doc or {}).get("warnings") or []):
+            if w not in sent:
+                sent.add(w)
+                for m in statustext(f"ALN ! {w}", 4, self._next_msg_id()):
+                    self._send(m)
 
     def _progress(self):
         if self.phase in ("result", "monitoring"):
@@ -1032,6 +1056,7 @@ class LiveAligner:
         since = None if self._last_imu_wall is None else time.monotonic() - self._last_imu_wall
         link = LinkView(endpoint=self.opts.connect, sysid=sysid, compid=v.get("compid"), autopilot=v.get("autopilot"),
                         message=self.key.message if self.key is not None else None, rate_hz=self.rate.rate_hz,
+                        imu_rate_hz=self.input_info.get("rate_hz"),
                         dropped=self._dropped(), corrupt=self._corrupt(), since_last_s=since, requested=self.requested)
         rest = 0.0
         if s is not None and s.aligner.detector is not None:
@@ -1043,8 +1068,9 @@ class LiveAligner:
         doc = self._live_doc()
         if doc:
             warnings += [w for w in doc.get("warnings", []) if w not in warnings]
-        return Status(phase=self.phase, progress=self._progress(),
-                      eta_s=None if s is None or s.done else s.eta_s, t_vehicle=None if s is None else s.t_last,
+        eta = None if s is None or s.done else s.eta_s
+        return Status(phase=self.phase, progress=self._progress(), eta_s=eta, eta_wall_s=self._wall_eta(eta),
+                      t_vehicle=None if s is None else s.t_last,
                       moving=bool(s.moving) if s is not None else False, rest_s=max(rest, 0.0),
                       method=self.opts.session.method, doc=doc, heading_sigma_hist=list(self.hist_heading),
                       level_sigma_hist=list(self.hist_level), warnings=warnings, link=link,
@@ -1101,8 +1127,10 @@ def run_live(opts: RunOptions, site, sensor, convergence=None, headless=False, j
         live = LiveAligner(opts, site, sensor, convergence, on_status=None, on_event=emit)
         if dash is not None:
             def show(st):
-                dash.update([st])
                 k = keys.read_keys()
+                for _ in range(k.count("w")):
+                    dash.key_w([st])
+                dash.update([st])
                 if "q" in k:
                     live.stop("quit")
                 if "r" in k:

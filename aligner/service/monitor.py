@@ -89,10 +89,11 @@ class RemoteAligner:
             full = "".join(parts[k] for k in sorted(parts))
             del self._chunks[mid]
         self.texts.append(full)
-        del self.texts[:-20]
+        del self.texts[:-50]
         if full.startswith("ALN "):
             head, _, rest = full[4:].partition(": ")
-            if head in ("aligned", "not_converged", "no_data", "bad_input", "motion", "link_lost", "failed"):
+            if head in ("aligned", "not_converged", "no_data", "bad_input", "motion", "link_lost", "failed",
+                        "interrupted"):
                 self.final_status, self.message = head, rest
                 self.results += 1
 
@@ -123,11 +124,16 @@ class RemoteAligner:
         phase = PHASES[int(ph)] if ph is not None and 0 <= int(ph) < len(PHASES) else "connecting"
         eta = _fin(self.values.get("ALN_ETA"))
         link = LinkView(endpoint=endpoint, sysid=self.sysid, compid=self.compid, autopilot="aligner (remote)",
-                        since_last_s=time.monotonic() - self.last_rx)
-        return Status(phase=phase, progress=float(self.values.get("ALN_PROG", 0.0)), eta_s=eta, doc=self.doc(),
+                        since_last_s=time.monotonic() - self.last_rx, imu_rate_hz=_fin(self.values.get("ALN_IMUHZ")),
+                        rate_hz=float("nan"))
+        # the aligner's own warnings ("ALN ! ...") and the vehicle's texts, not the phase texts
+        warnings = [t[6:] if t.startswith("ALN ! ") else t for t in self.texts
+                    if t.startswith("ALN ! ") or not t.startswith("ALN ")]
+        return Status(phase=phase, progress=float(self.values.get("ALN_PROG", 0.0)), eta_s=eta,
+                      eta_wall_s=_fin(self.values.get("ALN_ETAW")), doc=self.doc(), rest_s=None,
                       heading_sigma_hist=list(self.heading_hist), level_sigma_hist=list(self.level_hist),
-                      warnings=[t for t in self.texts[-3:] if not t.startswith("ALN ")], link=link,
-                      alignments=self.results, final_status=self.final_status)
+                      warnings=list(dict.fromkeys(warnings)), link=link, alignments=self.results,
+                      final_status=self.final_status, keys="q quit  tab/1-9 select")
 
 
 class Monitor:

@@ -93,7 +93,7 @@ def replay(path, site, sensor, opts: ReplayOptions | None = None, convergence: C
     if log.autopilot:
         info["autopilot"] = log.autopilot
         notes.append(
-            f"{log.autopilot} already calibrates its IMU: the biases are the residuals on top of the autopilot's own"
+            f"{log.autopilot} already calibrates its IMU: the biases are the residuals on top of the autopilot's own calibration"
         )
     if len(batch) < 2:
         return fail("no_data", f"{key}: {len(batch)} sample(s), nothing to align")

@@ -35,7 +35,8 @@ class LinkView:
     compid: int | None = None
     autopilot: str | None = None  # "ArduPilot", "PX4", ...
     message: str | None = None  # the IMU message in use
-    rate_hz: float = 0.0  # measured
+    rate_hz: float = 0.0  # measured: messages arriving per wall second
+    imu_rate_hz: float | None = None  # the IMU's own rate, from the vehicle's timestamps
     dropped: int = 0  # overload drops + stream repeats
     corrupt: int = 0  # frames that failed to parse
     since_last_s: float | None = None  # wall seconds since the last IMU sample
@@ -53,10 +54,11 @@ class Status:
 
     phase: str = "connecting"
     progress: float = 0.0  # 0..1 within the phase
-    eta_s: float | None = None  # to convergence (fine phase), None when unknown
+    eta_s: float | None = None  # to convergence (fine phase), s of vehicle time, None when unknown
+    eta_wall_s: float | None = None  # the same in wall seconds (a vehicle faster than real time)
     t_vehicle: float | None = None
     moving: bool = False
-    rest_s: float = 0.0  # seconds of uninterrupted rest so far
+    rest_s: float | None = 0.0  # seconds of uninterrupted rest so far (None: not known, a monitor)
     method: str = "proposed"
     doc: dict | None = None
     heading_sigma_hist: list = field(default_factory=list)
@@ -65,6 +67,7 @@ class Status:
     link: LinkView = field(default_factory=LinkView)
     alignments: int = 0  # results so far (daemon: more than one)
     final_status: str | None = None  # the result's status once there is one
+    keys: str = "q quit  r restart"  # the keys that act (the dashboard's footer)
 
     @property
     def phase_index(self) -> int:

@@ -74,10 +74,12 @@ def test_every_phase_fits_and_shows_the_state(phase):
     lines = check_fits(screen(render(st)))
     text = "\n".join(lines)
     assert PHASE_LABEL[phase] in text
-    for number in ("1.235", "-2.346", "123.457", "0.0123", "0.0136", "0.321"):
-        assert number in row(lines, "attitude"), number
-    assert "251.3" in row(lines, "accel bias") and "± 12.3" in row(lines, "accel bias")
-    assert "2.001" in row(lines, "gyro bias") and "-248.2" in row(lines, "accel bias")
+    # the digits the sigma allows: two significant digits of it, the value to the same place
+    for pair in ("1.235 ± 0.012", "-2.346 ± 0.014", "123.46 ± 0.32"):
+        assert pair in row(lines, "attitude"), pair
+    assert "251 ± 12" in row(lines, "accel bias") and "-248.2 ± 5.1" in row(lines, "accel bias")
+    assert "2.001 ± 0.012" in row(lines, "gyro bias")
+    assert "✓ determined by the data" in text and "unobservable: not separable" in text  # the legend
     assert "HIGHRES_IMU" in text and "199.7 Hz" in text and "dropped 17" in text and "corrupt 2" in text
     assert "udpin:0.0.0.0:14550" in text and "set_message_interval" in text
     assert "62%" in text and "ETA 42 s" in text
@@ -111,7 +113,7 @@ def test_unavailable_yaw_prints_no_number():
     lines = check_fits(screen(render(st)))
     att = row(lines, "attitude")
     assert att.rstrip().endswith("unavailable")
-    assert NUMBER.findall(att) == ["1.235", "0.0123", "-2.346", "0.0136"]
+    assert NUMBER.findall(att) == ["1.235", "0.012", "-2.346", "0.014"]
     assert "heading: none" in "\n".join(lines)
 
 
@@ -119,7 +121,7 @@ def test_unobservable_bias_prints_no_number():
     doc = make_doc(accel_obs=(False, False, True), gyro_obs=(True, True, False))
     lines = check_fits(screen(render(make_status("result", doc=doc, final_status="aligned"))))
     acc, gyr = row(lines, "accel bias"), row(lines, "gyro bias")
-    assert acc.count("unobservable") == 2 and NUMBER.findall(acc) == ["-248.2", "5.12"]
+    assert acc.count("unobservable") == 2 and NUMBER.findall(acc) == ["-248.2", "5.1"]
     assert "251.3" not in acc and "1000" not in acc
     assert gyr.count("unobservable") == 1 and "2.512" not in gyr
     assert acc.count("✓") == 1 and gyr.count("✓") == 2
@@ -148,8 +150,8 @@ def test_three_statuses_show_the_selected_and_a_line_for_the_others():
     c.progress = 0.3
     lines = check_fits(screen(render([a, b, c], selected=1)))
     text = "\n".join(lines)
-    assert "7.778" in row(lines, "attitude") and "220.222" in row(lines, "attitude")
-    assert "5.556" not in text and "10.101" not in text and "330.333" not in text
+    assert "7.778" in row(lines, "attitude") and "220.22" in row(lines, "attitude")
+    assert "5.556" not in text and "10.101" not in text and "330.33" not in text
     assert "RAW_IMU" in text and "50.2 Hz" in text and "dropped 4" in text
     assert "[2/3]" in text
     (one,) = [ln for ln in lines if ln.startswith("sys 1:")]
@@ -217,3 +219,34 @@ def test_dashboard_draws_live():
         dash.update([make_status("fine"), make_status("result", sysid=2, final_status="aligned")], selected=0)
     text = out.getvalue()
     assert "fine alignment" in text and "sys 2: result aligned" in text and "q quit  r restart" in text
+
+
+def test_eta_in_wall_seconds_and_the_imus_own_rate():
+    """A vehicle at 10x: 600 s of vehicle time to go is a minute; the IMU's rate from its
+    timestamps beside the arrival rate."""
+    st = make_status("fine", rate=1004.9)
+    st.eta_s, st.eta_wall_s = 597.0, 59.7
+    st.link.imu_rate_hz = 100.0
+    text = "\n".join(check_fits(screen(render(st))))
+    assert "ETA 60 s" in text and "597" not in text
+    assert "100.0 Hz (arriving 1005/s)" in text
+    st.eta_wall_s = None  # (a monitor that does not know the pace says whose seconds)
+    assert "ETA 597 s vehicle time" in screen(render(st))
+
+
+def test_w_pages_through_every_warning_in_full():
+    from aligner.service.dashboard import warning_pages
+
+    long = [f"warning {i}: " + "a sentence that goes on " * 8 + "to its end." for i in range(9)]
+    st = make_status("fine", warnings=long)
+    text = screen(render(st))
+    assert "w warnings" in text and "+6 more warnings" in text
+    pages = warning_pages(list(reversed(long)), 80, 21)
+    seen = ""
+    for k in range(len(pages)):
+        page = check_fits(screen(render(st, warn_page=k)))
+        assert f"page {k + 1} of {len(pages)}" in page[0]
+        seen += " ".join(ln[2:].strip() for ln in page[1:-1]) + " "
+    for w in long:  # each warning whole, on some page, ending with its end
+        assert " ".join(w.split()) in " ".join(seen.split()), w
+    assert len(pages) > 1

@@ -68,7 +68,16 @@ def test_monitor_shows_what_the_aligner_published():
     con = Console(record=True, width=80, height=24, file=io.StringIO(), force_terminal=True, color_system=None)
     con.print(render([st]))
     text = con.export_text()
-    assert f"{a['roll_deg']:.3f}" in text and "aligned" in text
+    assert "aligned" in text, text
+    from aligner.service.dashboard import with_sigma
+
+    assert with_sigma(a["roll_deg"], a["sigma_deg"][0]) in text, text
+    # the aligner's own warnings (STATUSTEXT "ALN ! ...") and its IMU rate (from the
+    # vehicle's clock, ALN_IMUHZ), and only the keys the monitor acts on
+    assert any("PX4 already calibrates its IMU" in w for w in st.warnings), st.warnings
+    assert st.link.imu_rate_hz == pytest.approx(doc["input"]["rate_hz"], rel=1e-3)
+    assert f"{doc['input']['rate_hz']:.1f} Hz" in text and "r restart" not in text and "tab/1-9 select" in text
+    assert "at rest (0.0 s)" not in text
 
 
 def test_the_heading_source_goes_out_before_the_result_text():
