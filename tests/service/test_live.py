@@ -170,7 +170,8 @@ def test_sigterm_to_the_process_exits_143_with_the_partial_result(tmp_path):
     assert p.returncode == 143 and "Traceback" not in err
     doc = json.loads(out.read_text())
     assert doc["interrupted"] == "SIGTERM"
-    assert doc["status"] == "no_data"  # no vehicle: the partial result has no IMU data
+    # no vehicle: stopped before a result, so interrupted (its own status), with no estimate
+    assert doc["status"] == "interrupted" and doc["attitude"] is None and "no IMU data had arrived" in doc["message"]
 
 
 def test_a_20_khz_flood_does_not_block_the_reader_and_drops_are_counted():
