@@ -122,14 +122,15 @@ def result_statustext(doc: dict, msg_id: int = 0) -> list:
     return statustext(f"ALN {doc['status']}: {doc['message']}", SEVERITY.get(doc["status"], mv.MAV_SEVERITY_INFO), msg_id)
 
 
-def result_messages(doc: dict, time_usec: int, msg_id: int = 0) -> list:
-    """Everything that goes out with a final result."""
+def result_messages(doc: dict, time_usec: int, msg_id: int = 0, time_boot_ms: int | None = None) -> list:
+    """Everything that goes out with a final result (``time_boot_ms`` of the
+    NAMED_VALUE_FLOATs: the sender's own clock; default ``time_usec // 1000``)."""
     out = []
     att = attitude_cov(doc, time_usec)
     if att is not None:
         out.append(att)
     out += bias_vectors(doc, time_usec)
-    out += named_values(doc, "result", 1.0, time_usec // 1000)
+    out += named_values(doc, "result", 1.0, time_usec // 1000 if time_boot_ms is None else time_boot_ms)
     out += result_statustext(doc, msg_id)
     assert not any(m.get_type() in FORBIDDEN for m in out)
     return out

@@ -45,7 +45,8 @@ from .session import Convergence, Session, SessionOptions, aiding_for
 from .status import HEADING_SOURCES, PHASES, LinkView, Status
 
 AUTOPILOTS = {3: "ArduPilot", 12: "PX4"}  # MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
-SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143, "quit": 130}  # "quit": the dashboard's q
+SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143, "quit": 130,
+               "operator": 130}  # "quit": the dashboard's q; "operator": the stop command (docs/mavlink.md)
 
 
 @dataclass(frozen=True)
@@ -74,6 +75,7 @@ class RunOptions:
     queue_size: int = 10000  # messages between the reader and the decoder; beyond: dropped, counted
     write_params: bool = False  # opt-in: write the gyro offsets after a converged result
     dry_run: bool = False  # with write_params: read and show what would be written, write nothing
+    target_compid: int = 1  # the vehicle's autopilot component (MAV_COMP_ID_AUTOPILOT1)
 
 
 class _Tlog:
@@ -163,6 +165,7 @@ class LiveAligner:
         self._param_task = None
         self.kernel_dropped = 0
         self._kernel_read_at = -1.0
+        self._init_component()
 
     # ------------------------------------------------------------------ control
     def stop(self, reason: str = "stopped"):
@@ -216,7 +219,7 @@ class LiveAligner:
 
             if self._stop_reason != "result":  # (a result that ended the run is already out)
                 self._send_extras(doc)
-                for m in result_messages(doc, self._time_usec(), self._next_msg_id()):
+                for m in result_messages(doc, self._time_usec(), self._next_msg_id(), self._boot_ms()):
                     self._send(m)
             if self._stop_reason in SIGNAL_EXIT:
                 for m in statustext(f"ALN stopped by {self._stop_reason}", 4, self._next_msg_id()):
@@ -296,6 +299,13 @@ class LiveAligner:
         a = self.assembler
         doc["input"] = dict(doc.get("input") or {}, dropped=self._dropped(), corrupt=self._corrupt(),
                             missing=int(a.missing.get(self.key, 0)), repeated=int(a.repeated.get(self.key, 0)))
+        doc["warnings"] = list(doc.get("warnings") or []) + [w for w in self._link_notes()
+                                                              if w not in (doc.get("warnings") or [])]
+        if self._stream_low is not None:
+            doc["input"]["stream_low"] = dict(self._stream_low)
+        if self._vehicle_sysid is not None:
+            doc["input"]["vehicle"] = {"sysid": self._vehicle_sysid, "compid": self.opts.target_compid,
+                                       "others": sorted(self._others)}
         if self.key is not None:
             nf, ns = a.nonfinite.get(self.key, 0), a.saturated.get(self.key, 0)
             notes = screen_note(str(self.key), nf, ns, a.counts.get(self.key, 0) + nf + ns)
@@ -352,6 +362,8 @@ class LiveAligner:
                 self._tlog.write(msg.get_msgbuf())
             except (OSError, ValueError):
                 pass
+        if self._component_message(msg):
+            return
         mtype = msg.get_type()
         if mtype == "HEARTBEAT":
             self._heartbeat(msg)
@@ -363,7 +375,7 @@ class LiveAligner:
             if self._params is not None:
                 self._params.on_message(msg)
             return
-        if self.opts.sysid and msg.get_srcSystem() != self.opts.sysid:
+        if not self._from_vehicle(msg.get_srcSystem(), msg.get_srcComponent()):
             return
         try:
             key = self.assembler.add(msg)
@@ -400,7 +412,7 @@ class LiveAligner:
                     self._tlog.write(fr)
             except (OSError, ValueError):
                 pass
-        if self.opts.sysid and sysid != self.opts.sysid:
+        if not self._from_vehicle(sysid, compid):
             return True
         key = self.assembler.add_block(StreamKey(sysid, compid, name, int(inst[0])), t, w, a, m)
         if self.key is None or key == self.key:
@@ -412,13 +424,22 @@ class LiveAligner:
         return True
 
     def _heartbeat(self, msg):
+        from drivers.component import is_autopilot, is_mavlink1
+
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
-        if msg.type == 18 or msg.autopilot == 8:  # onboard controllers (another aligner), MAV_AUTOPILOT_INVALID
+        if not is_autopilot(msg, self.opts.target_compid):  # a ground station, a peripheral, another aligner
+            return
+        name = AUTOPILOTS.get(msg.autopilot, f"autopilot {msg.autopilot}")
+        if self._vehicle_sysid is None and (not self.opts.sysid or self.opts.sysid == sysid):
+            self._choose_vehicle(sysid)
+        if sysid != self._vehicle_sysid:
+            self._others[sysid] = name  # heard, not aligned
             return
         v = self.vehicle.setdefault(sysid, {"compid": compid})
-        v["autopilot"] = AUTOPILOTS.get(msg.autopilot, f"autopilot {msg.autopilot}")
+        v["autopilot"] = name
         v["armed"] = bool(msg.base_mode & 128)
-        if self._last_request_wall is None and self.opts.send and (not self.opts.sysid or self.opts.sysid == sysid):
+        self._vehicle_v1 = is_mavlink1(msg) and self.opts.key is None  # (signing needs MAVLink 2)
+        if self._last_request_wall is None and self.opts.send:
             self._request(sysid, compid)
 
     def _target(self):
@@ -444,6 +465,7 @@ class LiveAligner:
                                                             "RAW_IMU") else None
         msg = msg or (self.key.message if self.key is not None else "HIGHRES_IMU")
         self._send(set_message_interval(sysid, compid, msg, self.opts.imu_rate_hz))
+        self._rate_t = np.empty(0)  # the rate is judged on what comes after this request
         self._last_request_wall = time.monotonic()
         self._pending_ack = (sysid, compid, self._last_request_wall)
         self.requested = f"SET_MESSAGE_INTERVAL {msg} {self.opts.imu_rate_hz:g} Hz"
@@ -469,7 +491,7 @@ class LiveAligner:
         if time.monotonic() - self._first_imu_wall < self.opts.choose_after_s:
             return
         msg = self.opts.message if self.opts.message else None
-        key = self.assembler.best(msg, self.opts.sysid or None)
+        key = self._best_stream(msg)
         if key is None:
             return
         self.key = key
@@ -518,7 +540,9 @@ class LiveAligner:
             if batch is None or len(batch) == 0:
                 continue
             self._count(batch)
-            if self.result is not None and (self.session is None or self.session.done):
+            self._keep_stream(batch)
+            if (self.result is not None and (self.session is None or self.session.done)
+                    and not self._restart_asked):
                 if not self.opts.daemon:
                     continue
                 self._watch(batch)
@@ -526,6 +550,7 @@ class LiveAligner:
             if self.session is None:
                 self.session = Session(self.site, self.sensor, self._aiding(batch), self.opts.session, self.conv,
                                        input_info=self.input_info, notes=list(self.warnings))
+                self._restart_asked = False
                 self._set_phase("waiting_for_rest")  # data: now the rest detector's verdict
             # at most a second of vehicle time per step, so every phase shows (a backlog
             # after the stream choice, or a vehicle at 20x real time, comes in bigger batches)
@@ -573,6 +598,7 @@ class LiveAligner:
         self._remember(doc)
         self._set_phase("result")
         self._publish_result(doc)
+        self._finish_command(doc)
         if self.opts.write_params and self._param_task is None:
             # opt-in: the gyro offsets, after this first converged result only
             self._param_task = asyncio.create_task(self._write_params(doc))
@@ -655,15 +681,18 @@ class LiveAligner:
                 self.requested = f"REQUEST_DATA_STREAM RAW_SENSORS {self.opts.imu_rate_hz:g} Hz (no answer to the interval)"
 
     # ------------------------------------------------------------------ publish
-    def _send(self, msg):
+    def _send(self, msg, mavlink1: bool | None = None):
+        """Send one message: MAVLink 1 to a MAVLink 1 vehicle (``mavlink1`` None) or when
+        answering a MAVLink 1 request (``mavlink1`` True); ids above 255 always MAVLink 2."""
         if not self.opts.send or self.link is None:
             return
         from drivers.publish import FORBIDDEN
 
         if msg.get_type() in FORBIDDEN:  # never: autopilots fuse these as navigation input
             raise AssertionError(f"refusing to send {msg.get_type()}")
+        v1 = self._vehicle_v1 if mavlink1 is None else mavlink1
         try:
-            buf = msg.pack(self.link.mav)
+            buf = msg.pack(self.link.mav, force_mavlink1=bool(v1 and msg.id < 256))
             self.link.mav.seq = (self.link.mav.seq + 1) % 256
             self.link.send_bytes(buf)
         except (OSError, struct.error):
@@ -702,7 +731,7 @@ class LiveAligner:
 
         self._send(self._own_heartbeat())
         if phase in PHASES:
-            self._send(phase_value(phase, self._time_usec() // 1000))
+            self._send(phase_value(phase, self._boot_ms()))
 
     def _own_heartbeat(self):
         from drivers.publish import heartbeat
@@ -715,7 +744,7 @@ class LiveAligner:
         # the heading source and ETA before the result's STATUSTEXT: a monitor may stop at
         # that text, and the 1 Hz status may still carry an earlier phase's source
         self._send_extras(doc)
-        for m in result_messages(doc, self._time_usec(), self._next_msg_id()):
+        for m in result_messages(doc, self._time_usec(), self._next_msg_id(), self._boot_ms()):
             self._send(m)
         self._published = doc
         if self.opts.daemon:
@@ -727,25 +756,38 @@ class LiveAligner:
         return self.result
 
     async def _publish_loop(self):
+        from drivers.links import mavlink2 as mv
         from drivers.publish import attitude_cov, bias_vectors, named_values
 
-        period = 1.0 / max(self.opts.attitude_rate_hz, 0.01)
-        next_att = next_1hz = next_ui = time.monotonic()
+        comp = self.component
+        att, dbg, nvf = (mv.MAVLINK_MSG_ID_ATTITUDE_QUATERNION_COV, mv.MAVLINK_MSG_ID_DEBUG_VECT,
+                         mv.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT)
+        next_att = next_1hz = next_ui = next_dbg = next_nvf = time.monotonic()
         while True:
             now = time.monotonic()
             doc = self._live_doc()
             if now >= next_1hz:
                 next_1hz = now + 1.0
                 self._send(self._own_heartbeat())
-                extra = []
-                if doc is not None:
-                    extra += bias_vectors(doc, self._time_usec())
-                for m in named_values(doc or {}, self.phase, self._progress(), self._time_usec() // 1000) + extra:
+                if comp.pending is not None:  # a restart under way: IN_PROGRESS with its progress
+                    v1 = comp.pending.mavlink1
+                    self._send(comp.progress(100.0 * self._progress()), mavlink1=v1)
+                self.on_event({"event": "status", **self._status_line()})
+            # each message at its interval (MAV_CMD_SET_MESSAGE_INTERVAL; None: off)
+            iv = comp.interval(dbg)
+            if iv is not None and now >= next_dbg:
+                next_dbg = now + iv
+                for m in bias_vectors(doc, self._time_usec()) if doc is not None else []:
+                    self._send(m)
+            iv = comp.interval(nvf)
+            if iv is not None and now >= next_nvf:
+                next_nvf = now + iv
+                for m in named_values(doc or {}, self.phase, self._progress(), self._boot_ms()):
                     self._send(m)
                 self._send_extras(doc)
-                self.on_event({"event": "status", **self._status_line()})
-            if now >= next_att and doc is not None:
-                next_att = now + period
+            iv = comp.interval(att)
+            if iv is not None and now >= next_att and doc is not None:
+                next_att = now + iv
                 m = attitude_cov(doc, self._time_usec())
                 if m is not None:
                     self._send(m)
@@ -753,14 +795,15 @@ class LiveAligner:
                 next_ui = now + 0.1
                 self.on_status(self.status())
             # a wake when something is due, not a poll (each wake of the loop costs CPU)
-            due = min(next_1hz, next_ui, next_att if next_att > now else next_ui)
-            await asyncio.sleep(min(0.1, max(0.005, due - time.monotonic())))
+            dues = [next_1hz, next_ui] + [d for d, k in ((next_att, att), (next_dbg, dbg), (next_nvf, nvf))
+                                          if comp.interval(k) is not None and d > now]
+            await asyncio.sleep(min(0.1, max(0.005, min(dues) - time.monotonic())))
 
     def _send_extras(self, doc):
         """NAMED_VALUE_FLOATs the monitor needs beyond drivers.publish: heading source, ETA."""
         from drivers.links import mavlink2 as mv
 
-        tb = self._time_usec() // 1000
+        tb = self._boot_ms()
         src = (doc or {}).get("attitude") or {}
         hs = HEADING_SOURCES.index(src.get("heading_source", "none")) if src else 0
         self._send(mv.MAVLink_named_value_float_message(tb, b"ALN_HSRC", float(hs)))
@@ -830,6 +873,203 @@ class LiveAligner:
                       method=self.opts.session.method, doc=doc, heading_sigma_hist=list(self.hist_heading),
                       level_sigma_hist=list(self.hist_level), warnings=warnings, link=link,
                       alignments=len(self.results), final_status=self.result["status"] if self.result else None)
+
+    # ------------------------------------------------------------------ component (docs/mavlink.md)
+    STREAM_WINDOW_S = 2.0  # vehicle seconds the stream's rate is measured over
+    STREAM_LOW = 0.8  # below this fraction of the rate asked for, the stream is low
+    STREAM_ASKS = 3  # requests again before a low stream is warned about
+
+    def _init_component(self):
+        """The aligner's MAVLink component (:mod:`drivers.component`): its parameters,
+        the intervals of what it publishes, and the state of the vehicle choice and of
+        the stream watch."""
+        from drivers.component import Component, Param, ParamTable
+        from drivers.links import mavlink2 as mv
+
+        from .. import __version__
+        from ..fine import METHODS
+
+        o = self.opts
+        so = o.session
+        self._vehicle_sysid: int | None = None  # the vehicle aligned (chosen by its first autopilot heartbeat)
+        self._vehicle_v1 = False  # it speaks MAVLink 1: so do we
+        self._others: dict = {}  # sysid -> autopilot: other vehicles heard, not aligned
+        self._restart_asked = False
+        self._rate_t = np.empty(0)  # vehicle times (s) of the chosen stream's latest samples
+        self._stream_asks = 0  # requests again since the rate went low
+        self._stream_low: dict | None = None  # the structured note of a stream below the rate asked
+        self._stream_notes: list = []
+        params = ParamTable([
+            Param("ALN_METHOD", float(METHODS.index(so.method)), "fine method: 0 proposed, 1 conventional",
+                  settable=True, valid=lambda v: v in range(len(METHODS))),
+            Param("ALN_FINE_MAX_S", float(so.fine_s or 0.0), "limit on fine alignment, s (0: the sensor profile's)",
+                  settable=True, valid=lambda v: v == 0 or 1.0 <= v <= 86400.0),
+            Param("ALN_EARLY_STOP", float(bool(so.early_stop)), "stop at convergence: 1 yes, 0 run to the limit",
+                  settable=True, valid=lambda v: v in (0.0, 1.0)),
+            Param("ALN_COARSE_S", float(so.coarse_s), "coarse alignment, s (read-only)"),
+            Param("ALN_IMU_RATE", float(o.imu_rate_hz), "IMU rate asked for, Hz (read-only)"),
+            Param("ALN_TGT_SYSID", float(o.sysid or 0), "vehicle system id (0: the first autopilot heard; read-only)"),
+            Param("ALN_TGT_COMPID", float(o.target_compid), "vehicle autopilot component (read-only)"),
+            Param("ALN_TIMEOUT_S", float(o.timeout_s), "silence before link_lost, s (read-only)"),
+            Param("ALN_DAEMON", float(bool(o.daemon)), "align again after motion: 1 yes (read-only)"),
+        ], on_set=self._param_set)
+        intervals = {mv.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+                     mv.MAVLINK_MSG_ID_ATTITUDE_QUATERNION_COV: 1.0 / o.attitude_rate_hz if o.attitude_rate_hz > 0 else None,
+                     mv.MAVLINK_MSG_ID_DEBUG_VECT: 1.0, mv.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 1.0}
+        self.component = Component(self.compid, o.sysid or 1, params, intervals, __version__,
+                                   control=self._control, provide=self._provide)
+
+    def _component_message(self, msg) -> bool:
+        """The component's hook on the ingest path: answers what is addressed to it (in
+        the requester's MAVLink version); True when the message was for it."""
+        from drivers.component import is_mavlink1
+
+        replies = self.component.handle(msg)
+        if replies is None:
+            return False
+        v1 = is_mavlink1(msg) and self.opts.key is None
+        for m in replies:
+            self._send(m, mavlink1=v1)
+        return True
+
+    def _param_set(self, name, value):
+        """A parameter set from the ground: it applies from the next alignment (the
+        running one keeps its settings)."""
+        from ..fine import METHODS
+
+        so = self.opts.session
+        if name == "ALN_METHOD":
+            so = replace(so, method=METHODS[int(value)])
+        elif name == "ALN_FINE_MAX_S":
+            so = replace(so, fine_s=None if value == 0 else float(value))
+        elif name == "ALN_EARLY_STOP":
+            so = replace(so, early_stop=bool(value))
+        self.opts = replace(self.opts, session=so)
+        self.on_event({"event": "param", "name": name, "value": value})
+
+    def _control(self, action) -> int:
+        """The operator's commands: ``restart`` (IN_PROGRESS; the final answer with the
+        result) and ``stop`` (the run ends with the partial result, as the dashboard's q)."""
+        from drivers.component import ACCEPTED, IN_PROGRESS
+
+        if action == "restart":
+            if self.component.pending is not None:
+                # a second restart supersedes the first: its answer is CANCELLED
+                from drivers.component import CANCELLED
+
+                pend = self.component.pending
+                self._send(self.component.finish(CANCELLED), mavlink1=pend.mavlink1)
+            self.restart()
+            self._restart_asked = True
+            self.on_event({"event": "command", "command": "restart"})
+            return IN_PROGRESS
+        self.on_event({"event": "command", "command": "stop"})
+        self.stop("operator")
+        return ACCEPTED
+
+    def _finish_command(self, doc):
+        """The final COMMAND_ACK of an operator's restart: ACCEPTED when aligned, else FAILED."""
+        from drivers.component import ACCEPTED, FAILED
+
+        pend = self.component.pending
+        if pend is not None:
+            self._send(self.component.finish(ACCEPTED if doc["status"] == "aligned" else FAILED), mavlink1=pend.mavlink1)
+
+    def _provide(self, message_id):
+        """MAV_CMD_REQUEST_MESSAGE for one of our messages: what to send now ([] when
+        there is no estimate yet), None for a message we do not publish."""
+        from drivers.links import mavlink2 as mv
+        from drivers.publish import attitude_cov, bias_vectors, named_values, result_statustext
+
+        doc = self._live_doc()
+        if message_id == mv.MAVLINK_MSG_ID_HEARTBEAT:
+            return [self._own_heartbeat()]
+        if message_id == mv.MAVLINK_MSG_ID_ATTITUDE_QUATERNION_COV:
+            m = attitude_cov(doc, self._time_usec()) if doc else None
+            return [] if m is None else [m]
+        if message_id == mv.MAVLINK_MSG_ID_DEBUG_VECT:
+            return bias_vectors(doc, self._time_usec()) if doc else []
+        if message_id == mv.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+            return named_values(doc or {}, self.phase, self._progress(), self._boot_ms())
+        if message_id == mv.MAVLINK_MSG_ID_STATUSTEXT:
+            return result_statustext(self.result, self._next_msg_id()) if self.result else []
+        return None
+
+    def _choose_vehicle(self, sysid):
+        """Align ``sysid``: we speak as a component of its system from now on."""
+        self._vehicle_sysid = sysid
+        self.component.sysid = sysid
+        if self.link is not None:
+            self.link.mav.srcSystem = sysid
+
+    def _from_vehicle(self, sysid, compid, choosing=False) -> bool:
+        """Whether an IMU message is to be kept: once a stream is chosen (or when
+        ``choosing`` it), only the aligned vehicle's autopilot's; before, any (or the
+        system asked for)."""
+        if self._vehicle_sysid is not None and (choosing or self.key is not None):
+            return sysid == self._vehicle_sysid and compid == self.opts.target_compid
+        return not self.opts.sysid or sysid == self.opts.sysid
+
+    def _best_stream(self, message):
+        """The stream to align: the vehicle's autopilot's, the preferred message."""
+        from drivers.decode import PREFERENCE
+
+        a = self.assembler
+        keys = [k for k in a.counts if self._from_vehicle(k.sysid, k.compid, choosing=True)
+                and (message is None or k.message == message)]
+        return min(keys, key=lambda k: (PREFERENCE.get(k.message, 0), -a.counts[k])) if keys else None
+
+    def _boot_ms(self) -> int:
+        """Our own clock for ``time_boot_ms``: milliseconds since the run started (monotonic)."""
+        return int((time.monotonic() - self._start_wall) * 1000)
+
+    def _link_notes(self) -> list:
+        """Warnings about the link: other vehicles heard, the stream's rate."""
+        out = list(self._stream_notes)
+        if self._others and self._vehicle_sysid is not None:
+            heard = ", ".join(f"system {k} ({v})" for k, v in sorted(self._others.items()))
+            out.append(f"other vehicles on the link were heard and not aligned: {heard}; aligned system "
+                       f"{self._vehicle_sysid} (--sysid chooses)")
+        return out
+
+    def _keep_stream(self, batch):
+        """The chosen stream's rate by the vehicle's clock over the last
+        ``STREAM_WINDOW_S``: below ``STREAM_LOW`` of the rate asked for (another request
+        overrode ours), ask again, up to ``STREAM_ASKS`` times; still low: a warning and
+        ``input.stream_low``; back up after a request: a warning that says so."""
+        o = self.opts
+        if not o.send or self._last_request_wall is None or len(batch) == 0:
+            return
+        t = np.concatenate([self._rate_t, np.asarray(batch.t, float)])
+        self._rate_t = t = t[t >= t[-1] - self.STREAM_WINDOW_S]
+        span = float(t[-1] - t[0]) if len(t) > 1 else 0.0
+        if span < 0.9 * self.STREAM_WINDOW_S:
+            return
+        rate = (len(t) - 1) / span
+        low = rate < self.STREAM_LOW * o.imu_rate_hz
+        if not low:
+            if self._stream_asks and self._stream_low is None:
+                self._stream_notes.append(
+                    f"the IMU stream fell below {self.STREAM_LOW * o.imu_rate_hz:g} Hz (another request?) and came back "
+                    f"to {rate:.1f} Hz after asking again {self._stream_asks} time(s)")
+            self._stream_asks = 0
+            return
+        if self._stream_low is not None:
+            self._stream_low["measured_hz"] = round(min(rate, self._stream_low["measured_hz"]), 3)
+            return
+        if self._stream_asks < self.STREAM_ASKS:
+            self._stream_asks += 1
+            self.on_event({"event": "stream_low", "rate_hz": round(rate, 3), "asked_hz": o.imu_rate_hz,
+                           "t_vehicle": float(t[-1]), "ask": self._stream_asks})
+            self._request()
+            return
+        self._stream_low = {"asked_hz": o.imu_rate_hz, "measured_hz": round(rate, 3), "since_t": round(float(t[0]), 3),
+                            "asks": self._stream_asks}
+        self._stream_notes.append(
+            f"the IMU stream stayed at {rate:.1f} Hz, below the {o.imu_rate_hz:g} Hz asked for, after asking again "
+            f"{self._stream_asks} times (from vehicle time {float(t[0]):.1f} s): another request overrides ours; "
+            "the estimate is from the slower stream")
+        self.warnings.append(self._stream_notes[-1])
 
 
 def run_live(opts: RunOptions, site, sensor, convergence=None, headless=False, json_out=None, console=None,
