@@ -773,6 +773,25 @@ def _tlog_records(data: bytes):
         pos += 8 + ln
 
 
+def _with_seq(frame: bytes, seq: int) -> bytes:
+    """An unsigned MAVLink frame with its sequence number set to ``seq`` (the CRC
+    recomputed, with the message's CRC extra)."""
+    from pymavlink.generator.mavcrc import x25crc
+
+    b = bytearray(frame)
+    if b[0] == 0xFD:
+        at, end = 4, 10 + b[1]
+        msgid = b[7] | b[8] << 8 | b[9] << 16
+    else:
+        at, end = 2, 6 + b[1]
+        msgid = b[5]
+    b[at] = seq
+    crc = x25crc(bytes(b[1:end]))
+    crc.accumulate([mv.mavlink_map[msgid].crc_extra])
+    b[end:end + 2] = crc.crc.to_bytes(2, "little")
+    return bytes(b)
+
+
 def write_log(options: VehicleOptions, out_path, *, t0_unix: float = 1.7e9) -> dict:
     """Write the scenario as a telemetry log, as fast as possible: every scenario sample
     in ``options.resolved_message`` (px4 HIGHRES_IMU, ardupilot RAW_IMU by default), with a
@@ -790,13 +809,16 @@ def write_log(options: VehicleOptions, out_path, *, t0_unix: float = 1.7e9) -> d
         hb = mv.MAVLink_heartbeat_message(mv.MAV_TYPE_QUADROTOR, mv.MAV_AUTOPILOT_PX4, 0, 0, mv.MAV_STATE_STANDBY, 3)
         t = sim.imu.t
         hb_t = np.arange(0.0, t[-1] + _EPS, 1.0 / HEARTBEAT_HZ) if len(t) else np.empty(0)
-        out, k, nhb = [], 0, 0
+        out, k, nhb, seq = [], 0, 0, 0
         for (pos, ln), tk in zip(_tlog_records(data), t.tolist()):
             while k < len(hb_t) and hb_t[k] <= tk:
-                out.append(_TS.pack(int(round((t0_unix + hb_t[k]) * 1e6))) + hb.pack(mav))
+                out.append(_TS.pack(int(round((t0_unix + hb_t[k]) * 1e6))) + _with_seq(hb.pack(mav), seq))
+                seq = (seq + 1) % 256
                 k += 1
                 nhb += 1
-            out.append(data[pos:pos + ln])
+            # one sender, one sequence: the IMU frames renumbered around the heartbeats
+            out.append(data[pos:pos + _TS.size] + _with_seq(data[pos + _TS.size:pos + ln], seq))
+            seq = (seq + 1) % 256
         blob = b"".join(out)
         Path(out_path).write_bytes(blob)
         stats = dict(stats, heartbeat=nhb, bytes=len(blob))
@@ -842,8 +864,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _options(args) -> VehicleOptions:
+    message = args.message
+    if message is None:  # an int16 scenario's message (its data are quantized for it), when the flavour streams it
+        sc_message = load_scenario(args.scenario).message
+        message = sc_message if sc_message in INT16_MESSAGES and sc_message in SUPPORTED[args.flavor] else None
     return VehicleOptions(scenario=args.scenario, seed=args.seed, speed=args.speed, flavor=args.flavor,
-                          message=args.message, sysid=args.sysid, compid=args.compid, duration_s=args.duration_s,
+                          message=message, sysid=args.sysid, compid=args.compid, duration_s=args.duration_s,
                           drop=args.drop, duplicate=args.duplicate, corrupt=args.corrupt, pause_at=args.pause_at,
                           pause_s=args.pause_s, reboot_at=args.reboot_at, loop=args.loop)
 
