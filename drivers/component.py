@@ -81,9 +81,11 @@ class MAVLink_protocol_version_message(mv.MAVLink_message):
 def flight_sw_version(version: str) -> int:
     """``"major.minor.patch"`` as AUTOPILOT_VERSION's ``flight_sw_version``: one byte
     each, then the release type (255: official release), as PX4 and ArduPilot encode it."""
+    import re
+
     parts = []
     for p in str(version).split(".")[:3]:
-        digits = "".join(ch for ch in p if ch.isdigit())
+        digits = re.match(r"\d*", p).group()  # the leading number ("7rc1": 7)
         parts.append(min(int(digits or 0), 255))
     parts += [0] * (3 - len(parts))
     return (parts[0] << 24) | (parts[1] << 16) | (parts[2] << 8) | 255
