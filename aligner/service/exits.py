@@ -37,7 +37,7 @@ for _code, _status, _ in EXIT_CODES:
 del _code, _status
 
 #: what stopped a run -> its exit code ("quit": the dashboard's q)
-SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143, "quit": 130}
+SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143, "quit": 130, "operator": 130}  # "operator": the stop command (docs/mavlink.md)
 
 
 def exit_for(status: str, stopped_by: str | None = None) -> int:
