@@ -251,12 +251,13 @@ def test_restart_from_the_ground_station_in_progress_then_accepted_with_the_resu
         await _others_first(router)
         assert await _until_phase(live, ("fine",))
         seen["t_vehicle"] = vehicle.time_s
+        phases = seen["phases"] = []
+        set_phase = live._set_phase
+        live._set_phase = lambda ph: (phases.append(ph), set_phase(ph))  # every phase the restart goes through
         seen["ack"] = await router.command(mv.MAV_CMD_PREFLIGHT_CALIBRATION, 1, target=(7, ALN))
-        seen["phase_after"] = []
         deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline and live.phase != "waiting_for_rest" and not live._stop.is_set():
+        while time.monotonic() < deadline and "waiting_for_rest" not in phases and not live._stop.is_set():
             await asyncio.sleep(0.01)
-        seen["phase_after"] = live.phase
 
     doc, live, vehicle, router = _run(during)
     assert seen["ack"] is not None and seen["ack"].result == mv.MAV_RESULT_IN_PROGRESS
@@ -269,7 +270,7 @@ def test_restart_from_the_ground_station_in_progress_then_accepted_with_the_resu
     assert acks[-1].progress == 100
     assert doc["status"] == "aligned"
     assert "alignment restarted by the operator" in doc["warnings"]
-    assert seen["phase_after"] == "waiting_for_rest"
+    assert "waiting_for_rest" in seen["phases"], seen["phases"]  # a new alignment, from the rest detector on
     # the result is from data after the restart: its samples start after it
     assert doc["input"]["aligned_s"] < vehicle.time_s - seen["t_vehicle"] + 1.0
 
@@ -284,7 +285,8 @@ def test_stop_from_the_ground_station_ends_with_the_partial_result():
 
     doc, live, vehicle, router = _run(during)
     assert seen["ack"] is not None and seen["ack"].result == mv.MAV_RESULT_ACCEPTED
-    assert doc.get("interrupted") == "operator" and doc["message"].startswith("interrupted (operator)")
+    assert doc.get("interrupted") == "operator" and doc["status"] == "interrupted"
+    assert doc["message"].startswith("interrupted by operator")
     assert exit_code(doc, live) == 130
     assert doc["attitude"] is not None and doc["attitude"]["roll_deg"] is not None  # the estimate so far
     texts = [m.text for m in router.messages("STATUSTEXT")]
