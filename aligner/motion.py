@@ -324,6 +324,8 @@ class RestDetector:
             s1Y = [lam * a + tau * b for a, b in zip(S[4], y)]
             sf = [lam * a + b for a, b in zip(S[5], f)]
             P = lam * self._P
+        if s0 <= 0.0:  # moving since the first window: no rest to refer to yet, only this window
+            s0, s1, s2, sY, s1Y = 1.0, tau, tau * tau, list(y), [tau * v for v in y]
         tbar = s1 / s0
         Ybar = [v / s0 for v in sY]
         stt = max(s2 - s1 * tbar, 0.0) + P

@@ -129,7 +129,7 @@ def test_only_the_rest_is_used(tmp_path):
     code, doc = _noise(_sim_tlog(tmp_path, 3, MOTION), tmp_path)
     assert code == 0
     r = doc["rest"]
-    assert r["runs"] == 2 and DURATION - 10.0 < r["seconds"] < DURATION - 5.0, r
+    assert r["runs"] == 2 and DURATION - 12.0 < r["seconds"] < DURATION - 5.0, r  # (the detector settles in 2-6 s)
     for ax in "xyz":  # the turn's 18 deg/s would swamp a 0.3 deg/sqrt(h) white noise
         lo, hi = doc["gyro"][ax]["arw_deg_rth"]["interval"]
         assert lo <= ARW * 1.05 and hi >= ARW * 0.95
