@@ -834,6 +834,7 @@ class LiveAligner:
                     return
                 self._daemon_quiet(silent)
             self._note_link_error()
+            self._dropped()  # the kernel's drop count while the socket is open (read at most every 0.5 s)
             if (self.opts.send and self._last_request_wall is not None and silent > self.opts.rerequest_after_s
                     and now - self._last_request_wall > self.opts.rerequest_after_s):
                 self._request()  # asked again when the stream goes silent

@@ -190,6 +190,7 @@ class Session:
         self._next_trial = 0.0
         self._trial_wait = 0.0
         self.t_last: float | None = None
+        self._last_unmet: list = []  # the targets the last judged result did not meet
 
     # ------------------------------------------------------------------ state
     @property
@@ -440,6 +441,11 @@ class Session:
                 return (t_now - t, vals[name]) if vals.get(name) is not None else None
         return None
 
+    def _unmet_targets(self, q):
+        """``[(name, sigma, threshold)]`` of the quantities above their thresholds (settled
+        or not)."""
+        return [(name, sig, getattr(self.conv, key)) for name, (sig, key, _, _) in q.items() if sig > getattr(self.conv, key)]
+
     def _judge(self, q, t):
         """Per quantity: below its threshold, or settled. ``stop``: every quantity is
         below or settled, and a gyrocompass heading is below (early stop); ``done``: the
@@ -452,10 +458,12 @@ class Session:
             thr = getattr(c, key)
             below = sig <= thr
             ref = self._past(name, span) if span >= 5.0 else None
-            # settled, after min_fine_s (before it a sigma still at its prior would look
-            # "at its floor"): at its floor, or improving by less than settle_tol per settle_s
-            settled = t >= c.min_fine_s and (floor or (ref is not None and ref[1] > 0
-                                                       and (ref[1] - sig) / ref[1] < c.settle_tol * ref[0] / c.settle_s))
+            # settled: at its floor (a prior-limited sigma that no rest will move, whenever
+            # the data end: a short rest is judged by what it could give), or improving by
+            # less than settle_tol per settle_s after min_fine_s; a run stopped early is
+            # status interrupted whatever this says (Session.interrupt)
+            settled = floor or (t >= c.min_fine_s and ref is not None and ref[1] > 0
+                                and (ref[1] - sig) / ref[1] < c.settle_tol * ref[0] / c.settle_s)
             if not (below or settled):
                 unmet.append((name, sig, thr))
                 if name in ("level", "heading"):
@@ -508,11 +516,17 @@ class Session:
         r = self.result
         if r["status"] in ("bad_input", "failed"):
             return r
-        judged = {"aligned": "its targets were met", "not_converged": "not converged yet"}.get(r["status"])
+        judged = {"aligned": "its sigmas met their targets or settled", "not_converged": "not converged yet"}.get(r["status"])
         if judged is None:  # (no fine alignment yet: the core had no result to give)
             judged = f"{r['status'].replace('_', ' ')}: {r['message']}"
         elif r["status"] == "not_converged" and "; not yet: " in r["message"]:
             judged += " (" + r["message"].split("; not yet: ", 1)[1] + ")"
+        elif fine < self.conv.min_fine_s:
+            # stopped before the profile's least fine time: not judged converged, whatever
+            # sigmas sit at their floors already (the end of a log is judged by them)
+            unmet = ", ".join(f"{n} {sg:.3g} > {th:.3g}" for n, sg, th in self._last_unmet if n in ("level", "heading"))
+            judged = (f"not converged yet ({fine:.1f} of the {self.conv.min_fine_s:g} s of fine alignment the profile asks"
+                      + (f"; {unmet}" if unmet else "") + ")")
         what = "the estimate so far is attached" if r.get("attitude") else "no estimate yet"
         self.result = dict(r, status="interrupted", interrupted=reason,
                            message=f"interrupted by {reason} {where}: {what}; {judged}")
@@ -606,6 +620,7 @@ class Session:
             state = self._judge(q, self.fine_elapsed_s)
             status = "aligned" if state["done"] else "not_converged"
             unmet = state["unmet"]
+            self._last_unmet = self._unmet_targets(q)
             for name, sig, thr in state["unmet"]:
                 if name not in ("level", "heading"):
                     self.notes.append(f"{name.replace('_', ' ')} sigma {sig:.3g} is above its {thr:g} target and still "

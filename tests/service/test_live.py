@@ -190,7 +190,10 @@ def test_a_20_khz_flood_does_not_block_the_reader_and_drops_are_counted():
                                       timeout_s=2.0, send=False, queue_size=2000), r.truth.site, load_scenario("mems").sensor_model(),
                            load_convergence("industrial-mems"))
         run = asyncio.create_task(live.run())
-        await asyncio.sleep(0.2)
+        for _ in range(1000):  # until the link's socket is bound (a datagram sent before is refused, uncounted)
+            if live.link is not None and getattr(live.link, "_transport", None) is not None:
+                break
+            await asyncio.sleep(0.01)
         mav = mv.MAVLink(None, srcSystem=1, srcComponent=1)
         n = 40000
         frames = [mv.MAVLink_highres_imu_message(int(k * 50), 0.01, -0.02, -9.79, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0
