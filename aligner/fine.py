@@ -218,6 +218,7 @@ class Aligner:
         self._coarse_buf: list[ImuBatch] = []
         self._pending: list[ImuBatch] = []  # samples awaiting a rest verdict / interval end
         self._coarse_judged = self._fine_judged = None  # the verdict time each step last took samples up to
+        self._flushing = False  # finalizing: the latest verdicts are final too
         self._intervals: list[Intervals] = []  # blocks in time order: merged, then consolidated, then recent
         self._rest: list[np.ndarray] = []
         self._n_merged = 0  # leading blocks of coarsened rest
@@ -330,8 +331,12 @@ class Aligner:
         return float(parts[-1].t[-1] - parts[0].t[0] + self._dt_nominal)
 
     def _judged_until(self) -> float:
-        h = self._detector.history_t
-        return h[-1] if h else -np.inf
+        """The time up to which the rest detector's verdicts are final (every verdict at
+        the end of the data)."""
+        det = self._detector
+        if self._flushing:
+            return det.history_t[-1] if det.history_t else -np.inf
+        return det.final_until
 
     def _coarse_step(self):
         """Collect the first ``coarse_s`` of uninterrupted rest; restart on motion. What
@@ -1616,6 +1621,9 @@ class Aligner:
         orientation, and return the final estimate."""
         if self._final is not None:
             return self._final
+        self._flushing = True
+        if self.phase == "coarse" and self._detector is not None:
+            self._coarse_step()  # the last rest window, final now
         if self.coarse is None and self._detector is not None:
             self._align_short_rest()
         if self.coarse is None:

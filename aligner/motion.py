@@ -364,6 +364,11 @@ class RestDetector:
             self._cone = 0.0
             self._dw_prev = d_w
             self.events.append(MotionEvent(t_end - T, None, math.degrees(rot), dfa, math.degrees(exc)))
+            if self.history_rest and self.history_rest[-1]:
+                # the onset guard: a motion starts within the window before the one that
+                # crossed the thresholds (a turn's ramp, a drive's first push), so that
+                # window is not rest either
+                self.history_rest[-1] = False
         self._recent.append((t_end, E_end, rot, dfa, f))
         self._b = b
         if self.moving and self._k_moving > 0:
@@ -493,6 +498,18 @@ class RestDetector:
         i = bisect.bisect_left(self.history_t, t - 1e-9)
         if i > 64:
             del self.history_t[:i], self.history_rest[:i]
+
+    @property
+    def final_until(self) -> float:
+        """End time of the windows whose verdicts are final (-inf before the first): a
+        motion verdict is at once, a rest verdict once the next window is judged (the
+        onset guard may still take it out of the rest)."""
+        h = self.history_t
+        if not h:
+            return -math.inf
+        if not self.history_rest[-1]:
+            return h[-1]
+        return h[-2] if len(h) > 1 else -math.inf
 
     def rest_at(self, t_query) -> np.ndarray:
         """Rest flag of the window containing each query time (False where unknown)."""

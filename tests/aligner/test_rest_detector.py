@@ -105,6 +105,28 @@ def test_two_position_turn_is_motion_and_its_end_is_found():
     assert all(d.history_rest[i] for i, t in enumerate(d.history_t) if t > ev.t_end)
 
 
+def test_the_window_before_a_turn_is_not_rest_and_its_verdict_waits():
+    """The window in which a turn's ramp begins stays under the thresholds; the onset guard
+    takes it out of the rest, and a rest verdict is final only once the next is in."""
+    r = simulate("two-position", seed=0, duration_s=400.0)
+    b = r.imu[23:]  # windows out of phase with the turn's start (it ramps up inside one)
+    d = _detector(load_sensor_profile(r.scenario.sensor), r.scenario.rate_hz)
+    finals = []
+    for i in range(0, len(b), 10):
+        d.feed(b.t[i:i + 10], b.gyro[i:i + 10], b.accel[i:i + 10])
+        finals.append(d.final_until)
+    (a, _), = r.truth.motion_intervals
+    ht, hr = np.array(d.history_t), np.array(d.history_rest)
+    assert not hr[(ht > a) & (ht < a + 0.5)].any()  # the window the ramp starts in
+    assert not hr[(ht > a - 0.5) & (ht <= a + 0.5)].all()
+    first_moving = ht[np.flatnonzero(~hr)[0]]
+    assert first_moving <= a + 0.5  # the motion reaches back to the onset
+    finals = np.array(finals)
+    finals = finals[np.isfinite(finals)]
+    assert len(finals) and np.all(np.diff(finals) >= 0)
+    assert finals[-1] in (ht[-1], ht[-2])  # the last rest verdict waits for the next window
+
+
 @pytest.mark.parametrize("base", ["self-tactical", "sway"])
 def test_a_slow_drift_is_motion(base):
     # 10 deg of yaw over 20 s, 0.5 deg/s: never more than 0.25 deg in a window
