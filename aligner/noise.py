@@ -677,7 +677,14 @@ def white_noise(x, rate_hz: float, confidence: float = CONFIDENCE, min_segments:
     z = _z(confidence)
     dens, lo, hi, bnd = (np.empty(k) for _ in range(4))
     for j in range(k):
-        y = avar[:, j]
+        # the fit is linear in y: made on y over its largest value (a quantized or
+        # simulated column can be constant, its variance zero or at round-off, and weights
+        # of its inverse would overflow)
+        scale = float(np.max(avar[:, j])) if np.all(np.isfinite(avar[:, j])) else np.nan
+        if not scale > 0.0:  # nothing measurable (or not finite): no density, no interval
+            dens[j] = lo[j] = hi[j] = bnd[j] = 0.0 if scale == 0.0 else np.nan
+            continue
+        y = avar[:, j] / scale
         model = y.copy()
         for _ in range(2):  # weights from the model, not from the scatter of the observations
             wgt = np.sqrt(dof / 2.0) / np.maximum(model, 1e-300)
@@ -690,10 +697,10 @@ def white_noise(x, rate_hz: float, confidence: float = CONFIDENCE, min_segments:
         chi = float(r @ r) / max(len(y) - 2, 1)
         sw = OVERLAP_INFLATION * np.sqrt(max(cov[1, 1], 0.0) * max(chi, 1.0))
         w = coef[1]
-        dens[j] = np.sqrt(w)
-        lo[j] = np.sqrt(max(w - z * sw, 0.0))
-        hi[j] = np.sqrt(w + z * sw)
-        bnd[j] = np.sqrt(coef[0])
+        dens[j] = np.sqrt(w * scale)
+        lo[j] = np.sqrt(max(w - z * sw, 0.0) * scale)
+        hi[j] = np.sqrt((w + z * sw) * scale)
+        bnd[j] = np.sqrt(coef[0] * scale)
     return WhiteNoise(dens, lo, hi, bnd)
 
 

@@ -219,3 +219,21 @@ def test_bad_input_is_one_sentence():
         noise.measure(t[::-1], g, g)
     with pytest.raises(BadInputError, match="NaN"):
         noise.allan(np.r_[np.zeros(20), np.nan], 10.0)
+
+
+def test_a_constant_column_has_no_white_noise_and_the_others_are_unchanged():
+    """A quantized or simulated column can be constant: its Allan variance is zero or at
+    round-off, and the fit's weights (its inverse) overflowed; the other columns are fitted
+    as before, whatever their scale."""
+    rng = np.random.default_rng(3)
+    n, rate = 40000, 20000.0
+    noisy = rng.normal(0.0, 1e-3, (n, 2))
+    x = np.column_stack([np.zeros(n), np.full(n, -9.79), noisy])
+    with np.errstate(all="raise"):
+        m = noise.white_noise(x, rate)
+        ref = noise.white_noise(noisy * 1e-6, rate)
+    assert m.density[0] == 0.0 and m.lo[0] == 0.0 and m.hi[0] == 0.0
+    assert m.density[1] < 1e-12 * 9.79  # round-off of a constant
+    expect = 1e-3 / math.sqrt(rate)
+    assert np.all(np.abs(m.density[2:] / expect - 1) < 0.1)
+    assert np.allclose(ref.density, 1e-6 * m.density[2:], rtol=1e-9)  # the fit is scale-free
