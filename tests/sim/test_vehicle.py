@@ -667,7 +667,7 @@ def test_sigint_stops_cleanly():
     assert "Traceback" not in err and "(interrupted)" in out and "HIGHRES_IMU" in out
 
 
-def test_main_port_in_use_is_a_link_error(capsys):
+def test_main_port_in_use_is_bad_input_in_one_sentence(capsys):
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
     try:
@@ -675,4 +675,4 @@ def test_main_port_in_use_is_a_link_error(capsys):
     finally:
         s.close()
     err = capsys.readouterr().err
-    assert code == 6 and err.startswith("aligner sim: cannot open") and err.count("\n") == 1
+    assert code == 4 and err.startswith("aligner sim: cannot listen on udpin:") and "in use" in err and err.count("\n") == 1
