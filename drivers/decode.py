@@ -240,21 +240,32 @@ class StreamAssembler:
         self.counts[key] = self.counts.get(key, 0) + 1
         return key
 
+    #: steps in a row below 3/4 of the nominal period that make them the new period (a
+    #: rate change); fewer are out-of-cadence frames, not a new rate
+    SHORT_RUN = 3
+
     def _count_missing(self, key, steps) -> None:
         """Timestamp steps (s, in order) -> the missing count. The nominal period follows
-        the shorter steps (an average of them; a step below 3/4 of it restarts it); a step
-        of about n periods means n - 1 samples missing."""
-        nom = self._dt_nom.get(key)
+        the steps near it (an average of them); :attr:`SHORT_RUN` steps in a row below 3/4
+        of it restart it (a faster stream), fewer are an out-of-cadence frame and the step
+        after it; a step of about n periods means n - 1 samples missing."""
+        nom, run, run_sum = self._dt_nom.get(key, (None, 0, 0.0))
         miss = 0
         for dt in steps:
-            if nom is None or dt < 0.75 * nom:
+            if nom is None:
                 nom = dt
+            elif dt < 0.75 * nom:
+                run, run_sum = run + 1, run_sum + dt
+                if run >= self.SHORT_RUN:
+                    nom, run, run_sum = run_sum / run, 0, 0.0
+                continue
             elif dt < 1.5 * nom:
                 nom = nom + 0.02 * (dt - nom)
             else:
                 miss += int(round(dt / nom)) - 1
+            run, run_sum = 0, 0.0
         if nom is not None:
-            self._dt_nom[key] = nom
+            self._dt_nom[key] = (nom, run, run_sum)
         if miss:
             self.missing[key] = self.missing.get(key, 0) + miss
 

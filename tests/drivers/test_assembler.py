@@ -68,8 +68,6 @@ def test_missing_and_repeated_samples_are_counted():
     assert len(a.take(key)) == 400 - len(lost)
 
 
-@pytest.mark.xfail(strict=True, reason="drivers.decode: one early sample sets the nominal period for good, so "
-                                       "every later regular step counts one missing sample (157 counted, 5 true)")
 def test_one_early_sample_does_not_make_every_later_step_a_gap():
     """A 1 kHz stream with one extra sample 400 us after its predecessor (an out-of-cadence
     frame) and a five-sample gap later: exactly five samples never came."""
@@ -78,3 +76,13 @@ def test_one_early_sample_does_not_make_every_later_step_a_gap():
     for us in stamps:
         key = a.add(_highres(us))
     assert a.missing[key] == 5
+
+
+def test_a_faster_stream_sets_the_new_period_and_its_gaps_count():
+    """100 Hz, then the stream asked up to 200 Hz: the new period is taken after a few
+    steps of it, and a three-sample gap at 200 Hz counts three."""
+    a = StreamAssembler()
+    stamps = [10_000 * k for k in range(1, 100)] + [990_000 + 5_000 * k for k in range(1, 200) if not 100 <= k < 103]
+    for us in stamps:
+        key = a.add(_highres(us))
+    assert a.missing.get(key, 0) == 3
