@@ -426,6 +426,14 @@ class Aligner:
     #: and the profile's value stands)
     INFORMATIVE_RATIO = 3.0
 
+    def noise_informative(self) -> np.ndarray:
+        """Which of the measured white noises (gyro x, y, z, accel x, y, z) the data
+        pin down (:attr:`INFORMATIVE_RATIO`); all False before the coarse window."""
+        m = self.noise
+        if m is None:
+            return np.zeros(6, bool)
+        return np.isfinite(m.density) & (m.lo > 0) & (m.hi < self.INFORMATIVE_RATIO * m.lo)
+
     def _measure_noise(self, buf: ImuBatch):
         """Measure the sensor's white noise over the coarse window
         (:func:`aligner.noise.white_noise`) and let the filters' Q carry it where it
@@ -439,7 +447,7 @@ class Aligner:
             return
         self.noise = m
         prof = self.profile
-        ok = np.isfinite(m.density) & (m.lo > 0) & (m.hi < self.INFORMATIVE_RATIO * m.lo)
+        ok = self.noise_informative()
         arw = float(np.max(m.density[:3][ok[:3]])) if ok[:3].any() else 0.0
         vrw = float(np.max(m.density[3:][ok[3:]])) if ok[3:].any() else 0.0
         if arw > prof.arw or vrw > prof.vrw:

@@ -954,11 +954,18 @@ def as_dict(m: NoiseMeasurement, profile=None) -> dict:
 
 
 def profile_distance(m: NoiseMeasurement, profile) -> float:
-    """Distance of a measurement from a profile: rms of the natural-log ratios of the
-    per-axis ARW and VRW (0: identical; 1: a factor e on average). An axis whose white
-    noise the fit put at zero (a curve bent by an on-board filter) says nothing about the
-    grade and is left out; inf when every axis is."""
-    r = np.concatenate([m.gyro.white / profile.arw, m.accel.white / profile.vrw])
+    """Distance of a measurement from a profile: :func:`white_distance` of its per-axis
+    ARW and VRW."""
+    return white_distance(m.gyro.white, m.accel.white, profile)
+
+
+def white_distance(arw, vrw, profile) -> float:
+    """Distance of measured white noises (gyro ARW and accelerometer VRW per axis, SI;
+    NaN or 0 where not measured) from a profile's: rms of their natural-log ratios (0:
+    identical; 1: a factor e on average). An axis whose white noise is zero (a curve bent
+    by an on-board filter) says nothing about the grade and is left out; inf when every
+    axis is."""
+    r = np.concatenate([np.asarray(arw, float) / profile.arw, np.asarray(vrw, float) / profile.vrw])
     r = r[np.isfinite(r) & (r > 0)]
     if not r.size:
         return float("inf")

@@ -196,6 +196,25 @@ def _state_line(st: Status, doc) -> Text:
     return _line(*parts)
 
 
+def _noise_line(doc) -> Text | None:
+    """The white noise measured over the coarse window beside the profile's (yellow when
+    more than 3 times it: the sigmas are widened to it); None before it is measured."""
+    nb = (doc or {}).get("noise") or {}
+    prof = nb.get("profile") or {}
+    parts = ["noise "]
+    for label, key, unit in (("gyro", "gyro_arw_deg_rth", "deg/√h"), ("accel", "accel_vrw_ug_rthz", "µg/√Hz")):
+        seen = [v for v in nb.get(key) or [] if v is not None]
+        ref = (prof.get(key) or [None])[0]
+        if not seen or ref is None:
+            continue
+        worst = max(seen)
+        style = "yellow" if worst > 3.0 * ref else ""
+        parts += [f" {label} ", (sig3(worst), style), f" {unit}, profile {sig3(ref)} "]
+    if len(parts) == 1:
+        return None
+    return _line(*parts)
+
+
 def _link_lines(st: Status) -> list[Text]:
     ln = st.link
     link = ["link  ", ln.endpoint or "--"]
@@ -297,6 +316,9 @@ def render(statuses: list[Status] | Status, width: int = 80, *, selected: int = 
     if warn_page is not None:
         return Constrain(_warning_page(st, doc, warn_page, width, height), width)
     core = [_title(st, index, len(statuses)), *_link_lines(st), _phase_line(st, width), _state_line(st, doc)]
+    noise = _noise_line(doc)
+    if noise is not None:
+        core.insert(3, noise)
     if st.final_status is not None and doc.get("message"):
         core.append(_line("      ", str(doc["message"])))
     table = _estimate_table(doc)

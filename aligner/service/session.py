@@ -47,6 +47,7 @@ from ..errors import AlignerError, BadInputError, NoDataError, NumericalError
 from ..fine import AlignConfig, Aiding, Aligner
 from ..imu import ImuBatch
 from ..kalman import chi2_ppf
+from .. import units as u
 from ..observability import inflated
 from .result import result_dict
 
@@ -658,6 +659,81 @@ class Session:
                 raise
             return None
 
+    #: a profile fits the measured white noise when its distance (``noise.white_distance``,
+    #: rms of the log ratios) is below this, and the given one does not when above
+    #: :data:`PROFILE_MISFIT` (a factor e**0.5 = 1.6 and e = 2.7 on average)
+    PROFILE_FIT = 0.5
+    PROFILE_MISFIT = 1.0
+
+    def _noise_block(self) -> dict | None:
+        """The result's ``noise`` block (docs/result-schema.md): the white noise measured over
+        the coarse window beside the profile's and what the filters used, the base's
+        disturbance, and the shipped profile the measurement is closest to. Once per
+        measurement, with the warning when another profile fits and the given one does not."""
+        al = self.aligner
+        m = al.noise
+        if m is None:
+            return None
+        cached = getattr(self, "_noise_cache", None)
+        if cached is not None and cached[0] is m:
+            return cached[1]
+        from ..noise import white_distance
+        from .config import load_sensor_profile, sensor_profile_names
+
+        ok = al.noise_informative()
+        arw = np.where(ok[:3], m.density[:3], np.nan)
+        vrw = np.where(ok[3:], m.density[3:], np.nan)
+
+        def digits(unit):
+            return 5 if unit == u.ARW_DEG_RTH else 2
+
+        def vals(x, unit):
+            return [None if not np.isfinite(v) else round(float(v) / unit, digits(unit)) for v in x]
+
+        def interval(lo, hi, unit):
+            return [[round(float(a) / unit, digits(unit)), round(float(b) / unit, digits(unit))]
+                    if np.isfinite(a) and np.isfinite(b) else None for a, b in zip(lo, hi)]
+
+        prof, used = al.profile, al.sensor
+        block = {
+            "gyro_arw_deg_rth": vals(arw, u.ARW_DEG_RTH),
+            "accel_vrw_ug_rthz": vals(vrw, u.VRW_UG_RTHZ),
+            "gyro_arw_interval_deg_rth": interval(m.lo[:3], m.hi[:3], u.ARW_DEG_RTH),
+            "accel_vrw_interval_ug_rthz": interval(m.lo[3:], m.hi[3:], u.VRW_UG_RTHZ),
+            "profile": {"name": prof.name, "gyro_arw_deg_rth": [round(prof.arw / u.ARW_DEG_RTH, 5)] * 3,
+                        "accel_vrw_ug_rthz": [round(prof.vrw / u.VRW_UG_RTHZ, 2)] * 3},
+            "in_filter": {"gyro_arw_deg_rth": round(used.arw / u.ARW_DEG_RTH, 5),
+                          "accel_vrw_ug_rthz": round(used.vrw / u.VRW_UG_RTHZ, 2)},
+            "disturbance": {"accel_rms_ug": round(float(getattr(al, "_disturbance", 0.0)) / u.UG, 1),
+                            "swaying": bool(al.detector is not None and al.detector.swaying)},
+            "closest_profile": None,
+        }
+        if ok.any():
+            dist = {}
+            for name in sensor_profile_names():
+                try:
+                    dist[name] = white_distance(arw, vrw, load_sensor_profile(name))
+                except AlignerError:
+                    continue  # (a broken user profile is the user's, said where it is used)
+            if dist:
+                best = min(dist, key=dist.get)
+                block["closest_profile"] = {"name": best, "distance": round(dist[best], 3)}
+                own = white_distance(arw, vrw, prof)
+                if best != prof.name and dist[best] < self.PROFILE_FIT and own > self.PROFILE_MISFIT:
+                    seen = []
+                    if ok[:3].any():
+                        seen.append(f"gyro ARW {np.max(m.density[:3][ok[:3]]) / u.ARW_DEG_RTH:.3g} deg/sqrt(h) "
+                                    f"against {prof.arw / u.ARW_DEG_RTH:.3g}")
+                    if ok[3:].any():
+                        seen.append(f"accelerometer VRW {np.max(m.density[3:][ok[3:]]) / u.VRW_UG_RTHZ:.3g} "
+                                    f"micro-g/sqrt(Hz) against {prof.vrw / u.VRW_UG_RTHZ:.3g}")
+                    self.notes.append(
+                        f"the measured white noise is that of the '{best}' profile, not the '{prof.name}' one given "
+                        f"({', '.join(seen)}): `--sensor {best}` gives its bias priors and targets (or the base "
+                        "vibrates)")
+        self._noise_cache = (m, block)
+        return block
+
     def _doc(self, status, message, est):
         info = dict(self.input_info)
         if self.aligner.t_first is not None and self.t_last is not None:
@@ -665,5 +741,8 @@ class Session:
         info["fine_s"] = round(self.fine_elapsed_s, 3)
         if est is not None and est.fine_rest_s:
             info["rest_s"] = round(float(est.fine_rest_s), 3)  # the rest the estimate is made of
-        return result_dict(status=status, message=message, method=self.opts.method, aiding=self.aiding.names(),
-                           site=self.site, input_info=info, est=est, warnings=self.notes)
+        noise = self._noise_block()
+        doc = result_dict(status=status, message=message, method=self.opts.method, aiding=self.aiding.names(),
+                          site=self.site, input_info=info, est=est, warnings=self.notes)
+        doc["noise"] = noise
+        return doc

@@ -250,3 +250,22 @@ def test_w_pages_through_every_warning_in_full():
     for w in long:  # each warning whole, on some page, ending with its end
         assert " ".join(w.split()) in " ".join(seen.split()), w
     assert len(pages) > 1
+
+
+def test_measured_noise_beside_the_profiles_and_marked_well_above_it():
+    doc = make_doc(warnings=["w1", "w2", "w3"])
+    doc["noise"] = {"gyro_arw_deg_rth": [0.152, 0.1528, None], "accel_vrw_ug_rthz": [9.58, 9.81, 10.17],
+                    "profile": {"name": "tactical", "gyro_arw_deg_rth": [0.005] * 3, "accel_vrw_ug_rthz": [10.0] * 3}}
+    console = Console(record=True, width=80, height=24, file=io.StringIO(), force_terminal=True)
+    console.print(render(make_status(doc=doc), width=80, height=24))
+    lines = check_fits(console.export_text(clear=False))
+    line = row(lines, "noise")
+    assert "gyro 0.153 deg/√h, profile 0.00500" in line and "accel 10.2 µg/√Hz, profile 10.0" in line
+    styled = console.export_text(styles=True)
+    (noisy,) = [ln for ln in styled.splitlines() if "noise" in ln and "profile" in ln]
+    assert "0.153" in noisy and "10.2" in noisy
+    assert noisy.index("\x1b[33m") < noisy.index("0.153")  # the gyro's, 30 times its profile, in yellow
+    assert noisy.count("\x1b[33m") == 1  # the accelerometer's is its profile's
+    doc.pop("noise")
+    assert not [ln for ln in screen(render(make_status(doc=doc), width=80, height=24)).splitlines()
+                if ln.startswith("noise")]

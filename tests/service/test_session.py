@@ -160,3 +160,40 @@ def test_fine_limit_is_the_fine_time_whatever_the_batching(chunk_s):
     doc, r, _, _ = _run("self-tactical", chunk_s=chunk_s, fine_s=90.0, early_stop=False)
     assert doc["status"] == "aligned" and "90 s of fine alignment" in doc["message"], doc["message"]
     assert doc["input"]["fine_s"] == pytest.approx(90.0, abs=1.5 / r.scenario.rate_hz)
+
+
+def _noise_run(name, profile=None, seed=0, duration_s=60.0):
+    sc = load_scenario(name)
+    r = simulate(sc, seed, duration_s=duration_s)
+    sensor = load_sensor_profile(profile) if profile else sc.sensor_model()
+    s = Session(r.truth.site, sensor, _aiding(sc, r), SessionOptions(coarse_s=30.0), load_convergence(sc.sensor))
+    doc = None
+    for i0 in range(0, len(r.imu), 50):
+        doc = s.feed(r.imu[i0:i0 + 50])
+        if doc is not None:
+            break
+    return doc or s.finish(), sc
+
+
+@pytest.mark.parametrize("name", ["mems", "paper"])
+def test_the_noise_block_measures_the_simulated_noise_and_names_its_profile(name):
+    doc, sc = _noise_run(name)
+    nb = doc["noise"]
+    prof = load_sensor_profile(sc.sensor)
+    assert nb["profile"]["name"] == sc.sensor and nb["closest_profile"]["name"] == sc.sensor
+    for key, true, unit in (("gyro_arw", prof.arw, 1.0 / 60.0 * np.pi / 180.0), ("accel_vrw", prof.vrw, 9.80665e-6)):
+        k = f"{key}_deg_rth" if key == "gyro_arw" else f"{key}_ug_rthz"
+        vals = np.array(nb[k], float)
+        lo, hi = np.array(nb[k.replace("_deg", "_interval_deg").replace("_ug", "_interval_ug")], float).T
+        assert np.all((lo <= true / unit * 1.02) & (true / unit * 0.98 <= hi)), (k, lo, hi, true / unit)
+        assert np.all(np.abs(vals * unit / true - 1) < 0.2), (k, vals)
+    assert not any("measured white noise is that of" in w for w in doc["warnings"])
+
+
+def test_a_sensor_that_fits_another_profile_is_named_with_its_option():
+    doc, _ = _noise_run("mems", profile="tactical")  # an industrial MEMS declared tactical
+    nb = doc["noise"]
+    assert nb["profile"]["name"] == "tactical" and nb["closest_profile"]["name"] == "industrial-mems"
+    assert nb["in_filter"]["gyro_arw_deg_rth"] >= max(nb["gyro_arw_deg_rth"])  # its sigmas are the data's
+    (w,) = [w for w in doc["warnings"] if "measured white noise is that of" in w]
+    assert "'industrial-mems'" in w and "`--sensor industrial-mems`" in w
