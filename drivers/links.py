@@ -16,8 +16,8 @@ datagrams are handed to the event loop, and decoded there, in batches (IMU sampl
 An event-loop wake per datagram costs 8-12% of a core at 1 kHz on a small machine before
 any message is read (asyncio's datagram transport; a blocking read in a thread: 3%), and
 a vehicle streams its IMU in one datagram per sample. MAVLink 2 signing:
-a 32-byte secret (or a passphrase, hashed with SHA-256) signs outgoing messages, and in
-signed-only mode unsigned or wrongly signed input is refused and counted.
+a 32-byte secret (or a passphrase, hashed with SHA-256) signs outgoing messages, and
+wrongly signed, replayed and (unless allowed) unsigned input is refused and counted.
 """
 
 from __future__ import annotations
@@ -108,8 +108,11 @@ def describe_link_error(endpoint: Endpoint, exc: OSError) -> str:
 
 
 def load_key(path) -> bytes:
-    """The MAVLink 2 signing secret from a file: 32 raw bytes, 64 hex digits, or a
-    passphrase (SHA-256 of it). The file must not be readable by other users."""
+    """The MAVLink 2 signing secret from a file, as MAVProxy's ``signing setup`` makes it
+    (docs/mavlink.md, "Signing"): a file of exactly 32 bytes that are not all printable
+    text is the raw key; ``hex:`` and 64 hex digits is the key in hex; any other text is a
+    passphrase (whitespace at its ends dropped), whose SHA-256 is the key. The file must
+    not be readable by other users."""
     try:
         st = os.stat(path)
         data = open(path, "rb").read()
@@ -117,17 +120,24 @@ def load_key(path) -> bytes:
         raise ConfigError(f"signing key {path}: {exc.strerror}") from None
     if st.st_mode & 0o077:
         raise ConfigError(f"signing key {path} is readable by other users: run chmod 600 {path}")
-    data = data.strip()
-    if len(data) == 32:
-        return data
+    if len(data) == 32 and not all(0x20 <= b < 0x7F for b in data):
+        return data  # a raw key, used as it is (its bytes may be whitespace too)
     try:
-        if len(data) == 64:
-            return bytes.fromhex(data.decode())
-    except ValueError:
-        pass
-    if not data:
+        text = data.decode("utf-8").strip()
+    except UnicodeDecodeError:
+        raise ConfigError(f"signing key {path} is neither a 32-byte raw key nor text (a passphrase or hex:...): "
+                          f"it has {len(data)} bytes") from None
+    if not text:
         raise ConfigError(f"signing key {path} is empty")
-    return hashlib.sha256(data).digest()
+    if text.lower().startswith("hex:"):
+        try:
+            key = bytes.fromhex(text[4:].strip())
+        except ValueError:
+            key = b""
+        if len(key) != 32:
+            raise ConfigError(f"signing key {path}: 'hex:' must be followed by 64 hex digits (32 bytes)")
+        return key
+    return hashlib.sha256(text.encode("utf-8")).digest()
 
 
 def _grow_receive_buffer(transport, size=4 << 20):
@@ -224,8 +234,13 @@ class MavLink:
     ----------
     url : connection string (see module docstring)
     source_system, source_component : our ids for outgoing messages
-    key : 32-byte signing secret or None
-    signed_only : refuse unsigned input (needs ``key``)
+    key : 32-byte signing secret or None. With a key, a signed frame must carry a good
+        signature with a timestamp not older than the sender's last (a wrong key or a
+        replay is refused and counted in ``stats.signing_refused``), and a frame with no
+        signature is refused too unless ``allow_unsigned``
+    signed_only : refuse unsigned input (needs ``key``; the default with a key)
+    allow_unsigned : with ``key``, accept frames that carry no signature at all (never a
+        wrongly signed or replayed one)
     queue_size : messages held for the consumer; beyond, the newest are dropped and counted
     deliver_s : UDP: the longest an IMU datagram waits in the reader thread before it is
         handed to the event loop and decoded there (one wake per batch; :meth:`drain`
@@ -244,10 +259,16 @@ class MavLink:
     STREAM_PAUSE_S = 0.01
 
     def __init__(self, url, source_system=1, source_component=191, key: bytes | None = None, signed_only=False,
-                 queue_size=10000, deliver_s=0.02, read_batch_s=0.005):
+                 queue_size=10000, deliver_s=0.02, read_batch_s=0.005, allow_unsigned=False):
         self.endpoint = parse_url(url)
         if signed_only and key is None:
             raise ConfigError("signed-only mode needs a signing key")
+        if allow_unsigned and key is None:
+            raise ConfigError("allowing unsigned input means something only with a signing key")
+        if signed_only and allow_unsigned:
+            raise ConfigError("signed-only and allow-unsigned contradict each other: choose one")
+        self.allow_unsigned = bool(allow_unsigned)
+        self._frame_signed = False  # the frame being decoded carries a signature block
         self.mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.mav.robust_parsing = True
         self._framer = Framer(self._decode, mavlink2.mavlink_map)
@@ -258,7 +279,10 @@ class MavLink:
             self.mav.signing.sign_outgoing = True
             self.mav.signing.link_id = 0
             self.mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
-            self.mav.signing.allow_unsigned_callback = (lambda mav, msgid: False) if signed_only else (lambda mav, msgid: True)
+            # pymavlink asks this for an unsigned frame and for a signed one whose signature
+            # failed (a wrong key, a replayed timestamp): only the first may pass, and only
+            # when allowed (MAVLink's signing specification)
+            self.mav.signing.allow_unsigned_callback = lambda mav, msgid: self.allow_unsigned and not self._frame_signed
         self._queue: asyncio.Queue = asyncio.Queue(queue_size)
         #: ``sink(t_arrival, msg)``, when set, takes each message in the reader's own
         #: callback instead of the queue: one event-loop wake per datagram, not two (the
@@ -307,6 +331,7 @@ class MavLink:
             if m is not None:
                 return (BAD, None) if m is FAST_BAD else (OK, m)
         r0 = self.mav.signing.reject_count
+        self._frame_signed = frame[0] == 0xFD and len(frame) > 2 and bool(frame[2] & 1)
         try:
             return OK, self.mav.decode(frame)
         except Exception:  # MAVError, or struct errors on malformed payloads

@@ -215,7 +215,7 @@ _SETTING_OF = {
     "fine_s": "alignment.fine_s", "early_stop": "alignment.early_stop", "message": "input.message", "sysid": "input.sysid",
     "imu_rate_hz": "input.imu_rate_hz", "connect": "link.connect", "timeout_s": "link.timeout_s",
     "component_id": "link.component_id", "send": "link.send", "signing_key": "link.signing_key",
-    "signed_only": "link.signed_only", "json": "output.json", "log_tlog": "output.log_tlog", "headless": "output.headless",
+    "signed_only": "link.signed_only", "allow_unsigned": "link.allow_unsigned", "json": "output.json", "log_tlog": "output.log_tlog", "headless": "output.headless",
     "attitude_rate_hz": "output.attitude_rate_hz", "daemon": "daemon.enabled",
 }
 
@@ -328,6 +328,10 @@ def cmd_run(args) -> int:
     key = load_key(ln.signing_key) if ln.signing_key else None
     if ln.signed_only and key is None:
         raise _UserError("--signed-only needs --signing-key FILE", EXIT_BAD_INPUT)
+    if ln.allow_unsigned and key is None:
+        raise _UserError("--allow-unsigned needs --signing-key FILE (without a key nothing is signed)", EXIT_BAD_INPUT)
+    if ln.allow_unsigned and ln.signed_only:
+        raise _UserError("--allow-unsigned and --signed-only contradict each other: choose one", EXIT_BAD_INPUT)
     opts = RunOptions(
         connect=ln.connect,
         session=SessionOptions(method=a.method, coarse_s=a.coarse_s, fine_s=a.fine_s, early_stop=a.early_stop,
@@ -336,7 +340,7 @@ def cmd_run(args) -> int:
         message=st.input.message or None, sysid=st.input.sysid or None, imu_rate_hz=st.input.imu_rate_hz,
         send=ln.send, component_id=ln.component_id, timeout_s=ln.timeout_s, daemon=st.daemon.enabled,
         attitude_rate_hz=st.output.attitude_rate_hz, log_tlog=st.output.log_tlog or None, key=key,
-        signed_only=ln.signed_only, write_params=args.write_params or args.dry_run, dry_run=args.dry_run)
+        signed_only=ln.signed_only, allow_unsigned=ln.allow_unsigned, write_params=args.write_params or args.dry_run, dry_run=args.dry_run)
     if opts.write_params and not ln.send:
         raise _UserError("--write-params needs to send: drop --no-send", EXIT_BAD_INPUT)
     from .live import hold_signals
@@ -381,7 +385,10 @@ def cmd_monitor(args) -> int:
     from .monitor import Monitor
 
     parse_url(args.connect)
-    mon = Monitor(args.connect, key=load_key(args.signing_key) if args.signing_key else None)
+    if args.allow_unsigned and not args.signing_key:
+        raise _UserError("--allow-unsigned needs --signing-key FILE (without a key nothing is signed)", EXIT_BAD_INPUT)
+    mon = Monitor(args.connect, key=load_key(args.signing_key) if args.signing_key else None,
+                  allow_unsigned=bool(args.allow_unsigned))
     until = (lambda m: m.aligners and all(a.final_status for a in m.aligners.values())) if args.until_result else None
     dash = keys = None
     state = {"selected": 0, "next_line": 0.0}
@@ -603,7 +610,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="log lines on stderr from this level (default info with --daemon, else warning)")
     n.add_argument("--component-id", type=int, metavar="N", help="our MAVLink component id, 1-254 (default 191)")
     n.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing secret (file readable by its owner only)")
-    n.add_argument("--signed-only", action="store_const", const=True, help="refuse unsigned or wrongly signed input")
+    n.add_argument("--signed-only", action="store_const", const=True,
+                   help="refuse unsigned input (the default with --signing-key; wrongly signed and replayed input "
+                        "is always refused)")
+    n.add_argument("--allow-unsigned", action="store_const", const=True,
+                   help="with --signing-key: also accept input that carries no signature")
     n.add_argument("--attitude-rate-hz", type=float, metavar="HZ", help="ATTITUDE_QUATERNION_COV rate, Hz (default 2)")
     n.add_argument("--write-params", action="store_true",
                    help="after a converged result, write the gyro offsets (ArduPilot INS_GYROFFS_*, PX4 CAL_GYRO0_*OFF): "
@@ -616,6 +627,8 @@ def build_parser() -> argparse.ArgumentParser:
                               + help_epilog(), formatter_class=_FORMATTER)
     o.add_argument("--connect", metavar="URL", required=True, help="where the aligners publish (as for run --connect)")
     o.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing secret (file readable by its owner only)")
+    o.add_argument("--allow-unsigned", action="store_true",
+                   help="with --signing-key: also accept aligners that do not sign")
     o.add_argument("--headless", action="store_true", help="JSON lines instead of the dashboard")
     o.add_argument("--json", metavar="OUT", help="write what was seen at the end (aligner.monitor/1)")
     o.add_argument("--duration-s", type=float, metavar="S", help="stop after this many wall seconds")

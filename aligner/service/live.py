@@ -74,6 +74,7 @@ class RunOptions:
     log_tlog: str | None = None
     key: bytes | None = None
     signed_only: bool = False
+    allow_unsigned: bool = False  # with a key: accept unsigned frames too (never wrongly signed ones)
     choose_after_s: float = 0.5  # wall seconds of data before picking a stream
     estimate_every_s: float = 0.1  # wall seconds between estimator batches
     rerequest_after_s: float = 1.5  # silence before the stream is asked for again
@@ -309,7 +310,7 @@ class LiveAligner:
         o = self.opts
         sysid_out = o.sysid if o.sysid else 1
         self.link = MavLink(o.connect, source_system=sysid_out, source_component=self.compid, key=o.key,
-                            signed_only=o.signed_only, queue_size=o.queue_size,
+                            signed_only=o.signed_only, allow_unsigned=o.allow_unsigned, queue_size=o.queue_size,
                             # the estimator takes what has arrived at each of its steps (drain,
                             # which reads the socket too), so the link's own hand-over and its
                             # reader thread's rounds can be slow (a heartbeat or an ack waits at

@@ -139,9 +139,10 @@ class RemoteAligner:
 class Monitor:
     """Listen on ``url`` and keep a :class:`RemoteAligner` per system id."""
 
-    def __init__(self, url, key=None):
+    def __init__(self, url, key=None, allow_unsigned=False):
         self.url = url
         self.key = key
+        self.allow_unsigned = allow_unsigned
         self.aligners: dict[int, RemoteAligner] = {}
 
     def add(self, m):
@@ -163,7 +164,8 @@ class Monitor:
         """Listen until ``until(monitor)`` is true, ``duration_s`` passes or cancelled."""
         from drivers.links import MavLink
 
-        link = MavLink(self.url, source_system=255, source_component=190, key=self.key)
+        link = MavLink(self.url, source_system=255, source_component=190, key=self.key,
+                       allow_unsigned=self.allow_unsigned and self.key is not None)
         await link.open()
         t_end = None if duration_s is None else time.monotonic() + duration_s
         next_ui = 0.0

@@ -1,6 +1,7 @@
 """Links over real loopback sockets and a pseudo-terminal, with real pymavlink encoding."""
 
 import asyncio
+import hashlib
 import os
 import socket
 import time
@@ -244,10 +245,17 @@ def test_tcp_stream_at_1khz_is_read_in_pauses_and_loses_nothing():
 
 @pytest.mark.parametrize("sender_key,age_s,accepted", [(KEY, 0.0, True), (None, 0.0, False), (bytes(32), 0.0, False),
                                                        (KEY, 3600.0, False)], ids=["signed", "unsigned", "wrong-key", "replayed"])
-def test_signed_only_mode(sender_key, age_s, accepted):
+@pytest.mark.parametrize("mode", ["signed_only", "default", "allow_unsigned"])
+def test_signed_only_mode(sender_key, age_s, accepted, mode):
+    """With a key, wrongly signed and replayed frames are refused whatever the mode;
+    unsigned ones only with allow_unsigned."""
+    if mode == "allow_unsigned" and sender_key is None:
+        accepted = True
+    kw = {"signed_only": True} if mode == "signed_only" else {"allow_unsigned": True} if mode == "allow_unsigned" else {}
+
     async def main():
         port = _free_port()
-        link = await MavLink(f"udpin:127.0.0.1:{port}", key=KEY, signed_only=True).open()
+        link = await MavLink(f"udpin:127.0.0.1:{port}", key=KEY, **kw).open()
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         enc = _encoder(sender_key, age_s=age_s)
         for m in _imu_messages():
@@ -282,9 +290,20 @@ def test_key_file_permissions_and_formats(tmp_path):
     with pytest.raises(ConfigError, match="chmod 600"):
         load_key(p)
     os.chmod(p, 0o600)
-    assert len(load_key(p)) == 32
-    p.write_text(KEY.hex())
+    # a passphrase, as MAVProxy's `signing setup`: SHA-256 of it, whatever its length
+    assert load_key(p) == hashlib.sha256(b"correct horse battery staple").digest()
+    for phrase in ("x" * 32, "a" * 64, KEY.hex()):  # 32 printable characters or 64 hex digits: still a passphrase
+        p.write_text(phrase + "\n")
+        assert load_key(p) == hashlib.sha256(phrase.encode()).digest()
+    p.write_text("hex:" + KEY.hex() + "\n")
     assert load_key(p) == KEY
+    raw = b" " + bytes(range(1, 31)) + b"\n"  # raw, though it starts and ends with whitespace
+    p.write_bytes(raw)
+    assert load_key(p) == raw
+    for bad in (b"hex:1234", b"   \n", bytes(range(200, 240))):
+        p.write_bytes(bad)
+        with pytest.raises(ConfigError):
+            load_key(p)
 
 
 @pytest.mark.parametrize("bad", ["", "udpin:127.0.0.1", "tcp:host:99999", "bluetooth:x", "/dev/ttyS0,fast"])

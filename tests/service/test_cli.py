@@ -102,3 +102,18 @@ def test_a_replay_shows_progress_on_a_terminal_and_nothing_when_piped(tmp_path):
     pr = subprocess.run(argv + ["--json", str(tmp_path / "b.json")], capture_output=True, text=True, timeout=120)
     assert pr.returncode == 0 and pr.stderr == "" and "of the log" not in pr.stdout
     assert json.loads((tmp_path / "a.json").read_text())["attitude"] == json.loads((tmp_path / "b.json").read_text())["attitude"]
+
+
+def test_signing_options_without_a_key_or_together_are_one_sentence(tmp_path, capsys):
+    key = tmp_path / "key"
+    key.write_text("a passphrase\n")
+    key.chmod(0o600)
+    cases = [(["--allow-unsigned"], "--allow-unsigned needs --signing-key"),
+             (["--signed-only"], "--signed-only needs --signing-key"),
+             (["--signing-key", str(key), "--allow-unsigned", "--signed-only"], "contradict each other")]
+    for extra, text in cases:
+        assert main(["run", "--connect", "udpin:127.0.0.1:9", "--lat", "34", "--lon", "58", "--headless", *extra]) == 4
+        err = capsys.readouterr().err
+        assert text in err and err.count("\n") == 1 and "Traceback" not in err
+    assert main(["monitor", "--connect", "udpin:127.0.0.1:9", "--allow-unsigned", "--headless"]) == 4
+    assert "--allow-unsigned needs --signing-key" in capsys.readouterr().err
