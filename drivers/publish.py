@@ -3,8 +3,11 @@
 
 - HEARTBEAT at 1 Hz as ``MAV_TYPE_ONBOARD_CONTROLLER`` with ``MAV_AUTOPILOT_INVALID``,
   ``system_status`` CALIBRATING while aligning, then STANDBY.
-- ATTITUDE_QUATERNION_COV: q as w, x, y, z; the covariance diagonal is sigma^2 in rad^2
-  (roll, pitch, yaw), NaN where unknown (no heading: yaw NaN).
+- ATTITUDE_QUATERNION_COV: q as w, x, y, z; the covariance of the roll, pitch and yaw
+  errors, rad^2, row-major: the printed sigmas with the filter's correlations. Without a
+  heading the quaternion is the level attitude with yaw 0 (it says nothing of the
+  heading) and the yaw's row and column are NaN; with no attitude sigma at all, NaN in
+  the first element (MAVLink's "unknown").
 - DEBUG_VECT ``ACCBIAS`` (m/s^2), ``GYRBIAS`` (rad/s), ``ACCSIG``, ``GYRSIG``: NaN where a
   bias is unobservable.
 - NAMED_VALUE_FLOAT for scalars (``HDG_SIG`` heading sigma, rad; ``ALN_PHASE``,
@@ -62,9 +65,18 @@ def attitude_cov(doc: dict, time_usec: int):
     sig = [_f(s) for s in a["sigma_deg"]]
     if yaw is None:
         sig[2] = float("nan")
-    cov = [float("nan")] * 9
-    for i in range(3):
-        cov[4 * i] = math.radians(sig[i]) ** 2 if math.isfinite(sig[i]) else float("nan")
+    rho = a.get("correlation")
+    if not math.isfinite(sig[0]) or not math.isfinite(sig[1]):
+        cov = [float("nan")] + [0.0] * 8  # MAVLink's "unknown": NaN in the first element
+    else:
+        cov = []
+        for i in range(3):
+            for j in range(3):
+                if not (math.isfinite(sig[i]) and math.isfinite(sig[j])):
+                    cov.append(float("nan"))  # the yaw's row and column without a heading
+                    continue
+                r = 1.0 if i == j else (rho[i][j] if rho and rho[i][j] is not None else 0.0)
+                cov.append(r * math.radians(sig[i]) * math.radians(sig[j]))
     return mv.MAVLink_attitude_quaternion_cov_message(int(time_usec), q, float("nan"), float("nan"), float("nan"), cov)
 
 

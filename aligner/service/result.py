@@ -24,6 +24,33 @@ def _num(x, nd=6):
     return round(float(x), nd)
 
 
+def attitude_correlation(est) -> list | None:
+    """The correlations of the roll, pitch and yaw errors (3 x 3, rows of floats; the
+    yaw's row and column None without a heading), from the filter's attitude covariance
+    at the reported attitude. With the printed sigmas they make the attitude covariance
+    (the sigmas may be widened beyond the filter's: the correlations are kept)."""
+    if est.P is None or est.C_b_n is None:
+        return None
+    from ..observability import euler_jacobian
+
+    J = euler_jacobian(est.C_b_n)
+    Pe = J @ np.asarray(est.P, float)[0:3, 0:3] @ J.T
+    d = np.sqrt(np.maximum(np.diag(Pe), 0.0))
+    if not np.all(np.isfinite(Pe)) or not np.all(d[:2] > 0):
+        return None
+    known = [True, True, est.euler[2] is not None and d[2] > 0]
+    out = []
+    for i in range(3):
+        row = []
+        for j in range(3):
+            if not (known[i] and known[j]):
+                row.append(None)
+            else:
+                row.append(1.0 if i == j else _num(float(np.clip(Pe[i, j] / (d[i] * d[j]), -1.0, 1.0)), 4))
+        out.append(row)
+    return out
+
+
 def estimate_dict(est) -> dict:
     """The estimate in datasheet units (the ``attitude``/``accel_bias``/``gyro_bias`` part
     of ``aligner.result/1``)."""
@@ -37,6 +64,7 @@ def estimate_dict(est) -> dict:
             "pitch_deg": _num(np.rad2deg(p)) if p is not None else None,
             "yaw_deg": _num(float(wrap_360(np.rad2deg(y)))) if y is not None else None,
             "sigma_deg": sig,
+            "correlation": attitude_correlation(est),
             "observable": list(est.attitude_observable),
             "heading_source": est.heading_source,
         },
@@ -93,7 +121,8 @@ def result_dict(*, status, message, method, aiding, site, input_info, est=None, 
     if est is not None and est.C_b_n is not None:
         d = estimate_dict(est)
         att = d["attitude"]
-        doc["attitude"] = {k: att[k] for k in ("roll_deg", "pitch_deg", "yaw_deg", "sigma_deg", "heading_source")}
+        doc["attitude"] = {k: att[k] for k in ("roll_deg", "pitch_deg", "yaw_deg", "sigma_deg", "correlation",
+                                               "heading_source")}
         doc["coarse"] = {k: d["coarse"][k] for k in ("roll_deg", "pitch_deg", "yaw_deg")}
         doc["accel_bias"] = d["accel_bias"]
         doc["gyro_bias"] = d["gyro_bias"]

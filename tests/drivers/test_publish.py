@@ -43,7 +43,15 @@ def test_result_messages_match_the_result(doc):
     assert y % 360 == pytest.approx(doc["attitude"]["yaw_deg"], abs=1e-3)
     for i in range(3):
         assert att.covariance[4 * i] == pytest.approx(math.radians(doc["attitude"]["sigma_deg"][i]) ** 2, rel=1e-5)
-    assert math.isnan(att.covariance[1])
+    # the full covariance: the printed sigmas with the filter's correlations, symmetric and
+    # positive semidefinite (MAVLink's NaN means "unknown" only in the first element)
+    cov = np.array(att.covariance, float).reshape(3, 3)
+    s = np.radians(doc["attitude"]["sigma_deg"])
+    rho = np.array(doc["attitude"]["correlation"], float)
+    assert np.all(np.isfinite(cov)) and np.allclose(cov, cov.T, rtol=1e-5)
+    assert np.allclose(cov, rho * np.outer(s, s), rtol=1e-4, atol=0)
+    assert np.all(np.abs(rho[~np.eye(3, dtype=bool)]) < 1) and np.any(rho[~np.eye(3, dtype=bool)] != 0)
+    assert np.linalg.eigvalsh(rho).min() > -1e-4
     dv = {m.name: m for m in _roundtrip(publish.bias_vectors(doc, 1))}
     assert set(dv) == {"ACCBIAS", "GYRBIAS", "ACCSIG", "GYRSIG"}
     # unobservable biases go out as NaN, never as numbers
@@ -75,6 +83,15 @@ def test_statustext_chunks_join_back():
 def test_no_heading_goes_out_as_nan(doc):
     d = dict(doc)
     d["attitude"] = dict(doc["attitude"], yaw_deg=None)
+    d["attitude"]["correlation"] = [[1.0, 0.1, None], [0.1, 1.0, None], [None, None, None]]
     att = _roundtrip([publish.attitude_cov(d, 1)])[0]
-    assert math.isnan(att.covariance[8]) and not math.isnan(att.covariance[0])
+    cov = np.array(att.covariance, float).reshape(3, 3)
+    assert np.all(np.isnan(cov[2])) and np.all(np.isnan(cov[:, 2]))  # the yaw's row and column
+    assert np.all(np.isfinite(cov[:2, :2])) and cov[0, 1] == pytest.approx(
+        0.1 * math.radians(d["attitude"]["sigma_deg"][0]) * math.radians(d["attitude"]["sigma_deg"][1]), rel=1e-5)
+    r, p, y = np.rad2deg(dcm_to_euler(quat_to_dcm(att.q)))
+    assert y == pytest.approx(0.0, abs=1e-6)  # the level attitude, yaw 0 by convention
+    d["attitude"] = dict(d["attitude"], sigma_deg=[None, None, None])
+    att = _roundtrip([publish.attitude_cov(d, 1)])[0]
+    assert math.isnan(att.covariance[0]) and all(c == 0.0 for c in att.covariance[1:])
     assert not any(m.name == "HDG_SIG" for m in _roundtrip(publish.named_values(d, "fine", 0.5, 1)))

@@ -250,12 +250,19 @@ def check_vehicle_got_the_result(out: Outcome):
     else:
         assert np.allclose(Cq, C, atol=2e-6), (Cq, C)
     cov = att["covariance"]
+    rho = a.get("correlation")
     for i in range(3):
         sig = a["sigma_deg"][i]
         if sig is None or (i == 2 and yaw is None):
             assert math.isnan(cov[4 * i]), (i, cov)
         else:
             assert math.sqrt(cov[4 * i]) == _approx(math.radians(sig)), (i, cov[4 * i], sig)
+        for j in range(3):  # the off-diagonals: the printed sigmas with the filter's correlations
+            sj = a["sigma_deg"][j]
+            if i == j or sig is None or sj is None or (2 in (i, j) and yaw is None):
+                continue
+            r = rho[i][j] if rho and rho[i][j] is not None else 0.0
+            assert cov[3 * i + j] == _approx(r * math.radians(sig) * math.radians(sj)), (i, j, cov, rho)
     dv = s["debug_vect"]
     for name, block, key, scale in (("ACCBIAS", "accel_bias", "value_ug", u.UG), ("GYRBIAS", "gyro_bias", "value_dph", u.DPH),
                                     ("ACCSIG", "accel_bias", "sigma_ug", u.UG), ("GYRSIG", "gyro_bias", "sigma_dph", u.DPH)):
