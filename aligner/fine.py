@@ -182,6 +182,7 @@ class _Pass:
     k: int = 0  # next interval index
     nis_sum: float = 0.0
     nis_n: int = 0
+    nis_aid: dict = field(default_factory=dict)  # aid -> [NIS share summed, rows]: which update was inconsistent
     rejected: int = 0
     mag_skipped: int = 0  # compass updates skipped for a disturbed field
     moved: bool = False  # a motion has been carried through in this pass
@@ -1019,6 +1020,13 @@ class Aligner:
                 if audit_pos:
                     Hs.append(H_r)
                     Rs.append(R_pos)
+                names = ((["zero velocity"] if a.zupt else []) + (["position"] if a.position and conv else [])
+                         + (["reference attitude"] if ref else []) + (["compass"] if mag else [])
+                         + (["position"] if audit_pos else []))
+                groups, r0 = [], 0
+                for name_, r_ in zip(names, Rs):
+                    groups.append((name_, r0, r0 + r_.shape[0]))
+                    r0 += r_.shape[0]
                 H = np.vstack(Hs)
                 R = _blockdiag(Rs)
                 H6 = H[:m6, 3:9]
@@ -1030,16 +1038,17 @@ class Aligner:
                 H_j = np.zeros((m + len(keep6), n + 6))
                 H_j[:m, :n] = H
                 H_j[m:, n:] = H6[keep6]
-                stack = (H, R, keep6, H_j, _blockdiag([R, R6k]), np.concatenate([np.arange(m), keep6]))
+                stack = (H, R, keep6, H_j, _blockdiag([R, R6k]), np.concatenate([np.arange(m), keep6]), groups)
                 if not mag:
                     mstack[ref] = stack
-            H, R, keep6, H_j, R_j, rows_j = stack
+            H, R, keep6, H_j, R_j, rows_j, groups = stack
             if joint:
                 # one correction of both: S is block-diagonal, so the gain, the covariances
                 # and the audit's NIS are each filter's own
                 x, PJ, corr = kalman.correct(zeros_j, PJ, y[rows_j], H_j, R_j, gate=None, nis_rows=len(y))
                 p.nis_sum += corr.nis
                 p.nis_n += corr.dof
+                _add_nis_parts(p.nis_aid, groups, corr.parts, t_end)
                 if len(keep6):
                     x6 = x[n:]
                     p.nav.v_n = p.nav.v_n - x6[0:3]
@@ -1050,6 +1059,7 @@ class Aligner:
             x, P, corr = kalman.correct(x0, p.P, y if p.x is None else y - H @ x0, H, R, gate=None)
             p.nis_sum += corr.nis
             p.nis_n += corr.dof
+            _add_nis_parts(p.nis_aid, groups, corr.parts, t_end)
             p.P = P
             if p.x is None:
                 self._feedback(p, x)
@@ -1351,6 +1361,7 @@ class Aligner:
             detector=self._detector,
             nis=(p.nis_sum / p.nis_n) if p.nis_n else float("nan"),
             nis_dof=p.nis_n,
+            nis_by_aid={k: (v[0] / v[1], int(v[1]), v[3]) for k, v in p.nis_aid.items() if v[1]},
             w_ie_n=earth.omega_ie_n(self.site.lat),
         )
         est = self._heading_decided(args)
@@ -1733,6 +1744,29 @@ def _augment(Phi, Qd, k):
     Q2 = np.zeros((n + k, n + k))
     Q2[:n, :n] = Qd
     return P2, Q2
+
+
+#: an aid's recent NIS share per dof (an exponential mean over about ten updates) beyond
+#: this marks when its updates went wrong: the first aid to go wrong is the cause, the
+#: others may follow it (a lying compass turns the attitude, and the zero-velocity
+#: updates then see gravity)
+NIS_ONSET = 25.0
+
+
+def _add_nis_parts(acc: dict, groups, parts, t: float) -> None:
+    """Add one update's per-row NIS shares to ``acc`` (aid -> [share sum, rows, recent
+    share per dof, onset time]) by the stack's ``groups`` (name, first row, end row)."""
+    if parts is None:
+        return
+    for name, r0, r1 in groups:
+        if r1 <= len(parts):
+            v = acc.setdefault(name, [0.0, 0, 0.0, None])
+            share = float(parts[r0:r1].sum())
+            v[0] += share
+            v[1] += r1 - r0
+            v[2] += 0.1 * (share / (r1 - r0) - v[2])
+            if v[3] is None and v[2] > NIS_ONSET:
+                v[3] = t
 
 
 def _blockdiag(mats):

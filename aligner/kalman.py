@@ -34,6 +34,9 @@ class Correction(NamedTuple):
     accepted: bool
     nis: float  # normalized innovation squared  y^T S^-1 y
     dof: int
+    #: each row's share of the NIS, ``y_i (S^-1 y)_i`` (they sum to it; a group of rows'
+    #: shares sum to its dof on average, so one aid's inconsistency shows apart), or None
+    parts: np.ndarray | None = None
 
 
 def chi2_ppf(prob, dof):
@@ -93,11 +96,12 @@ def correct(x, P, y, H, R, gate: float | None = None, nis_rows: int | None = Non
     k = m if nis_rows is None else nis_rows
     if info != 0:  # info > 0: S is not positive definite
         return x, P, Correction(False, float("inf"), k)
-    nis = float(y[:k] @ Z[:k, 0])
+    parts = y[:k] * Z[:k, 0]
+    nis = float(parts.sum())
     if gate is not None and nis > gate:
-        return x, P, Correction(False, nis, k)
+        return x, P, Correction(False, nis, k, parts)
     K = Z[:, 1:].T  # K = P H^T S^-1
     x = x + K @ y
     A = P - K @ PHt.T  # (I - K H) P
     P = A - (A @ H.T - K @ R) @ K.T  # Joseph form, expanded
-    return x, 0.5 * (P + P.T), Correction(True, nis, k)
+    return x, 0.5 * (P + P.T), Correction(True, nis, k, parts)

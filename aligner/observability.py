@@ -196,6 +196,9 @@ class Estimate:
     moving: bool = False
     nis: float = float("nan")
     nis_dof: int | None = None  # degrees of freedom the mean ``nis`` is over (None: not given)
+    #: aid -> (mean NIS share per dof, dof, time its recent share first went gross or None):
+    #: which update was off, and which first
+    nis_by_aid: dict = field(default_factory=dict)
     raw: dict = field(default_factory=dict)
 
     @staticmethod
@@ -484,7 +487,7 @@ def _prior_check(axes, Prep, bprior, warnings):
 
 def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, method, phase, t,
            n_samples, duration, fine_rest_s, warnings, detector, nis, mag_tilt=None,
-           w_ie_n=None, nis_dof=None) -> Estimate:
+           w_ie_n=None, nis_dof=None, nis_by_aid=None) -> Estimate:
     """Turn a filter's state into the honest report described in the module docstring.
 
     ``nis`` is the mean normalized innovation squared per degree of freedom and
@@ -620,5 +623,6 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
         moving=bool(detector.moving) if detector else False,
         nis=nis,
         nis_dof=None if nis_dof is None else int(nis_dof),
+        nis_by_aid=dict(nis_by_aid or {}),
         raw=raw,
     )

@@ -562,6 +562,61 @@ class Session:
                 f"{f:.3g} times (sqrt of the NIS)")
         return inflated(est, f, note), False
 
+    #: what to do when an aid's updates were the inconsistent ones
+    _REMEDY = {
+        "zero velocity": "keep the vehicle still (a base that moves or vibrates more than --sensor allows) and align "
+                         "again",
+        "compass": "a magnetic disturbance or an uncalibrated compass: `--aiding zupt` aligns without it",
+        "reference attitude": "the reference attitude disagrees with the data: check --reference-rpy and its sigma",
+        "position": "the site disagrees with the data: check --lat, --lon and --alt",
+    }
+
+    def _divergence_cause(self, est) -> str:
+        """Which update was inconsistent (each aid's share of the NIS against its own
+        chi-square interval, the worst first) and what the data looked like, with what to do."""
+        parts = getattr(est, "nis_by_aid", None) or {}
+        # the aids beyond their own interval: the first to go wrong first (the others may
+        # follow it), then the worst
+        bad = sorted(((np.inf if t0 is None else t0, -v, v, n, name) for name, (v, n, t0) in parts.items()
+                      if n and v > nis_interval(int(n))[1]))
+        bad = [(v, n, name, t0) for t0, _, v, n, name in bad]
+        seen = []
+        ev = [e for e in getattr(est, "motion_events", ()) if self.aligner.coarse_t_end is None
+              or e.t_end is None or e.t_end > self.aligner.coarse_t_end]
+        if ev:
+            seen.append(f"the vehicle moved ({len(ev)} motion{'s' if len(ev) > 1 else ''}, the first at "
+                        f"t = {ev[0].t_start:.1f} s)")
+        p = getattr(self.aligner, "_pass", None)
+        if p is not None and p.mag_skipped:
+            seen.append(f"the magnetic field was disturbed ({p.mag_skipped} compass updates skipped)")
+        m, prof = self.aligner.noise, self.aligner.profile
+        loud = []
+        if m is not None:
+            ok = self.aligner.noise_informative()
+            ratios = []
+            if ok[:3].any():
+                ratios.append(("gyro", float(np.max(m.density[:3][ok[:3]])) / prof.arw))
+            if ok[3:].any():
+                ratios.append(("accelerometer", float(np.max(m.density[3:][ok[3:]])) / prof.vrw))
+            loud = [f"{name} noise {r:.3g} times the '{prof.name}' profile's" for name, r in ratios if r > 3.0]
+            if loud:
+                seen.append(" and ".join(loud))
+        if not bad:
+            what = "no single update stands out"
+            remedy = "align again at rest"
+        else:
+            v, n, name, t0 = bad[0]
+            what = f"the {name} updates were inconsistent (NIS {v:.3g} per degree of freedom over {n}"
+            if np.isfinite(t0):
+                what += f", the first to go wrong, at t = {t0:.1f} s"
+            rest = [f"{nm} {vv:.3g}" for nm, (vv, nn, _) in parts.items() if nm != name]
+            what += (f"; {', '.join(rest)})" if rest else ")")
+            remedy = self._REMEDY.get(name, "align again at rest")
+        closest = ((self._noise_block() or {}).get("closest_profile") or {}).get("name")
+        if loud and closest and closest != prof.name:
+            remedy = f"the IMU is noisier than a '{prof.name}' one: try `--sensor {closest}`"
+        return what + (f" while {'; '.join(seen)}" if seen else "") + f": {remedy}"
+
     @staticmethod
     def _unphysical(est) -> str | None:
         """Why ``est``'s numbers are outside their physical range, or None."""
@@ -604,8 +659,8 @@ class Session:
                 # diverged (a wrong linearization), and its sigmas mean nothing
                 self.result = self._doc(
                     "not_converged",
-                    f"the fine filter diverged (mean normalized innovation {est.nis:.3g}, about 1 expected): the "
-                    "attitude and its sigma are not trustworthy; align again at rest", est)
+                    f"the fine filter diverged (mean normalized innovation {est.nis:.3g}, about 1 expected): "
+                    f"{self._divergence_cause(est)}; the attitude and its sigma are not trustworthy", est)
                 self.result["attitude"] = None
                 self.result["accel_bias"] = self.result["gyro_bias"] = None
                 return self.result

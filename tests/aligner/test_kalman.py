@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -121,3 +122,25 @@ def test_two_filters_stacked_block_diagonally_step_as_each_alone():
     _, _, c1 = kalman.correct(np.zeros(n1), Pa, y1, H1, R1)
     _, _, c2 = kalman.correct(np.zeros(n2), Pb, y2, H2, R2)
     assert c_all.dof == m1 + m2 and abs(c_all.nis - (c1.nis + c2.nis)) <= 1e-12 * c_all.nis
+
+
+def test_nis_parts_sum_to_the_nis_and_each_group_to_its_dof():
+    """Each row's share y_i (S^-1 y)_i: they sum to the NIS, and a group's shares average
+    its number of rows when y ~ N(0, S), whatever the correlations between groups."""
+    rng = np.random.default_rng(5)
+    n, m = 6, 5
+    A = rng.normal(size=(n, n))
+    P = A @ A.T + np.eye(n)
+    H = rng.normal(size=(m, n))
+    R = np.diag(rng.uniform(0.5, 2.0, m))
+    S = H @ P @ H.T + R
+    L = np.linalg.cholesky(S)
+    shares = []
+    for _ in range(4000):
+        y = L @ rng.normal(size=m)
+        _, _, c = kalman.correct(np.zeros(n), P, y, H, R)
+        assert c.parts.sum() == pytest.approx(c.nis, rel=1e-12)
+        shares.append([c.parts[:2].sum(), c.parts[2:].sum()])
+    mean = np.mean(shares, axis=0)
+    se = np.std(shares, axis=0) / np.sqrt(len(shares))
+    assert np.all(np.abs(mean - [2.0, 3.0]) < 4 * se), (mean, se)

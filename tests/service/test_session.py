@@ -124,6 +124,33 @@ def test_a_diverged_filter_prints_no_attitude():
     doc = s.finish()
     assert doc["status"] == "not_converged" and "diverged" in doc["message"]
     assert doc["attitude"] is None and doc["consistency"]["nis"] > 100
+    # the message says which update and what the data looked like, and what to do
+    msg = doc["message"]
+    assert "the zero velocity updates were inconsistent" in msg and "gyro noise" in msg, msg
+    assert "`--sensor industrial-mems`" in msg and "align again at rest" not in msg
+
+
+@pytest.mark.parametrize("method", ["proposed", "conventional"])
+def test_a_compass_turning_away_is_named_as_the_cause(method):
+    """The field read by the compass turns 60 deg about the vertical from t = 40 s, its
+    strength and dip unchanged (so the per-update field check passes it): the filter
+    diverges, and the compass, the first aid whose updates went wrong, is named, even where
+    the zero-velocity updates it corrupted end far worse (conventional: NIS 1e9 against
+    the compass's 2e5)."""
+    sc = load_scenario("mems")
+    r = simulate(sc, 0)
+    b = r.imu
+    ang = np.radians(np.clip(b.t - 40.0, 0.0, 60.0))
+    m = b.mag.copy()
+    m[:, 0] = np.cos(ang) * b.mag[:, 0] - np.sin(ang) * b.mag[:, 1]
+    m[:, 1] = np.sin(ang) * b.mag[:, 0] + np.cos(ang) * b.mag[:, 1]
+    doc, _, _, _ = _run("mems", batch=ImuBatch(b.t, b.gyro, b.accel, m, b.accel_lsb, b.gyro_lsb), method=method,
+                        early_stop=False)
+    msg = doc["message"]
+    assert doc["status"] == "not_converged" and "diverged" in msg, msg
+    assert "the compass updates were inconsistent" in msg and "the first to go wrong" in msg, msg
+    t0 = float(msg.split("the first to go wrong, at t = ")[1].split(" s")[0])
+    assert 40.0 < t0 < 50.0 and "`--aiding zupt`" in msg
 
 
 @pytest.mark.slow
