@@ -721,10 +721,17 @@ def cmd_noise(args) -> int:
 
 def add_parser(subparsers):
     """Register ``aligner noise`` on an argparse subparsers object."""
+    import argparse
+
+    from .exits import help_epilog
+
     p = subparsers.add_parser(
         "noise", help="characterise an IMU from a long rest (Allan deviation) and write its sensor profile",
         description="Measure the angle and velocity random walk, bias instability and rate random walk of each axis "
-                    "from the rest in a log or a live link (JSON aligner.noise/1).")
+                    "from the rest in a log or a live link (JSON aligner.noise/1; docs/noise.md).",
+        epilog="examples:\n  aligner noise long-rest.ulg --out ~/.config/aligner/sensors/my-imu.toml --plot allan.png\n"
+               "  aligner noise --connect /dev/ttyACM0,115200 --duration 1800 --json noise.json\n\n"
+               + help_epilog(), formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("path", nargs="?", help="a log: .tlog, .ulg, .bin, BROAD .mat, x-io .csv")
     p.add_argument("--connect", metavar="URL", help="a live link instead: udpin:HOST:PORT, tcp:HOST:PORT, DEVICE[,BAUD]")
     p.add_argument("--duration", type=float, default=600.0, metavar="S",
@@ -732,13 +739,15 @@ def add_parser(subparsers):
     p.add_argument("--out", metavar="PROFILE.toml", help="write a sensor profile (--sensor FILE accepts it)")
     p.add_argument("--plot", metavar="FILE.png", help="write the log-log Allan plot with the fitted lines (matplotlib)")
     p.add_argument("--json", metavar="OUT", help="write the figures (aligner.noise/1)")
-    p.add_argument("--sensor", help=f"the profile whose rest detector decides what is rest (default: "
+    p.add_argument("--sensor", metavar="NAME|FILE", help=f"the profile whose rest detector decides what is rest (default: "
                                     f"{DEFAULT_SENSOR}, then the closest profile's)")
     p.add_argument("--message", choices=("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU",
-                                         "sensor_combined", "IMU"))
-    p.add_argument("--sysid", type=int)
-    p.add_argument("--imu-rate-hz", type=float, default=100.0, help="with --connect: IMU rate to ask for (default 100)")
-    p.add_argument("--timeout-s", type=float, default=5.0,
+                                         "sensor_combined", "IMU"),
+                   help="the IMU message or log stream to use (default: the best one present)")
+    p.add_argument("--sysid", type=int, metavar="N", help="the vehicle's MAVLink system id (default: the first heard)")
+    p.add_argument("--imu-rate-hz", type=float, default=100.0, metavar="HZ",
+                   help="with --connect: IMU rate to ask for (default 100)")
+    p.add_argument("--timeout-s", type=float, default=5.0, metavar="S",
                    help="with --connect: wall seconds without IMU data before giving up (default 5)")
     p.set_defaults(func=cmd_noise)
     return p

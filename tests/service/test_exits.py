@@ -29,7 +29,7 @@ def test_the_readme_table_is_the_exit_table():
     assert [(int(c), None if s == "-" else s) for c, s in rows] == [(c, s) for c, s, _ in EXIT_CODES]
 
 
-@pytest.mark.parametrize("command", [[], ["run"], ["replay"], ["demo"], ["monitor"], ["paper"]])
+@pytest.mark.parametrize("command", [[], ["run"], ["replay"], ["demo"], ["monitor"], ["paper"], ["bench"], ["noise"]])
 def test_help_shows_the_exit_table(command, capsys):
     with pytest.raises(SystemExit) as ex:
         main(command + ["--help"])
@@ -38,8 +38,30 @@ def test_help_shows_the_exit_table(command, capsys):
     flat = " ".join(out.split())
     for code, _, meaning in EXIT_CODES:
         assert f"{code} {meaning}" in flat, (code, meaning)
-    if command in (["run"], ["replay"], ["demo"], ["monitor"]):
+    if command in (["run"], ["replay"], ["demo"], ["monitor"], ["bench"], ["noise"]):
         assert "examples:" in out
+
+
+def _subcommands():
+    import argparse
+
+    from aligner.service.cli import build_parser
+
+    parser = build_parser()
+    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return sub.choices
+
+
+def test_every_option_of_every_command_says_what_it_is():
+    """No option without a description in --help (sim has its own parser)."""
+    missing = []
+    for name, p in _subcommands().items():
+        for a in p._actions:
+            if a.option_strings and a.help in (None, "") and "-h" not in a.option_strings:
+                missing.append(f"{name} {a.option_strings[0]}")
+            if not a.option_strings and a.dest not in ("sim_args",) and not a.help:
+                missing.append(f"{name} {a.dest}")
+    assert not missing, missing
 
 
 def test_the_errors_exit_codes_are_the_tables():
