@@ -1758,14 +1758,18 @@ def _add_nis_parts(acc: dict, groups, parts, t: float) -> None:
     share per dof, onset time]) by the stack's ``groups`` (name, first row, end row)."""
     if parts is None:
         return
+    pl = parts.tolist()  # (a few rows: Python's floats are cheaper than numpy's slices here)
+    n = len(pl)
     for name, r0, r1 in groups:
-        if r1 <= len(parts):
-            v = acc.setdefault(name, [0.0, 0, 0.0, None])
-            share = float(parts[r0:r1].sum())
+        if r1 <= n:
+            v = acc.get(name)
+            if v is None:
+                v = acc[name] = [0.0, 0, 0.0, None]
+            share = sum(pl[r0:r1])
             v[0] += share
             v[1] += r1 - r0
             v[2] += 0.1 * (share / (r1 - r0) - v[2])
-            if v[3] is None and v[2] > NIS_ONSET:
+            if v[2] > NIS_ONSET and v[3] is None:
                 v[3] = t
 
 

@@ -97,7 +97,7 @@ def correct(x, P, y, H, R, gate: float | None = None, nis_rows: int | None = Non
     if info != 0:  # info > 0: S is not positive definite
         return x, P, Correction(False, float("inf"), k)
     parts = y[:k] * Z[:k, 0]
-    nis = float(parts.sum())
+    nis = float(y[:k] @ Z[:k, 0])
     if gate is not None and nis > gate:
         return x, P, Correction(False, nis, k, parts)
     K = Z[:, 1:].T  # K = P H^T S^-1

@@ -235,17 +235,17 @@ class RestDetector:
         T = np.add.reduceat(dt, starts)
         t_mean = np.add.reduceat(tt[:j], starts) / n
         mean_f = np.add.reduceat(aa[:j], starts, axis=0) / n[:, None]
-        # the gyro angle: its net change over each window, and its mean over the window
-        # (E_k = E_start + sum_{i <= k} g_i dt_i, averaged over the window's samples: each
-        # sample's increment reaches (m - r) / m of them, r its index in the window)
-        gdt = g * dt[:, None]
-        n_rep = np.repeat(n, n)
-        ramp = (n_rep - (np.arange(j) - np.repeat(starts, n))) / n_rep
-        w_all = np.add.reduceat(gdt, starts, axis=0)
-        e_all = np.add.reduceat(gdt * ramp[:, None], starts, axis=0)
-        E_before = np.asarray(self._E, dtype=float) + np.concatenate([np.zeros((1, 3)), np.cumsum(w_all, axis=0)])
-        E_means = (E_before[:-1] + e_all).tolist()
-        E_ends = E_before[1:].tolist()
+        # the gyro angle E (E_k = E_start + sum_{i <= k} g_i dt_i): its value at each
+        # window's end, its net change over the window, and its mean over the window's
+        # samples, all from one running sum
+        cs = g * dt[:, None]
+        np.cumsum(cs, axis=0, out=cs)
+        E0 = np.asarray(self._E, dtype=float)
+        cs_end = cs[ends]
+        w_all = cs_end.copy()
+        w_all[1:] -= cs_end[:-1]
+        E_means = (E0 + np.add.reduceat(cs, starts, axis=0) / n[:, None]).tolist()
+        E_ends = (E0 + cs_end).tolist()
         for m, te, tm, Ti, f, w, E, E_mean in zip(n.tolist(), tt[ends].tolist(), t_mean.tolist(), T.tolist(),
                                                   mean_f.tolist(), w_all.tolist(), E_ends, E_means):
             out.append(self._judge(te, tm, Ti, m, w, E, E_mean, f))
