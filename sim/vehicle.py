@@ -49,6 +49,12 @@ answered by COMMAND_ACK:
   has no second instance, non-IMU messages: this emulator streams only the IMU);
 - ``DENIED``: a NaN or negative interval other than -1.
 
+``COMMAND_LONG MAV_CMD_FIXED_MAG_CAL_YAW`` (42006, param1 the true heading, deg), both
+flavours, as the autopilots' "fixed yaw" compass calibration: the compass offsets become
+the last second's mean field less the Earth field (the WMM at the site) seen at the
+vehicle's true roll and pitch and the given heading, and are subtracted from every
+compass sample after it; ``ACCEPTED``, or ``FAILED`` without a compass.
+
 Any other COMMAND_LONG gets ``UNSUPPORTED``. REQUEST_DATA_STREAM has no ACK in MAVLink.
 
 Faults (live link only; drawn from a generator seeded by ``seed``)
@@ -382,6 +388,8 @@ class Vehicle:
         else:
             self._cm = self._cn = None
         self.params = dict(PARAMS[o.flavor])
+        self.mag_offset = np.zeros(3)  # tesla, set by MAV_CMD_FIXED_MAG_CAL_YAW, subtracted from the compass
+        self.mag_cal: dict | None = None  # the last fixed-yaw calibration (vehicle time, heading, offsets)
         self.param_writes: list = []  # (vehicle time, name, value)
         self._rng = np.random.default_rng([int(o.seed), 0xFA17])
         self._tie_rng = np.random.default_rng([int(o.seed), 0x71E5])  # int16 rounding ties (not the faults' draws)
@@ -534,10 +542,32 @@ class Vehicle:
             self._faults["silenced"] += 1
             return
         g = g - self._gyro_offset()
+        if mag is not None:
+            mag = mag - self.mag_offset
         if s.name in INT16_MESSAGES:
             g, acc = self._round_ties(g, u.MRAD_S), self._round_ties(acc, u.MG)
             mag = None if mag is None else self._round_ties(mag, u.MGAUSS_T)
         self._send_imu(imu_message(s.name, t - self._boot_offset, g, acc, mag))
+
+    def _fixed_mag_cal_yaw(self, msg, req, tau):
+        """MAV_CMD_FIXED_MAG_CAL_YAW (module docstring)."""
+        if self._cm is None:
+            return mv.MAV_RESULT_FAILED
+        from aligner.attitude import euler_to_dcm
+
+        i = max(1, min(self._i, len(self._tl)))  # samples sent so far
+        a = max(0, i - int(round(self.rate_hz)))
+        n = self._cn[i] - self._cn[a]
+        if n <= 0 or not math.isfinite(msg.param1):
+            return mv.MAV_RESULT_FAILED
+        raw = (self._cm[i] - self._cm[a]) / n
+        tr = self.sim.truth
+        roll, pitch = tr.euler_rad[i - 1][:2]
+        expected = euler_to_dcm(roll, pitch, math.radians(msg.param1)).T @ tr.mag_field_n
+        self.mag_offset = raw - expected
+        self.mag_cal = {"t": tau, "yaw_deg": float(msg.param1), "offset_mgauss": (self.mag_offset / u.MGAUSS_T).tolist()}
+        req.update(yaw_deg=float(msg.param1))
+        return mv.MAV_RESULT_ACCEPTED
 
     def _gyro_offset(self):
         return np.array([self.params[n] for n in GYRO_OFFSET_PARAMS[self.options.flavor]])
@@ -688,6 +718,8 @@ class Vehicle:
         req["command"] = msg.command
         if msg.command == mv.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_message_interval(msg, req)
+        elif msg.command == mv.MAV_CMD_FIXED_MAG_CAL_YAW:
+            result = self._fixed_mag_cal_yaw(msg, req, tau)
         else:
             result = mv.MAV_RESULT_UNSUPPORTED
         req["result"] = _RESULT_NAMES.get(result, str(result))

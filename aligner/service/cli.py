@@ -310,8 +310,12 @@ def cmd_run(args) -> int:
     from .live import RunOptions, exit_code, run_live
     from .session import SessionOptions
 
-    if args.dry_run and not args.write_params:
-        raise _UserError("--dry-run shows what --write-params would write: give both", EXIT_BAD_INPUT)
+    if args.dry_run and not (args.write_params or args.write_heading):
+        raise _UserError("--dry-run shows what --write-params or --write-heading would do: give one of them",
+                         EXIT_BAD_INPUT)
+    if args.heading_max_sigma_deg is not None and not args.heading_max_sigma_deg > 0:
+        raise _UserError(f"--heading-max-sigma-deg must be above 0 deg, not {args.heading_max_sigma_deg:g}",
+                         EXIT_BAD_INPUT)
     st, site, sensor, conv = _resolve(args)
     _setup_logging(args.log_level or ("info" if st.daemon.enabled else "warning"))
     _out_path(st.output.json)
@@ -340,9 +344,13 @@ def cmd_run(args) -> int:
         message=st.input.message or None, sysid=st.input.sysid or None, imu_rate_hz=st.input.imu_rate_hz,
         send=ln.send, component_id=ln.component_id, timeout_s=ln.timeout_s, daemon=st.daemon.enabled,
         attitude_rate_hz=st.output.attitude_rate_hz, log_tlog=st.output.log_tlog or None, key=key,
-        signed_only=ln.signed_only, allow_unsigned=ln.allow_unsigned, write_params=args.write_params or args.dry_run, dry_run=args.dry_run)
+        signed_only=ln.signed_only, allow_unsigned=ln.allow_unsigned, write_params=args.write_params,
+        dry_run=args.dry_run, write_heading=args.write_heading,
+        heading_max_sigma_deg=args.heading_max_sigma_deg if args.heading_max_sigma_deg is not None else 1.0)
     if opts.write_params and not ln.send:
         raise _UserError("--write-params needs to send: drop --no-send", EXIT_BAD_INPUT)
+    if opts.write_heading and not ln.send:
+        raise _UserError("--write-heading needs to send: drop --no-send", EXIT_BAD_INPUT)
     from .live import hold_signals
 
     with hold_signals():
@@ -619,7 +627,13 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--write-params", action="store_true",
                    help="after a converged result, write the gyro offsets (ArduPilot INS_GYROFFS_*, PX4 CAL_GYRO0_*OFF): "
                         "the current value plus the residual, confirmed by the echo")
-    n.add_argument("--dry-run", action="store_true", help="with --write-params: show what would be written, write nothing")
+    n.add_argument("--write-heading", action="store_true",
+                   help="after an aligned result whose heading came from the gyrocompass or a reference, send it to "
+                        "the autopilot's compass calibration (MAV_CMD_FIXED_MAG_CAL_YAW), confirmed by its ACK")
+    n.add_argument("--heading-max-sigma-deg", type=float, metavar="DEG",
+                   help="with --write-heading: the largest heading sigma that is sent (default 1)")
+    n.add_argument("--dry-run", action="store_true",
+                   help="with --write-params or --write-heading: show what would be done, change nothing")
     n.set_defaults(func=cmd_run)
     o = sub.add_parser("monitor", help="watch aligners on a link (estimates nothing): the operator's dashboard",
                        epilog="examples:\n  aligner monitor --connect udpin:0.0.0.0:14550\n"

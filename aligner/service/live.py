@@ -80,7 +80,9 @@ class RunOptions:
     rerequest_after_s: float = 1.5  # silence before the stream is asked for again
     queue_size: int = 10000  # messages between the reader and the decoder; beyond: dropped, counted
     write_params: bool = False  # opt-in: write the gyro offsets after a converged result
-    dry_run: bool = False  # with write_params: read and show what would be written, write nothing
+    dry_run: bool = False  # with write_params / write_heading: show what would be done, change nothing
+    write_heading: bool = False  # opt-in: MAV_CMD_FIXED_MAG_CAL_YAW with the aligned heading (drivers/heading.py)
+    heading_max_sigma_deg: float = 1.0  # the largest heading sigma handed to the compass calibration
     json_out: str | None = None  # the result file (aligner.result/1), see :class:`ResultFile`
     target_compid: int = 1  # the vehicle's autopilot component (MAV_COMP_ID_AUTOPILOT1)
 
@@ -281,6 +283,7 @@ class LiveAligner:
         self._published = None
         self.ingested = 0  # messages taken off the link's queue
         self._params = None  # a ParamClient while parameters are being written
+        self._heading_ack = None  # an AckWaiter while the heading is being handed on
         self._param_task = None
         self.kernel_dropped = 0
         self._kernel_read_at = -1.0
@@ -518,6 +521,8 @@ class LiveAligner:
             self._heartbeat(msg)
             return
         if mtype == "COMMAND_ACK":
+            if self._heading_ack is not None and self._heading_ack.on_message(msg):
+                return
             self._ack(msg)
             return
         if mtype == "PARAM_VALUE":
@@ -758,9 +763,9 @@ class LiveAligner:
         self._set_phase("result")
         self._publish_result(doc)
         self._finish_command(doc)
-        if self.opts.write_params and self._param_task is None:
-            # opt-in: the gyro offsets, after this first converged result only
-            self._param_task = asyncio.create_task(self._write_params(doc))
+        if (self.opts.write_params or self.opts.write_heading) and self._param_task is None:
+            # opt-in: the gyro offsets and the heading, after this first result only
+            self._param_task = asyncio.create_task(self._after_result(doc))
             if not self.opts.daemon:
                 self._param_task.add_done_callback(lambda _t: self.stop("result"))
         if self.opts.daemon:
@@ -769,6 +774,32 @@ class LiveAligner:
             self._set_phase("monitoring")
         elif self._param_task is None or self._param_task.done():
             self.stop("result")
+
+    async def _after_result(self, doc):
+        if self.opts.write_params:
+            await self._write_params(doc)
+        if self.opts.write_heading:
+            await self._write_heading(doc)
+
+    async def _write_heading(self, doc):
+        """Hand the aligned heading to the autopilot's compass calibration (opt-in,
+        drivers/heading.py); the report goes into the result as ``heading_write``."""
+        from drivers.heading import MAV_CMD_FIXED_MAG_CAL_YAW, AckWaiter, HeadingError, write_heading
+
+        target = self._target()
+        self._heading_ack = AckWaiter(MAV_CMD_FIXED_MAG_CAL_YAW, source=target)
+        moving = bool(self.session is not None and self.session.moving)
+        try:
+            rep = await write_heading(self._send, self._heading_ack, target, doc, self.opts.heading_max_sigma_deg,
+                                      moving=moving, dry_run=self.opts.dry_run)
+        except HeadingError as exc:
+            rep = {"command": MAV_CMD_FIXED_MAG_CAL_YAW, "error": str(exc), "result": None}
+        finally:
+            self._heading_ack = None
+        doc["heading_write"] = rep
+        if rep.get("error"):
+            doc["warnings"].append(f"heading not handed to the autopilot: {rep['error']}")
+        self.on_event({"event": "heading_write", "heading_write": rep})
 
     async def _write_params(self, doc):
         """Read the current offsets, show the plan, write (unless dry run) and confirm by
