@@ -579,6 +579,19 @@ class Aligner:
             psi_mag = magnetic_heading(mag_b, roll, pitch, a.declination)
             agreement = checks.heading_agreement(float(dcm_to_euler(cr.C_b_n)[2]), float(cr.sigma[2]), psi_mag,
                                                  sigma_mag)
+        elif cr.heading_source == "gyrocompass" and np.isfinite(cr.sigma[2]):
+            # a gyrocompass too wide to veto the compass still says when the two are far
+            # apart (an uncalibrated hard iron turns a compass by tens of degrees, and
+            # strength and dip may pass)
+            roll, pitch = level(f)
+            psi_mag = magnetic_heading(mag_b, roll, pitch, a.declination)
+            d = float(wrap_pi(float(dcm_to_euler(cr.C_b_n)[2]) - psi_mag))
+            joint = float(np.hypot(cr.sigma[2], sigma_mag))
+            if abs(d) > self.SOFT_DISAGREEMENT * joint:
+                self.warnings.append(
+                    f"the compass heading is {np.rad2deg(abs(d)):.1f} deg from the gyrocompass's "
+                    f"({abs(d) / joint:.1f} of their joint sigma, the gyrocompass too wide to decide): the heading "
+                    "is the compass's; check its calibration (hard iron), or turn the vehicle and rest again")
         act = checks.compass_action(agreement, fc, sigma_mag=sigma_mag)
         if act.action == "drop":
             self.aiding = replace(a, magnetometer=False)
@@ -595,6 +608,9 @@ class Aligner:
     #: wider one is prior-limited (a tactical gyro's east bias against Earth rate), its
     #: error far from Gaussian, and it must not veto a compass or a reference
     AGREEMENT_MAX_SIGMA = np.deg2rad(5.0)
+    #: joint sigmas between a compass and a gyrocompass too wide to decide beyond which a
+    #: warning says so (about 5 % of agreeing pairs pass this)
+    SOFT_DISAGREEMENT = 2.0
 
     def _gyro_heading_decides(self, cr: CoarseResult) -> bool:
         return cr.heading_source == "gyrocompass" and bool(cr.sigma[2] < self.AGREEMENT_MAX_SIGMA)
@@ -1635,6 +1651,96 @@ class Aligner:
             return self.config.gravity_sigma
         return 0.1 * u.UG if self.site.g_measured else 30.0 * u.UG
 
+    def _second_pass(self, iv, rest, p):
+        """The pass over every stored rest interval after a turn (both methods); returns
+        it and the gyros' and accelerometers' own joint solve, ``(end attitude, (9, 9)
+        covariance [eps, b_a, b_g])``, which no compass or reference entered."""
+        if self.config.method == "conventional":
+            # re-run until the linearization point settles. The first linearization:
+            # eq. 23 over every rest interval, solved jointly for the biases and one
+            # attitude correction (as the proposed method's second pass), Gauss-Newton
+            # from the coarse attitude. The streamed pass's own end will not do as a
+            # start: one orientation leaves its heading up to tens of degrees off, and
+            # closed loop through a turn it can run away (bumped, prior-drawn biases:
+            # headings 30-160 deg off). The joint solve converges from 50 deg in 3-4 steps.
+            C0, b_a_tot, b_g_tot, ls_cov, C_ls = self._joint_solve(iv, rest, self.coarse.C_b_n, np.zeros(3), 6,
+                                                                   np.deg2rad(1e-4))
+            traj = forward_trajectory(C0, iv, rest, b_g_tot, self.site.lat)
+            C_start = None
+            for i in range(self.config.max_passes):
+                if i:
+                    C_end, b_a_tot, b_g_tot = self._totals(p)
+                    # the previous pass's trajectory: its final attitude carried back
+                    traj = held_trajectory(C_end, iv, rest, b_g_tot, self.site.lat)
+                C0 = traj[0]
+                # Iterated pass, open loop (a linearized filter, Gauss-Newton style): the
+                # nominal is mechanized from the previous pass's start attitude and
+                # biases with no feedback, F is linearized along that pass's trajectory,
+                # and the prior stays where it was (zero-mean biases: the bias error
+                # starts at -b_nominal). Closed loop, the first orientation alone is a
+                # single-position problem whose prior split moves the running estimate
+                # by degrees, and the second orientation would then be processed
+                # degrees from the truth; re-centring the prior on the first pass
+                # instead would count the data twice.
+                p2 = self._new_pass(C0, b_a_tot, b_g_tot)
+                p2.x = np.zeros(self._n_states)
+                p2.x[9:15] = -np.concatenate([b_a_tot, b_g_tot])  # prior mean of b - b_nominal
+                p2.C_traj = traj
+                self._run(p2, iv, rest)
+                moved = np.inf if C_start is None else np.linalg.norm(attitude_error(C0, C_start))
+                C_start, p = C0, p2
+                if moved < np.deg2rad(0.001):
+                    break
+        else:
+            # eq. 23 over every rest interval of every orientation, solved jointly
+            # for the biases, one attitude correction of the carried-back trajectory
+            # and one attitude error per motion; then the 6-state filter once with
+            # those means fixed. The report is the solve's: its end attitude (held
+            # through rest, where the truth does not move; the 6-state filter's
+            # random-walks with the gyro noise there, its tilt 2-3 of the solve's
+            # sigmas off on two-position, NEES 6.3 for 3 dof) and its covariance
+            # (the 15-state audit's, reported before, put the heading sigma at 3
+            # times and the vertical gyro bias's at 170 times the errors made)
+            C0 = held_trajectory(p.nav.C_b_n, iv, rest, p.b_g, self.site.lat)[0]
+            C0, b_a, b_g, ls_cov, C_end = self._joint_solve(iv, rest, C0, p.b_g, 3, hold_still=True)
+            p2 = self._new_pass(C0, b_a, b_g)
+            p2.fixed_U = (b_a, b_g)
+            if not self.aiding.magnetometer and self.aiding.reference_rpy is None:
+                # (eq. 23 knows the gyros and accelerometers only: a compass or a
+                # reference tells the heading far better than its solve, which would
+                # then hand back the coarse heading; there the 6-state filter's
+                # attitude, with those updates, and the audit's covariance stand)
+                p2.ls_solution = (C_end, ls_cov)
+            self._run(p2, iv, rest)
+            C_ls = C_end
+        return p2, (C_ls, ls_cov)
+
+    #: joint sigmas between the compass-aided heading and the gyros' own after a turn
+    #: beyond which the compass is contradicted
+    COMPASS_CONTRADICTED = 3.0
+
+    def _compass_contradicted(self, p2, C_gyro, cov_gyro) -> str | None:
+        """After a turn: the heading the gyros give alone (eq. 23's joint solve) against the
+        compass-aided pass's; a message when they differ beyond
+        :attr:`COMPASS_CONTRADICTED` joint sigmas (the compass's systematic sigma and the
+        gyros'), where the gyros' is below :attr:`AGREEMENT_MAX_SIGMA`; else None."""
+        from .attitude import dcm_to_euler
+        from .observability import euler_jacobian
+
+        if C_gyro is None or cov_gyro is None:
+            return None
+        J = euler_jacobian(C_gyro)
+        s_g = float(np.sqrt(max((J @ np.asarray(cov_gyro)[0:3, 0:3] @ J.T)[2, 2], 0.0)))
+        if not s_g < self.AGREEMENT_MAX_SIGMA:
+            return None
+        d = float(wrap_pi(dcm_to_euler(p2.nav.C_b_n)[2] - dcm_to_euler(C_gyro)[2]))
+        joint = float(np.hypot(s_g, self._mag_sigma()))
+        if abs(d) <= self.COMPASS_CONTRADICTED * joint:
+            return None
+        return (f"after the turn the gyros give the heading to {np.rad2deg(s_g):.2g} deg, and the compass-aided "
+                f"heading is {np.rad2deg(abs(d)):.1f} deg from it ({abs(d) / joint:.0f} of their joint sigma): the "
+                "compass is not used (check its calibration: hard iron, or steel nearby)")
+
     def finalize(self) -> Estimate:
         """Finish: process what is pending, run the second pass when the vehicle changed
         orientation, and return the final estimate."""
@@ -1670,62 +1776,14 @@ class Aligner:
                 + ": carried through by the mechanization (the gyros saw the motion), zero-velocity updates paused"
             )
         if turned and self.config.second_pass and len(iv):
-            if self.config.method == "conventional":
-                # re-run until the linearization point settles. The first linearization:
-                # eq. 23 over every rest interval, solved jointly for the biases and one
-                # attitude correction (as the proposed method's second pass), Gauss-Newton
-                # from the coarse attitude. The streamed pass's own end will not do as a
-                # start: one orientation leaves its heading up to tens of degrees off, and
-                # closed loop through a turn it can run away (bumped, prior-drawn biases:
-                # headings 30-160 deg off). The joint solve converges from 50 deg in 3-4 steps.
-                C0, b_a_tot, b_g_tot, _, _ = self._joint_solve(iv, rest, self.coarse.C_b_n, np.zeros(3), 6, np.deg2rad(1e-4))
-                traj = forward_trajectory(C0, iv, rest, b_g_tot, self.site.lat)
-                C_start = None
-                for i in range(self.config.max_passes):
-                    if i:
-                        C_end, b_a_tot, b_g_tot = self._totals(p)
-                        # the previous pass's trajectory: its final attitude carried back
-                        traj = held_trajectory(C_end, iv, rest, b_g_tot, self.site.lat)
-                    C0 = traj[0]
-                    # Iterated pass, open loop (a linearized filter, Gauss-Newton style): the
-                    # nominal is mechanized from the previous pass's start attitude and
-                    # biases with no feedback, F is linearized along that pass's trajectory,
-                    # and the prior stays where it was (zero-mean biases: the bias error
-                    # starts at -b_nominal). Closed loop, the first orientation alone is a
-                    # single-position problem whose prior split moves the running estimate
-                    # by degrees, and the second orientation would then be processed
-                    # degrees from the truth; re-centring the prior on the first pass
-                    # instead would count the data twice.
-                    p2 = self._new_pass(C0, b_a_tot, b_g_tot)
-                    p2.x = np.zeros(self._n_states)
-                    p2.x[9:15] = -np.concatenate([b_a_tot, b_g_tot])  # prior mean of b - b_nominal
-                    p2.C_traj = traj
-                    self._run(p2, iv, rest)
-                    moved = np.inf if C_start is None else np.linalg.norm(attitude_error(C0, C_start))
-                    C_start, p = C0, p2
-                    if moved < np.deg2rad(0.001):
-                        break
-            else:
-                # eq. 23 over every rest interval of every orientation, solved jointly
-                # for the biases, one attitude correction of the carried-back trajectory
-                # and one attitude error per motion; then the 6-state filter once with
-                # those means fixed. The report is the solve's: its end attitude (held
-                # through rest, where the truth does not move; the 6-state filter's
-                # random-walks with the gyro noise there, its tilt 2-3 of the solve's
-                # sigmas off on two-position, NEES 6.3 for 3 dof) and its covariance
-                # (the 15-state audit's, reported before, put the heading sigma at 3
-                # times and the vertical gyro bias's at 170 times the errors made)
-                C0 = held_trajectory(p.nav.C_b_n, iv, rest, p.b_g, self.site.lat)[0]
-                C0, b_a, b_g, ls_cov, C_end = self._joint_solve(iv, rest, C0, p.b_g, 3, hold_still=True)
-                p2 = self._new_pass(C0, b_a, b_g)
-                p2.fixed_U = (b_a, b_g)
-                if not self.aiding.magnetometer and self.aiding.reference_rpy is None:
-                    # (eq. 23 knows the gyros and accelerometers only: a compass or a
-                    # reference tells the heading far better than its solve, which would
-                    # then hand back the coarse heading; there the 6-state filter's
-                    # attitude, with those updates, and the audit's covariance stand)
-                    p2.ls_solution = (C_end, ls_cov)
-                self._run(p2, iv, rest)
+            p2, solved = self._second_pass(iv, rest, p)
+            why = self._compass_contradicted(p2, *solved) if self.aiding.magnetometer else None
+            if why is not None:
+                # the gyros resolve the heading after the turn and the compass disagrees:
+                # the gyros are believed, and the pass is made again without it
+                self.warnings.append(why)
+                self.aiding = replace(self.aiding, magnetometer=False)
+                p2, _ = self._second_pass(iv, rest, p)
             self._pass = p2
             self.warnings.append(
                 "the vehicle changed orientation: fine filter re-run over the stored rest data along the first "

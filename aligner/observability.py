@@ -256,6 +256,28 @@ def _magnetic_heading_report(C_f, C_rep, Prep, Pn, mag_sigma, mag_tilt, w_ie_n=N
     return C_new, 0.5 * (P + P.T), Q, db_g
 
 
+def _compass_share(C_rep, Prep, mag_sigma, gyro_sigma, w_ie_n=None):
+    """A gyrocompass heading the compass updates also shaped: the filter took the compass's
+    updates with their white noise only, so its heading variance lacks the compass's
+    systematic error (declination model, calibration), which does not average away. It
+    is added with the compass's weight in the fused heading, ``w = s_g^2 / (s_g^2 +
+    s_m^2)`` with ``s_g`` the coarse gyrocompass sigma (an upper bound of the gyros' own:
+    the weight, and so the added variance, are conservative), along the heading and, as
+    in :func:`_magnetic_heading_report`, the gyro biases it moves."""
+    if not np.isfinite(gyro_sigma):
+        w = 1.0
+    else:
+        w = gyro_sigma**2 / (gyro_sigma**2 + mag_sigma**2)
+    J = euler_jacobian(C_rep)
+    Ji = np.linalg.pinv(J, rcond=PINV_RCOND)
+    G = C_rep.T @ skew(w_ie_n) if w_ie_n is not None else np.zeros((3, 3))
+    v = np.zeros(9)
+    v[0:3] = Ji[:, 2]
+    v[6:9] = G @ Ji[:, 2]
+    P = Prep + (w * mag_sigma) ** 2 * np.outer(v, v)
+    return 0.5 * (P + P.T)
+
+
 def _fiber_errors(C, w_ie_n, delta):
     """Report errors ``[eps, b^_a - b_a, b^_g - b_g]`` (N, 9) if the truth is the report
     turned by ``delta`` (N,) about the down axis, ``C_true = R_z(delta) C``, with the same
@@ -536,6 +558,8 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     if mag_sigma is not None and coarse.heading_source == "magnetometer":
         C_rep, Prep, Pn, db_g = _magnetic_heading_report(C_b_n, C_rep, Prep, Pn, mag_sigma, mag_tilt, w_ie_n)
         b_rep[3:] += db_g
+    elif mag_sigma is not None and coarse.heading_source == "gyrocompass":
+        Prep = _compass_share(C_rep, Prep, mag_sigma, float(coarse.sigma[2]), w_ie_n)
     J = euler_jacobian(C_rep)
     Pe = J @ Prep[0:3, 0:3] @ J.T
     Pen = J @ Pn[0:3, 0:3] @ J.T
