@@ -22,7 +22,12 @@ import numpy as np
 
 from aligner import units as u
 
+#: the MAVLink IMU messages (the one home of this list)
 IMU_MESSAGES = ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU")
+#: the IMU streams of the other log formats: PX4 ULog's topic, ArduPilot DataFlash's message
+LOG_STREAMS = ("sensor_combined", "IMU")
+#: what ``--message`` may name
+INPUT_STREAMS = IMU_MESSAGES + LOG_STREAMS
 #: the default pick: float SI first, then the int16 messages
 PREFERENCE = {name: i for i, name in enumerate(IMU_MESSAGES)}
 #: the IMU instance of the SCALED_IMU messages (RAW_IMU and HIGHRES_IMU carry an ``id``)

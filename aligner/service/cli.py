@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.decode import INPUT_STREAMS
+
 from .. import __version__
 from ..errors import AlignerError
 
@@ -562,9 +564,7 @@ def _alignment_options(r):
     r.add_argument("--reference-rpy", metavar="R,P,Y", help="reference attitude: roll, pitch, yaw in degrees")
     r.add_argument("--reference-sigma-deg", type=float, metavar="DEG",
                    help="1-sigma of the reference attitude, degrees (default 1e-5)")
-    r.add_argument("--message", choices=("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU",
-                                         "sensor_combined", "IMU"),
-                   help="the IMU message to use (default: the best stream present)")
+    r.add_argument("--message", choices=INPUT_STREAMS, help="the IMU message to use (default: the best stream present)")
     r.add_argument("--sysid", type=int, metavar="N", help="the vehicle's MAVLink system id (default: the first seen)")
     r.add_argument("--sensor", metavar="NAME|FILE",
                    help=f"sensor profile (noise and convergence targets): {_names('sensors')}, or a .toml path "

@@ -615,8 +615,9 @@ class LiveAligner:
             return
         if sysid is None:
             sysid, compid = self._target()
-        msg = self.opts.message if self.opts.message in ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3",
-                                                            "RAW_IMU") else None
+        from drivers.decode import IMU_MESSAGES
+
+        msg = self.opts.message if self.opts.message in IMU_MESSAGES else None
         msg = msg or (self.key.message if self.key is not None else "HIGHRES_IMU")
         self._send(set_message_interval(sysid, compid, msg, self.opts.imu_rate_hz))
         self._rate_t = np.empty(0)  # the rate is judged on what comes after this request

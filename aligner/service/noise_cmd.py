@@ -741,8 +741,9 @@ def add_parser(subparsers):
     p.add_argument("--json", metavar="OUT", help="write the figures (aligner.noise/1)")
     p.add_argument("--sensor", metavar="NAME|FILE", help=f"the profile whose rest detector decides what is rest (default: "
                                     f"{DEFAULT_SENSOR}, then the closest profile's)")
-    p.add_argument("--message", choices=("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU",
-                                         "sensor_combined", "IMU"),
+    from drivers.decode import INPUT_STREAMS
+
+    p.add_argument("--message", choices=INPUT_STREAMS,
                    help="the IMU message or log stream to use (default: the best one present)")
     p.add_argument("--sysid", type=int, metavar="N", help="the vehicle's MAVLink system id (default: the first heard)")
     p.add_argument("--imu-rate-hz", type=float, default=100.0, metavar="HZ",

@@ -29,13 +29,15 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from drivers.decode import INPUT_STREAMS
+
 from ..errors import ConfigError
 from .config import load_toml, sensor_profile_names, shipped_dir, site_names
 
 ENV_PREFIX = "ALIGNER_"
 ENV_CONFIG = "ALIGNER_CONFIG"  # names the config file (when load_settings gets none)
 
-IMU_MESSAGES = ("HIGHRES_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "RAW_IMU", "sensor_combined", "IMU")
+IMU_MESSAGES = INPUT_STREAMS  # what input.message may name (drivers.decode: the one list)
 
 _TRUE = ("true", "1", "yes")
 _FALSE = ("false", "0", "no")
