@@ -27,9 +27,14 @@ import numpy as np
 
 from aligner import units as u
 from aligner.attitude import dcm_to_quat, euler_to_dcm
-from aligner.service.status import PHASES
 
 from .links import mavlink2 as mv
+
+#: the service's phases, in order: ALN_PHASE is the index here (aligner.service.status
+#: takes them from here)
+PHASES = ("connecting", "waiting_for_imu", "waiting_for_rest", "coarse", "fine", "result", "monitoring")
+#: ALN_HSRC's numbering of the result's heading_source
+HEADING_SOURCES = ("none", "gyrocompass", "magnetometer", "reference", "gyrocompass+magnetometer")
 
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
 FORBIDDEN = {"ODOMETRY", "ATT_POS_MOCAP", "VISION_POSITION_ESTIMATE", "VISION_SPEED_ESTIMATE", "VISION_POSITION_DELTA"}

@@ -9,11 +9,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-# the phases, in order (drivers.publish.PHASES mirrors this for ALN_PHASE)
-PHASES = ("connecting", "waiting_for_imu", "waiting_for_rest", "coarse", "fine", "result", "monitoring")
-
-# ALN_HSRC's numbering
-HEADING_SOURCES = ("none", "gyrocompass", "magnetometer", "reference", "gyrocompass+magnetometer")
+# the phases in order and the heading sources: their numbers are what ALN_PHASE and
+# ALN_HSRC publish, so the published protocol (drivers.publish) holds them
+from drivers.publish import HEADING_SOURCES, PHASES  # noqa: F401  (re-exported)
 
 PHASE_LABEL = {
     "connecting": "connecting",
