@@ -146,18 +146,24 @@ def _tlog_fast(buf, out: LogData):
             continue
         rec, sysid, compid, log_t, pos = sc.messages[mid]
         t, w, acc, mag, inst, use = decode_records(name, rec)
-        groups = np.stack([sysid, compid, inst], axis=1)[use]
-        if not len(groups):
+        every = bool(use.all())
+        # one integer per sender and instance (each below 256): one 1-D pass, not a
+        # row-wise unique of an (N, 3) array (which sorted for 1.4 s of a 4.4-s read)
+        code = (np.asarray(sysid, np.int64) << 16) | (np.asarray(compid, np.int64) << 8) | np.asarray(inst, np.int64)
+        if not every:
+            code = code[use]
+        if not len(code):
             continue
-        uniq, inv = np.unique(groups, axis=0, return_inverse=True)
-        inv = inv.reshape(-1)
-        cols = [x[use] for x in (t, w, acc, mag, log_t)]
-        pos = pos[use]
-        for g, (sy, co, ins) in enumerate(uniq.tolist()):
-            m = inv == g
-            key = StreamKey(int(sy), int(co), name, int(ins))
-            streams[key] = tuple(c[m] for c in cols)
-            order.append((int(pos[m][0]), key))
+        cols = [x if every else x[use] for x in (t, w, acc, mag, log_t)]
+        pos = pos if every else pos[use]
+        if bool((code == code[0]).all()):  # one stream (the usual log): no mask, no copies
+            groups = [(int(code[0]), None)]
+        else:
+            groups = [(int(c), code == c) for c in np.unique(code).tolist()]
+        for c, m in groups:
+            key = StreamKey(c >> 16, (c >> 8) & 0xFF, name, c & 0xFF)
+            streams[key] = tuple(cols) if m is None else tuple(x[m] for x in cols)
+            order.append((int(pos[0] if m is None else pos[m][0]), key))
     return {k: streams[k] for _, k in sorted(order, key=lambda x: x[0])}, arm_log_t
 
 

@@ -129,8 +129,9 @@ def scan_tlog(buf: bytes) -> Scan | None:
         return None
     if np.any(a[starts[v2] + 2] & 0xFE):  # an incompatibility flag other than "signed": pymavlink refuses it
         return None
+    uid, inv = np.unique(ids, return_inverse=True)
     try:
-        extra = np.array([_EXTRA[int(m)] for m in ids], dtype=np.uint8)
+        extra = np.array([_EXTRA[int(m)] for m in uid.tolist()], dtype=np.uint8)[inv.reshape(-1)]
     except KeyError:
         return None  # a message id the dialect does not know (its CRC cannot be checked): pymavlink's reader
     if not _crc_ok(a, starts, v2, plen, extra).all():
