@@ -182,7 +182,7 @@ class _Pass:
     k: int = 0  # next interval index
     nis_sum: float = 0.0
     nis_n: int = 0
-    nis_aid: dict = field(default_factory=dict)  # aid -> [NIS share summed, rows]: which update was inconsistent
+    nis_aid: dict = field(default_factory=dict)  # aid -> _add_nis_parts' record: which update was inconsistent
     rejected: int = 0
     mag_skipped: int = 0  # compass updates skipped for a disturbed field
     moved: bool = False  # a motion has been carried through in this pass
@@ -574,18 +574,16 @@ class Aligner:
             return False
         sigma_mag = float(np.hypot(a.mag_heading_sigma, self._mag_update_sigma))
         agreement = None
+        if cr.heading_source == "gyrocompass" and np.isfinite(cr.sigma[2]):
+            psi_mag = magnetic_heading(mag_b, *level(f), a.declination)
+            psi_gyro = float(dcm_to_euler(cr.C_b_n)[2])
         if self._gyro_heading_decides(cr):
-            roll, pitch = level(f)
-            psi_mag = magnetic_heading(mag_b, roll, pitch, a.declination)
-            agreement = checks.heading_agreement(float(dcm_to_euler(cr.C_b_n)[2]), float(cr.sigma[2]), psi_mag,
-                                                 sigma_mag)
+            agreement = checks.heading_agreement(psi_gyro, float(cr.sigma[2]), psi_mag, sigma_mag)
         elif cr.heading_source == "gyrocompass" and np.isfinite(cr.sigma[2]):
             # a gyrocompass too wide to veto the compass still says when the two are far
             # apart (an uncalibrated hard iron turns a compass by tens of degrees, and
             # strength and dip may pass)
-            roll, pitch = level(f)
-            psi_mag = magnetic_heading(mag_b, roll, pitch, a.declination)
-            d = float(wrap_pi(float(dcm_to_euler(cr.C_b_n)[2]) - psi_mag))
+            d = float(wrap_pi(psi_gyro - psi_mag))
             joint = float(np.hypot(cr.sigma[2], sigma_mag))
             if abs(d) > self.SOFT_DISAGREEMENT * joint:
                 self.warnings.append(
