@@ -435,6 +435,14 @@ class Aligner:
             return np.zeros(6, bool)
         return np.isfinite(m.density) & (m.lo > 0) & (m.hi < self.INFORMATIVE_RATIO * m.lo)
 
+    def measured_white(self) -> tuple[float | None, float | None]:
+        """The largest informative measured gyro ARW and accelerometer VRW (SI), None for
+        a triad the data do not pin down (:meth:`noise_informative`)."""
+        m, ok = self.noise, self.noise_informative()
+        arw = float(np.max(m.density[:3][ok[:3]])) if ok[:3].any() else None
+        vrw = float(np.max(m.density[3:][ok[3:]])) if ok[3:].any() else None
+        return arw, vrw
+
     def _measure_noise(self, buf: ImuBatch):
         """Measure the sensor's white noise over the coarse window
         (:func:`aligner.noise.white_noise`) and let the filters' Q carry it where it
@@ -448,9 +456,7 @@ class Aligner:
             return
         self.noise = m
         prof = self.profile
-        ok = self.noise_informative()
-        arw = float(np.max(m.density[:3][ok[:3]])) if ok[:3].any() else 0.0
-        vrw = float(np.max(m.density[3:][ok[3:]])) if ok[3:].any() else 0.0
+        arw, vrw = (x or 0.0 for x in self.measured_white())
         if arw > prof.arw or vrw > prof.vrw:
             self.sensor = replace(self.sensor, arw=max(prof.arw, arw), vrw=max(prof.vrw, vrw))
             self._run_const = None

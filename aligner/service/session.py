@@ -192,6 +192,7 @@ class Session:
         self._trial_wait = 0.0
         self.t_last: float | None = None
         self._last_unmet: list = []  # the targets the last judged result did not meet
+        self._noise_cache: tuple | None = None  # (the measurement, its noise block)
 
     # ------------------------------------------------------------------ state
     @property
@@ -589,15 +590,12 @@ class Session:
         p = getattr(self.aligner, "_pass", None)
         if p is not None and p.mag_skipped:
             seen.append(f"the magnetic field was disturbed ({p.mag_skipped} compass updates skipped)")
-        m, prof = self.aligner.noise, self.aligner.profile
+        prof = self.aligner.profile
         loud = []
-        if m is not None:
-            ok = self.aligner.noise_informative()
-            ratios = []
-            if ok[:3].any():
-                ratios.append(("gyro", float(np.max(m.density[:3][ok[:3]])) / prof.arw))
-            if ok[3:].any():
-                ratios.append(("accelerometer", float(np.max(m.density[3:][ok[3:]])) / prof.vrw))
+        if self.aligner.noise is not None:
+            arw, vrw = self.aligner.measured_white()
+            ratios = [(name, x / ref) for name, x, ref in (("gyro", arw, prof.arw), ("accelerometer", vrw, prof.vrw))
+                      if x is not None]
             loud = [f"{name} noise {r:.3g} times the '{prof.name}' profile's" for name, r in ratios if r > 3.0]
             if loud:
                 seen.append(" and ".join(loud))
@@ -723,15 +721,14 @@ class Session:
     def _noise_block(self) -> dict | None:
         """The result's ``noise`` block (docs/result-schema.md): the white noise measured over
         the coarse window beside the profile's and what the filters used, the base's
-        disturbance, and the shipped profile the measurement is closest to. Once per
+        disturbance, and the profile (shipped or the user's) it is closest to. Once per
         measurement, with the warning when another profile fits and the given one does not."""
         al = self.aligner
         m = al.noise
         if m is None:
             return None
-        cached = getattr(self, "_noise_cache", None)
-        if cached is not None and cached[0] is m:
-            return cached[1]
+        if self._noise_cache is not None and self._noise_cache[0] is m:
+            return self._noise_cache[1]
         from ..noise import white_distance
         from .config import load_sensor_profile, sensor_profile_names
 
@@ -775,13 +772,14 @@ class Session:
                 block["closest_profile"] = {"name": best, "distance": round(dist[best], 3)}
                 own = white_distance(arw, vrw, prof)
                 if best != prof.name and dist[best] < self.PROFILE_FIT and own > self.PROFILE_MISFIT:
+                    arw_max, vrw_max = al.measured_white()
                     seen = []
-                    if ok[:3].any():
-                        seen.append(f"gyro ARW {np.max(m.density[:3][ok[:3]]) / u.ARW_DEG_RTH:.3g} deg/sqrt(h) "
-                                    f"against {prof.arw / u.ARW_DEG_RTH:.3g}")
-                    if ok[3:].any():
-                        seen.append(f"accelerometer VRW {np.max(m.density[3:][ok[3:]]) / u.VRW_UG_RTHZ:.3g} "
-                                    f"micro-g/sqrt(Hz) against {prof.vrw / u.VRW_UG_RTHZ:.3g}")
+                    if arw_max is not None:
+                        seen.append(f"gyro ARW {arw_max / u.ARW_DEG_RTH:.3g} deg/sqrt(h) against "
+                                    f"{prof.arw / u.ARW_DEG_RTH:.3g}")
+                    if vrw_max is not None:
+                        seen.append(f"accelerometer VRW {vrw_max / u.VRW_UG_RTHZ:.3g} micro-g/sqrt(Hz) against "
+                                    f"{prof.vrw / u.VRW_UG_RTHZ:.3g}")
                     self.notes.append(
                         f"the measured white noise is that of the '{best}' profile, not the '{prof.name}' one given "
                         f"({', '.join(seen)}): `--sensor {best}` gives its bias priors and targets (or the base "
