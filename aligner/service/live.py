@@ -284,7 +284,7 @@ class LiveAligner:
         self.ingested = 0  # messages taken off the link's queue
         self._params = None  # a ParamClient while parameters are being written
         self._heading_ack = None  # an AckWaiter while the heading is being handed on
-        self._param_task = None
+        self._after_result_task = None  # the opt-in writes after the first result (parameters, heading)
         self.kernel_dropped = 0
         self._kernel_read_at = -1.0
         # the daemon's state: the result file, the link quiet (no IMU data for timeout_s)
@@ -764,16 +764,16 @@ class LiveAligner:
         self._set_phase("result")
         self._publish_result(doc)
         self._finish_command(doc)
-        if (self.opts.write_params or self.opts.write_heading) and self._param_task is None:
+        if (self.opts.write_params or self.opts.write_heading) and self._after_result_task is None:
             # opt-in: the gyro offsets and the heading, after this first result only
-            self._param_task = asyncio.create_task(self._after_result(doc))
+            self._after_result_task = asyncio.create_task(self._after_result(doc))
             if not self.opts.daemon:
-                self._param_task.add_done_callback(lambda _t: self.stop("result"))
+                self._after_result_task.add_done_callback(lambda _t: self.stop("result"))
         if self.opts.daemon:
             self._monitor = None
             self._monitor_moved = False
             self._set_phase("monitoring")
-        elif self._param_task is None or self._param_task.done():
+        elif self._after_result_task is None or self._after_result_task.done():
             self.stop("result")
 
     async def _after_result(self, doc):
