@@ -247,9 +247,7 @@ def _magnetic_heading_report(C_f, C_rep, Prep, Pn, mag_sigma, mag_tilt, w_ie_n=N
     A = np.eye(9)
     A[0:3, 0:3] = M
     A[6:9, 0:3] = G @ (M - np.eye(3))
-    v = np.zeros(9)  # a yaw error of one radian, in eps and in the gyro biases
-    v[0:3] = Ji[:, 2]
-    v[6:9] = G @ Ji[:, 2]
+    v = _yaw_direction(C_new, Ji, w_ie_n)  # a yaw error of one radian, in eps and in the gyro biases
     P = A @ Prep @ A.T + mag_sigma**2 * np.outer(v, v)
     Q = A @ Pn @ A.T
     db_g = G @ attitude_error(C_new, C_rep)
@@ -268,14 +266,20 @@ def _compass_share(C_rep, Prep, mag_sigma, gyro_sigma, w_ie_n=None):
         w = 1.0
     else:
         w = gyro_sigma**2 / (gyro_sigma**2 + mag_sigma**2)
-    J = euler_jacobian(C_rep)
-    Ji = np.linalg.pinv(J, rcond=PINV_RCOND)
-    G = C_rep.T @ skew(w_ie_n) if w_ie_n is not None else np.zeros((3, 3))
+    v = _yaw_direction(C_rep, np.linalg.pinv(euler_jacobian(C_rep), rcond=PINV_RCOND), w_ie_n)
+    P = Prep + (w * mag_sigma) ** 2 * np.outer(v, v)
+    return 0.5 * (P + P.T)
+
+
+def _yaw_direction(C, Ji, w_ie_n):
+    """A yaw error of one radian at ``C`` in the report's errors ``[eps, b_a, b_g]`` (9,):
+    in ``eps`` (``Ji``: the inverse Euler Jacobian) and in the gyro biases it moves (``G =
+    C^T [w_ie x]``, zero without ``w_ie_n``)."""
+    G = C.T @ skew(w_ie_n) if w_ie_n is not None else np.zeros((3, 3))
     v = np.zeros(9)
     v[0:3] = Ji[:, 2]
     v[6:9] = G @ Ji[:, 2]
-    P = Prep + (w * mag_sigma) ** 2 * np.outer(v, v)
-    return 0.5 * (P + P.T)
+    return v
 
 
 def _fiber_errors(C, w_ie_n, delta):

@@ -109,7 +109,7 @@ def describe_link_error(endpoint: Endpoint, exc: OSError) -> str:
 
 def load_key(path) -> bytes:
     """The MAVLink 2 signing secret from a file, as MAVProxy's ``signing setup`` makes it
-    (docs/mavlink.md, "Signing"): a file of exactly 32 bytes that are not all printable
+    (docs/live-io.md, the signing paragraph): a file of exactly 32 bytes that are not all printable
     text is the raw key; ``hex:`` and 64 hex digits is the key in hex; any other text is a
     passphrase (whitespace at its ends dropped), whose SHA-256 is the key. The file must
     not be readable by other users."""
