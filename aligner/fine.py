@@ -1602,8 +1602,9 @@ class Aligner:
         return replace(est, P=P, gyro_bias=tuple(axes), warnings=est.warnings + (note,))
 
     def _floored(self, est: Estimate) -> Estimate:
-        """``est`` with every bias sigma at least the data's floor (:meth:`_bias_floor`),
-        and a gyrocompass heading at least the east gyro floor over ``W cos L``."""
+        """``est`` with every bias sigma at least the data's floor (:meth:`_bias_floor`), the
+        level at least the accelerometer floor over ``g``, and a gyrocompass heading at
+        least the east gyro floor over ``W cos L``."""
         if est.P is None or est.C_b_n is None:
             return est
         fl = self._bias_floor()
@@ -1630,6 +1631,16 @@ class Aligner:
             warnings_.append(f"the {names[i]} mean drifted by {2 * drift_over[i] / scale:.3g} {unit} over the "
                              f"{rest_s:.0f} s of rest (bias instability): its sigma widened to {np.sqrt(P[3 + i, 3 + i]) / scale:.3g} {unit}")
         esig = np.array(est.euler_sigma, dtype=float)
+        # the level is read from the mean specific force: it is known no better than that
+        # mean's standard error over g, whatever the accelerometer biases' observability
+        # (roll from the body's y force, pitch from its x force)
+        t_floor = np.array([floor[1], floor[0], 0.0]) / self.site.g
+        add = np.maximum(t_floor**2 - esig**2, 0.0)
+        add[2] = 0.0
+        if add.any():
+            # (about the body's x and y axes, as roll and pitch are, turned into eps_n)
+            P[0:3, 0:3] += est.C_b_n @ np.diag(add) @ est.C_b_n.T
+            esig[:2] = np.sqrt(esig[:2] ** 2 + add[:2])
         if "gyrocompass" in est.heading_source and est.euler[2] is not None:
             Sn = est.C_b_n @ np.diag(floor[3:6] ** 2) @ est.C_b_n.T
             h_floor = float(np.sqrt(Sn[1, 1])) / (earth.OMEGA_E * np.cos(self.site.lat))
