@@ -1723,17 +1723,14 @@ def _plots(doc, d: Path):
 
 def add_parser(subparsers):
     """Register ``aligner bench`` on an argparse subparsers object."""
-    import argparse
+    from .exits import add_command
 
-    from .exits import help_epilog
-
-    p = subparsers.add_parser(
-        "bench", help="measure speed, memory and accuracy on this machine; JSON aligner.bench/1",
+    p = add_command(
+        subparsers, "bench", help="measure speed, memory and accuracy on this machine; JSON aligner.bench/1",
         description="Benchmark the core, replay, the live service, memory and accuracy (docs/speed.md, "
                     "docs/accuracy.md).",
-        epilog="examples:\n  aligner bench --quick\n  aligner bench --only core --json core.json\n"
-               "  aligner bench --only accuracy --scenarios sway,engine --seeds 50 --report report/\n\n"
-               + help_epilog(), formatter_class=argparse.RawDescriptionHelpFormatter)
+        examples=["aligner bench --quick", "aligner bench --only core --json core.json",
+                  "aligner bench --only accuracy --scenarios sway,engine --seeds 50 --report report/"])
     p.add_argument("--quick", action="store_true", help="a smoke run of a few seconds (the test suite runs it)")
     p.add_argument("--json", metavar="OUT", help="write the aligner.bench/1 JSON here")
     p.add_argument("--report", metavar="DIR", help="write a Markdown report (and PNG plots with matplotlib) here")

@@ -55,6 +55,15 @@ def help_epilog() -> str:
     return "\n".join(lines)
 
 
+def add_command(subparsers, name: str, *, help: str, description: str, examples: list[str]):
+    """A subcommand's parser whose ``--help`` ends with its examples and this table."""
+    import argparse
+
+    epilog = "examples:\n" + "".join(f"  {e}\n" for e in examples) + "\n" + help_epilog()
+    return subparsers.add_parser(name, help=help, description=description, epilog=epilog,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+
+
 def markdown_table() -> str:
     """The exit codes as the README's table."""
     rows = ["| code | status | meaning |", "|---:|---|---|"]

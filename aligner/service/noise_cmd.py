@@ -721,17 +721,14 @@ def cmd_noise(args) -> int:
 
 def add_parser(subparsers):
     """Register ``aligner noise`` on an argparse subparsers object."""
-    import argparse
+    from .exits import add_command
 
-    from .exits import help_epilog
-
-    p = subparsers.add_parser(
-        "noise", help="characterise an IMU from a long rest (Allan deviation) and write its sensor profile",
+    p = add_command(
+        subparsers, "noise", help="characterise an IMU from a long rest (Allan deviation) and write its sensor profile",
         description="Measure the angle and velocity random walk, bias instability and rate random walk of each axis "
                     "from the rest in a log or a live link (JSON aligner.noise/1; docs/noise.md).",
-        epilog="examples:\n  aligner noise long-rest.ulg --out ~/.config/aligner/sensors/my-imu.toml --plot allan.png\n"
-               "  aligner noise --connect /dev/ttyACM0,115200 --duration 1800 --json noise.json\n\n"
-               + help_epilog(), formatter_class=argparse.RawDescriptionHelpFormatter)
+        examples=["aligner noise long-rest.ulg --out ~/.config/aligner/sensors/my-imu.toml --plot allan.png",
+                  "aligner noise --connect /dev/ttyACM0,115200 --duration 1800 --json noise.json"])
     p.add_argument("path", nargs="?", help="a log: .tlog, .ulg, .bin, BROAD .mat, x-io .csv")
     p.add_argument("--connect", metavar="URL", help="a live link instead: udpin:HOST:PORT, tcp:HOST:PORT, DEVICE[,BAUD]")
     p.add_argument("--duration", type=float, default=600.0, metavar="S",
