@@ -264,6 +264,7 @@ def coarse_align(
     method="auto",
     disturbed=False,
     w_mean_sigma=None,
+    rate_seen=None,
 ) -> CoarseResult:
     """Coarse alignment over a resting window, with the heading test of method.md.
 
@@ -274,7 +275,9 @@ def coarse_align(
     what the data show. When the
     gyros cannot resolve Earth rate a :class:`HeadingUnavailableWarning` is raised
     and heading comes from the magnetometer (``mag_b`` mean, ``declination``) or is
-    reported unavailable.
+    reported unavailable. ``rate_seen`` (:class:`aligner.swayfree.RestRate`), on a base
+    the gyros saw rotate: the horizontal rate and its sigma with that rotation removed
+    replace the raw mean's in the heading test (the raw mean holds the sway).
     """
     f = np.mean(accel, axis=0)
     w = np.mean(gyro, axis=0)
@@ -286,6 +289,8 @@ def coarse_align(
     if w_mean_sigma is not None and np.all(np.isfinite(w_mean_sigma)) and w_h > 0:
         uh = w_hv / w_h
         w_h_sigma = float(np.sqrt(uh @ (np.asarray(w_mean_sigma, dtype=float) ** 2 * uh)))
+    if rate_seen is not None:
+        w_h, w_h_sigma = rate_seen.horizontal_rate, rate_seen.horizontal_sigma()
     hc = heading_check(lat, T, gyro_bias_sigma, arw, w_h_measured=w_h, w_h_sigma=w_h_sigma)
     roll, pitch = level(f)
     tilt_sigma = float(np.hypot(accel_bias_sigma, vrw / np.sqrt(max(T, 1e-9))) / g)

@@ -49,8 +49,9 @@ from .imu import ImuBatch, validate
 from .motion import RestDetector
 from .observability import OBSERVABLE_RATIO, AxisReport, Estimate, euler_jacobian, report
 from .sensor import SensorModel
-from .strapdown import (Intervals, NavState, body_rotations, compensate_rows, forward_trajectory, held_trajectory, merge_rest, nav_step,
-                        preintegrate, run_starts, sample_steps)
+from .swayfree import SwayMeans, base_velocity_sigma, carried, rest_rate
+from .strapdown import (Intervals, NavState, body_rotations, carry_back, compensate_rows, forward_trajectory, held_trajectory, merge_rest, nav_step,
+                        interval_starts, preintegrate, run_starts, sample_steps)
 
 METHODS = ("proposed", "conventional")
 
@@ -175,6 +176,7 @@ class _Pass:
     fixed_U: tuple | None = None  # proposed, second pass: bias means over all the rest data
     ls_solution: tuple | None = None  # proposed, second pass: eq. 23's joint solve, (end attitude, (9, 9) covariance [eps, b_a, b_g])
     t_preloaded: float = -np.inf  # proposed: the coarse window is already in the sums up to here
+    sway: SwayMeans | None = None  # proposed on a swaying base: eq. 23-24 with the motion removed (first rest)
     x: np.ndarray | None = None  # iterated pass: the whole error state, open loop (no feedback)
     C_traj: np.ndarray | None = None  # iterated pass: linearize along the previous pass's trajectory
     was_moving: bool = False
@@ -236,6 +238,11 @@ class Aligner:
         self._motion_seen = False
         self._lsb_set = False
         self._disturbance = 0.0  # m/s^2 of accelerometer scatter beyond the sensor noise
+        self._sway_seen = False  # the coarse window's rest swayed (the gyros saw the base rotate)
+        self._coarse_iv = None  # that window preintegrated, when it swayed
+        self._base_velocity = None  # m/s, the base's velocity seen with its rotation removed (swaying)
+        self._coarse_rate = None  # that window's RestRate (swaying)
+        self._sway_floor = None  # (rest s, _bias_floor's result) when last made on a swaying base
         self._run_const = None  # (zs, the constants of the filter steps): see _run_constants
         self._mag_update_sigma = 0.0  # rad: scatter of 1-s magnetic headings seen at rest
         self._final: Estimate | None = None
@@ -467,6 +474,19 @@ class Aligner:
                 f"{vrw / u.VRW_UG_RTHZ:.3g} micro-g/sqrt(Hz) against {prof.vrw / u.VRW_UG_RTHZ:.3g}): vibration, a "
                 "running engine or another grade of sensor; sigmas widened to what the data show")
 
+    def _swaying(self) -> bool:
+        """The detector's sway verdict held against the gyro noise measured here: its
+        excursion test takes the profile's noise, and a gyro far noisier than its profile
+        wanders as a sway would. Removing a 'sway' that is gyro noise would carry that
+        noise's angle random walk into every mean (about 1 mg over 10 min for a gyro 30
+        times its tactical profile)."""
+        d = self._detector.disturbance()
+        if not d.swaying:
+            return False
+        arw = self.measured_white()[0] if self.noise is not None else None
+        scale = max(1.0, (arw or 0.0) / self.profile.arw) if self.profile.arw > 0 else 1.0
+        return bool(np.max(d.excursion_rms) > 5.0 * d.excursion_noise * scale)
+
     def _do_coarse(self, buf: ImuBatch):
         self._measure_noise(buf)
         s = self.sensor
@@ -479,6 +499,18 @@ class Aligner:
         # a rotation the gyros saw (sway): the inertial-frame solution is made for that base
         disturbed = disturbed or bool(self._detector.swaying)
         w_mean_sigma = mean_standard_error(buf.t, buf.gyro)
+        # on a base the gyros saw rotate, the raw mean rate holds the sway (tens of deg/h
+        # over a coarse window): the heading test takes the rate with that rotation
+        # removed, and its sigma from what remains (:mod:`aligner.swayfree`)
+        self._coarse_iv = None
+        rate_seen = None
+        self._sway_seen = self._swaying()
+        if self._sway_seen:
+            dt = buf.dt(self._dt_nominal)
+            self._coarse_iv = preintegrate(buf.t, buf.gyro, buf.accel, dt,
+                                           interval_starts(buf.t, float(buf.t[0]) - dt[0], 1.0 / self.config.filter_rate_hz))
+            rate_seen = rest_rate(self._coarse_iv)
+        self._coarse_rate = rate_seen
 
         def run(mag_b):
             with warnings.catch_warnings(record=True) as caught:
@@ -499,6 +531,7 @@ class Aligner:
                     method=self.config.coarse_method,
                     disturbed=disturbed,
                     w_mean_sigma=w_mean_sigma,
+                    rate_seen=rate_seen,
                 )
             return cr, [str(w.message) for w in caught if issubclass(w.category, HeadingUnavailableWarning)]
 
@@ -726,7 +759,19 @@ class Aligner:
         self.coarse_t_end = float(buf.t[-1])
         # the fine filter runs over the coarse window too, from its start
         self._pending = [buf] + self._pending
-        self._pass = self._new_pass(cr.C_b_n, np.zeros(3), np.zeros(3))
+        C0 = cr.C_b_n
+        if cr.method == "inertial" and self._coarse_iv is not None:
+            # the attitude at the window's end, carried back by the gyros to where the
+            # filter starts: on a swaying base the two differ by the sway
+            C0 = carry_back(C0, self._coarse_iv, np.zeros(3), self.site.lat)
+        if self._coarse_iv is not None:
+            # the zero-velocity noise from the velocity the base had with its measured
+            # rotation taken out (the raw specific force's scatter holds the sway's tilt,
+            # which the mechanization follows and the update never sees)
+            self._base_velocity = base_velocity_sigma(self._coarse_iv, C0, self.site.lat, self.site.g,
+                                                      self.sensor.effective_vrw(self.rate))
+            self._run_const = None
+        self._pass = self._new_pass(C0, np.zeros(3), np.zeros(3))
         if self.config.method == "proposed":
             # eq. 24 "from the first sample to the current one": the coarse window has
             # been seen, so the means start from it (a mean over a few intervals would be
@@ -741,6 +786,15 @@ class Aligner:
             else:
                 p.A = p.sum_T * p.C_lin.T
             p.t_preloaded = float(buf.t[-1])
+            if self._coarse_iv is not None and self.aiding.reference_rpy is None:
+                # a swaying base: the means of the motion-removed data instead
+                ci = self._coarse_iv
+                # (carried with the gyro bias the window's rate shows, so that a MEMS
+                # gyro's does not turn the carried frame far from the body's)
+                b_g0 = self._coarse_rate.w_b - C0.T @ earth.omega_ie_n(self.site.lat) if self._coarse_rate else np.zeros(3)
+                p.sway = SwayMeans(C0, b_g0, self.site.lat)
+                for k in range(len(ci)):
+                    p.sway.add(float(ci.T[k]), ci.alpha[k] + ci.beta[k], ci.dv_sum[k] + ci.dv_rot[k])
             g_n = np.array([0.0, 0.0, self.site.g])
             p.b_a, p.b_g = self._proposed_means(p, g_n, earth.omega_ie_n(self.site.lat),
                                                 euler_to_dcm(*self.aiding.reference_rpy) if self.aiding.reference_rpy is not None else None)
@@ -896,7 +950,10 @@ class Aligner:
         site, a = self.site, self.aiding
         conv = self.config.method == "conventional"
         g = None if not site.g_measured else site.g  # None: the normal-gravity model and its gradients
-        zs = max(self.config.zupt_sigma, self._disturbance * float(np.mean(iv.T)) if len(iv) else 0.0)
+        if self._base_velocity is not None:
+            zs = max(self.config.zupt_sigma, self._base_velocity)
+        else:
+            zs = max(self.config.zupt_sigma, self._disturbance * float(np.mean(iv.T)) if len(iv) else 0.0)
         (Qc, tau_a, tau_g, R_pos, R_v, n, H_v, H_r, H_e, R_e, R_ref6, C_ref, w_ie, g_n, site_r, zeros_n,
          mstack) = self._run_constants(zs)
         # proposed: the 15-state audit (p.P) and the 6-state filter (p.P6) are two filters
@@ -977,6 +1034,8 @@ class Aligner:
                 p.ref_valid = False
                 p.moved = True
                 continue
+            if p.sway is not None and p.segments == 0 and t_end > p.t_preloaded + 1e-9:
+                p.sway.add(T, ab, dd)
             if not conv and t_end > p.t_preloaded + 1e-9:
                 # eq. 24: this interval joins the running means (eq. 23 per sample,
                 # summed over the interval)
@@ -1096,6 +1155,8 @@ class Aligner:
         reference (while valid) or from the current estimate through the recorded motion."""
         if p.sum_T <= 0:
             return p.b_a, p.b_g
+        if p.sway is not None and p.segments == 0 and p.sway.T > 0:
+            return p.sway.means(g_n)
         Cn_b = p.A  # sum_j T_j C_j^T (read only)
         if p.T_ref > 0:
             Cn_b = Cn_b + p.T_ref * C_ref.T
@@ -1353,6 +1414,10 @@ class Aligner:
     def _report(self, p: _Pass, final=False) -> Estimate:
         t_fine = self._fine_rest_s
         C_est, b_a, b_g = self._totals(p)
+        if p.sway is not None and p.segments == 0 and p.fixed_U is None and p.sway.T > 0:
+            # the bias as read at the report's attitude, from the rate at the end of the
+            # data (eq. 23's means are in the frame of the rest's start)
+            b_g = p.sway.reading_now(b_g) - C_est.T @ earth.omega_ie_n(self.site.lat)
         P = p.P
         if self.config.method == "proposed" and p.fixed_U is None and p.sum_T > 0:
             P = self._proposed_cov(p, C_est)
@@ -1396,7 +1461,7 @@ class Aligner:
                          "disturbance")
         if extra:
             est = replace(est, warnings=est.warnings + tuple(extra))
-        return self._floored(est)
+        return self._floored(est, final)
 
     #: above this latitude the horizontal Earth rate is too small to decide a heading from
     MAX_GYROCOMPASS_LAT = np.deg2rad(85.0)
@@ -1464,7 +1529,12 @@ class Aligner:
     #: a drift of the block means beyond this many of its sigmas is a bias instability
     DRIFT_SIGMAS = 4.0
 
-    def _bias_floor(self):
+    #: on a swaying base the floor is made again once the rest has grown by this share
+    #: (or at the end): carrying every interval costs tens of milliseconds, and a floor
+    #: from 10 % less data is at most 5 % wider
+    SWAY_FLOOR_GROWTH = 0.1
+
+    def _bias_floor(self, C_end=None, b_g_end=None, final=False):
         """The least sigma the rest data allow each body-axis bias (method.md section 11):
         the standard error of the mean from the spread of block means over each rest
         segment: at :attr:`FLOOR_BLOCK_S`, or at a longer block of x 2, 4, ... (that
@@ -1473,6 +1543,11 @@ class Aligner:
         segments in one orientation pooled and groups combined by their information. A mean
         that drifts beyond :attr:`DRIFT_SIGMAS` adds the drift over half its segment: the
         bias at the end is not the mean.
+
+        On a swaying base (:meth:`_swaying`) the accelerometers' blocks are of the specific
+        force with the measured rotation removed (carried back from ``C_end`` with the
+        gyro bias ``b_g_end``: the report's), and the gyros' floor is the sigma of the rate
+        seen with it removed (:func:`aligner.swayfree.rest_rate`), per rest segment.
 
         Returns ``(floor (6,), drift_over (6,), rest s)`` in SI (accelerometer, then gyro;
         ``drift_over`` the part a drift added), or None without enough rest."""
@@ -1501,6 +1576,31 @@ class Aligner:
         T = iv.T[idx]
         x = np.concatenate([iv.dv_sum[idx], iv.alpha[idx]], axis=1)  # (k, 6) integrals
         t_end = iv.t_end[idx]
+        swayed = self._sway_seen or self._swaying()
+        rest_s = float(T.sum())
+        if swayed and not final and self._sway_floor is not None and rest_s < (1 + self.SWAY_FLOOR_GROWTH) * self._sway_floor[0]:
+            return self._sway_floor[1]
+        if swayed:
+            # a swaying base: the raw means hold the sway the gyros measured; the
+            # accelerometers' blocks are taken of the specific force with that rotation
+            # removed, the gyros' floor from the rate seen with it removed (below)
+            # (carried from the attitude reported at the end: Earth rate removed along
+            # the coarse heading instead would tilt the carried frame by W cos L times
+            # that heading's error)
+            C_tot, _, b_tot = self._totals(self._pass)
+            C_end, b_g = (C_tot, b_tot) if C_end is None else (C_end, b_g_end)
+            # (the gyro bias removed: a tactical gyro's 2 deg/h would tilt the carried
+            # frame by 0.3 deg over 10 min, 6 mg of specific force)
+            Cs = carried(iv, carry_back(C_end, iv, b_g, self.site.lat), self.site.lat, b_g)
+            seg_rows = np.split(np.arange(len(idx)), np.flatnonzero(np.diff(idx) > 1) + 1)
+            gyro_info = np.zeros(3)
+            for rows in seg_rows:
+                sub = iv.take(idx[rows])
+                C0t = Cs[idx[rows[0]]].T
+                x[rows, :3] = np.einsum("ij,kjl,kl->ki", C0t, Cs[idx[rows]], sub.dv_sum + sub.dv_rot)
+                rr = rest_rate(sub, self.sensor.effective_arw(self.rate))
+                if rr is not None:
+                    gyro_info += 1.0 / np.maximum(np.diag(rr.cov_w), 1e-300)
         info = np.zeros(6)
         drift_over = np.zeros(6)
         for gi in np.unique(group):
@@ -1552,10 +1652,16 @@ class Aligner:
                 block *= 2.0
             if se_max is not None:
                 info += 1.0 / np.maximum(se_max, 1e-300) ** 2
+        if swayed:
+            info[3:] = gyro_info
+            drift_over[3:] = 0.0  # (a drift slower than the sway is not told from it here)
         if not np.any(info > 0):
             return None
         floor = np.where(info > 0, 1.0 / np.sqrt(np.maximum(info, 1e-300)), 0.0)
-        return np.sqrt(floor**2 + drift_over**2), drift_over, float(T.sum())
+        out = np.sqrt(floor**2 + drift_over**2), drift_over, rest_s
+        if swayed:
+            self._sway_floor = (rest_s, out)
+        return out
 
     def _vertical_rate_checked(self, est: Estimate, floor) -> Estimate:
         """The conventional filter's gyro bias along the measured down, held against what
@@ -1601,13 +1707,13 @@ class Aligner:
                 f"{abs(diff) / np.sqrt(var_f + var_direct):.1f} joint sigma: its sigma widened to the disagreement")
         return replace(est, P=P, gyro_bias=tuple(axes), warnings=est.warnings + (note,))
 
-    def _floored(self, est: Estimate) -> Estimate:
+    def _floored(self, est: Estimate, final: bool = False) -> Estimate:
         """``est`` with every bias sigma at least the data's floor (:meth:`_bias_floor`), the
         level at least the accelerometer floor over ``g``, and a gyrocompass heading at
         least the east gyro floor over ``W cos L``."""
         if est.P is None or est.C_b_n is None:
             return est
-        fl = self._bias_floor()
+        fl = self._bias_floor(est.C_b_n, np.asarray(est.raw.get("b_report", np.zeros(6)), dtype=float)[3:6], final)
         if fl is None:
             return est
         floor, drift_over, rest_s = fl

@@ -1,0 +1,107 @@
+"""A swaying base is a base at rest: the rotation the gyros measured is taken out before
+anything is averaged (aligner.swayfree), and both methods align on it with sigmas that
+cover their errors."""
+
+import warnings
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from aligner import earth
+from aligner import units as u
+from aligner.errors import HeadingUnavailableWarning
+from aligner.fine import AlignConfig, Aligner
+from aligner.strapdown import interval_starts, preintegrate, sample_steps
+from aligner.swayfree import base_velocity_sigma, rest_rate
+from sim.imu_model import ErrorModel
+from sim.scenario import load_scenario, simulate
+
+from _runs import aiding_for, euler_error
+
+
+def _window(name, seed, duration_s, errors=None):
+    sc = load_scenario(name)
+    sc = replace(sc, duration_s=duration_s, **({"errors": errors} if errors is not None else {}))
+    r = simulate(sc, seed)
+    b = r.imu
+    t0 = float(b.t[0]) - 1.0 / sc.rate_hz
+    iv = preintegrate(b.t, b.gyro, b.accel, sample_steps(b.t, t0), interval_starts(b.t, t0, 0.2))
+    # the truth at the window's start (before the first sample): the frame rest_rate reads in
+    C0 = sc.motion_model.evaluate(np.array([0.0])).C_b_n[0]
+    w_true = C0.T @ earth.omega_ie_n(r.truth.site.lat) + r.truth.gyro_bias[-1]
+    return sc, r, iv, C0, w_true
+
+
+@pytest.mark.parametrize("duration_s", [30.0, 300.0])
+def test_the_rate_seen_on_a_sway_is_earth_rate_and_the_bias(duration_s):
+    """0.3 deg of sway at 0.35 Hz: the raw mean rate over a coarse window is tens of deg/h
+    off; with the rotation taken out the rate is within its own sigma of Earth rate plus
+    the bias, on every axis (the rectified coning of 4.3 deg/h along the vertical too)."""
+    z, raw_off = [], []
+    for seed in range(6):
+        sc, r, iv, C0, w_true = _window("sway", seed, duration_s)
+        rr = rest_rate(iv, sc.errors.arw)
+        z.append((rr.w_b - w_true) / np.sqrt(np.diag(rr.cov_w)))
+        raw_off.append(np.max(np.abs(r.imu.gyro.mean(axis=0) - w_true)) / u.DPH)
+    z = np.array(z)
+    assert np.all(np.abs(z) < 3.5), z
+    assert np.sqrt(np.mean(z**2)) < 1.6, z
+    assert min(raw_off) > 1.0, raw_off  # deg/h: what the raw mean would have said
+
+
+def test_the_rate_seen_on_a_still_base_is_the_mean_rate():
+    """No sway: the rate with the rotation taken out is the raw mean rate within their joint
+    sigma (the gyros' own noise in both)."""
+    for seed in range(4):
+        sc, r, iv, C0, w_true = _window("nav-grade", seed, 300.0)
+        rr = rest_rate(iv, sc.errors.arw)
+        raw = r.imu.gyro.mean(axis=0)
+        s_raw = sc.errors.arw / np.sqrt(300.0)
+        joint = np.sqrt(np.diag(rr.cov_w) + s_raw**2)
+        assert np.all(np.abs(rr.w_b - raw) < 3.0 * joint), ((rr.w_b - raw) / u.DPH, joint / u.DPH)
+        assert abs(rr.horizontal_rate - earth.OMEGA_E * np.cos(r.truth.site.lat)) < 4.0 * rr.horizontal_sigma()
+
+
+def test_a_pure_rotation_leaves_the_zero_velocity_update_no_base_velocity():
+    """Noise-free sway about the sensor: the velocity the update sees is zero once the
+    rotation is out (the raw specific force swings by 0.3 deg of g, 50 mg); the engine's
+    vibration leaves its millimetres per second."""
+    sc, r, iv, C0, _ = _window("sway", 0, 60.0, errors=ErrorModel())
+    assert base_velocity_sigma(iv, C0, r.truth.site.lat, r.truth.site.g, 0.0) < 1e-5
+    assert np.ptp(r.imu.accel[:, 0]) > 0.02
+    sc, r, iv, C0, _ = _window("engine", 0, 60.0)
+    v = base_velocity_sigma(iv, C0, r.truth.site.lat, r.truth.site.g, sc.errors.vrw)
+    assert 2e-4 < v < 5e-3, v
+
+
+def _align(name, method, seed):
+    sc = load_scenario(name)
+    r = simulate(sc, seed, randomize_biases=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HeadingUnavailableWarning)
+        al = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(method=method), aiding_for(sc, r.truth))
+        al.feed(r.imu)
+        return al.finalize(), r
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["proposed", "conventional"])
+@pytest.mark.parametrize("name", ["sway", "engine"])
+def test_both_methods_align_on_a_swaying_base(name, method):
+    """`sway` (0.3 deg) and `engine` (0.1 deg and broadband vibration), navigation grade,
+    biases drawn from the prior: a gyrocompass heading, and level and heading within 3.5
+    of their sigmas. Before, the coarse window refused the heading (the raw mean rate 77
+    deg/h against Earth's 12), the conventional level was 26-32 sigma off, the proposed
+    heading 8.7 deg."""
+    z = []
+    for seed in range(3):
+        est, r = _align(name, method, seed)
+        assert est.heading_source == "gyrocompass", est.warnings
+        z.append(euler_error(est, r.truth) / np.asarray(est.euler_sigma))
+        # the sway is not a wandering bias: the horizontal accelerometer sigmas stay the prior's
+        sa = np.array([a.sigma for a in est.accel_bias[:2]])
+        assert np.all(sa < 1.2 * load_scenario(name).sensor_model().accel_bias_sigma), sa / u.UG
+        assert np.rad2deg(est.euler_sigma[2]) < 0.2
+    z = np.array(z)
+    assert np.all(np.abs(z) < 3.5), z
