@@ -168,6 +168,7 @@ class _Pass:
     sum_f: np.ndarray = field(default_factory=lambda: np.zeros(3))
     sum_w: np.ndarray = field(default_factory=lambda: np.zeros(3))
     sum_T: float = 0.0
+    sum_Tthin: float = 0.0  # sum of T times the interval's noise thinning (Aligner._thinning)
     A: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # sum T_j C_j^T over rest intervals
     T_ref: float = 0.0  # rest time spent while the reference attitude held
     ref_valid: bool = True
@@ -243,6 +244,7 @@ class Aligner:
         self._base_velocity = None  # m/s, the base's velocity seen with its rotation removed (swaying)
         self._coarse_rate = None  # that window's RestRate (swaying)
         self._sway_floor = None  # (rest s, _bias_floor's result) when last made on a swaying base
+        self._thin_warned = False  # the thinned-stream warning was given
         self._run_const = None  # (zs, the constants of the filter steps): see _run_constants
         self._mag_update_sigma = 0.0  # rad: scatter of 1-s magnetic headings seen at rest
         self._final: Estimate | None = None
@@ -473,6 +475,28 @@ class Aligner:
                 f"{arw / u.ARW_DEG_RTH:.3g} deg/sqrt(h) against {prof.arw / u.ARW_DEG_RTH:.3g}, accelerometer VRW "
                 f"{vrw / u.VRW_UG_RTHZ:.3g} micro-g/sqrt(Hz) against {prof.vrw / u.VRW_UG_RTHZ:.3g}): vibration, a "
                 "running engine or another grade of sensor; sigmas widened to what the data show")
+
+    #: an interval holding fewer samples than the rate the stream began at gives by this
+    #: factor or more is counted as thinned (below it: a stream's ordinary jitter)
+    THIN_MIN = 1.5
+
+    def _thinning(self, iv: Intervals) -> np.ndarray:
+        """(K,) factor on each interval's noise variance: 1, or ``T rate / n`` where the
+        stream fell below the rate it began at (another request overrode ours, a log that
+        thins out). A stream thinned by an autopilot keeps one sample in several: that
+        sample carries the full noise of one at the first rate, not the smaller noise of a
+        mean over its longer interval that the preintegration takes it to be."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            f = np.where(iv.n > 0, iv.T * self.rate / np.maximum(iv.n, 1), 1.0)
+        f = np.where(f >= self.THIN_MIN, np.round(f, 1), 1.0)
+        if np.any(f > 1.0) and not self._thin_warned:
+            self._thin_warned = True
+            k = int(np.argmax(f > 1.0))
+            self.warnings.append(
+                f"the IMU stream thinned to about {self.rate / float(f[k]):.3g} Hz from {self.rate:.3g} Hz at "
+                f"t = {float(iv.t_end[k]):.1f} s: its samples are taken as single samples at the first rate, "
+                "not as means over the longer interval, and the sigmas widened accordingly")
+        return f
 
     def _swaying(self) -> bool:
         """The detector's sway verdict held against the gyro noise measured here: its
@@ -966,8 +990,8 @@ class Aligner:
             zeros_j = np.zeros(n + 6)
         # the intervals' rows as Python lists once (indexing numpy rows per step costs more)
         rows = zip(iv.T.tolist(), (iv.alpha + iv.beta).tolist(), iv.c_con.tolist(), (iv.dv_sum + iv.dv_rot).tolist(),
-                   iv.s_tdv.tolist(), iv.s_thdt.tolist(), iv.t_end.tolist())
-        for k, (T, ab, cc, dd, st, sh, t_end) in enumerate(rows):
+                   iv.s_tdv.tolist(), iv.s_thdt.tolist(), iv.t_end.tolist(), self._thinning(iv).tolist())
+        for k, (T, ab, cc, dd, st, sh, t_end, thin) in enumerate(rows):
             if conv:
                 b_a, b_g = p.b_a, p.b_g
             else:
@@ -997,7 +1021,7 @@ class Aligner:
             # Re-linearizing at each correction would rotate the bias columns of F and
             # invent information about unobservable biases (the EKF inconsistency).
             C_lin = p.C_lin
-            key = None if moving else (round(T, 9),)
+            key = None if moving else (round(T, 9), thin)
             if key is not None and p.cache_key == key and (p.cache_val[3] is C_lin
                                                            or np.max(np.abs(p.cache_val[2] - C_lin)) < 1e-6):
                 Phi, Qd = p.cache_val[0], p.cache_val[1]
@@ -1006,6 +1030,8 @@ class Aligner:
                 F = em.F_matrix(p.nav.r, p.nav.v_n, C_lin, f_lin, g=g, accel_tau=tau_a, gyro_tau=tau_g)
                 G = em.G_matrix(C_lin)
                 Phi, Qd = em.discretize(F, G @ Qc @ G.T, T)
+                if thin > 1.0:
+                    Qd = Qd * thin
                 if n == 18:
                     Phi, Qd = _augment(Phi, Qd, 3)
                 p.cache_key, p.cache_val = key, (Phi, Qd, C_lin.copy(), C_lin)
@@ -1025,6 +1051,8 @@ class Aligner:
                     F6 = em.F6_matrix(p.nav.r, p.nav.v_n, C_lin, f_b, g=g)
                     B6 = em.B6_matrix(C_lin)
                     Phi6, Q6 = em.discretize(F6, B6 @ Qc[:6, :6] @ B6.T, T)
+                    if thin > 1.0:
+                        Q6 = Q6 * thin
                     PhiJ, QJ = _blockdiag([Phi, Phi6]), _blockdiag([Qd, Q6])
                     p.cache6 = (key, PhiJ, QJ, p.cache_val)
                 PJ = kalman.predict_cov(PJ, PhiJ, QJ)
@@ -1042,6 +1070,7 @@ class Aligner:
                 p.sum_f += iv.dv_sum[k]
                 p.sum_w += iv.alpha[k]
                 p.sum_T += T
+                p.sum_Tthin += T * thin
                 if C_ref is not None and p.ref_valid:
                     p.T_ref += T
                 else:
@@ -1226,8 +1255,9 @@ class Aligner:
         yg = iv.alpha[idx] / T[:, None] - Ct @ w_ie
         Ja = -Ct @ skew(g_n)  # d(b_a eq.)/de
         Jg = Ct @ skew(w_ie)
-        wa = T / s.effective_vrw(self.rate) ** 2
-        wg = T / s.effective_arw(self.rate) ** 2
+        thin = self._thinning(iv)[idx]
+        wa = T / (s.effective_vrw(self.rate) ** 2 * thin)
+        wg = T / (s.effective_arw(self.rate) ** 2 * thin)
         # motion segments: runs of intervals the trajectory is carried through; seg[k] of
         # them start at or before interval k
         moving = ~hold
@@ -1448,6 +1478,7 @@ class Aligner:
             nis_dof=p.nis_n,
             nis_by_aid={k: (v[0] / v[1], int(v[1]), v[3]) for k, v in p.nis_aid.items() if v[1]},
             w_ie_n=earth.omega_ie_n(self.site.lat),
+            rate_noise=self._rate_noise(),
         )
         est = self._heading_decided(args)
         extra = []
@@ -1462,6 +1493,21 @@ class Aligner:
         if extra:
             est = replace(est, warnings=est.warnings + tuple(extra))
         return self._floored(est, final)
+
+    def _rate_noise(self):
+        """(3,) rad/s, the sigma of the rest's mean gyro reading from the gyro noise alone:
+        ``ARW / sqrt(T_eff)``, ``T_eff = T^2 / sum(T_k thin_k)`` over the stored rest
+        intervals (:meth:`_thinning`: a thinned stream's samples weigh less). None before
+        any rest."""
+        if not self._intervals:
+            return None
+        iv = Intervals.concat(self._intervals)
+        rest = np.concatenate(self._rest)
+        if not rest.any():
+            return None
+        T = iv.T[rest]
+        T_eff = float(T.sum()) ** 2 / float(np.sum(T * self._thinning(iv)[rest]))
+        return np.full(3, self.sensor.effective_arw(self.rate) / np.sqrt(T_eff))
 
     #: above this latitude the horizontal Earth rate is too small to decide a heading from
     MAX_GYROCOMPASS_LAT = np.deg2rad(85.0)
@@ -1513,9 +1559,17 @@ class Aligner:
         J = np.vstack([np.eye(3), Ja, Jg])  # [eps; db_a; db_g] = J eps + noise
         Pe = p.P[6:9, 6:9]
         Pb = J @ Pe @ J.T
-        T = p.sum_T
+        # the variance of a time-weighted mean: density^2 sum(T_k thin_k) / T^2 (1 / T when
+        # every interval held its samples)
+        T = p.sum_T * p.sum_T / max(p.sum_Tthin, p.sum_T)
+        arw2 = s.effective_arw(self.rate) ** 2
         Pb[3:6, 3:6] += np.eye(3) * s.effective_vrw(self.rate) ** 2 / T
-        Pb[6:9, 6:9] += np.eye(3) * s.effective_arw(self.rate) ** 2 / T
+        Pb[6:9, 6:9] += np.eye(3) * arw2 / T
+        # a thinned stream's noisier means turn the heading too (through the east gyro's
+        # mean, over W cos L), beyond what the audit's gyrocompassing carries
+        extra = arw2 * (1.0 / T - 1.0 / p.sum_T)
+        if extra > 0.0 and abs(np.cos(self.site.lat)) > 1e-3:
+            Pb[2, 2] += extra / (earth.OMEGA_E * np.cos(self.site.lat)) ** 2
         P = p.P.copy()
         P[6:15, :] = 0.0
         P[:, 6:15] = 0.0

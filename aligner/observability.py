@@ -513,11 +513,13 @@ def _prior_check(axes, Prep, bprior, warnings):
 
 def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, method, phase, t,
            n_samples, duration, fine_rest_s, warnings, detector, nis, mag_tilt=None,
-           w_ie_n=None, nis_dof=None, nis_by_aid=None) -> Estimate:
+           w_ie_n=None, nis_dof=None, nis_by_aid=None, rate_noise=None) -> Estimate:
     """Turn a filter's state into the honest report described in the module docstring.
 
     ``nis`` is the mean normalized innovation squared per degree of freedom and
     ``nis_dof`` the number of degrees of freedom it is the mean of (None: unknown).
+    ``rate_noise`` (3,) rad/s: the sigma of the rest's mean gyro reading from the noise
+    alone, which the one-orientation heading density adds to the bias prior.
     Raises :class:`aligner.errors.NumericalError` when the filter's attitude, biases or
     covariance are not finite (the session turns it into status ``failed``); for
     finite inputs, however singular, the report's numbers are finite (a heading it
@@ -577,7 +579,13 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     if heading_source == "gyrocompass" and not att_obs[2] and w_ie_n is not None:
         # heading along an unobservable direction: weigh every heading, not the tangent
         omega_b = C_b_n.T @ w_ie_n + np.asarray(b_g, dtype=float)
-        C_rep, b_g_new, Prep, sig_h, bend = _gyrocompass_heading(C_rep, omega_b, Prep, _safe_scale(prior[12:15]),
+        # the mean reading is itself uncertain by the gyro noise over the rest: the
+        # density weighs every heading by the prior and that noise together (the reading
+        # minus Earth rate at that heading is the bias plus the noise)
+        sig_g = _safe_scale(prior[12:15])
+        if rate_noise is not None:
+            sig_g = np.sqrt(sig_g**2 + np.asarray(rate_noise, dtype=float) ** 2)
+        C_rep, b_g_new, Prep, sig_h, bend = _gyrocompass_heading(C_rep, omega_b, Prep, sig_g,
                                                                  w_ie_n)
         bent = np.concatenate([np.zeros(3), bend])
         tied[3:] = _heading_tied_axes(C_rep, sig_h)
