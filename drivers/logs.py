@@ -91,21 +91,27 @@ def _monotonic(t, arrays, source, warnings):
     return t, arrays
 
 
-def read_tlog(path) -> LogData:
+def read_tlog(path, progress=None, mag: bool = True) -> LogData:
     """A MAVLink telemetry log: 8-byte big-endian microsecond stamp, then the packet.
 
     A clean log is decoded vectorized (:mod:`drivers.tlogscan`, several times pymavlink's
-    rate); a damaged one by pymavlink's parser, which resynchronizes after the damage.
-    Both give the same samples."""
+    rate, a chunk at a time); a damaged one by pymavlink's parser, which resynchronizes
+    after the damage. Both give the same samples. ``progress(fraction)``: called as the
+    vectorized reader goes (not by pymavlink's). ``mag`` False: the batches' ``mag`` is
+    None (what needs only the IMU holds a quarter less)."""
     p = _check_file(path)
     out = LogData(source=str(p))
     with open(p, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-        got = _tlog_fast(mm, out)
+        got = _tlog_fast(mm, out, progress, mag)
     if got is None:
         got = _tlog_slow(p, out)
     streams, arm_log_t = got
-    for key, (t, w, a, m, log_t) in streams.items():
-        t, (w, a, m, log_t) = _monotonic(t, [w, a, m, log_t], f"{p.name} {key}", out.warnings)
+    for key in list(streams):
+        t, w, a, m, log_t = streams.pop(key)  # each stream's arrays let go as its batch is made
+        m = m if mag else None
+        t, (w, a, log_t, *m) = _monotonic(t, [w, a, log_t] + ([] if m is None else [m]), f"{p.name} {key}",
+                                          out.warnings)
+        m = m[0] if m else None
         if arm_log_t and not out.armed_at and len(t) > 1:
             # arming seen in log time: the vehicle time of the IMU stream at that moment
             out.armed_at = list(np.interp(arm_log_t, log_t, t))
@@ -124,47 +130,86 @@ def _heartbeat(out: LogData, mav_type: int, autopilot: int, base_mode: int, log_
         out.disarmed_seen = True
 
 
-def _tlog_fast(buf, out: LogData):
+def _tlog_fast(buf, out: LogData, progress=None, mag: bool = True):
     """{StreamKey: (t, gyro, accel, mag, log_t)} and the armed log stamps of a clean log,
-    else None (as :func:`decode.decode`, message for message)."""
-    from .decode import decode_records
-    from .tlogscan import HEARTBEAT_ID, IMU_IDS, scan_tlog
+    else None (as :func:`decode.decode`, message for message).
 
-    sc = scan_tlog(buf)
-    if sc is None:
+    Two passes a chunk at a time: :func:`drivers.tlogscan.scan_chunks` walks and checks
+    the log and counts its IMU messages, then each chunk's are decoded at once into
+    arrays made to size, so what the read holds is the decoded samples and one chunk's
+    bytes. ``progress(fraction)`` is called as it goes. ``mag`` False: the magnetometer
+    is not kept (None in its place)."""
+    from .decode import decode_records
+    from .tlogscan import HEARTBEAT_ID, IMU_IDS, NotClean, _release, scan_chunks
+
+    n_bytes = len(buf)
+    tick = (lambda f: None) if progress is None else progress
+    try:
+        sc = scan_chunks(buf, done=lambda pos: tick(0.5 * pos / n_bytes))
+    except NotClean:
         return None
     arm_log_t: list = []
-    if HEARTBEAT_ID in sc.messages:
-        rec, _, _, log_t, _ = sc.messages[HEARTBEAT_ID]
-        for ty, ap, bm, lt in zip(rec["type"].tolist(), rec["autopilot"].tolist(), rec["base_mode"].tolist(),
-                                  log_t.tolist()):
-            _heartbeat(out, ty, ap, bm, lt, arm_log_t)
+    fields = ("t", "w", "acc", "mag", "log_t")
+    cols: dict = {}  # msgid -> {field: array}, with "code" (sender and instance) and "use"
+    fill: dict = {}  # msgid -> samples filled
+    first: dict = {}  # (msgid, code) -> first frame's offset: streams in the order they appear, as the slow path
+    freed = 0
+    for i, (pos, end, st) in enumerate(sc.chunks):
+        if HEARTBEAT_ID in st:
+            rec, _, _, log_t, _ = sc.unpack(i, HEARTBEAT_ID)
+            for ty, ap, bm, lt in zip(rec["type"].tolist(), rec["autopilot"].tolist(), rec["base_mode"].tolist(),
+                                      log_t.tolist()):
+                _heartbeat(out, ty, ap, bm, lt, arm_log_t)
+        for mid, name in IMU_IDS.items():
+            if mid not in st:
+                continue
+            rec, sysid, compid, log_t, at = sc.unpack(i, mid)
+            t, w, acc, m, inst, use = decode_records(name, rec)
+            del rec
+            # one integer per sender and instance (each below 256): one 1-D pass, not a
+            # row-wise unique of an (N, 3) array (which sorted for 1.4 s of a 4.4-s read)
+            code = (np.asarray(sysid, np.int64) << 16) | (np.asarray(compid, np.int64) << 8) | np.asarray(inst, np.int64)
+            if mid not in cols:
+                N = sc.counts[mid]
+                cols[mid] = {"t": np.empty(N), "w": np.empty((N, 3)), "acc": np.empty((N, 3)),
+                             "mag": np.empty((N, 3)) if mag else None, "log_t": np.empty(N),
+                             "code": np.empty(N, np.int32), "use": np.empty(N, bool)}
+                fill[mid] = 0
+            c, k = cols[mid], fill[mid]
+            for f, x in zip(fields + ("code", "use"), (t, w, acc, m, log_t, code, use)):
+                if c[f] is not None:
+                    c[f][k:k + len(x)] = x
+            fill[mid] = k + len(t)
+            used = code[use]
+            if len(used):
+                if bool((used == used[0]).all()):
+                    first.setdefault((mid, int(used[0])), int(at[use][0]))
+                else:
+                    u, i0 = np.unique(used, return_index=True)
+                    for cc, j in zip(u.tolist(), i0.tolist()):
+                        first.setdefault((mid, cc), int(at[use][j]))
+        freed = _release(buf, end, freed)
+        tick(0.5 + 0.5 * end / n_bytes)
     streams: dict = {}
-    order: list = []  # (first frame's offset, key): streams in the order they appear, as the slow path
-    for mid, name in IMU_IDS.items():
-        if mid not in sc.messages:
-            continue
-        rec, sysid, compid, log_t, pos = sc.messages[mid]
-        t, w, acc, mag, inst, use = decode_records(name, rec)
+    for mid, c in cols.items():
+        name = IMU_IDS[mid]
+        use = c.pop("use")
         every = bool(use.all())
-        # one integer per sender and instance (each below 256): one 1-D pass, not a
-        # row-wise unique of an (N, 3) array (which sorted for 1.4 s of a 4.4-s read)
-        code = (np.asarray(sysid, np.int64) << 16) | (np.asarray(compid, np.int64) << 8) | np.asarray(inst, np.int64)
-        if not every:
-            code = code[use]
+        code = c.pop("code") if every else c.pop("code")[use]
         if not len(code):
             continue
-        cols = [x if every else x[use] for x in (t, w, acc, mag, log_t)]
-        pos = pos if every else pos[use]
+        arr = [None if c[f] is None else c[f] if every else c[f][use] for f in fields]
+        c.clear()
         if bool((code == code[0]).all()):  # one stream (the usual log): no mask, no copies
             groups = [(int(code[0]), None)]
         else:
-            groups = [(int(c), code == c) for c in np.unique(code).tolist()]
-        for c, m in groups:
-            key = StreamKey(c >> 16, (c >> 8) & 0xFF, name, c & 0xFF)
-            streams[key] = tuple(cols) if m is None else tuple(x[m] for x in cols)
-            order.append((int(pos[0] if m is None else pos[m][0]), key))
-    return {k: streams[k] for _, k in sorted(order, key=lambda x: x[0])}, arm_log_t
+            groups = [(int(cc), code == cc) for cc in np.unique(code).tolist()]
+        for cc, m in groups:
+            key = StreamKey(cc >> 16, (cc >> 8) & 0xFF, name, cc & 0xFF)
+            streams[key] = (first[(mid, cc)], tuple(arr) if m is None else
+                            tuple(None if x is None else x[m] for x in arr))
+    order = sorted(streams, key=lambda k: streams[k][0])
+    return {k: streams[k][1] for k in order}, arm_log_t
 
 
 def _tlog_slow(p: Path, out: LogData):
@@ -524,9 +569,10 @@ def _df_corrupt(df, buf) -> tuple[int, bool]:
     return int(s[0] > 0) + int(np.sum(s[1:] != e[:-1])), 0 < len(tail) < 3 and DATAFLASH_HEAD.startswith(tail)
 
 
-def read_log(path) -> LogData:
+def read_log(path, progress=None, mag: bool = True) -> LogData:
     """Any supported log, by its content (ULog magic, DataFlash FMT, MATLAB 5 header,
-    x-io CSV header) or extension."""
+    x-io CSV header) or extension. ``progress`` and ``mag``: :func:`read_tlog`'s, for a
+    telemetry log (the other readers ignore them)."""
     p = _check_file(path)
     with p.open("rb") as fh:
         head = fh.read(4096)
@@ -543,9 +589,9 @@ def read_log(path) -> LogData:
     if looks_like_xio(head) or p.suffix.lower() == ".csv":
         return read_xio_csv(p)
     if p.suffix.lower() in (".tlog", ".mavlink", ".log", ".raw") or p.suffix == "":
-        return read_tlog(p)
+        return read_tlog(p, progress, mag)
     if p.suffix.lower() == ".ulg":
         return read_ulog(p)
     if p.suffix.lower() == ".bin":
         return read_dataflash(p)
-    return read_tlog(p)
+    return read_tlog(p, progress, mag)

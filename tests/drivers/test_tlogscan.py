@@ -120,3 +120,107 @@ def test_any_damage_steps_aside_and_the_slow_reader_keeps_the_good_frames(tmp_pa
     data = logs.read_tlog(p)  # the slow path: every frame it can find
     n = sum(len(b) for b in data.streams.values())
     assert len(mems.imu) - 3 <= n <= len(mems.imu)
+
+
+def _walk_one_by_one(buf: bytes):
+    """The record walk as it was, a Python step per record: the reference for the vectorized one."""
+    n, i, out = len(buf), 0, []
+    while i + 8 < n:
+        j = i + 8
+        if buf[j] == 0xFD:
+            if j + 10 > n:
+                return None
+            size, mid = 12 + buf[j + 1] + (13 if buf[j + 2] & 1 else 0), buf[j + 7] | (buf[j + 8] << 8) | (buf[j + 9] << 16)
+        elif buf[j] == 0xFE:
+            if j + 6 > n:
+                return None
+            size, mid = 8 + buf[j + 1], buf[j + 5]
+        else:
+            return None
+        out.append((j, mid, size))
+        i = j + size
+    return out if i == n else None
+
+
+def test_vectorized_walk_is_the_record_by_record_walk(tmp_path, mems):
+    from drivers.tlogscan import walk_records
+
+    p = tmp_path / "w.tlog"
+    write_tlog(p, mems.imu, "HIGHRES_IMU")
+    raw = p.read_bytes()
+    # payload bytes that look like a magic are candidates the walk must not follow
+    assert raw.count(b"\xfd") + raw.count(b"\xfe") > 1.2 * len(mems.imu)
+    rng = np.random.default_rng(5)
+    cases = [raw, raw[:-7], raw[:-1], raw[:9], raw[:8], b"", raw + b"\x00" * 9]
+    for _ in range(20):  # random damage: a flipped byte, bytes inserted or cut
+        b = bytearray(raw)
+        k = int(rng.integers(0, len(b)))
+        if rng.random() < 0.5:
+            b[k] ^= int(rng.integers(1, 256))
+        else:
+            b[k:k] = rng.integers(0, 256, int(rng.integers(1, 40))).astype(np.uint8).tobytes()
+        cases.append(bytes(b))
+    for c in cases:
+        ref, got = _walk_one_by_one(c), walk_records(c)
+        if ref is None:
+            assert got is None
+        else:
+            assert got is not None
+            np.testing.assert_array_equal(np.column_stack(got) if len(ref) else np.zeros((0, 3)),
+                                          np.array(ref, dtype=np.int64).reshape(-1, 3))
+    assert walk_records(raw) is not None and len(walk_records(raw)[0]) > len(mems.imu)
+
+
+def test_crc_tables_are_mavlinks_x25():
+    from pymavlink.generator.mavcrc import x25crc
+
+    from drivers.tlogscan import _crc_block
+
+    rng = np.random.default_rng(1)
+    for m in (5, 6, 9, 40, 71):  # odd and even lengths
+        rows = rng.integers(0, 256, (64, m + 3)).astype(np.uint8)
+        extra = rng.integers(0, 256, 64).astype(np.uint8)
+        for r, e in zip(rows, extra):
+            c = x25crc(bytes(r[1:1 + m]))
+            c.accumulate(bytes([int(e)]))
+            r[1 + m], r[2 + m] = c.crc & 0xFF, c.crc >> 8
+        rows[::3, 2 + m] ^= 1  # a third of them wrong
+        a = rows.reshape(-1)
+        ok = _crc_block(a, np.arange(64) * (m + 3), m, extra)
+        np.testing.assert_array_equal(ok, np.arange(64) % 3 != 0)
+
+
+def test_chunked_scan_gives_the_whole_file_scan(tmp_path, mems):
+    from drivers.tlogscan import scan_chunks
+
+    p = tmp_path / "c.tlog"
+    write_tlog(p, mems.imu, "SCALED_IMU")
+    raw = p.read_bytes()
+    whole = scan_tlog(raw)
+    for chunk in (4 * 288, 5000, 1 << 20):  # chunks that cut records, and one chunk
+        sc = scan_chunks(raw, chunk)
+        assert sc.counts == {k: len(v[0]) for k, v in whole.messages.items()}
+        for mid, ref in whole.messages.items():
+            got = [sc.unpack(i, mid) for i, c in enumerate(sc.chunks) if mid in c[2]]
+            for j in range(5):
+                a = np.concatenate([g[j] for g in got])
+                assert a.tobytes() == ref[j].tobytes()
+    raw2 = bytearray(raw)
+    raw2[len(raw) // 2] ^= 0x40
+    with pytest.raises(Exception, match="not all clean records"):
+        scan_chunks(bytes(raw2), 5000)
+
+
+def test_without_the_magnetometer_the_same_imu_samples(tmp_path, mems):
+    p = tmp_path / "m.tlog"
+    write_tlog(p, mems.imu, "HIGHRES_IMU")
+    full, lean = logs.read_tlog(p), logs.read_tlog(p, mag=False)
+    assert list(full.streams) == list(lean.streams)
+    for k, b in full.streams.items():
+        c = lean.streams[k]
+        assert c.mag is None and b.mag is not None and np.isfinite(b.mag).all()
+        for x, y in ((b.t, c.t), (b.gyro, c.gyro), (b.accel, c.accel)):
+            np.testing.assert_array_equal(x, y)
+    seen = []
+    logs.read_tlog(p, progress=seen.append)
+    assert seen and seen == sorted(seen) and seen[-1] == 1.0
