@@ -127,26 +127,48 @@ class AllanCurve:
     rate_hz: float
 
 
+#: samples a step of :func:`_oadev_sums`'s second differences (bounds its temporaries)
+_SUM_BLOCK = 1 << 16
+
+
 def _oadev_sums(x: np.ndarray, rate_hz: float, ms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Sums of squared second differences of the phase for each ``m`` (allantools' estimator).
 
-    Returns ``(avar * n, n)`` per m, so runs can be pooled.
+    Returns ``(avar * n, n)`` per m, so runs can be pooled. The phase is allantools'
+    (``frequency2phase``: the cumulative sum of the series less its mean, times the sample
+    interval, from 0; built in place, the same values) and the second differences are
+    summed :data:`_SUM_BLOCK` at a time, so the memory beyond ``x`` is the phase alone.
     """
-    import allantools
-    from allantools.allantools import calc_adev_phase
-
     k = len(ms)
     s = np.zeros(k)
     n = np.zeros(k, dtype=np.int64)
     if len(x) < 3:
         return s, n
-    phase = allantools.frequency2phase(np.asarray(x, dtype=float), rate_hz)
+    x = np.asarray(x, dtype=float)
+    mean = np.mean(x)
+    phase = np.empty(len(x) + 1)
+    phase[0] = 0.0
+    carry = 0.0
+    for a in range(0, len(x), _SUM_BLOCK):
+        blk = x[a:a + _SUM_BLOCK] - mean
+        blk[0] += carry
+        np.cumsum(blk, out=phase[1 + a:1 + a + len(blk)])
+        carry = phase[a + len(blk)]
+    phase[1:] *= 1.0 / float(rate_hz)
     for i, mj in enumerate(ms):
+        mj = int(mj)
         if 2 * mj >= len(phase):
             break
-        dev, _, nn = calc_adev_phase(phase, rate_hz, int(mj), 1)
-        s[i] = dev * dev * nn
-        n[i] = int(nn)
+        nn = len(phase) - 2 * mj
+        acc = 0.0
+        for a in range(0, nn, _SUM_BLOCK):
+            b = min(nn, a + _SUM_BLOCK)
+            v = phase[2 * mj + a:2 * mj + b] - 2 * phase[mj + a:mj + b]
+            v += phase[a:b]
+            acc += float(np.einsum("i,i->", v, v))  # not BLAS's dot: its threads stall a busy machine
+        # allantools' oadev: sqrt(acc / (2 nn)) / m * rate; its square times nn
+        s[i] = acc / 2.0 * (float(rate_hz) / mj) ** 2
+        n[i] = nn
     return s, n
 
 
@@ -809,12 +831,16 @@ def _triad(x: np.ndarray, rate_hz: float, runs: _Runs, confidence: float) -> Tri
         fits.append(f)
         curves.append(c)
     col = lambda attr, k: np.array([getattr(f, attr)[k] for f in fits])  # noqa: E731
-    # per-sample spread about each run's mean, pooled
+    # per-sample spread about each run's mean, pooled (an axis at a time: no (N, 3) copies)
     ss = np.zeros(3)
+    tot = np.zeros(3)
     n = 0
     for a, b in zip(runs.starts, runs.stops):
-        seg = x[a:b]
-        ss += ((seg - seg.mean(axis=0)) ** 2).sum(axis=0)
+        for i in range(3):
+            seg = x[a:b, i]
+            tot[i] += seg.sum()
+            d = seg - seg.mean()
+            ss[i] += float(np.einsum("i,i->", d, d))
         n += b - a - 1
     sample_rms = np.sqrt(ss / max(n, 1))
     white = col("white", 0)
@@ -827,7 +853,7 @@ def _triad(x: np.ndarray, rate_hz: float, runs: _Runs, confidence: float) -> Tri
             if rms > 0:
                 sway_rms[i], sway_period[i] = rms, 1.0 / fz
     blk = _block_stats(x, rate_hz, runs)
-    mean = np.array([np.concatenate([x[a:b, i] for a, b in zip(runs.starts, runs.stops)]).mean() for i in range(3)])
+    mean = tot / float(runs.lengths.sum())
     return TriadNoise(
         white=white, white_lo=col("white", 1), white_hi=col("white", 2),
         bias_instability=col("bias_instability", 0), bias_instability_lo=col("bias_instability", 1),

@@ -237,3 +237,20 @@ def test_a_constant_column_has_no_white_noise_and_the_others_are_unchanged():
     expect = 1e-3 / math.sqrt(rate)
     assert np.all(np.abs(m.density[2:] / expect - 1) < 0.1)
     assert np.allclose(ref.density, 1e-6 * m.density[2:], rtol=1e-9)  # the fit is scale-free
+
+
+def test_allan_over_many_blocks_is_allantools():
+    # longer than several blocks of the summing loop, with a large mean: the phase built
+    # in place and the sums a block at a time give allantools' values
+    import allantools
+
+    from aligner.noise import _SUM_BLOCK
+
+    rng = np.random.default_rng(11)
+    x = 3.0 + rng.normal(0.0, 1e-3, 3 * _SUM_BLOCK + 1234) + np.cumsum(rng.normal(0.0, 1e-6, 3 * _SUM_BLOCK + 1234))
+    taus, ad, _, _ = noise.allan(x, 1000.0)
+    t_ref, ad_ref, _, _ = allantools.oadev(x, rate=1000.0, data_type="freq", taus="octave")
+    k = min(len(ad), len(ad_ref))
+    assert k >= 15
+    np.testing.assert_allclose(taus[:k], t_ref[:k], rtol=1e-12)
+    np.testing.assert_allclose(ad[:k], ad_ref[:k], rtol=1e-12)
