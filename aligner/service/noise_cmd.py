@@ -40,7 +40,7 @@ SCHEMA = "aligner.noise/1"
 DEFAULT_SENSOR = "industrial-mems"
 #: a progress bar is shown (on a terminal) from this many samples on: a few seconds of work
 LONG_SAMPLES = 500_000
-#: ... and a spinner while reading a file of at least this many bytes
+#: ... and while reading a file of at least this many bytes (a tlog's as it is read)
 LONG_BYTES = 20_000_000
 #: s, the least rest to measure on (the detector calls its first window rest; the
 #: Allan deviation needs a few octaves of taus)
@@ -174,14 +174,15 @@ def rest_mask(t, gyro, accel, sensor, progress=None) -> np.ndarray:
     return det.rest_at(t)
 
 
-def _read(path):
-    """``drivers.logs.read_log``, any failure of a reader one sentence."""
+def _read(path, progress=None):
+    """``drivers.logs.read_log`` without the magnetometer (the measurement needs only the
+    IMU), any failure of a reader one sentence; ``progress(fraction)`` as a tlog is read."""
     import struct
 
     from drivers.logs import read_log
 
     try:
-        return read_log(path)
+        return read_log(path, progress=progress, mag=False)
     except AlignerError:
         raise
     except (OSError, ValueError, KeyError, IndexError, EOFError, struct.error, TypeError) as exc:
@@ -200,8 +201,8 @@ def load_file(path, message=None, sysid=None, progress: _Progress | None = None)
     p = Path(path)
     big = p.is_file() and p.stat().st_size >= LONG_BYTES
     progress.enable(big)
-    done = progress.task(f"reading {p.name}", None)
-    log = _read(path)
+    done = progress.task(f"reading {p.name}", 1.0)
+    log = _read(path, done)
     key, b = log.pick(message, sysid)
     done()
     progress.enable(False)
