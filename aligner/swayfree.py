@@ -1,4 +1,4 @@
-"""Rest means with the base's own rotation removed (a swaying base, method.md section 8).
+"""Rest means with the base's own rotation removed (a swaying base, docs/method.md item 12).
 
 On a base that rocks in place the raw means of a rest window hold the sway: over 30 s a
 0.3-deg sway at 0.35 Hz leaves tens of deg/h in the mean rate, several times the
@@ -52,9 +52,10 @@ class RestRate:
     ----------
     w_b : (3,) rad/s, the rate a gyro triad at rest reads (Earth rate plus its bias), in
         the body frame at the window's start
-    cov_w : (3, 3) (rad/s)^2, its covariance from the fits' residuals
-    f_b : (3,) m/s^2, mean specific force in the same frame (gravity turned by the Earth
-        is averaged: use it for the tilt, not for a bias)
+    cov_w : (3, 3) (rad/s)^2, its covariance: the fits' residuals and the gyros' angle
+        random walk (``arw`` of :func:`rest_rate`)
+    f_b : (3,) m/s^2, specific force in the same frame at the window's centre (from the
+        fit: gravity there as the Earth turned it; for the tilt, not for a bias)
     down_b : (3,) unit vector of gravity in that frame
     T : s, the window
     n_blocks : blocks fitted
@@ -105,7 +106,7 @@ def _attitudes(iv: Intervals) -> np.ndarray:
 
 def _fit(t, y, deg):
     """Least-squares polynomial of ``deg`` in t (centred) of the columns of y: the value
-    and slope at the centre, their variances from the residuals, and the residuals."""
+    and slope at the centre and their variances from the residuals."""
     tc = t - t.mean()
     s = max(float(np.max(np.abs(tc))), 1e-9)
     X = np.vander(tc / s, deg + 1, increasing=True)
@@ -114,7 +115,7 @@ def _fit(t, y, deg):
     dof = max(len(t) - (deg + 1), 1)
     s2 = np.sum(res * res, axis=0) / dof
     XtXi = np.linalg.inv(X.T @ X)
-    return coef[0], coef[1] / s, s2 * XtXi[0, 0], s2 * XtXi[1, 1] / s**2, res
+    return coef[0], coef[1] / s, s2 * XtXi[0, 0], s2 * XtXi[1, 1] / s**2
 
 
 def rest_rate(iv: Intervals, arw: float = 0.0) -> RestRate | None:
@@ -138,17 +139,17 @@ def rest_rate(iv: Intervals, arw: float = 0.0) -> RestRate | None:
     um = (np.add.reduceat(u, starts, axis=0) / bT[:, None])[full]
     T = float(iv.T.sum())
     deg = 3 if T > CUBIC_S else 1
-    u0, du, var_u0, var_du, _ = _fit(tm, um, deg)
+    u0, du, _, var_du = _fit(tm, um, deg)
     g = float(np.linalg.norm(u0))
     d = -u0 / g
     # across gravity: W_h = u x u' / |u|^2 (the value and slope at the window's centre)
     w_h = np.cross(u0, du) / g**2
-    # along gravity: the trend of the rotation about it (rotation vectors of the block
-    # mean attitudes, unwrapped relative to the first block)
+    # along gravity: the trend of the rotation about it (the body's rotation from b0 at
+    # each block's start: 15 deg over an hour of Earth rate, far from any wrap)
     rho = dcm_to_rotvec(C[starts[full]]) @ d
-    _, drho, _, var_drho, _ = _fit(tm, rho[:, None], deg)
+    _, drho, _, var_drho = _fit(tm, rho[:, None], deg)
     w_b = w_h + d * float(drho[0])
-    # covariance: the slope's variance across (per axis of b0, projected off d) and along
+    # covariance: the slopes' variances, across gravity through u x (.) / |u|^2, and along
     S = skew(d)
     cov = S @ np.diag(var_du) @ S.T / g**2 + np.outer(d, d) * float(var_drho[0])
     cov = cov + np.eye(3) * WALK_FACTOR[deg] * arw**2 / T
