@@ -250,6 +250,7 @@ class Aligner:
         self._final: Estimate | None = None
         self.coarse_t_end: float | None = None  # vehicle time the coarse window ended
         self._fine_rest_s = 0.0  # s of rest in the stored intervals
+        self._fine_rest_thin_s = 0.0  # their sum of T times the noise thinning (:meth:`_thinning`)
         self._mag_tilt: tuple | None = None  # d(magnetic heading)/d(roll, pitch) at the last update
         self._rerun: tuple | None = None  # (turn end, next due rest since it, Estimate): the last re-run after a turn
         self._coarse_heading_note: str | None = None  # why the coarse window alone gave no heading
@@ -874,6 +875,7 @@ class Aligner:
         self._intervals.append(iv)
         self._rest.append(rest)
         self._fine_rest_s += float(np.sum(iv.T[rest]))
+        self._fine_rest_thin_s += float(np.sum((iv.T * self._thinning(iv))[rest]))
         self._run(self._pass, iv, rest)
         # the next intervals start where this one ended
         self._detector.forget_before(float(iv.t_end[-1] - iv.T[-1]) - 2 * self.sensor.rest_window)
@@ -1496,17 +1498,12 @@ class Aligner:
 
     def _rate_noise(self):
         """(3,) rad/s, the sigma of the rest's mean gyro reading from the gyro noise alone:
-        ``ARW / sqrt(T_eff)``, ``T_eff = T^2 / sum(T_k thin_k)`` over the stored rest
-        intervals (:meth:`_thinning`: a thinned stream's samples weigh less). None before
+        ``ARW / sqrt(T_eff)``, ``T_eff = T^2 / sum(T_k thin_k)`` over the rest intervals
+        stored (:meth:`_thinning`: a thinned stream's samples weigh less). None before
         any rest."""
-        if not self._intervals:
+        if not self._fine_rest_s > 0:
             return None
-        iv = Intervals.concat(self._intervals)
-        rest = np.concatenate(self._rest)
-        if not rest.any():
-            return None
-        T = iv.T[rest]
-        T_eff = float(T.sum()) ** 2 / float(np.sum(T * self._thinning(iv)[rest]))
+        T_eff = self._fine_rest_s**2 / max(self._fine_rest_thin_s, self._fine_rest_s)
         return np.full(3, self.sensor.effective_arw(self.rate) / np.sqrt(T_eff))
 
     #: above this latitude the horizontal Earth rate is too small to decide a heading from
