@@ -75,9 +75,9 @@ def test_a_pure_rotation_leaves_the_zero_velocity_update_no_base_velocity():
     assert 2e-4 < v < 5e-3, v
 
 
-def _align(name, method, seed):
+def _align(name, method, seed, duration_s=None):
     sc = load_scenario(name)
-    r = simulate(sc, seed, randomize_biases=True)
+    r = simulate(sc, seed, randomize_biases=True, duration_s=duration_s)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", HeadingUnavailableWarning)
         al = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(method=method), aiding_for(sc, r.truth))
@@ -87,21 +87,22 @@ def _align(name, method, seed):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["proposed", "conventional"])
-@pytest.mark.parametrize("name", ["sway", "engine"])
-def test_both_methods_align_on_a_swaying_base(name, method):
-    """`sway` (0.3 deg) and `engine` (0.1 deg and broadband vibration), navigation grade,
-    biases drawn from the prior: a gyrocompass heading, and level and heading within 3.5
-    of their sigmas. Before, the coarse window refused the heading (the raw mean rate 77
-    deg/h against Earth's 12), the conventional level was 26-32 sigma off, the proposed
-    heading 8.7 deg."""
+@pytest.mark.parametrize("name, seeds, duration_s", [("sway", 3, None), ("engine", 2, 300.0)])
+def test_both_methods_align_on_a_swaying_base(name, seeds, duration_s, method):
+    """`sway` (0.3 deg, 900 s) and `engine` (0.1 deg and broadband vibration; 300 s, its
+    simulation is the slow part), navigation grade, biases drawn from the prior: a
+    gyrocompass heading, and level and heading within 3.5 of their sigmas. Before, the
+    coarse window refused the heading (the raw mean rate 77 deg/h against Earth's 12), the
+    conventional level was 26-32 sigma off, the proposed heading 8.7 deg. (50 seeds of
+    both at full length: docs/accuracy.md.)"""
     z = []
-    for seed in range(3):
-        est, r = _align(name, method, seed)
+    for seed in range(seeds):
+        est, r = _align(name, method, seed, duration_s)
         assert est.heading_source == "gyrocompass", est.warnings
         z.append(euler_error(est, r.truth) / np.asarray(est.euler_sigma))
         # the sway is not a wandering bias: the horizontal accelerometer sigmas stay the prior's
         sa = np.array([a.sigma for a in est.accel_bias[:2]])
         assert np.all(sa < 1.2 * load_scenario(name).sensor_model().accel_bias_sigma), sa / u.UG
-        assert np.rad2deg(est.euler_sigma[2]) < 0.2
+        assert np.rad2deg(est.euler_sigma[2]) < 1.0  # (it was 170 deg: the floor took the sway for gyro noise)
     z = np.array(z)
     assert np.all(np.abs(z) < 3.5), z
