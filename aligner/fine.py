@@ -1015,7 +1015,7 @@ class Aligner:
                 # and it moves by tens of degrees): F frozen there would project the biases
                 # along the wrong axes, and the feedback would run away with them. (Not in
                 # the first orientation: there the heading is unobservable, and moving the
-                # linearization with it would invent information, point 4 of the README.)
+                # linearization with it would invent information, docs/method.md item 4.)
                 p.C_lin = C_prev.copy()
             p.was_moving = moving
             # First-estimate Jacobians: within a rest segment F is evaluated at a fixed

@@ -263,7 +263,7 @@ def compensate(iv: Intervals, k: int, b_a, b_g):
     conventional filter read into the vertical accelerometer bias after a turn, RMS z 4.3).
     The dropped terms are ``(b_g T)^2``: 2.5e-7 rad for a MEMS gyro bias of 0.3 deg/s over
     0.1 s (100 times that over 1-s intervals, checked not to be what makes the conventional
-    filter inconsistent at 1 Hz with a MEMS gyro: README, speed section), and at rest
+    filter inconsistent at 1 Hz with a MEMS gyro: the warning of Aligner._setup), and at rest
     ``b_g x (b_g x f) T^2 / 6`` of specific force, 6 micro-g for a 3.5-sigma MEMS gyro bias
     over 0.2 s.
     """

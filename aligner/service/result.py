@@ -102,7 +102,7 @@ from .exits import STATUS_EXIT  # noqa: E402,F401  (the one table: aligner.servi
 
 
 def result_dict(*, status, message, method, aiding, site, input_info, est=None, warnings=()) -> dict:
-    """The ``aligner.result/1`` document (README: "The result")."""
+    """The ``aligner.result/1`` document (docs/result-schema.md)."""
     doc = {
         "schema": "aligner.result/1",
         "status": status,

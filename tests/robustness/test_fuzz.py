@@ -73,7 +73,7 @@ def test_mutated_valid_frames_never_raise_and_intact_frames_mostly_get_through(f
     bounds = [0, *sorted(set(cuts)), len(d)]
     link = _pipeline([bytes(d[a:b]) for a, b in zip(bounds[:-1], bounds[1:])])
     # each flipped byte can spoil at most the frame it is in and, as a false header, the
-    # next few (pymavlink's resync: see README limits); the rest must arrive
+    # next few (pymavlink's parser resyncs on the next start byte); the rest must arrive
     n_frames = 120
     assert link.stats.messages + link.dropped >= n_frames - 6 * len(flips) - 2 * len(cuts)
 
