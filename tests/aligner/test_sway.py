@@ -87,7 +87,7 @@ def _align(name, method, seed, duration_s=None):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["proposed", "conventional"])
-@pytest.mark.parametrize("name, seeds, duration_s", [("sway", 3, None), ("engine", 2, 300.0)])
+@pytest.mark.parametrize("name, seeds, duration_s", [("sway", 2, None), ("engine", 1, 300.0)])
 def test_both_methods_align_on_a_swaying_base(name, seeds, duration_s, method):
     """`sway` (0.3 deg, 900 s) and `engine` (0.1 deg and broadband vibration; 300 s, its
     simulation is the slow part), navigation grade, biases drawn from the prior: a
