@@ -503,7 +503,7 @@ class Aligner:
         """The detector's sway verdict held against the gyro noise measured here: its
         excursion test takes the profile's noise, and a gyro far noisier than its profile
         wanders as a sway would. Removing a 'sway' that is gyro noise would carry that
-        noise's angle random walk into every mean (about 1 mg over 10 min for a gyro 30
+        noise's angle random walk into every mean (about 2 mg over 10 min for a gyro 30
         times its tactical profile)."""
         d = self._detector.disturbance()
         if not d.swaying:
