@@ -1645,13 +1645,34 @@ class Aligner:
             Cs = carried(iv, carry_back(C_end, iv, b_g, self.site.lat), self.site.lat, b_g)
             seg_rows = np.split(np.arange(len(idx)), np.flatnonzero(np.diff(idx) > 1) + 1)
             gyro_info = np.zeros(3)
+            lag_sum, lag_n = np.zeros(3), 0
             for rows in seg_rows:
                 sub = iv.take(idx[rows])
                 C0t = Cs[idx[rows[0]]].T
                 x[rows, :3] = np.einsum("ij,kjl,kl->ki", C0t, Cs[idx[rows]], sub.dv_sum + sub.dv_rot)
+                if len(rows) > 2:
+                    r = x[rows, :3] - np.outer(sub.T, x[rows, :3].sum(axis=0) / sub.T.sum())
+                    lag_sum += np.sum(r[1:] * r[:-1], axis=0)
+                    lag_n += len(rows) - 1
                 rr = rest_rate(sub, self.sensor.effective_arw(self.rate))
                 if rr is not None:
                     gyro_info += 1.0 / np.maximum(np.diag(rr.cov_w), 1e-300)
+        # a vibrating base: the velocity it adds stays bounded, so each block's mean holds
+        # the difference of that velocity at the block's ends, which telescopes out of the
+        # whole rest's mean. The increments' lag-one covariance is minus the variance of
+        # that velocity (zero for white noise; positive for a slow translation, so then
+        # nothing is taken off).
+        vib_var = np.zeros(6)
+        if swayed and lag_n:
+            vib_var[:3] = np.maximum(-lag_sum / lag_n, 0.0)
+
+        def excess(var, nb, block):
+            # a block's spread less that velocity's share 2 var(v) / b^2; a spread within
+            # twice the share (the velocity at a block's two ends may be correlated, a tone
+            # of the engine's) and its own uncertainty says nothing of the sensor's noise
+            share = 2.0 * vib_var / block**2
+            beyond = var > 2.0 * share * (1.0 + 3.0 * np.sqrt(2.0 / (nb - 1)))
+            return np.where(beyond, var - share, 0.0)
         info = np.zeros(6)
         drift_over = np.zeros(6)
         for gi in np.unique(group):
@@ -1673,7 +1694,7 @@ class Aligner:
                 if nb < self.FLOOR_MIN_BLOCKS:
                     break
                 bm = (np.add.reduceat(xs, starts, axis=0) / bT[:, None])[full]
-                var = np.var(bm, axis=0, ddof=1) / nb
+                var = excess(np.var(bm, axis=0, ddof=1), nb, block) / nb
                 # and the same blocks half a block later, averaged: a spread of some tens of
                 # block means is itself uncertain by 10-20 %, and a floor must not hang on
                 # where the blocks fall
@@ -1683,7 +1704,7 @@ class Aligner:
                 f2 = np.round(bT2, 6) >= 0.75 * block
                 if f2.sum() >= self.FLOOR_MIN_BLOCKS:
                     bm2 = (np.add.reduceat(xs, st2, axis=0) / bT2[:, None])[f2]
-                    var = 0.5 * (var + np.var(bm2, axis=0, ddof=1) / len(bm2))
+                    var = 0.5 * (var + excess(np.var(bm2, axis=0, ddof=1), len(bm2), block) / len(bm2))
                 se = np.sqrt(var)
                 if se_max is None:
                     se_max = se
@@ -1702,7 +1723,8 @@ class Aligner:
                                                                  np.abs(slope) * float(Ts.sum()) / 2.0, 0.0))
                 block *= 2.0
             if se_max is not None:
-                info += 1.0 / np.maximum(se_max, 1e-300) ** 2
+                # (a spread all of it the vibration's leaves no floor: the filter's sigma stands)
+                info += np.where(se_max > 0, 1.0 / np.maximum(se_max, 1e-150) ** 2, np.inf)
         if swayed:
             info[3:] = gyro_info
             drift_over[3:] = 0.0  # (a drift slower than the sway is not told from it here)

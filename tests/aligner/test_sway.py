@@ -78,9 +78,13 @@ def test_a_pure_rotation_leaves_the_zero_velocity_update_no_base_velocity():
 def _align(name, method, seed, duration_s=None):
     sc = load_scenario(name)
     r = simulate(sc, seed, randomize_biases=True, duration_s=duration_s)
+    s = r.truth.site.as_dict()
+    # gravity given (as the bench gives it), so that the vertical accelerometer's sigma is
+    # the data's and not the normal gravity model's 30 micro-g
+    site = earth.Site(s["lat_deg"], s["lon_deg"], s["alt_m"], gravity_m_s2=s["gravity_m_s2"])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", HeadingUnavailableWarning)
-        al = Aligner(r.truth.site, sc.sensor_model(), AlignConfig(method=method), aiding_for(sc, r.truth))
+        al = Aligner(site, sc.sensor_model(), AlignConfig(method=method), aiding_for(sc, r.truth))
         al.feed(r.imu)
         return al.finalize(), r
 
@@ -104,5 +108,17 @@ def test_both_methods_align_on_a_swaying_base(name, seeds, duration_s, method):
         sa = np.array([a.sigma for a in est.accel_bias[:2]])
         assert np.all(sa < 1.2 * load_scenario(name).sensor_model().accel_bias_sigma), sa / u.UG
         assert np.rad2deg(est.euler_sigma[2]) < 1.0  # (it was 170 deg: the floor took the sway for gyro noise)
+        # the vertical accelerometer: in one orientation the data see the bias along down,
+        # to VRW / sqrt(T); the body z axis, tilted from down, holds the unseen horizontal
+        # biases' share of it (their prior). The engine's vibration, whose velocity stays
+        # within a mm/s, adds nothing to that (its 1-s block means scatter 150 micro-g: a
+        # floor taken from them put the sigma at 8 micro-g, four times this)
+        sens = load_scenario(name).sensor_model()
+        d = -r.imu.accel.mean(axis=0) / np.linalg.norm(r.imu.accel.mean(axis=0))
+        T = float(r.imu.t[-1] - r.imu.t[0])
+        bound = np.sqrt(sens.vrw**2 / T + sens.accel_bias_sigma**2 * (d[0] ** 2 + d[1] ** 2)) / abs(d[2])
+        az = est.accel_bias[2]
+        assert az.observable and az.sigma < 1.5 * bound, (az.sigma / u.UG, bound / u.UG)
+        assert abs(az.value - r.truth.accel_bias[-1][2]) < 3.5 * az.sigma
     z = np.array(z)
     assert np.all(np.abs(z) < 3.5), z
