@@ -8,6 +8,10 @@ cannot change a result. A test of the user's directory sets XDG_CONFIG_HOME itse
 Hypothesis draws the same examples on every run (profile ``ci``, derandomized, no example
 database), so a failure in CI is one a developer sees again; ``HYPOTHESIS_PROFILE=explore``
 draws new examples for a local hunt.
+
+Modules holding a test marked ``slow`` are collected first, whole: pytest-xdist hands the
+workers tests in collection order, so the long ones start early and the short ones fill
+in at the end, rather than one long test running alone while the other worker idles.
 """
 
 import os
@@ -31,6 +35,11 @@ def pytest_configure(config):
 
 def pytest_unconfigure(config):
     shutil.rmtree(_XDG, ignore_errors=True)
+
+
+def pytest_collection_modifyitems(config, items):
+    slow = {item.module.__name__ for item in items if item.get_closest_marker("slow") is not None}
+    items.sort(key=lambda item: item.module.__name__ not in slow)  # (stable: each module stays whole)
 
 
 @pytest.fixture

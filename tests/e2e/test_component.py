@@ -30,6 +30,8 @@ from sim.vehicle import Vehicle, VehicleOptions
 from ._gcs import GCS_COMPID, GCS_SYSID, Router
 from ._harness import _pair
 
+pytestmark = pytest.mark.slow  # (an emulated vehicle and a live aligner for some tens of seconds each)
+
 ALN = 191
 SCENARIO = "two-position"
 

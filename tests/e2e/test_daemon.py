@@ -18,7 +18,7 @@ from aligner.service.session import SessionOptions
 from sim.scenario import load_scenario
 from sim.vehicle import Vehicle, VehicleOptions
 
-pytestmark = pytest.mark.xdist_group("live")
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("live")]  # (a daemon run of half a minute each)
 
 
 def _free_tcp_port():
