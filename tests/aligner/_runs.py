@@ -11,15 +11,10 @@ from aligner.attitude import attitude_error
 from aligner.earth import Site
 from aligner.errors import HeadingUnavailableWarning
 from aligner.fine import AlignConfig, align
-from aligner.service.bench import _aiding_for, declination_error_for, reference_error_for
+from sim.accuracy import aiding_for, declination_error_for, reference_error_for  # (the benchmark's)
 from sim.scenario import load_scenario, simulate
 
 SEEDS = range(5)
-
-
-def aiding_for(sc, truth, reference_sigma_deg=1e-5, reference_error=None, declination_error=None):
-    """The aiding a scenario allows: the benchmark's."""
-    return _aiding_for(sc, truth, reference_sigma_deg, reference_error, declination_error)
 
 
 @functools.lru_cache(maxsize=None)

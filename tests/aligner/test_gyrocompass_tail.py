@@ -155,7 +155,7 @@ def test_no_heading_leaves_the_gyro_biases_known_only_up_to_earth_rate_turned():
     # and the vertical one's sigma carries the tilt times W cos L.
     # The conventional filter, started from north, diverged there (NIS 296, vertical gyro
     # bias 167 deg/h); it now starts from the gyrocompass solution, unprinted.
-    from aligner.service.bench import accuracy_run
+    from sim.accuracy import accuracy_run
 
     for method in ("proposed", "conventional"):
         r = accuracy_run("self-tactical", method, 299)
@@ -200,7 +200,7 @@ def test_a_gyro_axis_along_north_only_at_the_reported_heading_is_not_reported():
     # each 2.3-3.4 sigma off and all one-signed (seeds 175, 182, 185: heading 29-31 deg
     # off at a sigma of 14-17). Over the heading's +-2 sigma that axis may lie along east.
     from aligner.observability import _heading_tied_axes
-    from aligner.service.bench import accuracy_run
+    from sim.accuracy import accuracy_run
 
     C = euler_to_dcm(np.deg2rad(2.0), np.deg2rad(-1.5), np.deg2rad(5.0))  # body x 5 deg from north
     assert list(_heading_tied_axes(C, np.deg2rad(1.0))) == [False, True, False]  # y is along east

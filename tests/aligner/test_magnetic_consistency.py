@@ -19,7 +19,7 @@ from sim.scenario import load_scenario, simulate
 
 @pytest.mark.slow
 def test_magnetic_heading_covariance_follows_the_tilt():
-    from aligner.service.bench import declination_error_for
+    from sim.accuracy import declination_error_for
 
     sc = load_scenario("mems")
     nees, z = [], []
@@ -52,7 +52,7 @@ def test_the_conventional_vertical_gyro_bias_is_not_pulled_by_the_moving_tilt():
     # vertical gyro drift. Levelled with the segment's fixed linearization tilt, the
     # estimate of b_gz is consistent. Seeds 19-28 hold the worst tails of 50 (before:
     # z -4.7 on seed 24, -3.1 on seed 19; RMS z 2.0 over these ten).
-    from aligner.service.bench import accuracy_run
+    from sim.accuracy import accuracy_run
 
     z = []
     for seed in range(19, 29):

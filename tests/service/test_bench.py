@@ -162,7 +162,7 @@ def test_the_magnetic_single_position_limit_is_the_error_a_compass_alignment_mak
     # levelled with that tilt, turns by about tan(dip) per radian of it: the limit's attitude
     # error (whose Earth-rate leak is part of the gyro biases' limit) must be the error made,
     # heading included (0.08-0.65 deg on these seeds; the tilt alone would predict 0)
-    from aligner.service.bench import accuracy_run
+    from sim.accuracy import accuracy_run
 
     for seed in range(3):
         r = accuracy_run("mems", "proposed", seed, duration_s=60.0)
@@ -178,14 +178,14 @@ def test_the_noise_limit_holds_the_quantization_the_samples_carry():
     import numpy as np
 
     from aligner.fine import Aiding, align
-    from aligner.service.bench import _limits
+    from sim.accuracy import limits
     from sim.scenario import load_scenario, simulate
 
     sc = load_scenario("mems-scaled")
     r = simulate(sc, 0, duration_s=30.0)
     est = align(r.imu, r.truth.site, sc.sensor_model(), AlignConfig(),
                 Aiding(magnetometer=True, declination=r.truth.declination_rad, mag_hard_iron=tuple(r.truth.hard_iron)))
-    _, noise, _ = _limits(est, sc, r.truth)
+    _, noise, _ = limits(est, sc, r.truth)
     # (the limit is for the scenario's whole duration: N = rate x duration samples)
     spread = np.std(np.asarray(r.imu.gyro), axis=0) / math.sqrt(sc.rate_hz * sc.duration_s)
     for i in range(3):
@@ -200,7 +200,7 @@ def test_the_accuracy_run_draws_the_reference_attitude_error_from_its_sigma():
     # (1.53 here, the draws' own; the conventional filter's attitude is the reference's to
     # 1e-3 of its sigma. The proposed method's 6-state attitude leaves the reference by up
     # to 0.6 of its sigma in 120 s, pulled by its fixed means: 1.86 here, 1.62 over 600 s)
-    from aligner.service.bench import accuracy_run
+    from sim.accuracy import accuracy_run
 
     z = []
     for seed in range(5):
@@ -217,7 +217,7 @@ def test_across_a_turn_the_noise_limit_is_the_bound_the_proposed_method_reaches(
     # the 10.5-s turn: ARW sqrt(10.5 s) / 2 of tilt, g times it of bias (6 times VRW/(g
     # sqrt T)). The limit is eq. 23's Cramer-Rao bound over the true rest segments, and
     # the proposed method's report after the turn (eq. 23's solve) sits at it
-    from aligner.service.bench import accuracy_run
+    from sim.accuracy import accuracy_run
     from sim.scenario import load_scenario
 
     sc = load_scenario("two-position")
@@ -235,7 +235,7 @@ def test_after_a_push_the_proposed_report_holds_the_trajectory_where_the_gyros_s
     # the gyros through all of it, the trajectory took twice the gyro noise and the report
     # sat 1.2 times above the bound in the tilt and the accelerometer biases; held through
     # the intervals that did not turn, it sits at the bound
-    from aligner.service.bench import accuracy_run
+    from sim.accuracy import accuracy_run
 
     r = accuracy_run("bumped", "proposed", 0)
     for lim, sg in zip(r["noise_limit"], r["sigma"]):
