@@ -14,6 +14,9 @@ Modules
     ``config/scenarios/*.toml`` -> :class:`~sim.scenario.Scenario`; :func:`~sim.scenario.simulate`.
 :mod:`sim.tlog`
     MAVLink telemetry-log writer (HIGHRES_IMU, SCALED_IMU, RAW_IMU, HEARTBEAT).
+:mod:`sim.accuracy`
+    The measurement kit: accuracy runs, the limits of method.md section 9, error draws,
+    aiding, NEES (the bench and the tests share it; not imported here).
 """
 
 from .scenario import Scenario, SimResult, Truth, load_scenario, scenario_names, simulate
