@@ -42,6 +42,14 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=lambda item: item.module.__name__ not in slow)  # (stable: each module stays whole)
 
 
+@pytest.fixture(scope="session")
+def shared_data_dir():
+    """The shared real recordings' directory (:func:`shared_data.shared_data`)."""
+    from shared_data import shared_data
+
+    return shared_data()
+
+
 @pytest.fixture
 def python_calls():
     """``python_calls(f)`` runs ``f()`` and returns how many Python function calls it made:

@@ -41,7 +41,6 @@ out-of-range values are refused with the key named.
 from __future__ import annotations
 
 import functools
-import math
 import os
 import tomllib
 from collections.abc import Mapping
@@ -50,9 +49,8 @@ from importlib import resources
 from importlib.resources.abc import Traversable
 from pathlib import Path
 
-from .. import units as u
 from ..errors import ConfigError
-from ..sensor import SensorModel
+from ..sensor import SensorModel, finite_number, sensor_from_dict  # noqa: F401  (sensor_from_dict: re-exported)
 
 SHIPPED, USER = "shipped", "user"
 KINDS = ("sensors", "scenarios")  # the directories of one file per name
@@ -157,71 +155,6 @@ def find_config_file(kind: str, name_or_path, what: str):
     return files[str(name_or_path)].path
 
 
-# key -> (conversion to SI, SensorModel field, lower bound, upper bound) in file units
-_SENSOR_KEYS = {
-    "accel": {
-        "bias_sigma_ug": (u.UG, "accel_bias_sigma", 1e-3, 1e6),
-        "vrw_ug_rthz": (u.VRW_UG_RTHZ, "vrw", 1e-4, 1e5),
-        "bias_instability_ug": (u.UG, "accel_bias_instability", 0.0, 1e6),
-        "bias_tau_s": (1.0, "accel_bias_tau", 1e-3, 1e9),
-        "lsb_mg": (u.MG, "accel_lsb", 0.0, 1e3),
-    },
-    "gyro": {
-        "bias_sigma_dph": (u.DPH, "gyro_bias_sigma", 1e-6, 1e6),
-        "arw_deg_rth": (u.ARW_DEG_RTH, "arw", 1e-6, 1e3),
-        "bias_instability_dph": (u.DPH, "gyro_bias_instability", 0.0, 1e6),
-        "bias_tau_s": (1.0, "gyro_bias_tau", 1e-3, 1e9),
-        "lsb_mrad_s": (u.MRAD_S, "gyro_lsb", 0.0, 1e3),
-    },
-    "mag": {
-        "noise_mgauss": (u.MGAUSS_T, "mag_noise", 0.0, 1e4),
-    },
-    "rest": {
-        "window_s": (1.0, "rest_window", 0.05, 60.0),
-        "max_rotation_deg": (u.DEG, "rest_max_rotation", 1e-4, 90.0),
-        "max_accel_change_m_s2": (1.0, "rest_max_accel_change", 1e-5, 50.0),
-        "max_excursion_deg": (u.DEG, "rest_max_excursion", 1e-3, 90.0),
-    },
-}
-_REQUIRED = {("accel", "bias_sigma_ug"), ("accel", "vrw_ug_rthz"), ("gyro", "bias_sigma_dph"), ("gyro", "arw_deg_rth")}
-
-
-def _number(value, key: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(f"{key} must be a finite number, got {value!r}")
-    return float(value)
-
-
-def sensor_from_dict(data: dict, name: str = "custom", where: str = "sensor profile") -> SensorModel:
-    """Build a :class:`SensorModel` from a profile table (file units). Refuses unknown
-    keys, bad types and out-of-range values, naming the key."""
-    kwargs: dict = {"name": str(data.get("name", name))}
-    seen = set()
-    for section, value in data.items():
-        if section in ("name", "description", "converge"):
-            continue  # [converge] is the service's (load_convergence)
-        if section not in _SENSOR_KEYS:
-            raise ConfigError(f"{where}: unknown section [{section}] (known: {', '.join(_SENSOR_KEYS)})")
-        if not isinstance(value, dict):
-            raise ConfigError(f"{where}: [{section}] must be a table")
-        for key, raw in value.items():
-            spec = _SENSOR_KEYS[section].get(key)
-            if spec is None:
-                raise ConfigError(
-                    f"{where}: unknown key {section}.{key} (known: {', '.join(_SENSOR_KEYS[section])})"
-                )
-            scale, field, lo, hi = spec
-            x = _number(raw, f"{where}: {section}.{key}")
-            if not lo <= x <= hi:
-                raise ConfigError(f"{where}: {section}.{key} = {x} is outside [{lo}, {hi}]")
-            kwargs[field] = x * scale
-            seen.add((section, key))
-    missing = _REQUIRED - seen
-    if missing:
-        raise ConfigError(f"{where}: missing " + ", ".join(f"{s}.{k}" for s, k in sorted(missing)))
-    return SensorModel(**kwargs)
-
-
 def load_toml(path: Path | str | Traversable) -> dict:
     """Read a TOML file (a path or a Traversable of the package data); a missing or
     malformed file is a :class:`ConfigError`."""
@@ -278,7 +211,7 @@ def convergence_from_dict(data: dict, where: str = "sensor profile"):
         if key not in _CONVERGE_KEYS:
             raise ConfigError(f"{where}: unknown key converge.{key} (known: {', '.join(_CONVERGE_KEYS)})")
         lo, hi = _CONVERGE_KEYS[key]
-        x = _number(raw, f"{where}: converge.{key}")
+        x = finite_number(raw, f"{where}: converge.{key}")
         if not lo <= x <= hi:
             raise ConfigError(f"{where}: converge.{key} = {x} is outside [{lo}, {hi}]")
         kwargs[key] = x
@@ -353,7 +286,7 @@ def load_site(name: str):
         raise ConfigError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} (known: {', '.join(sorted(_SITE_KEYS))})")
     if "lat_deg" not in t:
         raise ConfigError(f"{where}: lat_deg is missing")
-    vals = {k: _number(v, f"{where}.{k}") for k, v in t.items()}
+    vals = {k: finite_number(v, f"{where}.{k}") for k, v in t.items()}
     return Site(vals["lat_deg"], vals.get("lon_deg", 0.0), vals.get("alt_m", 0.0), vals.get("gravity_m_s2"))
 
 

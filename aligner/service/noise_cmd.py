@@ -56,7 +56,7 @@ GM_PEAK_ADEV = 0.6173643
 GM_PEAK_TAU = 1.8926177
 #: what the recorder of a live link sends: its heartbeat and the stream request
 _RECORDER_SENDS = frozenset({"HEARTBEAT", "COMMAND_LONG", "REQUEST_DATA_STREAM"})
-# the sensor profile file's ranges (aligner.service.config._SENSOR_KEYS), file units
+# the sensor profile file's ranges (aligner.sensor.PROFILE_KEYS), file units
 _ARW_RANGE, _VRW_RANGE, _TAU_RANGE = (1e-6, 1e3), (1e-4, 1e5), (1e-3, 1e9)
 
 

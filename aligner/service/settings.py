@@ -352,7 +352,7 @@ def read_defaults(path=None) -> dict[str, Any]:
 
 
 #: the project's own variables that are not settings (the test data's location, read by
-#: sim.shared_data): never refused as unknown
+#: tests/shared_data.py): never refused as unknown
 OTHER_ENV = ("ALIGNER_SHARED_DATA",)
 
 

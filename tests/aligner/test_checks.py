@@ -228,11 +228,10 @@ def test_gravity_catches_a_wrong_height_and_names_it(seed):
     assert f"{r.g_measured:.4f} m/s^2" in r.message and f"{r.height_offset:+.0f} m" in r.message
 
 
-def _px4_bench_accel_mean():
+def _px4_bench_accel_mean(data):
     from drivers.logs import read_ulog
-    from sim.shared_data import shared_data
 
-    path = shared_data() / "px4-bench-sample.ulg"
+    path = data / "px4-bench-sample.ulg"
     if not path.is_file():
         pytest.fail(f"PX4 bench log not found at {path}: these tests need ../shared/data/px4-bench-sample.ulg")
     _, b = read_ulog(path).pick()
@@ -241,11 +240,11 @@ def _px4_bench_accel_mean():
 
 
 @pytest.mark.parametrize("lat_deg", [0.0, 45.0, 90.0])
-def test_gravity_names_the_px4_bench_scale_error(lat_deg):
+def test_gravity_names_the_px4_bench_scale_error(lat_deg, shared_data_dir):
     # |a| averages 9.70 m/s^2 on the real PX4 bench log, below normal gravity at any
     # latitude (9.78-9.83): a tactical prior of 500 micro-g catches it, a consumer prior
     # of 60 milli-g cannot
-    f, T = _px4_bench_accel_mean()
+    f, T = _px4_bench_accel_mean(shared_data_dir)
     g0 = earth.gravity(np.deg2rad(lat_deg), 0.0)
     r = ck.gravity_check(f, g0, TAC["accel_bias_sigma"], TAC["vrw"], T)
     assert not r.ok and "9.70" in r.message and "scale error" in r.message, r.message
@@ -306,19 +305,18 @@ def test_compass_catches_a_field_9_percent_weak_and_10_deg_steep(site):
         assert not s.ok and not s.strength_ok and s.dip_ok, s.message
 
 
-def _broad(name):
-    from sim.broad import load_broad
-    from sim.shared_data import shared_data
+def _broad(data, name):
+    from drivers.broad import load_broad
 
-    path = shared_data() / name
+    path = data / name
     if not path.is_file():
         pytest.fail(f"BROAD data file not found at {path}: these tests need ../shared/data/{name}")
     return load_broad(path)
 
 
 @pytest.mark.parametrize("name", ["broad-28-stationary-magnet.mat", "broad-02-slow-rotation.mat"])
-def test_compass_passes_broads_undisturbed_rest(name):
-    rec = _broad(name)
+def test_compass_passes_broads_undisturbed_rest(name, shared_data_dir):
+    rec = _broad(shared_data_dir, name)
     imu, rate = rec.imu, rec.rate_hz
     F, _ = earth_field(rec.site.lat / u.DEG, rec.site.lon / u.DEG, 0.0)
     n = int(25 * rate)
@@ -335,12 +333,12 @@ def test_compass_passes_broads_undisturbed_rest(name):
         assert 0.0 < r.dip - r.dip_expected < ck.DIP_TOL / 2
 
 
-def test_compass_catches_broads_magnet_while_the_rest_passes():
+def test_compass_catches_broads_magnet_while_the_rest_passes(shared_data_dir):
     # trial 28: 1-s blocks. The magnet comes near while the IMU still rests (its field
     # reaches 67-70 uT at a dip up to 85 deg in the seconds before the movement flag),
     # then swings the field during the motion; the undisturbed rests before and after
     # never fail
-    rec = _broad("broad-28-stationary-magnet.mat")
+    rec = _broad(shared_data_dir, "broad-28-stationary-magnet.mat")
     imu, nb = rec.imu, int(rec.rate_hz)
     F, _ = earth_field(rec.site.lat / u.DEG, rec.site.lon / u.DEG, 0.0)
     k = len(imu) // nb

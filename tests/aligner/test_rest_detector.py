@@ -7,7 +7,8 @@ import pytest
 
 from aligner import units as u
 from aligner.motion import RestDetector
-from aligner.service.config import load_sensor_profile, sensor_from_dict
+from aligner.sensor import sensor_from_dict
+from aligner.service.config import load_sensor_profile
 from sim.motion import Drive, Sway, YawTurn
 from sim.scenario import load_scenario, simulate
 

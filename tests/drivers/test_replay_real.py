@@ -13,7 +13,7 @@ from aligner.errors import BadInputError, NoDataError
 from aligner.service.config import load_sensor_profile
 from aligner.service.replay import ReplayOptions, replay
 from drivers.logs import read_log
-from sim.shared_data import shared_data
+from shared_data import shared_data
 
 DATA = shared_data()
 SITE = Site(47.4, 8.5, 400.0)  # the PX4 logs carry no position; levelling does not depend on it

@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as v2  # noqa: E402
 from drivers import logs  # noqa: E402
 from drivers.tlogscan import scan_tlog  # noqa: E402
 from sim.scenario import simulate  # noqa: E402
-from sim.shared_data import shared_data  # noqa: E402
+from shared_data import shared_data  # noqa: E402
 from sim.tlog import write_tlog  # noqa: E402
 
 

@@ -50,7 +50,7 @@ import pytest
 from aligner.earth import Site
 from aligner.service.config import load_sensor_profile
 from aligner.service.replay import ReplayOptions, replay
-from sim.shared_data import shared_data
+from shared_data import shared_data
 
 from . import _independent as ind
 

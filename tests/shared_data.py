@@ -1,5 +1,6 @@
 """Where the shared real recordings are (the tests read them): ``../shared/data`` beside
-the repository.
+the repository. Tests take it as the ``shared_data_dir`` fixture (tests/conftest.py), or
+call :func:`shared_data` where a module needs it at import (to parametrize over files).
 
 A clone made elsewhere (CI clones into a temporary directory) finds them beside the
 repository it was cloned from (its ``origin``); ``ALIGNER_SHARED_DATA`` overrides both.

@@ -1,4 +1,4 @@
-"""BROAD reader (sim.broad): frames, levelling against the optical truth, bad input.
+"""BROAD reader (drivers.broad): frames, levelling against the optical truth, bad input.
 
 The data file is read in place from ``../shared/data`` (never copied into the project).
 If it is absent the tests fail, they do not skip.
@@ -12,8 +12,8 @@ import scipy.io
 from aligner.attitude import euler_to_dcm, wrap_pi
 from aligner.coarse import level, magnetic_heading
 from aligner.errors import BadInputError
-from sim.broad import load_broad
-from sim.shared_data import shared_data
+from drivers.broad import load_broad
+from shared_data import shared_data
 
 DATA = shared_data() / "broad-02-slow-rotation.mat"
 G = 9.81
