@@ -96,6 +96,9 @@ class ErrorModel:
     accel_bias_instability, gyro_bias_instability : m/s^2, rad/s, 1-sigma (stationary)
         of a first-order Gauss-Markov bias added to the constant; 0 disables
     accel_bias_tau, gyro_bias_tau : s, its correlation time
+    accel_rrw, gyro_rrw : m/s^2/sqrt(s), rad/s/sqrt(s), a random walk of the bias (rate
+        random walk: Allan variance ``K^2 tau / 3``), from the constant at the first sample;
+        0 disables
     accel_scale, gyro_scale : (3,) dimensionless scale-factor errors (1 ppm = 1e-6)
     accel_misalignment, gyro_misalignment : (3, 3) small matrices, see :func:`misalignment_matrix`
     accel_lsb, gyro_lsb : m/s^2, rad/s, quantization step (0: float output)
@@ -110,6 +113,8 @@ class ErrorModel:
     accel_bias_tau: float = 3600.0
     gyro_bias_instability: float = 0.0
     gyro_bias_tau: float = 3600.0
+    accel_rrw: float = 0.0
+    gyro_rrw: float = 0.0
     accel_scale: tuple = (0.0, 0.0, 0.0)
     gyro_scale: tuple = (0.0, 0.0, 0.0)
     accel_misalignment: tuple = ((0.0,) * 3,) * 3
@@ -124,7 +129,8 @@ class ErrorModel:
             object.__setattr__(self, name, _vec3(getattr(self, name), name))
         for name in ("accel_misalignment", "gyro_misalignment"):
             object.__setattr__(self, name, _mat3(getattr(self, name), name))
-        for name in ("vrw", "arw", "accel_bias_instability", "gyro_bias_instability", "accel_lsb", "gyro_lsb"):
+        for name in ("vrw", "arw", "accel_bias_instability", "gyro_bias_instability", "accel_rrw", "gyro_rrw",
+                     "accel_lsb", "gyro_lsb"):
             x = float(getattr(self, name))
             if not (np.isfinite(x) and x >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {x}")
@@ -283,6 +289,16 @@ def gauss_markov(n: int, sigma: float, tau: float, dt: float, rng: np.random.Gen
     return y
 
 
+def random_walk(n: int, density: float, dt: float, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3) a random walk from 0 at the first sample, steps of ``density sqrt(dt)``
+    (``density`` per sqrt(s): the rate random walk K of IEEE Std 952, any unit)."""
+    if density == 0 or n == 0:
+        return np.zeros((n, 3))
+    steps = rng.standard_normal((n, 3)) * (density * np.sqrt(dt))
+    steps[0] = 0.0
+    return np.cumsum(steps, axis=0)
+
+
 def quantize(x: np.ndarray, lsb: float) -> np.ndarray:
     """Round to the nearest multiple of ``lsb`` (no-op for ``lsb == 0``)."""
     if lsb <= 0:
@@ -316,12 +332,13 @@ def apply_errors(
     rate_hz : Hz, sample rate (white-noise sigma ``ARW sqrt(rate)``, ``VRW sqrt(rate)``;
         Gauss-Markov step ``1 / rate``)
     rng : generator; four streams are spawned from it (gyro white, accel white,
-        gyro Gauss-Markov, accel Gauss-Markov)
+        gyro Gauss-Markov, accel Gauss-Markov), and two more (gyro and accel random walk)
+        only with a random walk, so the other errors draw the same with and without one
 
     Returns
     -------
     dict with ``gyro`` (N, 3) rad/s, ``accel`` (N, 3) m/s^2, ``gyro_bias`` (N, 3) rad/s
-    and ``accel_bias`` (N, 3) m/s^2 (constant + Gauss-Markov, the truth the aligner
+    and ``accel_bias`` (N, 3) m/s^2 (constant + Gauss-Markov + random walk, the truth the aligner
     should estimate), ``gyro_saturated`` and ``accel_saturated`` (sample counts)
     """
     n = len(w_true)
@@ -333,6 +350,10 @@ def apply_errors(
     accel_bias = np.asarray(errors.accel_bias)[None, :] + gauss_markov(
         n, errors.accel_bias_instability, errors.accel_bias_tau, dt, r_am
     )
+    if errors.gyro_rrw > 0 or errors.accel_rrw > 0:
+        r_gr, r_ar = rng.spawn(2)
+        gyro_bias = gyro_bias + random_walk(n, errors.gyro_rrw, dt, r_gr)
+        accel_bias = accel_bias + random_walk(n, errors.accel_rrw, dt, r_ar)
     gyro = w_true @ errors.gyro_matrix().T + gyro_bias
     accel = f_true @ errors.accel_matrix().T + accel_bias
     if errors.arw > 0:

@@ -20,7 +20,8 @@ Schema (every table but ``[imu]`` optional; defaults are the site and attitude o
     [imu]       accel_bias_ug | accel_bias_mg (3), gyro_bias_dph | gyro_bias_dps (3),
                 arw_deg_rth, vrw_ug_rthz,
                 optional: accel_bias_instability_ug, accel_bias_tau_s,
-                gyro_bias_instability_dph, gyro_bias_tau_s, accel_scale_ppm (3),
+                gyro_bias_instability_dph, gyro_bias_tau_s, gyro_rrw_deg_h_rth,
+                accel_rrw_ug_rth (bias random walks), accel_scale_ppm (3),
                 gyro_scale_ppm (3), misalignment_mrad (3 or 6, both triads),
                 accel_misalignment_mrad, gyro_misalignment_mrad (3 or 6),
                 accel_range_m_s2, gyro_range_rad_s, accel_lsb_mg, gyro_lsb_mrad_s
@@ -434,6 +435,8 @@ def scenario_from_dict(data: dict, name: str = "custom", path: str | None = None
             accel_bias_tau=it.number("accel_bias_tau_s", 0.0, 1e9, 3600.0, lo_open=True),
             gyro_bias_instability=it.number("gyro_bias_instability_dph", 0.0, 1e6, 0.0) * u.DPH,
             gyro_bias_tau=it.number("gyro_bias_tau_s", 0.0, 1e9, 3600.0, lo_open=True),
+            gyro_rrw=it.number("gyro_rrw_deg_h_rth", 0.0, 1e6, 0.0) * u.RRW_DEG_H_RTH,
+            accel_rrw=it.number("accel_rrw_ug_rth", 0.0, 1e6, 0.0) * u.ACCEL_RW_UG_RTH,
             accel_scale=tuple(x * 1e-6 for x in it.vector("accel_scale_ppm", (3,), 1e5, (0.0, 0.0, 0.0))),
             gyro_scale=tuple(x * 1e-6 for x in it.vector("gyro_scale_ppm", (3,), 1e5, (0.0, 0.0, 0.0))),
             accel_misalignment=mis["accel"],

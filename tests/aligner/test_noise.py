@@ -65,16 +65,27 @@ def test_simulator_white_noise_arw_and_vrw_inside_their_intervals():
 
 
 def test_rate_random_walk_inside_its_interval():
-    # the simulator has no rate random walk: the random walk is added here
-    rate, n, arw, K = 100.0, 60_000, 1e-4, 2e-6
-    hits_k = hits_n = 0
-    for seed in range(30):
-        rng = np.random.default_rng(100 + seed)
-        x = rng.standard_normal(n) * arw * math.sqrt(rate) + np.cumsum(rng.standard_normal(n)) * K / math.sqrt(rate)
-        fit, _ = noise.measure_axis(x, rate)
-        hits_k += fit.rrw[1] <= K <= fit.rrw[2]
-        hits_n += fit.white[1] <= arw <= fit.white[2]
-    assert hits_k >= MIN_HITS and hits_n >= MIN_HITS, (hits_k, hits_n)
+    # the simulator's rate random walk (ErrorModel gyro_rrw, accel_rrw) on both triads,
+    # beside their white noise: they cross near 5 s, so the walk holds the seven octaves
+    # up to ten minutes
+    rate, n = 100.0, 60_000
+    arw, K_g = 1e-4, 3.5e-5
+    vrw, K_a = 50.0 * u.VRW_UG_RTHZ, 1.7e-4
+    errs = ErrorModel(arw=arw, vrw=vrw, gyro_rrw=K_g, accel_rrw=K_a)
+    hits = np.zeros(4, int)
+    ratio = []
+    for seed in range(10):
+        t, g, a = _rest_imu(n, rate, errs, 100 + seed)
+        m = noise.measure(t, g, a)
+        for i, (tri, K, N) in enumerate(((m.gyro, K_g, arw), (m.accel, K_a, vrw))):
+            hits[2 * i] += int(np.sum((tri.rrw_lo <= K) & (K <= tri.rrw_hi)))
+            hits[2 * i + 1] += int(np.sum((tri.white_lo <= N) & (N <= tri.white_hi)))
+            ratio += list(tri.rrw / K)
+    assert np.all(hits >= MIN_HITS), hits  # (gyro K, ARW, accel K, VRW) of 30 axes each
+    # each interval is about +-37 % wide here, so the intervals alone would pass a walk
+    # 25 % off; the mean over the 60 axes is known to 2 % (it reads 8 % low: the root of
+    # a fitted variance), and a walk 20 % weak puts it at 0.73
+    assert 0.85 < np.mean(ratio) < 1.15, np.mean(ratio)
 
 
 def _flicker(n, rate, sigma, rng, ratio=4.0, tc0=0.05, k=10):

@@ -1,6 +1,8 @@
 """Sensor error model: truth at rest, noise statistics, Gauss-Markov, quantization,
 saturation, scale factor and misalignment, interval means, magnetometer."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -184,3 +186,23 @@ def test_magnetometer_rotates_field_into_body():
     noisy = im.magnetometer(np.repeat(C[:1], 20000, axis=0), im.MagModel(field, dec, hi, 2 * u.MGAUSS_T),
                             np.random.default_rng(1))
     assert noisy.std(axis=0) == pytest.approx(np.full(3, 2 * u.MGAUSS_T), rel=0.05)
+
+
+def test_rate_random_walk_has_its_density_and_leaves_the_other_draws_alone():
+    # the walk's increments over a lag of L samples have variance K^2 L dt on every axis
+    # (checked here without the noise module's fit); and the white noise drawn with a walk
+    # is the one drawn without it (the walk takes streams of its own)
+    n, rate, K = 40_000, 100.0, 3e-5
+    w = np.zeros((n, 3))
+    f = np.tile([0.0, 0.0, -9.8], (n, 1))
+    base = im.ErrorModel(arw=1e-4, vrw=1e-3)
+    plain = im.apply_errors(w, f, base, rate, np.random.default_rng(7))
+    walk = im.apply_errors(w, f, replace(base, gyro_rrw=K, accel_rrw=2 * K), rate, np.random.default_rng(7))
+    for key, dens in (("gyro", K), ("accel", 2 * K)):
+        b = walk[f"{key}_bias"]
+        np.testing.assert_array_equal(b[0], 0.0)
+        np.testing.assert_allclose(walk[key] - b, plain[key], rtol=0, atol=1e-12)
+        L = 100
+        d = b[L:] - b[:-L]
+        v = np.mean(d[::L] ** 2, axis=0)  # (non-overlapping lags: independent increments)
+        assert np.all(np.abs(v / (dens**2 * L / rate) - 1.0) < 0.25), v / (dens**2 * L / rate)
