@@ -118,7 +118,7 @@ class Site:
     gravity_m_s2 : measured local gravity; ``None`` uses WGS-84 normal gravity
     """
 
-    __slots__ = ("lat", "lon", "alt", "g", "g_measured")
+    __slots__ = ("lat", "lon", "alt", "g", "g_measured", "_deg")
 
     def __init__(self, lat_deg: float, lon_deg: float = 0.0, alt_m: float = 0.0, gravity_m_s2: float | None = None):
         from .errors import ConfigError
@@ -136,6 +136,7 @@ class Site:
             raise ConfigError(f"site gravity_m_s2 must be within [9.7, 9.9], got {gravity_m_s2}")
         self.lat = np.deg2rad(lat_deg)
         self.lon = np.deg2rad(lon_deg)
+        self._deg = (float(lat_deg), float(lon_deg))  # as given: 58 stays 58, not 58.00000000000001
         self.alt = float(alt_m)
         self.g_measured = gravity_m_s2 is not None
         self.g = float(gravity_m_s2) if gravity_m_s2 is not None else float(gravity(self.lat, self.alt))
@@ -155,8 +156,8 @@ class Site:
 
     def as_dict(self) -> dict:
         return {
-            "lat_deg": float(np.rad2deg(self.lat)),
-            "lon_deg": float(np.rad2deg(self.lon)),
+            "lat_deg": self._deg[0],
+            "lon_deg": self._deg[1],
             "alt_m": self.alt,
             "gravity_m_s2": self.g,
         }
