@@ -85,6 +85,42 @@ class RunOptions:
     heading_max_sigma_deg: float = 1.0  # the largest heading sigma handed to the compass calibration
     json_out: str | None = None  # the result file (aligner.result/1), see :class:`ResultFile`
     target_compid: int = 1  # the vehicle's autopilot component (MAV_COMP_ID_AUTOPILOT1)
+    only_send: frozenset | None = None  # the message types sent (None: all); a recorder sends its heartbeat and the request
+
+
+class LiveObserver:
+    """What a :class:`LiveAligner` shows of its data to something beside it (a
+    measurement, a recorder), without subclassing it: each method is called at one
+    point of the pipeline and does nothing here; override those needed.
+
+    ``message`` and ``frames`` run on the ingest path (the event loop, no awaiting);
+    ``batch`` and ``reboot`` in the estimator task; ``fed`` in the estimator's worker
+    thread, right after the session's feed returned.
+    """
+
+    def message(self, t_arr: float, msg) -> None:
+        """One message taken off the link (``t_arr``: its arrival, ``time.monotonic()``),
+        before the aligner handles it."""
+
+    def frames(self, name: str, times, rec) -> None:
+        """A block of IMU frames of one message and sender taken in one go: ``times``
+        their arrivals, ``rec`` their decoded fields (a numpy record array). A block that
+        goes message by message comes through :meth:`message` instead."""
+
+    def batch(self, batch) -> bool:
+        """The chosen stream's new samples (an ImuBatch, counted in the input block,
+        before the stream's rate is judged); True: taken here, the estimator does not
+        see them."""
+        return False
+
+    def reboot(self) -> str | None:
+        """The chosen stream's vehicle rebooted (its clock went back): the warning to
+        record instead of the aligner's own, or None for its own."""
+        return None
+
+    def fed(self, batch, doc, cpu_s: float) -> None:
+        """The session's feed of ``batch`` returned ``doc`` (a result or None) after
+        ``cpu_s`` seconds of the worker thread's CPU."""
 
 
 class _Tlog:
@@ -233,10 +269,11 @@ class LiveAligner:
     convergence : the sensor profile's :class:`Convergence`
     on_status : called with the :class:`Status` about ten times a second (dashboard)
     on_event : called with each JSON-able event (headless lines: phase, status, result)
+    observer : a :class:`LiveObserver` that sees the messages, batches and feeds
     """
 
     def __init__(self, opts: RunOptions, site, sensor, convergence: Convergence | None = None,
-                 on_status=None, on_event=None):
+                 on_status=None, on_event=None, observer: LiveObserver | None = None):
         from drivers.decode import StreamAssembler
         from drivers.publish import check_component
 
@@ -249,6 +286,7 @@ class LiveAligner:
             raise AlignerError(str(exc)) from None
         self.on_status = on_status or (lambda st: None)
         self.on_event = on_event or (lambda ev: None)
+        self.observer = observer or LiveObserver()
         self.assembler = StreamAssembler()
         self.link = None
         self.phase = "connecting"
@@ -508,6 +546,7 @@ class LiveAligner:
 
     def _on_message(self, t_arr, msg):
         """One message off the link (the ingest path; no awaiting)."""
+        self.observer.message(t_arr, msg)
         self.ingested += 1
         if self._tlog:
             try:
@@ -566,6 +605,7 @@ class LiveAligner:
                     self._tlog.write(fr)
             except (OSError, ValueError):
                 pass
+        self.observer.frames(name, times, rec)
         if not self._from_vehicle(sysid, compid):
             return True
         key = self.assembler.add_block(StreamKey(sysid, compid, name, int(inst[0])), t, w, a, m)
@@ -683,7 +723,8 @@ class LiveAligner:
             reboots = self.assembler.reboots.get(self.key, 0)
             if reboots != self._reboots_seen:
                 self._reboots_seen = reboots
-                self.warnings.append("the vehicle rebooted (its clock went back): alignment restarted")
+                self.warnings.append(self.observer.reboot()
+                                     or "the vehicle rebooted (its clock went back): alignment restarted")
                 self.on_event({"event": "reboot", "stream": str(self.key)})
                 self._new_session()
                 self._monitor = None
@@ -698,6 +739,8 @@ class LiveAligner:
             if self.quiet:
                 self._daemon_back()
             self._count(batch)
+            if self.observer.batch(batch):
+                continue
             self._keep_stream(batch)
             if (self.result is not None and (self.session is None or self.session.done)
                     and not self._realign and not self._restart_asked):
@@ -717,7 +760,7 @@ class LiveAligner:
             for i0 in range(0, len(batch), step):
                 self._busy = True
                 try:
-                    doc = await loop.run_in_executor(self._pool, self.session.feed, batch[i0:i0 + step])
+                    doc = await loop.run_in_executor(self._pool, self._feed, self.session, batch[i0:i0 + step])
                 finally:
                     self._busy = False
                 self._track()
@@ -726,6 +769,13 @@ class LiveAligner:
                     if self.opts.daemon and i0 + step < len(batch):
                         self._watch(batch[i0 + step:])
                     break
+
+    def _feed(self, session, batch):
+        """The estimator's worker thread: the session's step, shown to the observer."""
+        c0 = time.thread_time()
+        doc = session.feed(batch)
+        self.observer.fed(batch, doc, time.thread_time() - c0)
+        return doc
 
     def _count(self, batch):
         info = self.input_info
@@ -937,6 +987,8 @@ class LiveAligner:
         """Send one message: MAVLink 1 to a MAVLink 1 vehicle (``mavlink1`` None) or when
         answering a MAVLink 1 request (``mavlink1`` True); ids above 255 always MAVLink 2."""
         if not self.opts.send or self.link is None:
+            return
+        if self.opts.only_send is not None and msg.get_type() not in self.opts.only_send:
             return
         from drivers.publish import FORBIDDEN
 
@@ -1446,4 +1498,4 @@ def exit_code(doc, live) -> int:
     return exit_for(doc["status"], live._stop_reason)
 
 
-__all__ = ["RunOptions", "LiveAligner", "run_live", "exit_code", "replace"]
+__all__ = ["RunOptions", "LiveObserver", "LiveAligner", "run_live", "exit_code", "replace"]

@@ -5,8 +5,8 @@
 Input: every log the aligner reads (:func:`drivers.logs.read_log`: tlog, ULog, DataFlash,
 BROAD ``.mat``, x-io CSV), or a live MAVLink link for ``--duration`` seconds of the
 vehicle's clock (the link, the stream request and its fallback are
-:class:`aligner.service.live.LiveAligner`'s, with the estimator replaced by a recorder
-that sends nothing but its heartbeat and the stream request).
+:class:`aligner.service.live.LiveAligner`'s; its observer records the samples instead of
+aligning, and it sends nothing but its heartbeat and the stream request).
 
 Rest: the rest detector of the alignment (:class:`aligner.motion.RestDetector`, built
 from ``--sensor``'s thresholds as :class:`aligner.fine.Aligner` builds it), fed in
@@ -33,6 +33,7 @@ import numpy as np
 
 from .. import units as u
 from ..errors import AlignerError, BadInputError, LinkError, NoDataError
+from .live import LiveAligner, LiveObserver, RunOptions
 from .result import STATUS_EXIT
 
 SCHEMA = "aligner.noise/1"
@@ -225,74 +226,49 @@ def load_file(path, message=None, sysid=None, progress: _Progress | None = None)
     return NoiseInput(b.t, b.gyro, b.accel, keep, str(p), str(key), key.message, notes)
 
 
-def _recorder_class():
-    from .live import LiveAligner
+class _Recorder(LiveObserver):
+    """The observer of a :class:`~aligner.service.live.LiveAligner` that keeps the chosen stream's
+    samples (the LiveAligner's link, stream choice and request, its watchdog and signals;
+    no alignment) until ``duration_s`` of the vehicle's clock have arrived. A reboot's
+    samples follow the earlier ones after a gap (the clock restarts), so the measurement
+    keeps them as a separate run."""
 
-    class Recorder(LiveAligner):
-        """:class:`LiveAligner`'s link, stream choice and request, its watchdog and signals;
-        instead of aligning, the chosen stream's samples are kept until ``duration_s`` of
-        the vehicle's clock have arrived. A reboot's samples follow the earlier ones after a
-        gap (the clock restarts), so the measurement keeps them as a separate run."""
+    def __init__(self, duration_s, on_progress=None):
+        self.duration_s = float(duration_s)
+        self.on_progress = on_progress or (lambda s: None)
+        self.live = None  # the LiveAligner, stopped once the duration is recorded
+        self.parts: list = []  # (t, gyro, accel)
+        self.span_s = 0.0  # s of the vehicle's clock recorded, over every boot
+        self._before = 0.0  # ... before the latest reboot
+        self._seg_first = None  # the first time since it
+        self._offset = 0.0  # s added to the times after a reboot
 
-        def __init__(self, opts, sensor, duration_s, on_progress=None):
-            super().__init__(opts, None, sensor)
-            self.duration_s = float(duration_s)
-            self.on_progress = on_progress or (lambda s: None)
-            self.parts: list = []  # (t, gyro, accel)
-            self.span_s = 0.0  # s of the vehicle's clock recorded, over every boot
-            self._before = 0.0  # ... before the latest reboot
-            self._seg_first = None  # the first time since it
-            self._offset = 0.0  # s added to the times after a reboot
+    def reboot(self):
+        if self.parts:
+            self._offset = float(self.parts[-1][0][-1]) + 1.0
+            self._before = self.span_s
+        self._seg_first = None
+        return "the vehicle rebooted (its clock went back): the samples after it are a separate rest run"
 
-        def _send(self, msg):
-            if msg.get_type() in _RECORDER_SENDS:
-                super()._send(msg)
-
-        async def _publish_loop(self):
-            while True:
-                self._send(self._own_heartbeat())
-                await asyncio.sleep(1.0)
-
-        async def _estimate_loop(self):
-            while True:
-                await asyncio.sleep(self.opts.estimate_every_s)
-                if self.link is not None:
-                    self.link.drain(kernel=True)
-                self._choose()
-                if self.key is None:
-                    continue
-                reboots = self.assembler.reboots.get(self.key, 0)
-                if reboots != self._reboots_seen:
-                    self._reboots_seen = reboots
-                    self.warnings.append("the vehicle rebooted (its clock went back): the samples after it are a "
-                                         "separate rest run")
-                    if self.parts:
-                        self._offset = float(self.parts[-1][0][-1]) + 1.0
-                        self._before = self.span_s
-                    self._seg_first = None
-                    self._request()
-                batch = self.assembler.take(self.key)
-                if batch is None or len(batch) == 0:
-                    continue
-                self._count(batch)
-                t = batch.t + self._offset
-                if self.parts and t[0] <= self.parts[-1][0][-1]:
-                    keep = t > self.parts[-1][0][-1]
-                    t, g, a = t[keep], batch.gyro[keep], batch.accel[keep]
-                else:
-                    g, a = batch.gyro, batch.accel
-                if not len(t):
-                    continue
-                if self._seg_first is None:
-                    self._seg_first = float(t[0])
-                self.parts.append((t, np.array(g), np.array(a)))
-                self.span_s = self._before + float(t[-1]) - self._seg_first
-                self.on_progress(min(self.span_s, self.duration_s))
-                if self.span_s >= self.duration_s:
-                    self.stop("duration")
-                    return
-
-    return Recorder
+    def batch(self, batch):
+        if self.span_s >= self.duration_s:
+            return True  # (recorded: the run is ending)
+        t = batch.t + self._offset
+        if self.parts and t[0] <= self.parts[-1][0][-1]:
+            keep = t > self.parts[-1][0][-1]
+            t, g, a = t[keep], batch.gyro[keep], batch.accel[keep]
+        else:
+            g, a = batch.gyro, batch.accel
+        if not len(t):
+            return True
+        if self._seg_first is None:
+            self._seg_first = float(t[0])
+        self.parts.append((t, np.array(g), np.array(a)))
+        self.span_s = self._before + float(t[-1]) - self._seg_first
+        self.on_progress(min(self.span_s, self.duration_s))
+        if self.span_s >= self.duration_s:
+            self.live.stop("duration")
+        return True
 
 
 def record_live(url, duration_s, sensor, message=None, sysid=None, imu_rate_hz=100.0, timeout_s=5.0,
@@ -306,8 +282,6 @@ def record_live(url, duration_s, sensor, message=None, sysid=None, imu_rate_hz=1
     """
     from drivers.links import parse_url
 
-    from .live import RunOptions
-
     parse_url(url)
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise BadInputError(f"--duration must be a positive number of seconds, got {duration_s!r}")
@@ -315,24 +289,25 @@ def record_live(url, duration_s, sensor, message=None, sysid=None, imu_rate_hz=1
     progress.enable(True)
     adv = progress.task(f"recording {url}", float(duration_s))
     opts = RunOptions(connect=url, message=message, sysid=sysid, imu_rate_hz=imu_rate_hz, timeout_s=timeout_s,
-                      send=send)
-    rec = _recorder_class()(opts, sensor, duration_s, adv)
-    doc = asyncio.run(rec.run())
+                      send=send, only_send=_RECORDER_SENDS)
+    rec = _Recorder(duration_s, adv)
+    live = rec.live = LiveAligner(opts, None, sensor, observer=rec)
+    doc = asyncio.run(live.run())
     progress.enable(False)
-    notes = list(rec.warnings)
+    notes = list(live.warnings)
     if not rec.parts:
         status = doc.get("status")
-        if rec._stop_reason == "link_lost" or status == "link_lost":
-            raise LinkError(rec._lost_message())
-        raise NoDataError(f"no IMU data arrived from {url}" + (f" (stopped by {rec._stop_reason})"
-                                                                if rec._stop_reason else ""))
-    if rec._stop_reason != "duration":
-        why = {"link_lost": "the link went silent"}.get(rec._stop_reason, f"stopped by {rec._stop_reason}")
+        if live._stop_reason == "link_lost" or status == "link_lost":
+            raise LinkError(live._lost_message())
+        raise NoDataError(f"no IMU data arrived from {url}" + (f" (stopped by {live._stop_reason})"
+                                                                if live._stop_reason else ""))
+    if live._stop_reason != "duration":
+        why = {"link_lost": "the link went silent"}.get(live._stop_reason, f"stopped by {live._stop_reason}")
         notes.append(f"{why} after {rec.span_s:.1f} of the {duration_s:g} s asked for: measured on what arrived")
     t = np.concatenate([p[0] for p in rec.parts])
     g = np.concatenate([p[1] for p in rec.parts])
     a = np.concatenate([p[2] for p in rec.parts])
-    return NoiseInput(t, g, a, np.ones(len(t), dtype=bool), url, str(rec.key), rec.key.message, notes)
+    return NoiseInput(t, g, a, np.ones(len(t), dtype=bool), url, str(live.key), live.key.message, notes)
 
 
 # ----------------------------------------------------------------------------------------
