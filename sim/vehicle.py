@@ -96,7 +96,7 @@ import numpy as np  # noqa: E402
 
 from aligner import units as u  # noqa: E402
 from aligner.errors import AlignerError, ConfigError  # noqa: E402
-from drivers.links import MavLink, parse_url  # noqa: E402
+from drivers.links import Link, MavLink, parse_url  # noqa: E402
 from drivers.links import mavlink2 as mv  # noqa: E402
 from drivers.request import MESSAGE_IDS  # noqa: E402
 
@@ -406,7 +406,7 @@ class Vehicle:
         self._frozen: float | None = None
         self.ended = False  # the scenario's last sample has gone out
         self.interrupted = False
-        self.link: MavLink | None = None
+        self.link: Link | None = None
         self._tlog_path = tlog
         self._out: list[bytes] = []
         self._out_len = 0
@@ -465,15 +465,7 @@ class Vehicle:
 
     # ----------------------------------------------------------------- output
     def _can_send(self) -> bool:
-        link = self.link
-        if link is None:
-            return False
-        kind = link.endpoint.kind
-        if kind == "udpin":
-            return link._peer is not None
-        if kind in ("tcp", "tcpin"):
-            return link._transport is not None and not link._transport.is_closing()
-        return True
+        return self.link is not None and self.link.can_send
 
     def _put(self, name: str, buf: bytes) -> None:
         if self._out and self._out_len + len(buf) > self.max_datagram:

@@ -12,7 +12,7 @@ import pytest
 from aligner import units as u
 from aligner.errors import ConfigError
 from drivers.decode import decode
-from drivers.links import MavLink, load_key, mavlink2, parse_url
+from drivers.links import LoopbackLink, MavLink, load_key, mavlink2, parse_url
 
 KEY = bytes(range(32))
 
@@ -113,7 +113,7 @@ def test_tcp_server_and_client_reconnecting():
         await asyncio.sleep(0.3)  # the client retries with backoff until the server is up
         server = await MavLink(f"tcpin:127.0.0.1:{port}").open()
         for _ in range(100):
-            if client._transport is not None:
+            if client.is_open:
                 break
             await asyncio.sleep(0.05)
         for m in _imu_messages():
@@ -131,7 +131,7 @@ def test_serial_over_a_pseudo_terminal():
         master, slave = os.openpty()
         link = await MavLink(f"{os.ttyname(slave)},115200").open()
         for _ in range(100):  # until pyserial has the port open (and in raw mode)
-            if link._serial is not None:
+            if link.is_open:
                 break
             await asyncio.sleep(0.02)
         await asyncio.sleep(0.05)
@@ -161,12 +161,9 @@ def test_serial_stream_at_1khz_is_read_in_pauses_and_loses_nothing():
         tty.setraw(slave)
         link = await MavLink(f"{os.ttyname(slave)},921600", read_batch_s=0.01).open()
         for _ in range(100):
-            if link._serial is not None:
+            if link.is_open:
                 break
             await asyncio.sleep(0.02)
-        reads = []
-        orig = link._feed
-        link._feed = lambda data: (reads.append(len(data)), orig(data))
         got = []
         link.sink = lambda t, m: got.append(m.time_usec)
         enc = _encoder()
@@ -190,11 +187,11 @@ def test_serial_stream_at_1khz_is_read_in_pauses_and_loses_nothing():
         await link.close()
         os.close(master)
         os.close(slave)
-        return got, reads
+        return got, link.stats.reads
 
     got, reads = asyncio.run(main())
     assert got == [1000 * k for k in range(2000)]
-    assert len(reads) < 1000  # (2000 frames over 2 s in 10-ms pauses: about 200 reads)
+    assert reads < 1000  # (2000 frames over 2 s in 10-ms pauses: about 200 reads)
 
 
 @pytest.mark.slow
@@ -227,20 +224,17 @@ def test_tcp_stream_at_1khz_is_read_in_pauses_and_loses_nothing():
         th = threading.Thread(target=serve)
         th.start()
         link = await MavLink(f"tcp:127.0.0.1:{port}", read_batch_s=0.01).open()
-        reads = []
-        orig = link._feed
-        link._feed = lambda data: (reads.append(len(data)), orig(data))
         got = []
         link.sink = lambda t, m: got.append(m.time_usec)
         while th.is_alive():
             await asyncio.sleep(0.05)
         await link.close()
         srv.close()
-        return got, reads
+        return got, link.stats.reads
 
     got, reads = asyncio.run(main())
     assert got == [1000 * k for k in range(2000)]
-    assert len(reads) < 1000  # (about 200 reads in 10-ms pauses)
+    assert reads < 1000  # (about 200 reads in 10-ms pauses)
 
 
 @pytest.mark.parametrize("sender_key,age_s,accepted", [(KEY, 0.0, True), (None, 0.0, False), (bytes(32), 0.0, False),
@@ -271,6 +265,30 @@ def test_signed_only_mode(sender_key, age_s, accepted, mode):
     else:
         assert msgs == []
         assert link.stats.signing_refused == 5 and link.stats.corrupt == 0
+
+
+def test_loopback_links_on_one_channel_hear_each_other_through_framing_and_signing():
+    """The in-memory link: what one link sends reaches the other links open on its
+    channel, packed and signed by pymavlink and checked as a socket's input is; a link
+    with another key refuses and counts it, a link on another channel hears nothing."""
+    async def main():
+        tx = await LoopbackLink("signed", source_system=1, source_component=1, key=KEY).open()
+        rx = await LoopbackLink("signed", key=KEY).open()
+        wrong = await LoopbackLink("signed", key=bytes(32)).open()
+        elsewhere = await LoopbackLink("another").open()
+        for m in _imu_messages():
+            tx.send(m)
+        msgs = await _collect(rx, 5)
+        await asyncio.sleep(0)
+        heard = wrong.queued(), elsewhere.queued(), tx.queued()
+        for link in (tx, rx, wrong, elsewhere):
+            await link.close()
+        return msgs, heard, wrong.stats
+
+    msgs, heard, wrong = asyncio.run(main())
+    _check_scaling(msgs)
+    assert heard == (0, 0, 0)
+    assert wrong.signing_refused == 5 and wrong.corrupt == 0
 
 
 def test_outgoing_messages_are_signed():
@@ -332,12 +350,12 @@ def test_a_false_header_in_line_noise_swallows_no_good_frame(chunk):
     dec = mavlink2.MAVLink(None)
     dec.robust_parsing = True
     assert len([m for m in dec.parse_buffer(stream) if m.get_type() != "BAD_DATA"]) < 10  # (pymavlink's loss)
-    link = MavLink("/dev/null,115200")  # a stream link, never opened: only its input path is used
+    link = LoopbackLink(stream=True)  # a byte stream, never opened: only its input path is used
     for i in range(0, len(stream), chunk):
-        link._feed(stream[i:i + chunk])
+        link.feed(stream[i:i + chunk])
     got = []
-    while not link._queue.empty():
-        got.append(link._queue.get_nowait()[1])
+    while link.queued():
+        got.append(link.get_nowait()[1])
     assert [m.time_usec for m in got] == [1000 * k for k in range(10)]
     assert link.stats.corrupt == 1 and link.stats.messages == 10
 
@@ -352,23 +370,23 @@ def test_random_bytes_between_frames_and_a_corrupted_frame_lose_only_that_frame(
         parts.append(bytes(bad) if k == 50 else f)
         if k % 20 == 7:
             parts.append(bytes(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8)))
-    link = MavLink("/dev/null,115200")
+    link = LoopbackLink(stream=True)
     blob = b"".join(parts)
     for i in range(0, len(blob), 64):
-        link._feed(blob[i:i + 64])
+        link.feed(blob[i:i + 64])
     got = []
-    while not link._queue.empty():
-        got.append(link._queue.get_nowait()[1].time_usec)
+    while link.queued():
+        got.append(link.get_nowait()[1].time_usec)
     assert got == [1000 * k for k in range(200) if k != 50]
     assert 1 <= link.stats.corrupt <= 11  # one per damaged stretch: ten runs of noise and the frame
 
 
 def test_datagram_ends_a_partial_frame():
     frames = _imu_frames(3)
-    link = MavLink("udpin:127.0.0.1:1")  # never opened
-    link._feed(frames[0] + frames[1][:20])  # a datagram cut short
-    link._feed(frames[2])
-    got = [link._queue.get_nowait()[1].time_usec for _ in range(link._queue.qsize())]
+    link = LoopbackLink()  # datagrams, never opened
+    link.feed(frames[0] + frames[1][:20])  # a datagram cut short
+    link.feed(frames[2])
+    got = [link.get_nowait()[1].time_usec for _ in range(link.queued())]
     assert got == [0, 2000] and link.stats.corrupt == 1
 
 
@@ -414,9 +432,9 @@ def test_udp_drain_hands_over_at_once_and_backlog_counts_what_waits():
         t_end = time.monotonic() + 3.0
         while link.backlog() < 20 and time.monotonic() < t_end:
             await asyncio.sleep(0.01)
-        waiting = link._queue.qsize(), link.backlog()
+        waiting = link.queued(), link.backlog()
         n = link.drain()
-        after = link._queue.qsize(), link.backlog()
+        after = link.queued(), link.backlog()
         tx.close()
         await link.close()
         return waiting, n, after
@@ -446,7 +464,7 @@ def test_udp_drain_from_the_kernel_takes_what_the_reader_thread_has_not_read_in_
             await asyncio.sleep(0.03)
         plain = link.drain()  # what the thread has read only: #0
         n = link.drain(kernel=True)
-        got = [link._queue.get_nowait() for _ in range(link._queue.qsize())]
+        got = [link.get_nowait() for _ in range(link.queued())]
         await asyncio.sleep(0.8)  # the thread's next round
         later = link.drain(kernel=True)
         tx.close()
@@ -475,7 +493,7 @@ def test_udp_datagrams_that_arrive_as_the_link_closes_are_still_handed_over():
             tx.sendto(_hr(k).pack(enc), ("127.0.0.1", port))
         await link.close()
         tx.close()
-        return [link._queue.get_nowait()[1].time_usec for _ in range(link._queue.qsize() - 1)]  # (the end sentinel)
+        return [link.get_nowait()[1].time_usec for _ in range(link.queued() - 1)]  # (the end sentinel)
 
     assert asyncio.run(main()) == [1000 * k for k in range(5)]
 
@@ -492,7 +510,7 @@ def test_udp_reader_drops_and_counts_beyond_the_queue_size():
         while link.backlog() + link.dropped < 25 and time.monotonic() < t_end:
             await asyncio.sleep(0.01)
         link.drain()
-        got = [link._queue.get_nowait()[1].time_usec for _ in range(link._queue.qsize())]
+        got = [link.get_nowait()[1].time_usec for _ in range(link.queued())]
         tx.close()
         await link.close()
         return got, link.dropped
@@ -544,9 +562,8 @@ def test_udpout_to_nobody_keeps_reading_after_icmp_refusals():
 
 def test_end_reaches_a_consumer_even_when_the_queue_is_full():
     async def main():
-        link = MavLink("udpin:127.0.0.1:9", queue_size=3)  # never opened: only the consumer side
-        for k in range(3):
-            link._queue.put_nowait((0.0, k))
+        link = LoopbackLink(queue_size=3)  # never opened: only the consumer side
+        link.deliver([(0.0, k) for k in range(3)])
         link.end()
         got = [item async for item in link.messages()]
         return got, link.dropped
@@ -557,7 +574,7 @@ def test_end_reaches_a_consumer_even_when_the_queue_is_full():
 
 def test_get_times_out_and_then_sees_the_end():
     async def main():
-        link = MavLink("udpin:127.0.0.1:9")
+        link = LoopbackLink()
         with pytest.raises(asyncio.TimeoutError):
             await link.get(timeout=0.05)
         link.end()

@@ -51,7 +51,7 @@ def test_request_with_ack_and_fallback(answer, expected):
         th = threading.Thread(target=_peer, args=(port, answer, got, stop), daemon=True)
         th.start()
         for _ in range(100):  # the peer's heartbeat tells us where it is
-            if link._peer is not None:
+            if link.can_send:
                 break
             await asyncio.sleep(0.02)
         how = await request_stream(link, 1, 1, "HIGHRES_IMU", 250.0, timeout=0.3, retries=1)

@@ -16,7 +16,7 @@ from aligner.fine import Aiding  # noqa: E402
 from aligner.sensor import SensorModel  # noqa: E402
 from aligner.service.session import Session, SessionOptions  # noqa: E402
 from drivers.decode import StreamAssembler  # noqa: E402
-from drivers.links import MavLink  # noqa: E402
+from drivers.links import LoopbackLink  # noqa: E402
 
 N = int(os.environ.get("ALIGNER_FUZZ_EXAMPLES", "150"))
 ENC = mv.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -37,21 +37,21 @@ VALID = b"".join(_frames())
 
 def _pipeline(chunks):
     """Bytes through a link's parser, the assembler and a session; returns the link."""
-    link = MavLink("udpin:127.0.0.1:9", queue_size=64)
+    link = LoopbackLink(queue_size=64)
     asm = StreamAssembler()
     sens = SensorModel("f", 1e-3, 1e-4, 1e-3, 1e-4)
     sess = Session(Site(45.0, 0.0, 0.0), sens, Aiding(), SessionOptions(coarse_s=1.0))
     for c in chunks:
-        link._feed(c)
-        while not link._queue.empty():
-            _, m = link._queue.get_nowait()
+        link.feed(c)
+        while link.queued():
+            _, m = link.get_nowait()
             asm.add(m)
         for key in list(asm.counts):
             b = asm.take(key)
             if b is not None and key.message == "HIGHRES_IMU":
                 sess.feed(b)
     sess.finish()
-    assert link._queue.qsize() <= 64
+    assert link.queued() <= 64
     assert all(len(v) == 0 for v in asm._rows.values())  # nothing accumulates once taken
     return link
 
@@ -81,10 +81,10 @@ def test_mutated_valid_frames_never_raise_and_intact_frames_mostly_get_through(f
 def test_nan_in_every_field_is_dropped_not_raised():
     frames = [mv.MAVLink_highres_imu_message(k * 10000, *(np.nan,) * 6, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0).pack(ENC)
               for k in range(50)]
-    link = MavLink("udpin:127.0.0.1:9")
-    link._feed(b"".join(frames))
+    link = LoopbackLink()
+    link.feed(b"".join(frames))
     asm = StreamAssembler()
-    while not link._queue.empty():
-        asm.add(link._queue.get_nowait()[1])
+    while link.queued():
+        asm.add(link.get_nowait()[1])
     (key,) = asm.nonfinite
     assert asm.nonfinite[key] == 50 and asm.take(key) is None

@@ -191,7 +191,7 @@ def test_a_20_khz_flood_does_not_block_the_reader_and_drops_are_counted():
                            load_convergence("industrial-mems"))
         run = asyncio.create_task(live.run())
         for _ in range(1000):  # until the link's socket is bound (a datagram sent before is refused, uncounted)
-            if live.link is not None and getattr(live.link, "_transport", None) is not None:
+            if live.link is not None and live.link.is_open:
                 break
             await asyncio.sleep(0.01)
         mav = mv.MAVLink(None, srcSystem=1, srcComponent=1)

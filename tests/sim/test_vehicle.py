@@ -272,7 +272,7 @@ def test_request_stream_of_the_drivers_against_both_flavours():
         v = Vehicle(f"udpout:127.0.0.1:{port}", VehicleOptions("paper", speed=10, flavor=flavor, duration_s=6))
         vt = asyncio.create_task(v.run())
         try:
-            await asyncio.wait_for(link._queue.get(), 2.0)  # the first heartbeat: the peer is known
+            await link.get(timeout=2.0)  # the first heartbeat: the peer is known
             how = await request_stream(link, 1, 1, "RAW_IMU", 25, timeout=0.5)
             await asyncio.sleep(0.1)
         finally:
