@@ -14,7 +14,7 @@ import pytest
 
 from aligner.attitude import euler_to_dcm, quat_to_dcm
 from aligner.service.config import load_convergence
-from aligner.service.live import LiveAligner, RunOptions, exit_code
+from aligner.service.live import LiveAligner, LiveObserver, RunOptions, exit_code
 from aligner.service.session import SessionOptions
 from aligner.service.status import PHASES
 from sim.scenario import load_scenario, simulate
@@ -28,7 +28,8 @@ def _site(r):
     return r.truth.site
 
 
-async def _align(batch, r, speed=20.0, daemon=False, stop_on=None, stop_reason="SIGTERM", results=None, **opts):
+async def _align(batch, r, speed=20.0, daemon=False, stop_on=None, stop_reason="SIGTERM", results=None, observer=None,
+                 **opts):
     """Align ``batch`` sent by a Peer; stop once ``results`` results are in, or once
     ``stop_on(events)`` holds (both bounded: 60 s), else at the end of the data."""
     port = free_port()
@@ -37,7 +38,8 @@ async def _align(batch, r, speed=20.0, daemon=False, stop_on=None, stop_reason="
     live = LiveAligner(
         RunOptions(connect=f"udpin:127.0.0.1:{port}", session=SessionOptions(coarse_s=10.0, **opts), daemon=daemon,
                    timeout_s=3.0),
-        _site(r), sc_sensor.sensor_model(), load_convergence("industrial-mems"), on_event=events.append)
+        _site(r), sc_sensor.sensor_model(), load_convergence("industrial-mems"), on_event=events.append,
+        observer=observer)
     peer = Peer(batch, port, speed=speed)
     run = asyncio.create_task(live.run())
     ptask = asyncio.create_task(peer.run())
@@ -55,6 +57,46 @@ async def _align(batch, r, speed=20.0, daemon=False, stop_on=None, stop_reason="
     ptask.cancel()
     await asyncio.gather(ptask, return_exceptions=True)
     return doc, live, peer, events
+
+
+class _Seen(LiveObserver):
+    """An observer that counts what it is shown; ``take``: it keeps the batches."""
+
+    def __init__(self, take=False):
+        self.take, self.n_msg, self.n_imu, self.batches, self.feeds = take, 0, 0, [], []
+
+    def message(self, t_arr, msg):
+        self.n_msg += 1
+        self.n_imu += msg.get_type() == "HIGHRES_IMU"
+
+    def frames(self, name, times, rec):
+        self.n_msg += len(times)
+        self.n_imu += len(times) if name == "HIGHRES_IMU" else 0
+
+    def batch(self, batch):
+        self.batches.append(len(batch))
+        return self.take
+
+    def fed(self, batch, doc, cpu_s):
+        self.feeds.append((len(batch), doc is not None, cpu_s))
+
+
+def test_an_observer_sees_the_messages_the_batches_and_each_feed():
+    """LiveObserver, the hook instead of a subclass: every message and IMU frame block
+    the ingest takes, every batch of the chosen stream and each feed of the session; a
+    batch the observer takes is counted and never reaches the estimator."""
+    r = simulate("mems", 0, duration_s=80.0)
+    seen = _Seen()
+    doc, live, _, _ = asyncio.run(_align(r.imu, r, observer=seen))
+    assert doc["status"] == "aligned", doc["message"]
+    assert seen.n_msg == live.ingested and 0 < sum(seen.batches) <= seen.n_imu
+    assert sum(seen.batches) == live.input_info["samples"]
+    assert 0 < sum(n for n, _, _ in seen.feeds) <= sum(seen.batches)
+    assert [d for _, d, _ in seen.feeds].count(True) <= 1 and all(c >= 0.0 for _, _, c in seen.feeds)
+    taker = _Seen(take=True)
+    doc, live, _, _ = asyncio.run(_align(r.imu[:2000], r, observer=taker))
+    assert taker.feeds == [] and live.session is None and doc["status"] == "link_lost"  # (the data ended, unaligned)
+    assert 0 < sum(taker.batches) == live.input_info["samples"] <= taker.n_imu
 
 
 def test_live_alignment_over_udp_phases_messages_and_result():
