@@ -17,7 +17,7 @@ Sections (each timed in this process, on this machine, in the same run):
     A :class:`~aligner.service.live.LiveAligner` on ``udpin`` loopback fed HIGHRES_IMU at
     1 kHz, one datagram per message, by a sender in a subprocess (so the CPU of this
     process is the aligner's). Latency: from the link's arrival stamp of a datagram
-    (``time.monotonic()`` in ``MavLink._feed``) to the return of the ``Session.feed`` call
+    (``time.monotonic()`` as the link takes it in) to the return of the ``Session.feed`` call
     of the batch holding it, recorded from outside by :class:`~aligner.service.bench.timed_live.TimedLive`. The first
     second (the stream choice waits 0.5 s) is left out. ``vehicles``: several
     LiveAligners in this process at once, each on its own port, with their drops.

@@ -23,7 +23,7 @@ def child_env() -> dict:
 
 async def link_open(live, task) -> None:
     """Wait until a LiveAligner's link is open (a UDP listener is then bound)."""
-    while live.link is None or live.link._transport is None:
+    while live.link is None or not live.link.is_open:
         if task.done():
             raise RuntimeError("the live aligner did not open its link")
         await asyncio.sleep(0.01)

@@ -86,7 +86,7 @@ async def _live_async(n, rate_hz, duration_s, coarse_s, frames_path, site, senso
              for p in ports]
     tasks = [asyncio.create_task(lv.run()) for lv in lives]
     t_open = time.monotonic()
-    while any(lv.link is None or lv.link._transport is None for lv in lives):
+    while any(lv.link is None or not lv.link.is_open for lv in lives):
         if time.monotonic() - t_open > 10 or any(t.done() for t in tasks):
             raise RuntimeError("the live aligner did not open its link")
         await asyncio.sleep(0.01)

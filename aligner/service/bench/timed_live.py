@@ -1,5 +1,5 @@
 """The live aligner the ``live`` and ``memory`` sections run: arrival stamps and estimator
-batches recorded from outside the service's code."""
+batches recorded from outside the service's code, by its observer hook."""
 
 from __future__ import annotations
 
@@ -7,13 +7,43 @@ import time
 
 import numpy as np
 
-from ..live import LiveAligner
+from ..live import LiveAligner, LiveObserver
+
+
+class _Timing(LiveObserver):
+    """What :class:`TimedLive` records: each HIGHRES_IMU sample's arrival stamp and the
+    end and thread CPU of each session feed."""
+
+    def __init__(self, live):
+        self.live = live
+
+    def message(self, t_arr, msg):
+        if msg.get_type() == "HIGHRES_IMU":
+            lv = self.live
+            lv._bench_last_us = msg.time_usec
+            if lv._bench_record:
+                lv._bench_arrivals.append((msg.time_usec, t_arr))
+
+    def frames(self, name, times, rec):
+        if name == "HIGHRES_IMU":
+            lv = self.live
+            us = rec["time_usec"].tolist()
+            lv._bench_last_us = us[-1]
+            if lv._bench_record:
+                lv._bench_arrivals.extend(zip(us, times))
+
+    def fed(self, batch, doc, cpu_s):
+        lv = self.live
+        lv._bench_feed_cpu += cpu_s
+        if len(batch):
+            u1 = int(round(batch.t[-1] * 1e6))
+            lv._bench_batches.append((int(round(batch.t[0] * 1e6)), u1, time.monotonic(), cpu_s))
+            lv._bench_fed_us = u1
 
 
 class TimedLive(LiveAligner):
-    """A LiveAligner that records, from outside the service's code, each HIGHRES_IMU
-    sample's arrival stamp (the link's ``time.monotonic()``) and when the
-    ``Session.feed`` of each batch returned."""
+    """A LiveAligner whose observer records each HIGHRES_IMU sample's arrival stamp (the
+    link's ``time.monotonic()``) and when the ``Session.feed`` of each batch returned."""
 
     def __init__(self, *a, record_arrivals=True, **k):
         self._bench_record = record_arrivals  # off for long runs (the list would grow with the stream)
@@ -21,49 +51,8 @@ class TimedLive(LiveAligner):
         self._bench_batches: list = []  # (first time_usec, last time_usec, t_done, thread CPU s)
         self._bench_last_us = None  # the latest HIGHRES_IMU time_usec that arrived
         self._bench_fed_us = None  # ... and that the estimator has used
-        self._bench_session = None
         self._bench_feed_cpu = 0.0  # thread CPU seconds inside Session.feed (the estimator thread)
-        super().__init__(*a, **k)
-
-    def _on_message(self, t_arr, msg):
-        if msg.get_type() == "HIGHRES_IMU":
-            self._bench_last_us = msg.time_usec
-            if self._bench_record:
-                self._bench_arrivals.append((msg.time_usec, t_arr))
-        super()._on_message(t_arr, msg)
-
-    def _on_frames(self, name, sysid, compid, times, rec, frames):
-        # (a block that goes message by message is recorded in _on_message)
-        done = super()._on_frames(name, sysid, compid, times, rec, frames)
-        if done and name == "HIGHRES_IMU":
-            us = rec["time_usec"].tolist()
-            self._bench_last_us = us[-1]
-            if self._bench_record:
-                self._bench_arrivals.extend(zip(us, times))
-        return done
-
-    @property
-    def session(self):
-        return self._bench_session
-
-    @session.setter
-    def session(self, s):
-        if s is not None:
-            orig, rec = s.feed, self._bench_batches
-
-            def feed(batch):
-                c0 = time.thread_time()
-                doc = orig(batch)
-                cpu = time.thread_time() - c0
-                self._bench_feed_cpu += cpu
-                if len(batch):
-                    u1 = int(round(batch.t[-1] * 1e6))
-                    rec.append((int(round(batch.t[0] * 1e6)), u1, time.monotonic(), cpu))
-                    self._bench_fed_us = u1
-                return doc
-
-            s.feed = feed
-        self._bench_session = s
+        super().__init__(*a, observer=_Timing(self), **k)
 
     def latencies(self, warmup_s=1.0):
         """Arrival -> estimator latencies (s) of the fed samples after the warm-up,
