@@ -656,7 +656,7 @@ def build_parser() -> argparse.ArgumentParser:
     _noise_parser(sub)
     m = sub.add_parser("sim", help="the emulated vehicle: stream a scenario over a link, or write it as a tlog "
                                    "(aligner sim --help)", add_help=False)
-    m.add_argument("sim_args", nargs=argparse.REMAINDER)  # (main() hands these to sim.vehicle)
+    m.add_argument("sim_args", nargs=argparse.REMAINDER)  # (main() hands these to sim.vehicle_cli)
     d = sub.add_parser("demo", help="the emulated vehicle and the live aligner together, with the dashboard",
                        epilog="examples:\n  aligner demo\n  aligner demo --scenario mems --speed 20 --headless\n"
                               "  aligner demo --offline --scenario paper\n\n" + help_epilog(),
@@ -711,7 +711,7 @@ def cmd_list(args) -> int:
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["sim"]:  # the emulated vehicle parses its own options
-        from sim.vehicle import main as sim_main
+        from sim.vehicle_cli import main as sim_main
 
         return sim_main(argv[1:])
     global _HELP_NAMES

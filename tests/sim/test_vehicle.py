@@ -26,7 +26,8 @@ from drivers.links import MavLink, mavlink2 as mv  # noqa: E402
 from drivers.logs import read_log  # noqa: E402
 from drivers.request import request_data_stream, request_stream, set_message_interval  # noqa: E402
 from sim.scenario import simulate  # noqa: E402
-from sim.vehicle import Vehicle, VehicleOptions, build_parser, imu_message, main, write_log  # noqa: E402
+from sim.vehicle import Vehicle, VehicleOptions, imu_message, write_log  # noqa: E402
+from sim.vehicle_cli import build_parser, main  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -650,7 +651,7 @@ def test_sigint_stops_cleanly():
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", port))
     rx.settimeout(10.0)
-    code = ("import sys; from sim.vehicle import main; "
+    code = ("import sys; from sim.vehicle_cli import main; "
             f"sys.exit(main(['--connect', 'udpout:127.0.0.1:{port}', '--scenario', 'paper', '--speed', '5']))")
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
