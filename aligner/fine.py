@@ -155,6 +155,30 @@ class AlignConfig:
             raise BadInputError(f"coarse_s must be positive, got {self.coarse_s}")
 
 
+@dataclass(frozen=True)
+class RunConstants:
+    """What a pass's filter steps use and that does not change between calls
+    (:meth:`Aligner._run_constants`): noise densities, measurement matrices and noises."""
+
+    Qc: np.ndarray  # (12, 12) continuous noise densities [n_a, n_g, w_ba, w_bg] (errormodel.G_matrix's order)
+    tau_a: float | None  # s, accelerometer-bias correlation time (None: random constants)
+    tau_g: float | None  # s, gyro-bias correlation time
+    R_pos: np.ndarray  # (3, 3) known-position noise, [l, L, h]
+    R_v: np.ndarray  # (3, 3) zero-velocity noise
+    n: int  # states: 15, or 18 with the reference attitude's own error
+    H_v: np.ndarray  # (3, n) zero velocity
+    H_r: np.ndarray  # (3, n) known position
+    H_e: np.ndarray  # (3, n) reference attitude
+    R_e: np.ndarray  # (3, 3) its numerical floor (the reference's error is a state)
+    R_ref6: np.ndarray | None  # (3, 3) the reference's noise for the 6-state filter (no state for it)
+    C_ref: np.ndarray | None  # reference attitude, body to NED
+    w_ie: np.ndarray  # (3,) Earth rate in n
+    g_n: np.ndarray  # (3,) gravity in n, [0, 0, g]
+    site_r: np.ndarray  # (3,) the site, [l, L, h]
+    zeros_n: np.ndarray  # (n,) the closed-loop prior state (kalman.correct does not write into it)
+    mstack: dict  # measurement set -> stacked (H, R, ...): filled as the sets occur (mutable by design)
+
+
 @dataclass
 class _Pass:
     """State of one pass of the fine filter over the stored intervals."""
@@ -930,7 +954,7 @@ class Aligner:
         return None
 
     # one pass over intervals ------------------------------------------------
-    def _run_constants(self, zs: float) -> tuple:
+    def _run_constants(self, zs: float) -> RunConstants:
         """What a pass's filter steps use and that does not change between calls (noise
         densities, measurement matrices and noises, the stacked measurement sets): made
         once per ZUPT noise ``zs`` instead of at every call (a live feed calls ten times a
@@ -968,7 +992,8 @@ class Aligner:
         g_n = np.array([0.0, 0.0, site.g])
         zeros_n = np.zeros(n)  # the closed-loop prior state (correct() does not write into it)
         mstack: dict = {}  # measurement set -> (H, R, H6, R6): the same at every rest step without mag/reference
-        out = (Qc, tau_a, tau_g, R_pos, R_v, n, H_v, H_r, H_e, R_e, R_ref6, C_ref, w_ie, g_n, site.r, zeros_n, mstack)
+        out = RunConstants(Qc=Qc, tau_a=tau_a, tau_g=tau_g, R_pos=R_pos, R_v=R_v, n=n, H_v=H_v, H_r=H_r, H_e=H_e, R_e=R_e,
+                           R_ref6=R_ref6, C_ref=C_ref, w_ie=w_ie, g_n=g_n, site_r=site.r, zeros_n=zeros_n, mstack=mstack)
         self._run_const = (zs, out)
         return out
 
@@ -980,8 +1005,10 @@ class Aligner:
             zs = max(self.config.zupt_sigma, self._base_velocity)
         else:
             zs = max(self.config.zupt_sigma, self._disturbance * float(np.mean(iv.T)) if len(iv) else 0.0)
+        rc = self._run_constants(zs)
         (Qc, tau_a, tau_g, R_pos, R_v, n, H_v, H_r, H_e, R_e, R_ref6, C_ref, w_ie, g_n, site_r, zeros_n,
-         mstack) = self._run_constants(zs)
+         mstack) = (rc.Qc, rc.tau_a, rc.tau_g, rc.R_pos, rc.R_v, rc.n, rc.H_v, rc.H_r, rc.H_e, rc.R_e, rc.R_ref6,
+                    rc.C_ref, rc.w_ie, rc.g_n, rc.site_r, rc.zeros_n, rc.mstack)
         # proposed: the 15-state audit (p.P) and the 6-state filter (p.P6) are two filters
         # on the same measurements; within a call they are stepped as one block-diagonal
         # covariance (one prediction and one correction a step instead of two each; the
