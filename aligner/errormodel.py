@@ -42,6 +42,15 @@ __all__ = [
     "BA",
     "BG",
     "N_STATES",
+    "REF",
+    "N_STATES_REF",
+    "BIAS",
+    "ATT_BIAS",
+    "NAV6",
+    "REP_EPS",
+    "REP_BA",
+    "REP_BG",
+    "N_REPORT",
     "N_NOISES",
     "NA",
     "NG",
@@ -66,6 +75,19 @@ EPS = slice(6, 9)  #: attitude error eps_n, rad, C^ = (I - [eps x]) C
 BA = slice(9, 12)  #: uncompensated accelerometer bias db_a = b_a - b^_a, body, m/s^2
 BG = slice(12, 15)  #: uncompensated gyro bias db_g = b_g - b^_g, body, rad/s
 N_STATES = 15
+
+#: with a reference attitude, its own constant error ``delta`` (``C_ref = exp(-[delta x]) C``)
+REF = slice(15, 18)
+N_STATES_REF = 18
+BIAS = slice(9, 15)  #: ``[db_a, db_g]``
+ATT_BIAS = slice(6, 15)  #: ``[eps, db_a, db_g]``, the part an alignment reports
+NAV6 = slice(3, 9)  #: ``[dv, eps]``, the part that is eq. 25's state (``DV6``, ``EPS6``)
+
+# --- the reported 9-vector [eps, b^_a - b_a, b^_g - b_g] (observability.Estimate.P) ---------
+REP_EPS = slice(0, 3)
+REP_BA = slice(3, 6)
+REP_BG = slice(6, 9)
+N_REPORT = 9
 
 # --- noise vector w = [n_a, n_g, w_ba, w_bg] of G_matrix -----------------------------
 NA = slice(0, 3)  #: accelerometer white noise, body, m/s^2 (PSD in (m/s^2)^2/Hz)

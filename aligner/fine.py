@@ -768,14 +768,14 @@ class Aligner:
     @property
     def _n_states(self) -> int:
         """15, plus 3 for the reference attitude's own (constant) error when one is given."""
-        return 18 if self.aiding.reference_rpy is not None else 15
+        return em.N_STATES_REF if self.aiding.reference_rpy is not None else em.N_STATES
 
     def _prior_cov(self) -> np.ndarray:
         sig = self._prior()
         P = np.diag(sig**2)
-        if self._n_states == 18:
+        if self._n_states == em.N_STATES_REF:
             C_ref = euler_to_dcm(*self.aiding.reference_rpy)
-            P[15:18, 15:18] = _euler_cov_to_eps(C_ref, np.asarray(self.aiding.reference_sigma, float))
+            P[em.REF, em.REF] = _euler_cov_to_eps(C_ref, np.asarray(self.aiding.reference_sigma, float))
         return P
 
     def _prior(self) -> np.ndarray:
@@ -795,7 +795,7 @@ class Aligner:
                 [s.gyro_bias_sigma] * 3,
             ]
         )
-        if self._n_states == 18:
+        if self._n_states == em.N_STATES_REF:
             C_ref = euler_to_dcm(*self.aiding.reference_rpy)
             cov = _euler_cov_to_eps(C_ref, np.asarray(self.aiding.reference_sigma, float))
             out = np.concatenate([out, np.sqrt(np.diag(cov))])
@@ -856,16 +856,16 @@ class Aligner:
         p.C_lin = C0.copy()
         if self.aiding.reference_rpy is not None:
             p.C_ref = euler_to_dcm(*self.aiding.reference_rpy)
-            if self._n_states == 18 and np.allclose(C0, p.C_ref, rtol=0.0, atol=1e-12):
+            if self._n_states == em.N_STATES_REF and np.allclose(C0, p.C_ref, rtol=0.0, atol=1e-12):
                 # a pass that starts at the reference attitude starts with its error: one
                 # error, not two independent ones (the attitude's prior and the reference
                 # state's would count the reference twice: attitude sigma 0.968 of the
                 # reference's on `paper`)
-                P[6:9, 6:9] = P[15:18, 15:18]
-                P[6:9, 15:18] = P[15:18, 15:18]
-                P[15:18, 6:9] = P[15:18, 15:18]
+                P[em.EPS, em.EPS] = P[em.REF, em.REF]
+                P[em.EPS, em.REF] = P[em.REF, em.REF]
+                P[em.REF, em.EPS] = P[em.REF, em.REF]
         if self.config.method == "proposed":
-            p.P6 = P[3:9, 3:9].copy()
+            p.P6 = P[em.NAV6, em.NAV6].copy()
         p.ref_valid = self.aiding.reference_rpy is not None
         return p
 
@@ -975,16 +975,16 @@ class Aligner:
         R_v = np.eye(3) * zs**2
         n = self._n_states
         H_v = np.zeros((3, n))
-        H_v[:, 3:6] = np.eye(3)
+        H_v[:, em.DV] = np.eye(3)
         H_r = np.zeros((3, n))
-        H_r[:, 0:3] = np.eye(3)
+        H_r[:, em.DR] = np.eye(3)
         # the reference attitude's error is one constant, not fresh noise at each update:
         # it is a state of its own (C_ref = exp(-[delta x]) C_true), so repeated updates
         # learn the gyro drift between them but never beat the reference's own sigma
         H_e = np.zeros((3, n))
-        H_e[:, 6:9] = np.eye(3)
-        if n == 18:
-            H_e[:, 15:18] = -np.eye(3)
+        H_e[:, em.EPS] = np.eye(3)
+        if n == em.N_STATES_REF:
+            H_e[:, em.REF] = -np.eye(3)
         R_e = np.eye(3) * (1e-9) ** 2  # numerical floor only
         R_ref6 = _euler_cov_to_eps(euler_to_dcm(*a.reference_rpy), np.asarray(a.reference_sigma, float)) if a.reference_rpy is not None else None
         C_ref = euler_to_dcm(*a.reference_rpy) if a.reference_rpy is not None else None
@@ -1061,7 +1061,7 @@ class Aligner:
                 Phi, Qd = em.discretize(F, G @ Qc @ G.T, T)
                 if thin > 1.0:
                     Qd = Qd * thin
-                if n == 18:
+                if n == em.N_STATES_REF:
                     Phi, Qd = _augment(Phi, Qd, 3)
                 p.cache_key, p.cache_val = key, (Phi, Qd, C_lin.copy(), C_lin)
             p.nav = nav_step(p.nav, phi, dvb, T, g=g)
@@ -1166,7 +1166,7 @@ class Aligner:
                     r0 += r_.shape[0]
                 H = np.vstack(Hs)
                 R = _blockdiag(Rs)
-                H6 = H[:m6, 3:9]
+                H6 = H[:m6, em.NAV6]
                 keep6 = np.flatnonzero(np.any(H6 != 0, axis=1))
                 R6k = _blockdiag(Rs6)[np.ix_(keep6, keep6)]
                 # proposed: the audit's rows, then the 6-state filter's (eq. 25: the dv
@@ -1188,8 +1188,8 @@ class Aligner:
                 _add_nis_parts(p.nis_aid, groups, corr.parts, t_end)
                 if len(keep6):
                     x6 = x[n:]
-                    p.nav.v_n = p.nav.v_n - x6[0:3]
-                    p.nav.C_b_n = rot3(x6[3:6]) @ p.nav.C_b_n
+                    p.nav.v_n = p.nav.v_n - x6[em.DV6]
+                    p.nav.C_b_n = rot3(x6[em.EPS6]) @ p.nav.C_b_n
                 p.nav.r = site_r.copy()
                 continue
             x0 = zeros_n if p.x is None else p.x
@@ -1326,7 +1326,7 @@ class Aligner:
         # attitude error zero-mean with the gyro noise of its duration
         prior = self._prior()
         arw2 = s.effective_arw(self.rate) ** 2
-        N += np.diag(np.concatenate([1.0 / np.concatenate([prior[9:15], prior[6:9]]) ** 2,
+        N += np.diag(np.concatenate([1.0 / np.concatenate([prior[em.BIAS], prior[em.EPS]]) ** 2,
                                      np.repeat(1.0 / np.maximum(arw2 * dur, 1e-30), 3)]))
         x = np.linalg.solve(N, r)
         # covariance of (eps at the end, b_a, b_g); as the filter's error [eps, b - b^,
@@ -1373,7 +1373,7 @@ class Aligner:
         y = np.array([float(wrap_pi(yaw - psi_m))])
         d = C[0, 0] ** 2 + C[1, 0] ** 2
         H = np.zeros((1, self._n_states))
-        H[0, 6:9] = [C[2, 0] * C[0, 0] / d, C[2, 0] * C[1, 0] / d, -1.0]
+        H[0, em.EPS] = [C[2, 0] * C[0, 0] / d, C[2, 0] * C[1, 0] / d, -1.0]
         bh = np.linalg.norm((euler_to_dcm(roll, pitch, 0.0) @ m)[:2])
         white = self.sensor.mag_noise / np.sqrt(max(n, 1)) / max(bh, 1e-9)
         # one update a second with the white noise of that interval's mean; the
@@ -1382,13 +1382,13 @@ class Aligner:
         return y, H, np.array([[max(white, self._mag_update_sigma) ** 2]])
 
     def _feedback(self, p: _Pass, x):
-        p.nav.r = p.nav.r - x[0:3]
-        p.nav.v_n = p.nav.v_n - x[3:6]
-        p.nav.C_b_n = rot3(x[6:9]) @ p.nav.C_b_n
-        p.b_a = p.b_a + x[9:12]
-        p.b_g = p.b_g + x[12:15]
-        if len(x) == 18:
-            p.C_ref = rot3(x[15:18]) @ p.C_ref
+        p.nav.r = p.nav.r - x[em.DR]
+        p.nav.v_n = p.nav.v_n - x[em.DV]
+        p.nav.C_b_n = rot3(x[em.EPS]) @ p.nav.C_b_n
+        p.b_a = p.b_a + x[em.BA]
+        p.b_g = p.b_g + x[em.BG]
+        if len(x) == em.N_STATES_REF:
+            p.C_ref = rot3(x[em.REF]) @ p.C_ref
 
     # ------------------------------------------------------------------ output
     def _all_intervals(self):
@@ -1483,9 +1483,9 @@ class Aligner:
         elif self.config.method == "proposed" and p.ls_solution is not None:
             C_est, cov = p.ls_solution
             P = p.P.copy()
-            P[6:15, :] = 0.0
-            P[:, 6:15] = 0.0
-            P[6:15, 6:15] = cov
+            P[em.ATT_BIAS, :] = 0.0
+            P[:, em.ATT_BIAS] = 0.0
+            P[em.ATT_BIAS, em.ATT_BIAS] = cov
         args = dict(
             C_b_n=C_est,
             b_a=b_a,
@@ -1581,23 +1581,23 @@ class Aligner:
         Ja = C.T @ skew(g_n)  # filter convention db = b - b^ = C^T [g x] eps - n
         Jg = -C.T @ skew(w_ie)
         J = np.vstack([np.eye(3), Ja, Jg])  # [eps; db_a; db_g] = J eps + noise
-        Pe = p.P[6:9, 6:9]
+        Pe = p.P[em.EPS, em.EPS]
         Pb = J @ Pe @ J.T
         # the variance of a time-weighted mean: density^2 sum(T_k thin_k) / T^2 (1 / T when
         # every interval held its samples)
         T = p.sum_T * p.sum_T / max(p.sum_Tthin, p.sum_T)
         arw2 = s.effective_arw(self.rate) ** 2
-        Pb[3:6, 3:6] += np.eye(3) * s.effective_vrw(self.rate) ** 2 / T
-        Pb[6:9, 6:9] += np.eye(3) * arw2 / T
+        Pb[em.REP_BA, em.REP_BA] += np.eye(3) * s.effective_vrw(self.rate) ** 2 / T
+        Pb[em.REP_BG, em.REP_BG] += np.eye(3) * arw2 / T
         # a thinned stream's noisier means turn the heading too (through the east gyro's
         # mean, over W cos L), beyond what the audit's gyrocompassing carries
         extra = arw2 * (1.0 / T - 1.0 / p.sum_T)
         if extra > 0.0 and abs(np.cos(self.site.lat)) > 1e-3:
             Pb[2, 2] += extra / (earth.OMEGA_E * np.cos(self.site.lat)) ** 2
         P = p.P.copy()
-        P[6:15, :] = 0.0
-        P[:, 6:15] = 0.0
-        P[6:15, 6:15] = Pb
+        P[em.ATT_BIAS, :] = 0.0
+        P[:, em.ATT_BIAS] = 0.0
+        P[em.ATT_BIAS, em.ATT_BIAS] = Pb
         return P
 
     #: s, the least length of the block means whose spread gives a bias sigma's floor
@@ -1843,7 +1843,7 @@ class Aligner:
         open-loop pass."""
         if p.x is None:
             return p.nav.C_b_n, p.b_a, p.b_g
-        return rot3(p.x[6:9]) @ p.nav.C_b_n, p.b_a + p.x[9:12], p.b_g + p.x[12:15]
+        return rot3(p.x[em.EPS]) @ p.nav.C_b_n, p.b_a + p.x[em.BA], p.b_g + p.x[em.BG]
 
     def _gravity_sigma(self) -> float:
         if self.config.gravity_sigma is not None:
@@ -1883,7 +1883,7 @@ class Aligner:
                 # instead would count the data twice.
                 p2 = self._new_pass(C0, b_a_tot, b_g_tot)
                 p2.x = np.zeros(self._n_states)
-                p2.x[9:15] = -np.concatenate([b_a_tot, b_g_tot])  # prior mean of b - b_nominal
+                p2.x[em.BIAS] = -np.concatenate([b_a_tot, b_g_tot])  # prior mean of b - b_nominal
                 p2.C_traj = traj
                 self._run(p2, iv, rest)
                 moved = np.inf if C_start is None else np.linalg.norm(attitude_error(C0, C_start))
@@ -1929,7 +1929,7 @@ class Aligner:
         if C_gyro is None or cov_gyro is None:
             return None
         J = euler_jacobian(C_gyro)
-        s_g = float(np.sqrt(max((J @ np.asarray(cov_gyro)[0:3, 0:3] @ J.T)[2, 2], 0.0)))
+        s_g = float(np.sqrt(max((J @ np.asarray(cov_gyro)[em.REP_EPS, em.REP_EPS] @ J.T)[2, 2], 0.0)))
         if not s_g < self.AGREEMENT_MAX_SIGMA:
             return None
         d = float(wrap_pi(dcm_to_euler(p2.nav.C_b_n)[2] - dcm_to_euler(C_gyro)[2]))

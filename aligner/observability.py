@@ -62,6 +62,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from . import errormodel as em
 from . import units as u
 from .attitude import attitude_error, dcm_to_euler, euler_to_dcm, rotvec_to_dcm, skew
 from .coarse import MAX_HEADING_SIGMA
@@ -116,8 +117,8 @@ def unobservable_basis(P, prior):
     V : (9, k) orthonormal columns, prior-normalized coordinates
     lam : (9,) eigenvalues of J, ascending
     """
-    D = _safe_scale(prior[6:15])
-    Pt = np.asarray(P, dtype=float)[6:15, 6:15] / np.outer(D, D)
+    D = _safe_scale(prior[em.ATT_BIAS])
+    Pt = np.asarray(P, dtype=float)[em.ATT_BIAS, em.ATT_BIAS] / np.outer(D, D)
     mu, W = np.linalg.eigh(0.5 * (Pt + Pt.T))
     lam = 1.0 / np.maximum(mu, EIG_FLOOR) - 1.0  # information the data added (the prior is I)
     order = np.argsort(lam, kind="stable")
@@ -245,8 +246,8 @@ def _magnetic_heading_report(C_f, C_rep, Prep, Pn, mag_sigma, mag_tilt, w_ie_n=N
     M = Ji @ T @ J  # eps -> eps with the heading carried by the tilt
     G = C_new.T @ skew(w_ie_n) if w_ie_n is not None else np.zeros((3, 3))
     A = np.eye(9)
-    A[0:3, 0:3] = M
-    A[6:9, 0:3] = G @ (M - np.eye(3))
+    A[em.REP_EPS, em.REP_EPS] = M
+    A[em.REP_BG, em.REP_EPS] = G @ (M - np.eye(3))
     v = _yaw_direction(C_new, Ji, w_ie_n)  # a yaw error of one radian, in eps and in the gyro biases
     P = A @ Prep @ A.T + mag_sigma**2 * np.outer(v, v)
     Q = A @ Pn @ A.T
@@ -277,8 +278,8 @@ def _yaw_direction(C, Ji, w_ie_n):
     C^T [w_ie x]``, zero without ``w_ie_n``)."""
     G = C.T @ skew(w_ie_n) if w_ie_n is not None else np.zeros((3, 3))
     v = np.zeros(9)
-    v[0:3] = Ji[:, 2]
-    v[6:9] = G @ Ji[:, 2]
+    v[em.REP_EPS] = Ji[:, 2]
+    v[em.REP_BG] = G @ Ji[:, 2]
     return v
 
 
@@ -355,7 +356,7 @@ def _gyrocompass_heading(C_rep, omega_b, Prep, sigma_g, w_ie_n):
     b_g, u, v, kk = terms(C)
     # the density about the new report: on the whole circle, or +-12 Laplace sigmas
     t = np.zeros(9)
-    t[2], t[6:9] = 1.0, -wc * v  # the tangent, d e / d delta at 0
+    t[2], t[em.REP_BG] = 1.0, -wc * v  # the tangent, d e / d delta at 0
     V_lin = 1.0 / (wc * wc * kk[3])  # what a linear mapping of the prior gives
     curv = wc * kk[0] + wc * wc * kk[3]  # -d^2 log p / d delta^2 at the mode
     span = np.pi if curv <= 0 else min(np.pi, 12.0 / np.sqrt(curv))
@@ -368,7 +369,7 @@ def _gyrocompass_heading(C_rep, omega_b, Prep, sigma_g, w_ie_n):
     P, M = _with_heading_moments(Prep, V_lin, wc, u, v, E)
     # each body gyro axis's variance from the bend alone, W cos L (1 - cos delta) along
     # north: one-signed and quadratic in a prior-limited heading
-    bend = wc * wc * E[3] * u * u / np.maximum(np.diag(P)[6:9], 1e-300)
+    bend = wc * wc * E[3] * u * u / np.maximum(np.diag(P)[em.REP_BG], 1e-300)
     return C, b_g, P, float(np.sqrt(M[2, 2])), bend
 
 
@@ -380,8 +381,8 @@ def _with_heading_moments(Prep, V_lin, wc, u, v, E):
     Edd, Edp, Edq, Epp, Eqq, Epq = E
     M = np.zeros((9, 9))
     M[2, 2] = Edd
-    M[2, 6:9] = M[6:9, 2] = -wc * (Edp * u + Edq * v)
-    M[6:9, 6:9] = wc * wc * (Epp * np.outer(u, u) + Eqq * np.outer(v, v) + Epq * (np.outer(u, v) + np.outer(v, u)))
+    M[2, em.REP_BG] = M[em.REP_BG, 2] = -wc * (Edp * u + Edq * v)
+    M[em.REP_BG, em.REP_BG] = wc * wc * (Epp * np.outer(u, u) + Eqq * np.outer(v, v) + Epq * (np.outer(u, v) + np.outer(v, u)))
     # take out all that Prep ties to the heading (its Schur complement stays >= 0), give
     # back the heading's share that is not the prior's tangent (noise, sway) along the
     # same regression, and add the moments
@@ -431,11 +432,11 @@ def _unknown_heading(C_rep, b_g, Prep, w_ie_n):
     r = Prep[:, 2] / P22 if P22 > 0 else np.zeros(9)
     M = np.zeros((9, 9))
     M[2, 2] = np.pi**2 / 3.0
-    M[2, 6:9] = M[6:9, 2] = -wc * v
-    M[6:9, 6:9] = 0.5 * wc * wc * (np.outer(u, u) + np.outer(v, v))
+    M[2, em.REP_BG] = M[em.REP_BG, 2] = -wc * v
+    M[em.REP_BG, em.REP_BG] = 0.5 * wc * wc * (np.outer(u, u) + np.outer(v, v))
     P = Prep - P22 * np.outer(r, r) + M
     P = 0.5 * (P + P.T)
-    share = np.diag(M)[6:9] / np.maximum(np.diag(P)[6:9], 1e-300)
+    share = np.diag(M)[em.REP_BG] / np.maximum(np.diag(P)[em.REP_BG], 1e-300)
     omega_b = c - ws * d
     circle = {"center": c, "radius": wc, "normal": d.copy(), "mean_rate": omega_b}
     return P, c, share, circle
@@ -524,14 +525,14 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     covariance are not finite (the session turns it into status ``failed``); for
     finite inputs, however singular, the report's numbers are finite (a heading it
     cannot give is ``None`` with an infinite sigma)."""
-    if not _finite(C_b_n, b_a, b_g, np.asarray(P, dtype=float)[6:15, 6:15]):
+    if not _finite(C_b_n, b_a, b_g, np.asarray(P, dtype=float)[em.ATT_BIAS, em.ATT_BIAS]):
         raise NumericalError("the fine filter's attitude, biases or covariance are not finite numbers")
-    D = _safe_scale(prior[6:15])
+    D = _safe_scale(prior[em.ATT_BIAS])
     V, lam = unobservable_basis(P, prior)
     # directions that trade attitude against bias: projected; pure-attitude ones stay
     Vp = trading_directions(V)
     b = np.concatenate([b_a, b_g])
-    P9 = np.asarray(P, dtype=float)[6:15, 6:15]
+    P9 = np.asarray(P, dtype=float)[em.ATT_BIAS, em.ATT_BIAS]
     Pt = P9 / np.outer(D, D)
     C_rep = C_b_n
     b_rep = b.copy()
@@ -542,7 +543,7 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
         Minv = np.linalg.pinv(Vb.T @ Vb, rcond=PINV_RCOND, hermitian=True)  # diag(1 / s^2), s^2 > TRADING_SHARE
         alpha = -Minv @ Vb.T @ (b / D[3:])
         delta = D * (Vp @ alpha)
-        C_rep = rotvec_to_dcm(delta[0:3]) @ C_b_n
+        C_rep = rotvec_to_dcm(delta[em.REP_EPS]) @ C_b_n
         b_rep = b + delta[3:]
         E = np.zeros((6, 9))
         E[:, 3:] = np.eye(6)
@@ -554,7 +555,7 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     Pn = Pn * np.outer(D, D)
     # gravity uncertainty is indistinguishable from a vertical accelerometer bias
     C_n_b = C_rep.T
-    Prep[3:6, 3:6] += C_n_b @ np.diag([0.0, 0.0, gravity_sigma**2]) @ C_n_b.T
+    Prep[em.REP_BA, em.REP_BA] += C_n_b @ np.diag([0.0, 0.0, gravity_sigma**2]) @ C_n_b.T
     Prep = 0.5 * (Prep + Prep.T)
     # the filter's bias error is b - b^ (eq. 16); the report's is b^ - b like the
     # attitude's (C^ = (I - [eps x]) C): every component "estimate minus truth"
@@ -567,8 +568,8 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     elif mag_sigma is not None and coarse.heading_source == "gyrocompass":
         Prep = _compass_share(C_rep, Prep, mag_sigma, float(coarse.sigma[2]), w_ie_n)
     J = euler_jacobian(C_rep)
-    Pe = J @ Prep[0:3, 0:3] @ J.T
-    Pen = J @ Pn[0:3, 0:3] @ J.T
+    Pe = J @ Prep[em.REP_EPS, em.REP_EPS] @ J.T
+    Pen = J @ Pn[em.REP_EPS, em.REP_EPS] @ J.T
     frac = np.diag(Pen) / np.maximum(np.diag(Pe), 1e-300)
     att_obs = [bool(frac[i] < 0.5) for i in range(3)]
     heading_source = coarse.heading_source
@@ -582,7 +583,7 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
         # the mean reading is itself uncertain by the gyro noise over the rest: the
         # density weighs every heading by the prior and that noise together (the reading
         # minus Earth rate at that heading is the bias plus the noise)
-        sig_g = _safe_scale(prior[12:15])
+        sig_g = _safe_scale(prior[em.BG])
         if rate_noise is not None:
             sig_g = np.sqrt(sig_g**2 + np.asarray(rate_noise, dtype=float) ** 2)
         C_rep, b_g_new, Prep, sig_h, bend = _gyrocompass_heading(C_rep, omega_b, Prep, sig_g,
@@ -591,7 +592,7 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
         tied[3:] = _heading_tied_axes(C_rep, sig_h)
         b_rep = np.concatenate([b_rep[:3], b_g_new])
         J = euler_jacobian(C_rep)
-        Pe = J @ Prep[0:3, 0:3] @ J.T
+        Pe = J @ Prep[em.REP_EPS, em.REP_EPS] @ J.T
     esig = np.sqrt(np.maximum(np.diag(Pe), 0.0))
     if heading_source == "gyrocompass" and not esig[2] <= MAX_HEADING_SIGMA:
         warnings.append(
@@ -613,7 +614,7 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
         # filter was linearized at)
         along[3:] = 0.0
         J = euler_jacobian(C_rep)
-        Pe = J @ Prep[0:3, 0:3] @ J.T
+        Pe = J @ Prep[em.REP_EPS, em.REP_EPS] @ J.T
         esig = np.sqrt(np.maximum(np.diag(Pe), 0.0))
     roll, pitch, yaw = (float(x) for x in dcm_to_euler(C_rep))
     if heading_source == "none":
@@ -623,7 +624,7 @@ def report(*, C_b_n, b_a, b_g, P, prior, coarse, gravity_sigma, mag_sigma, metho
     else:
         yaw_out = yaw
     bsig = np.sqrt(np.maximum(np.diag(Prep)[3:], 0.0))
-    bprior = np.asarray(prior[9:15], dtype=float)
+    bprior = np.asarray(prior[em.BIAS], dtype=float)
     axes = []
     for i in range(6):
         obs = bool(bsig[i] < OBSERVABLE_RATIO * bprior[i] and along[i] < ALONG_UNOBSERVABLE and bent[i] < 0.5
