@@ -47,6 +47,9 @@ from .coarse import CoarseResult, coarse_align, mean_standard_error
 from .errors import AlignerError, BadInputError, HeadingUnavailableWarning, NoDataError
 from .imu import ImuBatch, validate
 from .motion import RestDetector
+from .multiposition import RestModel, joint_solve, multiposition_means
+from .conventional import feedback, transition
+from .proposed import add_interval, means_cov, pass_means, transition6
 from .observability import OBSERVABLE_RATIO, AxisReport, Estimate, euler_jacobian, report
 from .sensor import SensorModel
 from .swayfree import SwayMeans, base_velocity_sigma, carried, rest_rate
@@ -845,8 +848,8 @@ class Aligner:
                 for k in range(len(ci)):
                     p.sway.add(float(ci.T[k]), ci.alpha[k] + ci.beta[k], ci.dv_sum[k] + ci.dv_rot[k])
             g_n = np.array([0.0, 0.0, self.site.g])
-            p.b_a, p.b_g = self._proposed_means(p, g_n, earth.omega_ie_n(self.site.lat),
-                                                euler_to_dcm(*self.aiding.reference_rpy) if self.aiding.reference_rpy is not None else None)
+            p.b_a, p.b_g = pass_means(p, g_n, earth.omega_ie_n(self.site.lat),
+                                      euler_to_dcm(*self.aiding.reference_rpy) if self.aiding.reference_rpy is not None else None)
         self._fine_step()
 
     def _new_pass(self, C0, b_a0, b_g0) -> _Pass:
@@ -1024,7 +1027,7 @@ class Aligner:
             if conv:
                 b_a, b_g = p.b_a, p.b_g
             else:
-                b_a, b_g = p.fixed_U if p.fixed_U is not None else self._proposed_means(p, g_n, w_ie, C_ref)
+                b_a, b_g = p.fixed_U if p.fixed_U is not None else pass_means(p, g_n, w_ie, C_ref)
                 p.b_a, p.b_g = b_a, b_g
             phi, dvb = compensate_rows(T, ab, cc, dd, st, sh, b_a, b_g)
             C_prev = p.nav.C_b_n
@@ -1056,13 +1059,7 @@ class Aligner:
                 Phi, Qd = p.cache_val[0], p.cache_val[1]
             else:
                 f_lin = f_b if moving else C_lin.T @ np.array([0.0, 0.0, -site.g])
-                F = em.F_matrix(p.nav.r, p.nav.v_n, C_lin, f_lin, g=g, accel_tau=tau_a, gyro_tau=tau_g)
-                G = em.G_matrix(C_lin)
-                Phi, Qd = em.discretize(F, G @ Qc @ G.T, T)
-                if thin > 1.0:
-                    Qd = Qd * thin
-                if n == em.N_STATES_REF:
-                    Phi, Qd = _augment(Phi, Qd, 3)
+                Phi, Qd = transition(p.nav.r, p.nav.v_n, C_lin, f_lin, g, tau_a, tau_g, Qc, T, thin, n)
                 p.cache_key, p.cache_val = key, (Phi, Qd, C_lin.copy(), C_lin)
             p.nav = nav_step(p.nav, phi, dvb, T, g=g)
             if moving and p.C_traj is None:
@@ -1077,11 +1074,7 @@ class Aligner:
                 if key is not None and p.cache6 is not None and p.cache6[0] == key and p.cache6[3] is p.cache_val:
                     PhiJ, QJ = p.cache6[1], p.cache6[2]
                 else:
-                    F6 = em.F6_matrix(p.nav.r, p.nav.v_n, C_lin, f_b, g=g)
-                    B6 = em.B6_matrix(C_lin)
-                    Phi6, Q6 = em.discretize(F6, B6 @ Qc[:6, :6] @ B6.T, T)
-                    if thin > 1.0:
-                        Q6 = Q6 * thin
+                    Phi6, Q6 = transition6(p.nav.r, p.nav.v_n, C_lin, f_b, g, Qc[:6, :6], T, thin)
                     PhiJ, QJ = _blockdiag([Phi, Phi6]), _blockdiag([Qd, Q6])
                     p.cache6 = (key, PhiJ, QJ, p.cache_val)
                 PJ = kalman.predict_cov(PJ, PhiJ, QJ)
@@ -1096,18 +1089,7 @@ class Aligner:
             if not conv and t_end > p.t_preloaded + 1e-9:
                 # eq. 24: this interval joins the running means (eq. 23 per sample,
                 # summed over the interval)
-                p.sum_f += iv.dv_sum[k]
-                p.sum_w += iv.alpha[k]
-                p.sum_T += T
-                p.sum_Tthin += T * thin
-                if C_ref is not None and p.ref_valid:
-                    p.T_ref += T
-                else:
-                    # C_n^b "from the current estimate": the rest segment's first
-                    # estimate (the linearization attitude). Using the attitude as the
-                    # 6-state filter corrects it would make the loop neutral: means and
-                    # attitude would agree at any tilt, and the tilt would wander.
-                    p.A += T * p.C_lin.T
+                add_interval(p, T, iv.dv_sum[k], iv.alpha[k], thin, C_ref is not None and p.ref_valid)
             # -------- measurements at rest
             ref = C_ref is not None and p.ref_valid
             mag = a.magnetometer and t_end - p.last_mag_t >= 1.0 - 1e-9 and np.all(np.isfinite(iv.mag[k]))
@@ -1199,151 +1181,28 @@ class Aligner:
             _add_nis_parts(p.nis_aid, groups, corr.parts, t_end)
             p.P = P
             if p.x is None:
-                self._feedback(p, x)
+                feedback(p, x)
             else:
                 p.x = x
         if joint:
             p.P, p.P6 = PJ[:n, :n].copy(), PJ[n:, n:].copy()
         p.k += len(iv)
         if not conv:
-            p.b_a, p.b_g = p.fixed_U if p.fixed_U is not None else self._proposed_means(p, g_n, w_ie, C_ref)
+            p.b_a, p.b_g = p.fixed_U if p.fixed_U is not None else pass_means(p, g_n, w_ie, C_ref)
 
-    def _proposed_means(self, p: _Pass, g_n, w_ie, C_ref):
-        """Eq. 23-24: bias means over the rest intervals, with ``C_n^b`` from the
-        reference (while valid) or from the current estimate through the recorded motion."""
-        if p.sum_T <= 0:
-            return p.b_a, p.b_g
-        if p.sway is not None and p.segments == 0 and p.sway.T > 0:
-            return p.sway.means(g_n)
-        Cn_b = p.A  # sum_j T_j C_j^T (read only)
-        if p.T_ref > 0:
-            Cn_b = Cn_b + p.T_ref * C_ref.T
-        b_a = (p.sum_f + Cn_b @ g_n) / p.sum_T
-        b_g = (p.sum_w - Cn_b @ w_ie) / p.sum_T
-        return b_a, b_g
+    def _rest_model(self, iv: Intervals) -> RestModel:
+        """What eq. 23's joint solve takes of this aligner, for the intervals ``iv``."""
+        s = self.sensor
+        return RestModel(lat=self.site.lat, g=self.site.g, vrw=s.effective_vrw(self.rate), arw=s.effective_arw(self.rate),
+                         prior=self._prior(), thin=self._thinning(iv))
 
     def _joint_solve(self, iv: Intervals, rest, C0, b_g, steps, tol=0.0, hold_still=False):
-        """Start attitude and biases from :meth:`_multiposition_means` iterated from
-        ``C0`` (Gauss-Newton on the attitude correction; it stops early once a step is
-        below ``tol`` rad). Also returns the last solve's covariance and end attitude."""
-        b_a = np.zeros(3)
-        cov = C_end = None
-        for _ in range(steps):
-            b_a, b_g, e, cov, C_end = self._multiposition_means(C0, iv, rest, b_g, hold_still)
-            C0 = rot3(e) @ C0
-            if np.linalg.norm(e) < tol:
-                break
-        return C0, b_a, b_g, cov, C_end
+        """:func:`aligner.multiposition.joint_solve` over the stored intervals."""
+        return joint_solve(C0, iv, rest, b_g, steps, self._rest_model(iv), tol=tol, hold_still=hold_still)
 
     def _multiposition_means(self, C0, iv: Intervals, rest, b_g, hold_still=False):
-        """Eq. 23 at every rest interval k along the trajectory ``C_k`` that starts at
-        ``C0`` and follows the recorded gyros, with the true attitude
-        ``exp([(e + d_k) x]) C_k``: ``b_a - C_k^T [g_n x] (e + d_k) = f~_k + C_k^T g_n`` and
-        ``b_g + C_k^T [w_ie x] (e + d_k) = w~_k - C_k^T w_ie``. ``d_k`` is the sum of one
-        attitude error per motion segment before k (``d_j``): the gyro noise that the
-        trajectory took through that motion, isotropic with variance ``ARW^2`` times its
-        duration (the trajectory is held through rest, where the truth does not move).
-        Weighted least squares over all intervals (weights T_k / noise density^2) with the
-        prior for ``(b_a, b_g, e, d_1..d_m)``: in two or more orientations the means of
-        eq. 24 and the attitude agree only at the truth. Without the ``d_j`` the second
-        orientation's tilt would be taken as known from the first's, and the horizontal
-        accelerometer biases as known to VRW/sqrt(T) (0.41 micro-g on `two-position`,
-        where the 10 s of the turn leave 4.6e-6 rad: 4.5 micro-g).
-
-        ``hold_still``: the trajectory is held also through the intervals of a flagged
-        motion that did not turn (the rest detector's 0.5-s windows flag up to a window on
-        either side of a motion: 2 s for the 1-s push of `bumped`); carried by the gyros
-        there it would take their noise for nothing. Not turning: the interval's rotation,
-        bias and Earth rate removed, within 5 sigma of the gyro noise (its norm over three
-        axes; a rate of about 3 deg/h over 0.2 s for a tactical gyro). Those intervals
-        stay out of the data.
-
-        Returns ``b_a``, ``b_g``, ``e``, the covariance of the errors of the biases and of
-        the attitude at the end (``e + sum d_j``), ordered ``[eps, b_a, b_g]``, and that
-        attitude (the trajectory's end corrected by ``e + sum d_j``)."""
-        w_ie = earth.omega_ie_n(self.site.lat)
-        g_n = np.array([0.0, 0.0, self.site.g])
-        s = self.sensor
-        rest = np.asarray(rest, dtype=bool)
-        idx = np.flatnonzero(rest)
-        # the trajectory held through rest (the true attitude is constant there) and
-        # carried by the gyros through motion
-        Cs = forward_trajectory(C0, iv, rest, b_g, self.site.lat)
-        hold = rest
-        if hold_still and not rest.all():
-            mv = np.flatnonzero(~rest)
-            turn = body_rotations(iv, b_g)[mv] - np.einsum("kji,j->ki", Cs[mv], w_ie) * iv.T[mv, None]
-            still = np.einsum("ki,ki->k", turn, turn) <= 25.0 * s.effective_arw(self.rate) ** 2 * iv.T[mv]
-            if still.any():
-                hold = rest.copy()
-                hold[mv[still]] = True
-                Cs = forward_trajectory(C0, iv, hold, b_g, self.site.lat)
-        Ct = np.transpose(Cs[idx], (0, 2, 1))  # C_k^T
-        T = iv.T[idx]
-        ya = iv.dv_sum[idx] / T[:, None] + Ct @ g_n
-        yg = iv.alpha[idx] / T[:, None] - Ct @ w_ie
-        Ja = -Ct @ skew(g_n)  # d(b_a eq.)/de
-        Jg = Ct @ skew(w_ie)
-        thin = self._thinning(iv)[idx]
-        wa = T / (s.effective_vrw(self.rate) ** 2 * thin)
-        wg = T / (s.effective_arw(self.rate) ** 2 * thin)
-        # motion segments: runs of intervals the trajectory is carried through; seg[k] of
-        # them start at or before interval k
-        moving = ~hold
-        starts = moving & ~np.concatenate([[False], moving[:-1]])
-        seg = np.cumsum(starts)
-        m = int(seg[-1]) if len(seg) else 0
-        dur = np.bincount(seg[moving] - 1, weights=iv.T[moving], minlength=m) if m else np.zeros(0)
-        nx = 9 + 3 * m
-        A = np.zeros((len(idx), 6, 9))  # over (b_a, b_g, the attitude error at interval k)
-        A[:, 0:3, 0:3] = np.eye(3)
-        A[:, 3:6, 3:6] = np.eye(3)
-        A[:, 0:3, 6:9] = Ja
-        A[:, 3:6, 6:9] = Jg
-        y = np.concatenate([ya, yg], axis=1)
-        Wt = np.concatenate([np.repeat(wa[:, None], 3, 1), np.repeat(wg[:, None], 3, 1)], axis=1)
-        # the attitude error at k is e + d_1 + ... + d_s (s motions before k): sum the normal
-        # equations per s, then spread them over (e, d_j) with suffix sums (group s adds to
-        # every pair of e and d_j, j <= s), so the cost grows with m^2 blocks, not n x m^2
-        grp = seg[idx]
-        S = np.zeros((m + 1, 9, 9))
-        R = np.zeros((m + 1, 9))
-        np.add.at(S, grp, np.einsum("kij,ki,kil->kjl", A, Wt, A))
-        np.add.at(R, grp, np.einsum("kij,ki,ki->kj", A, Wt, y))
-        Ssuf = np.cumsum(S[::-1], axis=0)[::-1]  # Ssuf[t] = sum over s >= t
-        Rsuf = np.cumsum(R[::-1], axis=0)[::-1]
-        # attitude coordinates: e (the first), then d_1..d_m; d_j is in the groups s >= j
-        first = np.arange(m + 1)
-        both = np.maximum(first[:, None], first[None, :])
-        N = np.zeros((nx, nx))
-        N[0:6, 0:6] = Ssuf[0, 0:6, 0:6]
-        N[0:6, 6:] = Ssuf[:, 0:6, 6:9].transpose(1, 0, 2).reshape(6, -1)
-        N[6:, 0:6] = N[0:6, 6:].T
-        N[6:, 6:] = Ssuf[both][:, :, 6:9, 6:9].transpose(0, 2, 1, 3).reshape(3 * (m + 1), 3 * (m + 1))
-        r = np.concatenate([Rsuf[0, 0:6], Rsuf[:, 6:9].reshape(-1)])
-        # the prior, as in the filter: zero-mean biases, and the attitude correction of the
-        # carried-back trajectory as uncertain as the coarse attitude; each motion's own
-        # attitude error zero-mean with the gyro noise of its duration
-        prior = self._prior()
-        arw2 = s.effective_arw(self.rate) ** 2
-        N += np.diag(np.concatenate([1.0 / np.concatenate([prior[em.BIAS], prior[em.EPS]]) ** 2,
-                                     np.repeat(1.0 / np.maximum(arw2 * dur, 1e-30), 3)]))
-        x = np.linalg.solve(N, r)
-        # covariance of (eps at the end, b_a, b_g); as the filter's error [eps, b - b^,
-        # ...] every component is minus the estimate's error, so it carries over unchanged
-        cov = np.linalg.inv(N)
-        L = np.zeros((9, nx))
-        L[0:3, 6:9] = np.eye(3)
-        for j in range(m):
-            L[0:3, 9 + 3 * j:12 + 3 * j] = np.eye(3)
-        L[3:9, 0:6] = np.eye(6)
-        # the attitude at the end of the data: the trajectory's, after its last interval,
-        # corrected by e and by every motion's own error
-        C_last = Cs[-1]
-        if moving[-1]:
-            C_last = rot3(-w_ie * iv.T[-1]) @ C_last @ rot3(body_rotations(iv, b_g)[-1])
-        C_end = rot3(x[6:9] + (L[0:3, 9:] @ x[9:] if m else 0.0)) @ C_last
-        return x[0:3], x[3:6], x[6:9], L @ cov @ L.T, C_end
+        """:func:`aligner.multiposition.multiposition_means` over the stored intervals."""
+        return multiposition_means(C0, iv, rest, b_g, self._rest_model(iv), hold_still=hold_still)
 
     def _mag_measurement(self, C, mag_b, n, C_level=None):
         """Magnetic heading update: innovation, H (1x15), R (1x1).
@@ -1380,15 +1239,6 @@ class Aligner:
         # systematic part (declination model, calibration) does not average away and is
         # added to the reported heading variance instead
         return y, H, np.array([[max(white, self._mag_update_sigma) ** 2]])
-
-    def _feedback(self, p: _Pass, x):
-        p.nav.r = p.nav.r - x[em.DR]
-        p.nav.v_n = p.nav.v_n - x[em.DV]
-        p.nav.C_b_n = rot3(x[em.EPS]) @ p.nav.C_b_n
-        p.b_a = p.b_a + x[em.BA]
-        p.b_g = p.b_g + x[em.BG]
-        if len(x) == em.N_STATES_REF:
-            p.C_ref = rot3(x[em.REF]) @ p.C_ref
 
     # ------------------------------------------------------------------ output
     def _all_intervals(self):
@@ -1479,7 +1329,8 @@ class Aligner:
             b_g = p.sway.reading_now(b_g) - C_est.T @ earth.omega_ie_n(self.site.lat)
         P = p.P
         if self.config.method == "proposed" and p.fixed_U is None and p.sum_T > 0:
-            P = self._proposed_cov(p, C_est)
+            P = means_cov(p.P, C_est, self.site.g, self.site.lat, p.sum_T, p.sum_Tthin, self.sensor.effective_vrw(self.rate),
+                          self.sensor.effective_arw(self.rate))
         elif self.config.method == "proposed" and p.ls_solution is not None:
             C_est, cov = p.ls_solution
             P = p.P.copy()
@@ -1565,40 +1416,6 @@ class Aligner:
             return replace(est, warnings=(f"{note}: heading unavailable",) + est.warnings)
         return replace(est, warnings=(f"the coarse window alone gave no heading ({note}); the fine alignment "
                                       f"resolved it",) + est.warnings)
-
-    def _proposed_cov(self, p: _Pass, C):
-        """Covariance of the proposed method's own estimate (one orientation).
-
-        Eq. 23 with the attitude it used, ``C_u = (I - [eps x]) C``: the means err by
-        ``b^_a - b_a = n_a - C^T [g_n x] eps`` and ``b^_g - b_g = n_g + C^T [w_ie x] eps``,
-        with ``n`` the mean noise over the rest time (VRW^2/T, ARW^2/T). The attitude
-        covariance is the 15-state one. (The 15-state bias covariance would not do: eq. 23
-        takes the true rate at rest to be exactly Earth rate, which pins the vertical gyro
-        bias far better than the 15-state model, where it is only weakly observable.)"""
-        s = self.sensor
-        g_n = np.array([0.0, 0.0, self.site.g])
-        w_ie = earth.omega_ie_n(self.site.lat)
-        Ja = C.T @ skew(g_n)  # filter convention db = b - b^ = C^T [g x] eps - n
-        Jg = -C.T @ skew(w_ie)
-        J = np.vstack([np.eye(3), Ja, Jg])  # [eps; db_a; db_g] = J eps + noise
-        Pe = p.P[em.EPS, em.EPS]
-        Pb = J @ Pe @ J.T
-        # the variance of a time-weighted mean: density^2 sum(T_k thin_k) / T^2 (1 / T when
-        # every interval held its samples)
-        T = p.sum_T * p.sum_T / max(p.sum_Tthin, p.sum_T)
-        arw2 = s.effective_arw(self.rate) ** 2
-        Pb[em.REP_BA, em.REP_BA] += np.eye(3) * s.effective_vrw(self.rate) ** 2 / T
-        Pb[em.REP_BG, em.REP_BG] += np.eye(3) * arw2 / T
-        # a thinned stream's noisier means turn the heading too (through the east gyro's
-        # mean, over W cos L), beyond what the audit's gyrocompassing carries
-        extra = arw2 * (1.0 / T - 1.0 / p.sum_T)
-        if extra > 0.0 and abs(np.cos(self.site.lat)) > 1e-3:
-            Pb[2, 2] += extra / (earth.OMEGA_E * np.cos(self.site.lat)) ** 2
-        P = p.P.copy()
-        P[em.ATT_BIAS, :] = 0.0
-        P[:, em.ATT_BIAS] = 0.0
-        P[em.ATT_BIAS, em.ATT_BIAS] = Pb
-        return P
 
     #: s, the least length of the block means whose spread gives a bias sigma's floor
     FLOOR_BLOCK_S = 1.0
@@ -1991,16 +1808,6 @@ class Aligner:
         self.phase = "done"
         self._final = self._report(self._pass, final=True)
         return self._final
-
-
-def _augment(Phi, Qd, k):
-    """Append k constant states (identity transition, no process noise)."""
-    n = Phi.shape[0]
-    P2 = np.eye(n + k)
-    P2[:n, :n] = Phi
-    Q2 = np.zeros((n + k, n + k))
-    Q2[:n, :n] = Qd
-    return P2, Q2
 
 
 #: an aid's recent NIS share per dof (an exponential mean over about ten updates) beyond

@@ -1,0 +1,56 @@
+"""The conventional fine alignment (method.md section 5): the 15-state error-state
+step of eq. 16 and its closed-loop feedback.
+
+:func:`transition` is the discrete step of the 15-state model (18 with the reference
+attitude's own constant error), linearized at a given attitude; the proposed method's
+15-state audit takes the same step. :func:`feedback` moves a closed-loop correction
+into the nominal state; :func:`totals` reads an open-loop pass's estimate.
+
+Pure numpy; the pass (``aligner.fine._Pass``) is read and written by attribute.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import errormodel as em
+from .attitude import rot3
+
+
+def transition(r, v_n, C_lin, f_lin, g, tau_a, tau_g, Qc, T, thin=1.0, n=em.N_STATES):
+    """``(Phi, Qd)`` of the error model over ``T`` s at the linearization attitude
+    ``C_lin`` and specific force ``f_lin`` (body): :func:`aligner.errormodel.F_matrix`
+    and :func:`~aligner.errormodel.G_matrix` with the noise densities ``Qc`` (12, 12),
+    discretized; the noise scaled by ``thin`` on a thinned stream; with ``n`` = 18 the
+    reference attitude's error appended as three constant states."""
+    F = em.F_matrix(r, v_n, C_lin, f_lin, g=g, accel_tau=tau_a, gyro_tau=tau_g)
+    G = em.G_matrix(C_lin)
+    Phi, Qd = em.discretize(F, G @ Qc @ G.T, T)
+    if thin > 1.0:
+        Qd = Qd * thin
+    if n == em.N_STATES_REF:
+        Phi, Qd = augment(Phi, Qd, em.N_STATES_REF - em.N_STATES)
+    return Phi, Qd
+
+
+def augment(Phi, Qd, k):
+    """Append k constant states (identity transition, no process noise)."""
+    n = Phi.shape[0]
+    P2 = np.eye(n + k)
+    P2[:n, :n] = Phi
+    Q2 = np.zeros((n + k, n + k))
+    Q2[:n, :n] = Qd
+    return P2, Q2
+
+
+def feedback(p, x):
+    """Closed loop: the correction ``x`` (errormodel's order) into the pass's nominal
+    position, velocity, attitude, biases (and the reference attitude's estimate)."""
+    p.nav.r = p.nav.r - x[em.DR]
+    p.nav.v_n = p.nav.v_n - x[em.DV]
+    p.nav.C_b_n = rot3(x[em.EPS]) @ p.nav.C_b_n
+    p.b_a = p.b_a + x[em.BA]
+    p.b_g = p.b_g + x[em.BG]
+    if len(x) == em.N_STATES_REF:
+        p.C_ref = rot3(x[em.REF]) @ p.C_ref
+
