@@ -37,23 +37,23 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import earth
+from . import aids
 from . import errormodel as em
-from . import checks
 from . import kalman
 from . import noise as noise_mod
 from . import units as u
-from .attitude import attitude_error, euler_to_dcm, rot3, skew, wrap_pi
+from .attitude import attitude_error, euler_to_dcm, rot3
 from .coarse import CoarseResult, coarse_align, mean_standard_error
+from .conventional import feedback, transition
 from .errors import AlignerError, BadInputError, HeadingUnavailableWarning, NoDataError
 from .imu import ImuBatch, validate
 from .motion import RestDetector
 from .multiposition import RestModel, joint_solve, multiposition_means
-from .conventional import feedback, transition
-from .proposed import add_interval, means_cov, pass_means, transition6
 from .observability import OBSERVABLE_RATIO, AxisReport, Estimate, euler_jacobian, report
+from .proposed import add_interval, means_cov, pass_means, transition6
 from .sensor import SensorModel
 from .swayfree import SwayMeans, base_velocity_sigma, carried, rest_rate
-from .strapdown import (Intervals, NavState, body_rotations, carry_back, compensate_rows, forward_trajectory, held_trajectory, merge_rest, nav_step,
+from .strapdown import (Intervals, NavState, carry_back, compensate_rows, forward_trajectory, held_trajectory, merge_rest, nav_step,
                         interval_starts, preintegrate, run_starts, sample_steps)
 
 METHODS = ("proposed", "conventional")
@@ -591,7 +591,7 @@ class Aligner:
         self._check_site(buf, w_mean_sigma)
         if self.aiding.magnetometer and buf.mag is not None and np.isfinite(buf.mag).all(axis=1).any():
             mag_b = np.nanmean(buf.mag, axis=0) - np.asarray(self.aiding.mag_hard_iron)
-            self._mag_update_sigma = self._mag_scatter(buf)
+            self._mag_update_sigma = aids.mag_scatter(buf, self.aiding.mag_hard_iron)
             if self._check_compass(buf, mag_b, cr) and cr.heading_source == "none":
                 cr, msgs = run(mag_b)
         for msg in msgs:
@@ -611,158 +611,27 @@ class Aligner:
         self._start_fine(buf)
 
     # ------------------------------------------------------------------ checks of the aids and the site
-    #: a compass field that moves from the coarse window's (which passed the WMM check) by
-    #: more than this share of its strength, or this dip, is disturbed: that update is skipped
-    MAG_DISTURBED_STRENGTH = 0.05
-    MAG_DISTURBED_DIP = np.deg2rad(2.0)
-
     def _check_site(self, buf: ImuBatch, w_mean_sigma):
-        """The stated latitude against the one the gyros imply, and gravity against the
-        measured specific force (:mod:`aligner.checks`): a warning naming what the data
-        show; the stated site is still what is used, and the warning says so."""
-        s, site = self.sensor, self.site
-        T = buf.duration + self._dt_nominal
-        f, w = buf.accel.mean(axis=0), buf.gyro.mean(axis=0)
-        arw = s.effective_arw(self.rate)
-        if np.all(np.isfinite(w_mean_sigma)):
-            arw = max(arw, float(np.max(w_mean_sigma)) * np.sqrt(T))  # the scatter the data show
-        try:
-            sc = checks.site_from_rates(w, f, T, arw, s.gyro_bias_sigma, site.lat,
-                                        accel_bias_sigma=s.accel_bias_sigma, vrw=s.effective_vrw(self.rate))
-            if sc.available and not sc.ok:
-                self.warnings.append(f"{sc.message}; the stated latitude {np.rad2deg(site.lat):.4f} deg is the one used")
-            gc = checks.gravity_check(f, site.g, s.accel_bias_sigma, s.effective_vrw(self.rate), T,
-                                      gravity_sigma=max(self._gravity_sigma(), checks.GRAVITY_MODEL_SIGMA)
-                                      if not site.g_measured else self._gravity_sigma())
-            if not gc.ok:
-                self.warnings.append(gc.message)
-        except BadInputError:
-            pass  # a window the checks cannot judge (the coarse step has validated it for its own use)
+        """:func:`aligner.aids.check_site` over the coarse window."""
+        self.warnings.extend(aids.check_site(buf, self.sensor, self.site, self.rate, buf.duration + self._dt_nominal,
+                                             w_mean_sigma, self._gravity_sigma()))
 
     def _check_compass(self, buf: ImuBatch, mag_b, cr: CoarseResult) -> bool:
-        """The compass checked before it is believed (method.md section 11): its field's
-        strength and dip against the WMM at the site, and its heading against the
-        gyrocompass where the gyros give one, within their joint sigma. A disagreeing
-        compass is dropped, or widened to what the disagreement shows, with a warning
-        giving the numbers; nothing else depends on it. Returns whether it is kept."""
-        from .attitude import dcm_to_euler
-        from .coarse import level, magnetic_heading
-        from .magnetic import earth_field
-
-        a, site = self.aiding, self.site
-        try:
-            field_n, _ = earth_field(np.rad2deg(site.lat), np.rad2deg(site.lon), site.alt)
-        except AlignerError:
-            return True  # no model to check against: the compass is used as configured
-        f = buf.accel.mean(axis=0)
-        n = int(np.isfinite(buf.mag).all(axis=1).sum())
-        try:
-            fc = checks.compass_field_check(mag_b, f, field_n, self.sensor.mag_noise, n)
-        except BadInputError as exc:
-            fc = None
-            self.warnings.append(f"compass not used: {exc}")
-            self.aiding = replace(a, magnetometer=False)
-            return False
-        sigma_mag = float(np.hypot(a.mag_heading_sigma, self._mag_update_sigma))
-        agreement = None
-        if cr.heading_source == "gyrocompass" and np.isfinite(cr.sigma[2]):
-            psi_mag = magnetic_heading(mag_b, *level(f), a.declination)
-            psi_gyro = float(dcm_to_euler(cr.C_b_n)[2])
-        if self._gyro_heading_decides(cr):
-            agreement = checks.heading_agreement(psi_gyro, float(cr.sigma[2]), psi_mag, sigma_mag)
-        elif cr.heading_source == "gyrocompass" and np.isfinite(cr.sigma[2]):
-            # a gyrocompass too wide to veto the compass still says when the two are far
-            # apart (an uncalibrated hard iron turns a compass by tens of degrees, and
-            # strength and dip may pass)
-            d = float(wrap_pi(psi_gyro - psi_mag))
-            joint = float(np.hypot(cr.sigma[2], sigma_mag))
-            if abs(d) > self.SOFT_DISAGREEMENT * joint:
-                self.warnings.append(
-                    f"the compass heading is {np.rad2deg(abs(d)):.1f} deg from the gyrocompass's "
-                    f"({abs(d) / joint:.1f} of their joint sigma, the gyrocompass too wide to decide): the heading "
-                    "is the compass's; check its calibration (hard iron), or turn the vehicle and rest again")
-        act = checks.compass_action(agreement, fc, sigma_mag=sigma_mag)
-        if act.action == "drop":
-            self.aiding = replace(a, magnetometer=False)
-            self.warnings.append(f"{act.message}: the compass is not used, and nothing else depends on it")
-            return False
-        if act.action == "widen":
-            self.aiding = replace(a, mag_heading_sigma=float(act.sigma_mag))
-            self.warnings.append(act.message)
-        m_n = euler_to_dcm(*level(f), 0.0) @ np.asarray(mag_b, dtype=float)
-        self._field_seen = (float(np.linalg.norm(m_n)), float(np.arctan2(m_n[2], np.hypot(m_n[0], m_n[1]))))
-        return True
-
-    #: a coarse gyrocompass heading checks an aid's heading only with a sigma below this: a
-    #: wider one is prior-limited (a tactical gyro's east bias against Earth rate), its
-    #: error far from Gaussian, and it must not veto a compass or a reference
-    AGREEMENT_MAX_SIGMA = np.deg2rad(5.0)
-    #: joint sigmas between a compass and a gyrocompass too wide to decide beyond which a
-    #: warning says so (about 5 % of agreeing pairs pass this)
-    SOFT_DISAGREEMENT = 2.0
-
-    def _gyro_heading_decides(self, cr: CoarseResult) -> bool:
-        return cr.heading_source == "gyrocompass" and bool(cr.sigma[2] < self.AGREEMENT_MAX_SIGMA)
-
-    def _field_disturbed(self, mag_b, C_level, turned=False) -> bool:
-        """Whether one compass reading (tesla, body) is off the coarse window's field by
-        more than :attr:`MAG_DISTURBED_STRENGTH` or :attr:`MAG_DISTURBED_DIP`. After a
-        motion (``turned``) the dip is levelled with a tilt whose accelerometer-bias error
-        has turned with the body, so its allowance grows by three of that error's sigmas
-        on either side (a MEMS accelerometer's 30 mg: 7 deg; the strength does not turn)."""
-        if self._field_seen is None:
-            return False
-        m = C_level @ (np.asarray(mag_b, dtype=float) - np.asarray(self.aiding.mag_hard_iron))
-        st = float(np.linalg.norm(m))
-        dip = float(np.arctan2(m[2], np.hypot(m[0], m[1])))
-        st0, dip0 = self._field_seen
-        dip_tol = self.MAG_DISTURBED_DIP
-        if turned:
-            dip_tol = max(dip_tol, 3.0 * np.sqrt(2.0) * self.sensor.accel_bias_sigma / self.site.g)
-        return abs(st / st0 - 1.0) > self.MAG_DISTURBED_STRENGTH or abs(dip - dip0) > dip_tol
+        """:func:`aligner.aids.check_compass` over the coarse window, applied: the aiding
+        as it decided, its warnings, the field seen. Returns whether the compass is kept."""
+        v = aids.check_compass(buf, mag_b, cr, self.aiding, self.site, self.sensor.mag_noise, self._mag_update_sigma)
+        self.aiding = v.aiding
+        self.warnings.extend(v.warnings)
+        if v.field_seen is not None:
+            self._field_seen = v.field_seen
+        return v.kept
 
     def _check_reference(self, buf: ImuBatch, cr: CoarseResult):
-        """A reference attitude checked against the accelerometers' level (and its heading
-        against a gyrocompass heading where one exists): one the data contradict is not
-        used, with a warning."""
-        from .attitude import dcm_to_euler
-
-        s, a = self.sensor, self.aiding
-        T = buf.duration + self._dt_nominal
-        gyro = self._gyro_heading_decides(cr)
-        try:
-            rc = checks.reference_check(euler_to_dcm(*a.reference_rpy), buf.accel.mean(axis=0),
-                                        np.asarray(a.reference_sigma, float), s.accel_bias_sigma, self.site.g,
-                                        vrw=s.effective_vrw(self.rate), T=T,
-                                        psi_gyro=float(dcm_to_euler(cr.C_b_n)[2]) if gyro else None,
-                                        sigma_gyro=float(cr.sigma[2]) if gyro else None)
-        except BadInputError as exc:
-            rc = None
-            msg = str(exc)
-        if rc is None or not rc.ok:
-            self.aiding = replace(a, reference_rpy=None)
-            self.warnings.append(f"{rc.message if rc is not None else msg}: the reference attitude is not used")
-
-    def _mag_scatter(self, buf: ImuBatch) -> float:
-        """Scatter (rad) of the magnetic heading of 1-s means over a resting window: real
-        magnetometers carry disturbances and noise far above a datasheet's white noise,
-        and an update that trusts them too much drags heading and gyro biases along."""
-        from .coarse import level, magnetic_heading
-
-        roll, pitch = level(buf.accel.mean(axis=0))
-        edges = np.arange(buf.t[0], buf.t[-1], 1.0)
-        if len(edges) < 5:
-            return 0.0
-        idx = np.searchsorted(buf.t, edges)
-        hs = []
-        for i0, i1 in zip(idx[:-1], idx[1:]):
-            m = np.nanmean(buf.mag[i0:i1], axis=0) - np.asarray(self.aiding.mag_hard_iron)
-            if np.all(np.isfinite(m)):
-                hs.append(magnetic_heading(m, roll, pitch, 0.0))
-        if len(hs) < 5:
-            return 0.0
-        hs = np.unwrap(np.asarray(hs))
-        return float(np.std(hs - np.mean(hs), ddof=1))
+        """:func:`aligner.aids.check_reference` over the coarse window, applied."""
+        self.aiding, msg = aids.check_reference(buf, cr, self.aiding, self.sensor, self.site.g, self.rate,
+                                                buf.duration + self._dt_nominal)
+        if msg is not None:
+            self.warnings.append(msg)
 
     def _mag_sigma(self) -> float:
         return float(self.aiding.mag_heading_sigma)
@@ -1093,7 +962,8 @@ class Aligner:
             # -------- measurements at rest
             ref = C_ref is not None and p.ref_valid
             mag = a.magnetometer and t_end - p.last_mag_t >= 1.0 - 1e-9 and np.all(np.isfinite(iv.mag[k]))
-            if mag and self._field_disturbed(iv.mag[k], p.C_lin, turned=p.moved):
+            if mag and aids.field_disturbed(iv.mag[k], p.C_lin, self._field_seen, a.mag_hard_iron,
+                                            self.sensor.accel_bias_sigma, site.g, turned=p.moved):
                 p.last_mag_t = t_end
                 p.mag_skipped += 1
                 mag = False
@@ -1108,7 +978,8 @@ class Aligner:
                 ys.append(attitude_error(p.nav.C_b_n, p.C_ref))
             if mag:
                 p.last_mag_t = t_end
-                yh, Hh, Rh = self._mag_measurement(p.nav.C_b_n, iv.mag[k], int(iv.n[k]), C_level=p.C_lin)
+                yh, Hh, Rh, self._mag_tilt = aids.mag_measurement(p.nav.C_b_n, iv.mag[k], int(iv.n[k]), a, self.sensor.mag_noise,
+                                                                  self._n_states, self._mag_update_sigma, C_level=p.C_lin)
                 ys.append(yh)
             # the 15-state filter (conventional) or its audit covariance (proposed):
             # both positions are known, so the position rows apply to the audit too
@@ -1203,42 +1074,6 @@ class Aligner:
     def _multiposition_means(self, C0, iv: Intervals, rest, b_g, hold_still=False):
         """:func:`aligner.multiposition.multiposition_means` over the stored intervals."""
         return multiposition_means(C0, iv, rest, b_g, self._rest_model(iv), hold_still=hold_still)
-
-    def _mag_measurement(self, C, mag_b, n, C_level=None):
-        """Magnetic heading update: innovation, H (1x15), R (1x1).
-
-        The magnetometer is levelled with the tilt of ``C_level`` (the rest segment's
-        linearization attitude), not with the filter's current tilt: the current tilt
-        moves as the filter converges, by ``tan(dip)`` per radian in the measured heading,
-        and a moving offset in the measured heading reads as vertical gyro drift
-        (conventional filter, mems, 50 seeds: gyro z error RMS 1.42 sigma, NEES 5.87 for
-        4 dof; levelled with the fixed tilt, 0.90 sigma and 4.53). A fixed tilt error is a
-        constant heading offset, which the systematic heading variance already carries.
-        """
-        from .attitude import dcm_to_euler
-        from .coarse import magnetic_heading, magnetic_heading_tilt_slopes
-
-        a = self.aiding
-        roll, pitch, yaw = dcm_to_euler(C)
-        if C_level is not None:
-            roll, pitch, _ = dcm_to_euler(C_level)
-        m = np.asarray(mag_b) - np.asarray(a.mag_hard_iron)
-        psi_m = magnetic_heading(m, roll, pitch, a.declination)
-        # how the measured heading moves with the tilt used to level the magnetometer (about
-        # tan(dip) per radian): the report carries a tilt error, set by an unobservable
-        # accelerometer bias, into the heading with it (the filter does not: the
-        # magnetometer would then seem to tell the tilt, counting the coarse heading twice)
-        self._mag_tilt = magnetic_heading_tilt_slopes(m, roll, pitch, a.declination, psi_m)
-        y = np.array([float(wrap_pi(yaw - psi_m))])
-        d = C[0, 0] ** 2 + C[1, 0] ** 2
-        H = np.zeros((1, self._n_states))
-        H[0, em.EPS] = [C[2, 0] * C[0, 0] / d, C[2, 0] * C[1, 0] / d, -1.0]
-        bh = np.linalg.norm((euler_to_dcm(roll, pitch, 0.0) @ m)[:2])
-        white = self.sensor.mag_noise / np.sqrt(max(n, 1)) / max(bh, 1e-9)
-        # one update a second with the white noise of that interval's mean; the
-        # systematic part (declination model, calibration) does not average away and is
-        # added to the reported heading variance instead
-        return y, H, np.array([[max(white, self._mag_update_sigma) ** 2]])
 
     # ------------------------------------------------------------------ output
     def _all_intervals(self):
@@ -1367,7 +1202,7 @@ class Aligner:
         if p.mag_skipped:
             st0, dip0 = self._field_seen
             extra.append(f"{p.mag_skipped} compass update(s) skipped: the field moved more than "
-                         f"{100 * self.MAG_DISTURBED_STRENGTH:g} % or {np.rad2deg(self.MAG_DISTURBED_DIP):g} deg of dip "
+                         f"{100 * aids.MAG_DISTURBED_STRENGTH:g} % or {np.rad2deg(aids.MAG_DISTURBED_DIP):g} deg of dip "
                          f"from the coarse window's ({st0 / u.UT_T:.1f} micro-T, dip {np.rad2deg(dip0):.1f} deg): a magnetic "
                          "disturbance")
         if extra:
@@ -1731,32 +1566,6 @@ class Aligner:
             C_ls = C_end
         return p2, (C_ls, ls_cov)
 
-    #: joint sigmas between the compass-aided heading and the gyros' own after a turn
-    #: beyond which the compass is contradicted
-    COMPASS_CONTRADICTED = 3.0
-
-    def _compass_contradicted(self, p2, C_gyro, cov_gyro) -> str | None:
-        """After a turn: the heading the gyros give alone (eq. 23's joint solve) against the
-        compass-aided pass's; a message when they differ beyond
-        :attr:`COMPASS_CONTRADICTED` joint sigmas (the compass's systematic sigma and the
-        gyros'), where the gyros' is below :attr:`AGREEMENT_MAX_SIGMA`; else None."""
-        from .attitude import dcm_to_euler
-        from .observability import euler_jacobian
-
-        if C_gyro is None or cov_gyro is None:
-            return None
-        J = euler_jacobian(C_gyro)
-        s_g = float(np.sqrt(max((J @ np.asarray(cov_gyro)[em.REP_EPS, em.REP_EPS] @ J.T)[2, 2], 0.0)))
-        if not s_g < self.AGREEMENT_MAX_SIGMA:
-            return None
-        d = float(wrap_pi(dcm_to_euler(p2.nav.C_b_n)[2] - dcm_to_euler(C_gyro)[2]))
-        joint = float(np.hypot(s_g, self._mag_sigma()))
-        if abs(d) <= self.COMPASS_CONTRADICTED * joint:
-            return None
-        return (f"after the turn the gyros give the heading to {np.rad2deg(s_g):.2g} deg, and the compass-aided "
-                f"heading is {np.rad2deg(abs(d)):.1f} deg from it ({abs(d) / joint:.0f} of their joint sigma): the "
-                "compass is not used (check its calibration: hard iron, or steel nearby)")
-
     def finalize(self) -> Estimate:
         """Finish: process what is pending, run the second pass when the vehicle changed
         orientation, and return the final estimate."""
@@ -1793,7 +1602,7 @@ class Aligner:
             )
         if turned and self.config.second_pass and len(iv):
             p2, solved = self._second_pass(iv, rest, p)
-            why = self._compass_contradicted(p2, *solved) if self.aiding.magnetometer else None
+            why = aids.compass_contradicted(p2.nav.C_b_n, *solved, self._mag_sigma()) if self.aiding.magnetometer else None
             if why is not None:
                 # the gyros resolve the heading after the turn and the compass disagrees:
                 # the gyros are believed, and the pass is made again without it
