@@ -7,7 +7,8 @@ the stated latitude and gravity against the gyros' and accelerometers' means
 (:func:`check_reference`). Each returns what it decided and the warnings that say so;
 the aligner applies them. During the fine filter a compass reading far from the coarse
 window's field is skipped (:func:`field_disturbed`), and each kept reading is a heading
-update (:func:`mag_measurement`). After a turn the gyros' own heading checks the compass
+update (:func:`mag_measurement`); the aids of one rest interval are stacked into one
+correction (:func:`measurement_stack`). After a turn the gyros' own heading checks the compass
 (:func:`compass_contradicted`).
 
 Pure functions of their arguments.
@@ -21,6 +22,7 @@ import numpy as np
 
 from . import checks
 from . import errormodel as em
+from .kalman import blockdiag
 from .attitude import dcm_to_euler, euler_to_dcm, wrap_pi
 from .errors import AlignerError, BadInputError
 
@@ -258,3 +260,56 @@ def compass_contradicted(C_aided, C_gyro, cov_gyro, mag_sigma) -> str | None:
     return (f"after the turn the gyros give the heading to {np.rad2deg(s_g):.2g} deg, and the compass-aided "
             f"heading is {np.rad2deg(abs(d)):.1f} deg from it ({abs(d) / joint:.0f} of their joint sigma): the "
             "compass is not used (check its calibration: hard iron, or steel nearby)")
+
+
+def measurement_stack(rc, zupt, position, ref, mag, audit_position):
+    """The stacked update of one rest interval: ``(H, R, keep6, H_j, R_j, rows_j,
+    groups)``. Rows in order: zero velocity (``zupt``), known position (``position``,
+    the conventional filter's), reference attitude (``ref``), compass (``mag``: its
+    ``(H, R)`` or None), and the known position again for the proposed method's 15-state
+    audit (``audit_position``). ``rc``: the pass's :class:`aligner.fine.RunConstants`.
+
+    ``keep6`` are the rows (before the audit's) that see eq. 25's ``[dv, eps]``; ``H_j``,
+    ``R_j`` stack the audit's rows and then those rows for the 6-state filter,
+    block-diagonal (``[y; y[keep6]] = y[rows_j]``), the 6-state filter's reference noise
+    being the reference's own (it has no state for the reference's error). ``groups``:
+    (aid name, first row, end row) for the NIS shares."""
+    Hs, Rs, Rs6 = [], [], []  # Rs6: the 6-state filter's noise (no reference-error state)
+    if zupt:
+        Hs.append(rc.H_v)
+        Rs.append(rc.R_v)
+        Rs6.append(rc.R_v)
+    if position:
+        Hs.append(rc.H_r)
+        Rs.append(rc.R_pos)
+        Rs6.append(rc.R_pos)
+    if ref:
+        Hs.append(rc.H_e)
+        Rs.append(rc.R_e)
+        Rs6.append(rc.R_ref6)
+    if mag:
+        Hh, Rh = mag
+        Hs.append(Hh)
+        Rs.append(Rh)
+        Rs6.append(Rh)
+    m6 = sum(r_.shape[0] for r_ in Rs6)
+    if audit_position:
+        Hs.append(rc.H_r)
+        Rs.append(rc.R_pos)
+    names = ((["zero velocity"] if zupt else []) + (["position"] if position else [])
+             + (["reference attitude"] if ref else []) + (["compass"] if mag else [])
+             + (["position"] if audit_position else []))
+    groups, r0 = [], 0
+    for name_, r_ in zip(names, Rs):
+        groups.append((name_, r0, r0 + r_.shape[0]))
+        r0 += r_.shape[0]
+    H = np.vstack(Hs)
+    R = blockdiag(Rs)
+    H6 = H[:m6, em.NAV6]
+    keep6 = np.flatnonzero(np.any(H6 != 0, axis=1))
+    R6k = blockdiag(Rs6)[np.ix_(keep6, keep6)]
+    m = H.shape[0]
+    H_j = np.zeros((m + len(keep6), rc.n + em.N_STATES6))
+    H_j[:m, :rc.n] = H
+    H_j[m:, rc.n:] = H6[keep6]
+    return H, R, keep6, H_j, blockdiag([R, R6k]), np.concatenate([np.arange(m), keep6]), groups

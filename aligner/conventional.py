@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import errormodel as em
+from . import kalman
 from .attitude import rot3
 
 
@@ -54,3 +55,39 @@ def feedback(p, x):
     if len(x) == em.N_STATES_REF:
         p.C_ref = rot3(x[em.REF]) @ p.C_ref
 
+
+
+class Steps:
+    """The conventional method's part of a pass over intervals (``Aligner._run``): the
+    15-state filter itself, closed loop (the correction fed back at once) or, for an
+    iterated pass that carries its error state ``p.x``, open loop."""
+
+    def __init__(self, p, rc):
+        self.p, self.rc = p, rc
+
+    def biases(self):
+        """The biases the interval is compensated with: the filter's own."""
+        return self.p.b_a, self.p.b_g
+
+    def predict(self, Phi, Qd, key, C_lin, f_b, T, thin, g):
+        self.p.P = kalman.predict_cov(self.p.P, Phi, Qd)
+
+    def rest_interval(self, T, dv, alpha, thin, t_end):
+        """Nothing: the biases are states of the filter."""
+
+    def correct(self, y, stack, t_end):
+        p = self.p
+        H, R, _, _, _, _, groups = stack
+        x0 = self.rc.zeros_n if p.x is None else p.x
+        x, P, corr = kalman.correct(x0, p.P, y if p.x is None else y - H @ x0, H, R, gate=None)
+        p.nis_sum += corr.nis
+        p.nis_n += corr.dof
+        kalman.add_nis_parts(p.nis_aid, groups, corr.parts, t_end)
+        p.P = P
+        if p.x is None:
+            feedback(p, x)
+        else:
+            p.x = x
+
+    def finish(self):
+        """Nothing: the pass's state is the filter's."""

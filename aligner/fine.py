@@ -39,18 +39,19 @@ import numpy as np
 from . import earth
 from . import aids
 from . import errormodel as em
-from . import kalman
 from . import noise as noise_mod
 from . import units as u
 from .attitude import attitude_error, euler_to_dcm, rot3
 from .coarse import CoarseResult, coarse_align, mean_standard_error
-from .conventional import feedback, transition
+from .conventional import Steps as ConventionalSteps
+from .conventional import transition
 from .errors import AlignerError, BadInputError, HeadingUnavailableWarning, NoDataError
 from .imu import ImuBatch, validate
 from .motion import RestDetector
 from .multiposition import RestModel, joint_solve, multiposition_means
 from .observability import OBSERVABLE_RATIO, AxisReport, Estimate, euler_jacobian, report
-from .proposed import add_interval, means_cov, pass_means, transition6
+from .proposed import Steps as ProposedSteps
+from .proposed import means_cov, pass_means
 from .sensor import SensorModel
 from .swayfree import SwayMeans, base_velocity_sigma, carried, rest_rate
 from .strapdown import (Intervals, NavState, carry_back, compensate_rows, forward_trajectory, held_trajectory, merge_rest, nav_step,
@@ -212,7 +213,7 @@ class _Pass:
     k: int = 0  # next interval index
     nis_sum: float = 0.0
     nis_n: int = 0
-    nis_aid: dict = field(default_factory=dict)  # aid -> _add_nis_parts' record: which update was inconsistent
+    nis_aid: dict = field(default_factory=dict)  # aid -> kalman.add_nis_parts' record: which update was inconsistent
     rejected: int = 0
     mag_skipped: int = 0  # compass updates skipped for a disturbed field
     moved: bool = False  # a motion has been carried through in this pass
@@ -870,6 +871,12 @@ class Aligner:
         return out
 
     def _run(self, p: _Pass, iv: Intervals, rest: np.ndarray):
+        """One pass's filter steps over the intervals ``iv`` (``rest``: their verdicts):
+        the mechanization through every interval, the 15-state transition linearized at
+        the rest segment's first estimate, and the aids' update at rest; what differs
+        between the methods is their :class:`Steps <aligner.conventional.Steps>`
+        (:class:`aligner.proposed.Steps`): the biases the intervals are compensated with,
+        the covariances stepped, and what a correction feeds back."""
         site, a = self.site, self.aiding
         conv = self.config.method == "conventional"
         g = None if not site.g_measured else site.g  # None: the normal-gravity model and its gradients
@@ -878,26 +885,12 @@ class Aligner:
         else:
             zs = max(self.config.zupt_sigma, self._disturbance * float(np.mean(iv.T)) if len(iv) else 0.0)
         rc = self._run_constants(zs)
-        (Qc, tau_a, tau_g, R_pos, R_v, n, H_v, H_r, H_e, R_e, R_ref6, C_ref, w_ie, g_n, site_r, zeros_n,
-         mstack) = (rc.Qc, rc.tau_a, rc.tau_g, rc.R_pos, rc.R_v, rc.n, rc.H_v, rc.H_r, rc.H_e, rc.R_e, rc.R_ref6,
-                    rc.C_ref, rc.w_ie, rc.g_n, rc.site_r, rc.zeros_n, rc.mstack)
-        # proposed: the 15-state audit (p.P) and the 6-state filter (p.P6) are two filters
-        # on the same measurements; within a call they are stepped as one block-diagonal
-        # covariance (one prediction and one correction a step instead of two each; the
-        # zero blocks stay exactly zero)
-        joint = not conv
-        if joint:
-            PJ = _blockdiag([p.P, p.P6])
-            zeros_j = np.zeros(n + 6)
+        steps = ConventionalSteps(p, rc) if conv else ProposedSteps(p, rc)
         # the intervals' rows as Python lists once (indexing numpy rows per step costs more)
         rows = zip(iv.T.tolist(), (iv.alpha + iv.beta).tolist(), iv.c_con.tolist(), (iv.dv_sum + iv.dv_rot).tolist(),
                    iv.s_tdv.tolist(), iv.s_thdt.tolist(), iv.t_end.tolist(), self._thinning(iv).tolist())
         for k, (T, ab, cc, dd, st, sh, t_end, thin) in enumerate(rows):
-            if conv:
-                b_a, b_g = p.b_a, p.b_g
-            else:
-                b_a, b_g = p.fixed_U if p.fixed_U is not None else pass_means(p, g_n, w_ie, C_ref)
-                p.b_a, p.b_g = b_a, b_g
+            b_a, b_g = steps.biases()
             phi, dvb = compensate_rows(T, ab, cc, dd, st, sh, b_a, b_g)
             C_prev = p.nav.C_b_n
             f_b = dvb / T
@@ -928,7 +921,7 @@ class Aligner:
                 Phi, Qd = p.cache_val[0], p.cache_val[1]
             else:
                 f_lin = f_b if moving else C_lin.T @ np.array([0.0, 0.0, -site.g])
-                Phi, Qd = transition(p.nav.r, p.nav.v_n, C_lin, f_lin, g, tau_a, tau_g, Qc, T, thin, n)
+                Phi, Qd = transition(p.nav.r, p.nav.v_n, C_lin, f_lin, g, rc.tau_a, rc.tau_g, rc.Qc, T, thin, rc.n)
                 p.cache_key, p.cache_val = key, (Phi, Qd, C_lin.copy(), C_lin)
             p.nav = nav_step(p.nav, phi, dvb, T, g=g)
             if moving and p.C_traj is None:
@@ -938,29 +931,16 @@ class Aligner:
                 p.C_lin = Z @ C_lin @ rot3(phi)
             if p.x is not None:
                 p.x = Phi @ p.x
-            if joint:
-                # the audit and the 6-state filter in one block-diagonal step
-                if key is not None and p.cache6 is not None and p.cache6[0] == key and p.cache6[3] is p.cache_val:
-                    PhiJ, QJ = p.cache6[1], p.cache6[2]
-                else:
-                    Phi6, Q6 = transition6(p.nav.r, p.nav.v_n, C_lin, f_b, g, Qc[:6, :6], T, thin)
-                    PhiJ, QJ = _blockdiag([Phi, Phi6]), _blockdiag([Qd, Q6])
-                    p.cache6 = (key, PhiJ, QJ, p.cache_val)
-                PJ = kalman.predict_cov(PJ, PhiJ, QJ)
-            else:
-                p.P = kalman.predict_cov(p.P, Phi, Qd)
+            steps.predict(Phi, Qd, key, C_lin, f_b, T, thin, g)
             if moving:
                 p.ref_valid = False
                 p.moved = True
                 continue
             if p.sway is not None and p.segments == 0 and t_end > p.t_preloaded + 1e-9:
                 p.sway.add(T, ab, dd)
-            if not conv and t_end > p.t_preloaded + 1e-9:
-                # eq. 24: this interval joins the running means (eq. 23 per sample,
-                # summed over the interval)
-                add_interval(p, T, iv.dv_sum[k], iv.alpha[k], thin, C_ref is not None and p.ref_valid)
+            steps.rest_interval(T, iv.dv_sum[k], iv.alpha[k], thin, t_end)
             # -------- measurements at rest
-            ref = C_ref is not None and p.ref_valid
+            ref = rc.C_ref is not None and p.ref_valid
             mag = a.magnetometer and t_end - p.last_mag_t >= 1.0 - 1e-9 and np.all(np.isfinite(iv.mag[k]))
             if mag and aids.field_disturbed(iv.mag[k], p.C_lin, self._field_seen, a.mag_hard_iron,
                                             self.sensor.accel_bias_sigma, site.g, turned=p.moved):
@@ -973,7 +953,7 @@ class Aligner:
             if a.zupt:
                 ys.append(p.nav.v_n)
             if a.position and conv:
-                ys.append(p.nav.r - site_r)
+                ys.append(p.nav.r - rc.site_r)
             if ref:
                 ys.append(attitude_error(p.nav.C_b_n, p.C_ref))
             if mag:
@@ -985,81 +965,16 @@ class Aligner:
             # both positions are known, so the position rows apply to the audit too
             audit_pos = not conv and a.position
             if audit_pos:
-                ys.append(p.nav.r - site_r)
+                ys.append(p.nav.r - rc.site_r)
             y = np.concatenate(ys)
-            stack = None if mag else mstack.get(ref)
+            stack = None if mag else rc.mstack.get(ref)
             if stack is None:
-                Hs, Rs, Rs6 = [], [], []  # Rs6: the 6-state filter's noise (no reference-error state)
-                if a.zupt:
-                    Hs.append(H_v)
-                    Rs.append(R_v)
-                    Rs6.append(R_v)
-                if a.position and conv:
-                    Hs.append(H_r)
-                    Rs.append(R_pos)
-                    Rs6.append(R_pos)
-                if ref:
-                    Hs.append(H_e)
-                    Rs.append(R_e)
-                    Rs6.append(R_ref6)
-                if mag:
-                    Hs.append(Hh)
-                    Rs.append(Rh)
-                    Rs6.append(Rh)
-                m6 = sum(r_.shape[0] for r_ in Rs6)
-                if audit_pos:
-                    Hs.append(H_r)
-                    Rs.append(R_pos)
-                names = ((["zero velocity"] if a.zupt else []) + (["position"] if a.position and conv else [])
-                         + (["reference attitude"] if ref else []) + (["compass"] if mag else [])
-                         + (["position"] if audit_pos else []))
-                groups, r0 = [], 0
-                for name_, r_ in zip(names, Rs):
-                    groups.append((name_, r0, r0 + r_.shape[0]))
-                    r0 += r_.shape[0]
-                H = np.vstack(Hs)
-                R = _blockdiag(Rs)
-                H6 = H[:m6, em.NAV6]
-                keep6 = np.flatnonzero(np.any(H6 != 0, axis=1))
-                R6k = _blockdiag(Rs6)[np.ix_(keep6, keep6)]
-                # proposed: the audit's rows, then the 6-state filter's (eq. 25: the dv
-                # and eps rows), block-diagonal: [y; y[keep6]] = y[rows_j]
-                m = H.shape[0]
-                H_j = np.zeros((m + len(keep6), n + 6))
-                H_j[:m, :n] = H
-                H_j[m:, n:] = H6[keep6]
-                stack = (H, R, keep6, H_j, _blockdiag([R, R6k]), np.concatenate([np.arange(m), keep6]), groups)
+                stack = aids.measurement_stack(rc, a.zupt, a.position and conv, ref, (Hh, Rh) if mag else None, audit_pos)
                 if not mag:
-                    mstack[ref] = stack
-            H, R, keep6, H_j, R_j, rows_j, groups = stack
-            if joint:
-                # one correction of both: S is block-diagonal, so the gain, the covariances
-                # and the audit's NIS are each filter's own
-                x, PJ, corr = kalman.correct(zeros_j, PJ, y[rows_j], H_j, R_j, gate=None, nis_rows=len(y))
-                p.nis_sum += corr.nis
-                p.nis_n += corr.dof
-                _add_nis_parts(p.nis_aid, groups, corr.parts, t_end)
-                if len(keep6):
-                    x6 = x[n:]
-                    p.nav.v_n = p.nav.v_n - x6[em.DV6]
-                    p.nav.C_b_n = rot3(x6[em.EPS6]) @ p.nav.C_b_n
-                p.nav.r = site_r.copy()
-                continue
-            x0 = zeros_n if p.x is None else p.x
-            x, P, corr = kalman.correct(x0, p.P, y if p.x is None else y - H @ x0, H, R, gate=None)
-            p.nis_sum += corr.nis
-            p.nis_n += corr.dof
-            _add_nis_parts(p.nis_aid, groups, corr.parts, t_end)
-            p.P = P
-            if p.x is None:
-                feedback(p, x)
-            else:
-                p.x = x
-        if joint:
-            p.P, p.P6 = PJ[:n, :n].copy(), PJ[n:, n:].copy()
+                    rc.mstack[ref] = stack
+            steps.correct(y, stack, t_end)
+        steps.finish()
         p.k += len(iv)
-        if not conv:
-            p.b_a, p.b_g = p.fixed_U if p.fixed_U is not None else pass_means(p, g_n, w_ie, C_ref)
 
     def _rest_model(self, iv: Intervals) -> RestModel:
         """What eq. 23's joint solve takes of this aligner, for the intervals ``iv``."""
@@ -1617,44 +1532,6 @@ class Aligner:
         self.phase = "done"
         self._final = self._report(self._pass, final=True)
         return self._final
-
-
-#: an aid's recent NIS share per dof (an exponential mean over about ten updates) beyond
-#: this marks when its updates went wrong: the first aid to go wrong is the cause, the
-#: others may follow it (a lying compass turns the attitude, and the zero-velocity
-#: updates then see gravity)
-NIS_ONSET = 25.0
-
-
-def _add_nis_parts(acc: dict, groups, parts, t: float) -> None:
-    """Add one update's per-row NIS shares to ``acc`` (aid -> [share sum, rows, recent
-    share per dof, onset time]) by the stack's ``groups`` (name, first row, end row)."""
-    if parts is None:
-        return
-    pl = parts.tolist()  # (a few rows: Python's floats are cheaper than numpy's slices here)
-    n = len(pl)
-    for name, r0, r1 in groups:
-        if r1 <= n:
-            v = acc.get(name)
-            if v is None:
-                v = acc[name] = [0.0, 0, 0.0, None]
-            share = sum(pl[r0:r1])
-            v[0] += share
-            v[1] += r1 - r0
-            v[2] += 0.1 * (share / (r1 - r0) - v[2])
-            if v[2] > NIS_ONSET and v[3] is None:
-                v[3] = t
-
-
-def _blockdiag(mats):
-    n = sum(m.shape[0] for m in mats)
-    out = np.zeros((n, n))
-    i = 0
-    for m in mats:
-        j = i + m.shape[0]
-        out[i:j, i:j] = m
-        i = j
-    return out
 
 
 def _euler_cov_to_eps(C, sigma_rpy):

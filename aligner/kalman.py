@@ -105,3 +105,42 @@ def correct(x, P, y, H, R, gate: float | None = None, nis_rows: int | None = Non
     A = P - K @ PHt.T  # (I - K H) P
     P = A - (A @ H.T - K @ R) @ K.T  # Joseph form, expanded
     return x, 0.5 * (P + P.T), Correction(True, nis, k, parts)
+
+
+def blockdiag(mats):
+    """The block-diagonal matrix of the square ``mats``."""
+    n = sum(m.shape[0] for m in mats)
+    out = np.zeros((n, n))
+    i = 0
+    for m in mats:
+        j = i + m.shape[0]
+        out[i:j, i:j] = m
+        i = j
+    return out
+
+
+#: an aid's recent NIS share per dof (an exponential mean over about ten updates) beyond
+#: this marks when its updates went wrong: the first aid to go wrong is the cause, the
+#: others may follow it (a lying compass turns the attitude, and the zero-velocity
+#: updates then see gravity)
+NIS_ONSET = 25.0
+
+
+def add_nis_parts(acc: dict, groups, parts, t: float) -> None:
+    """Add one update's per-row NIS shares to ``acc`` (aid -> [share sum, rows, recent
+    share per dof, onset time]) by the stack's ``groups`` (name, first row, end row)."""
+    if parts is None:
+        return
+    pl = parts.tolist()  # (a few rows: Python's floats are cheaper than numpy's slices here)
+    n = len(pl)
+    for name, r0, r1 in groups:
+        if r1 <= n:
+            v = acc.get(name)
+            if v is None:
+                v = acc[name] = [0.0, 0, 0.0, None]
+            share = sum(pl[r0:r1])
+            v[0] += share
+            v[1] += r1 - r0
+            v[2] += 0.1 * (share / (r1 - r0) - v[2])
+            if v[2] > NIS_ONSET and v[3] is None:
+                v[3] = t

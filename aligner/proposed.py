@@ -5,7 +5,8 @@ eq. 25's 6-state step.
    over the rest intervals into running means (eq. 24): :func:`add_interval` adds an
    interval to a pass's sums, :func:`bias_means` reads the means from them.
 2. The 6-state EKF on ``[dv, eps]`` (eq. 25) with those means as its input ``U``:
-   :func:`transition6` is its discrete step.
+   :func:`transition6` is its discrete step, :class:`Steps` the method's part of a pass
+   over the stored intervals (the loop itself is ``aligner.fine.Aligner._run``).
 
 :func:`means_cov` is the covariance the report gives the means in one orientation
 (eq. 23's error carried from the attitude covariance, plus the means' own noise).
@@ -19,7 +20,8 @@ import numpy as np
 
 from . import earth
 from . import errormodel as em
-from .attitude import skew
+from . import kalman
+from .attitude import rot3, skew
 
 
 def bias_means(sum_f, sum_w, sum_T, A, T_ref, C_ref, g_n, w_ie):
@@ -116,3 +118,68 @@ def means_cov(P, C, g, lat, sum_T, sum_Tthin, vrw, arw):
     P[:, em.ATT_BIAS] = 0.0
     P[em.ATT_BIAS, em.ATT_BIAS] = Pb
     return P
+
+
+class Steps:
+    """The proposed method's part of a pass over intervals: the 15-state audit (``p.P``)
+    and the 6-state filter of eq. 25 (``p.P6``) are two filters on the same
+    measurements; within a call they are stepped as one block-diagonal covariance (one
+    prediction and one correction a step instead of two each; the zero blocks stay
+    exactly zero). The intervals are compensated with eq. 24's means (``U``), or with
+    the means a second pass fixed."""
+
+    def __init__(self, p, rc):
+        self.p, self.rc = p, rc
+        self.PJ = kalman.blockdiag([p.P, p.P6])
+        self.zeros_j = np.zeros(rc.n + em.N_STATES6)
+
+    def _means(self):
+        p, rc = self.p, self.rc
+        return p.fixed_U if p.fixed_U is not None else pass_means(p, rc.g_n, rc.w_ie, rc.C_ref)
+
+    def biases(self):
+        """Eq. 25's input ``U``: the means so far (kept as the pass's biases)."""
+        p = self.p
+        b_a, b_g = self._means()
+        p.b_a, p.b_g = b_a, b_g
+        return b_a, b_g
+
+    def predict(self, Phi, Qd, key, C_lin, f_b, T, thin, g):
+        """The audit's step ``(Phi, Qd)`` and eq. 25's, as one (cached with the audit's)."""
+        p = self.p
+        if key is not None and p.cache6 is not None and p.cache6[0] == key and p.cache6[3] is p.cache_val:
+            PhiJ, QJ = p.cache6[1], p.cache6[2]
+        else:
+            Phi6, Q6 = transition6(p.nav.r, p.nav.v_n, C_lin, f_b, g, self.rc.Qc[:6, :6], T, thin)
+            PhiJ, QJ = kalman.blockdiag([Phi, Phi6]), kalman.blockdiag([Qd, Q6])
+            p.cache6 = (key, PhiJ, QJ, p.cache_val)
+        self.PJ = kalman.predict_cov(self.PJ, PhiJ, QJ)
+
+    def rest_interval(self, T, dv, alpha, thin, t_end):
+        """Eq. 24: a rest interval joins the running means (eq. 23 per sample, summed
+        over the interval), unless the coarse window already put it there."""
+        p = self.p
+        if t_end > p.t_preloaded + 1e-9:
+            add_interval(p, T, dv, alpha, thin, self.rc.C_ref is not None and p.ref_valid)
+
+    def correct(self, y, stack, t_end):
+        """One correction of both: S is block-diagonal, so the gain, the covariances and
+        the audit's NIS are each filter's own. The 6-state filter's dv and eps rows feed
+        back; the position is known."""
+        p, n = self.p, self.rc.n
+        _, _, keep6, H_j, R_j, rows_j, groups = stack
+        x, self.PJ, corr = kalman.correct(self.zeros_j, self.PJ, y[rows_j], H_j, R_j, gate=None, nis_rows=len(y))
+        p.nis_sum += corr.nis
+        p.nis_n += corr.dof
+        kalman.add_nis_parts(p.nis_aid, groups, corr.parts, t_end)
+        if len(keep6):
+            x6 = x[n:]
+            p.nav.v_n = p.nav.v_n - x6[em.DV6]
+            p.nav.C_b_n = rot3(x6[em.EPS6]) @ p.nav.C_b_n
+        p.nav.r = self.rc.site_r.copy()
+
+    def finish(self):
+        """The two covariances back into the pass, and the means as its biases."""
+        p, n = self.p, self.rc.n
+        p.P, p.P6 = self.PJ[:n, :n].copy(), self.PJ[n:, n:].copy()
+        p.b_a, p.b_g = self._means()
