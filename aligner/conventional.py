@@ -15,7 +15,8 @@ import numpy as np
 
 from . import errormodel as em
 from . import kalman
-from .attitude import rot3
+from .attitude import attitude_error, rot3
+from .strapdown import forward_trajectory, held_trajectory
 
 
 def transition(r, v_n, C_lin, f_lin, g, tau_a, tau_g, Qc, T, thin=1.0, n=em.N_STATES):
@@ -91,3 +92,46 @@ class Steps:
 
     def finish(self):
         """Nothing: the pass's state is the filter's."""
+
+
+def second_pass(al, iv, rest, p):
+    """The conventional filter's pass over every stored rest interval after a turn:
+    re-run until the linearization point settles. ``al``: the aligner whose passes these
+    are (its ``_joint_solve``, ``_new_pass``, ``_run``, ``_totals``); ``iv``, ``rest``:
+    every stored interval and its verdict; ``p``: the streamed pass. Returns the last
+    pass and the joint solve ``(end attitude, (9, 9) covariance [eps, b_a, b_g])``."""
+    # The first linearization: eq. 23 over every rest interval, solved jointly for the biases and one
+    # attitude correction (as the proposed method's second pass), Gauss-Newton
+    # from the coarse attitude. The streamed pass's own end will not do as a
+    # start: one orientation leaves its heading up to tens of degrees off, and
+    # closed loop through a turn it can run away (bumped, prior-drawn biases:
+    # headings 30-160 deg off). The joint solve converges from 50 deg in 3-4 steps.
+    C0, b_a_tot, b_g_tot, ls_cov, C_ls = al._joint_solve(iv, rest, al.coarse.C_b_n, np.zeros(3), 6,
+                                                           np.deg2rad(1e-4))
+    traj = forward_trajectory(C0, iv, rest, b_g_tot, al.site.lat)
+    C_start = None
+    for i in range(al.config.max_passes):
+        if i:
+            C_end, b_a_tot, b_g_tot = al._totals(p)
+            # the previous pass's trajectory: its final attitude carried back
+            traj = held_trajectory(C_end, iv, rest, b_g_tot, al.site.lat)
+        C0 = traj[0]
+        # Iterated pass, open loop (a linearized filter, Gauss-Newton style): the
+        # nominal is mechanized from the previous pass's start attitude and
+        # biases with no feedback, F is linearized along that pass's trajectory,
+        # and the prior stays where it was (zero-mean biases: the bias error
+        # starts at -b_nominal). Closed loop, the first orientation alone is a
+        # single-position problem whose prior split moves the running estimate
+        # by degrees, and the second orientation would then be processed
+        # degrees from the truth; re-centring the prior on the first pass
+        # instead would count the data twice.
+        p2 = al._new_pass(C0, b_a_tot, b_g_tot)
+        p2.x = np.zeros(al._n_states)
+        p2.x[em.BIAS] = -np.concatenate([b_a_tot, b_g_tot])  # prior mean of b - b_nominal
+        p2.C_traj = traj
+        al._run(p2, iv, rest)
+        moved = np.inf if C_start is None else np.linalg.norm(attitude_error(C0, C_start))
+        C_start, p = C0, p2
+        if moved < np.deg2rad(0.001):
+            break
+    return p2, (C_ls, ls_cov)

@@ -48,6 +48,7 @@ from . import units as u
 from .attitude import attitude_error, euler_to_dcm, rot3
 from .coarse import CoarseResult, coarse_align, mean_standard_error
 from .conventional import Steps as ConventionalSteps
+from .conventional import second_pass as conventional_second_pass
 from .conventional import transition
 from .errors import AlignerError, BadInputError, HeadingUnavailableWarning, NoDataError
 from .imu import ImuBatch
@@ -56,10 +57,11 @@ from .multiposition import RestModel, joint_solve, multiposition_means
 from .observability import OBSERVABLE_RATIO, AxisReport, Estimate, euler_jacobian, report
 from .proposed import Steps as ProposedSteps
 from .proposed import means_cov, pass_means
+from .proposed import second_pass as proposed_second_pass
 from .sensor import SensorModel
 from .swayfree import SwayMeans, base_velocity_sigma, carried, rest_rate
 from .stream import TURN_DEG, Stream
-from .strapdown import (Intervals, NavState, carry_back, compensate_rows, forward_trajectory, held_trajectory, nav_step,
+from .strapdown import (Intervals, NavState, carry_back, compensate_rows, nav_step,
                         interval_starts, preintegrate, run_starts)
 
 METHODS = ("proposed", "conventional")
@@ -1111,68 +1113,13 @@ class Aligner(Stream):
         return 0.1 * u.UG if self.site.g_measured else 30.0 * u.UG
 
     def _second_pass(self, iv, rest, p):
-        """The pass over every stored rest interval after a turn (both methods); returns
-        it and the gyros' and accelerometers' own joint solve, ``(end attitude, (9, 9)
-        covariance [eps, b_a, b_g])``, which no compass or reference entered."""
+        """The pass over every stored rest interval after a turn (both methods:
+        :func:`aligner.conventional.second_pass`, :func:`aligner.proposed.second_pass`);
+        returns it and the gyros' and accelerometers' own joint solve, ``(end attitude,
+        (9, 9) covariance [eps, b_a, b_g])``, which no compass or reference entered."""
         if self.config.method == "conventional":
-            # re-run until the linearization point settles. The first linearization:
-            # eq. 23 over every rest interval, solved jointly for the biases and one
-            # attitude correction (as the proposed method's second pass), Gauss-Newton
-            # from the coarse attitude. The streamed pass's own end will not do as a
-            # start: one orientation leaves its heading up to tens of degrees off, and
-            # closed loop through a turn it can run away (bumped, prior-drawn biases:
-            # headings 30-160 deg off). The joint solve converges from 50 deg in 3-4 steps.
-            C0, b_a_tot, b_g_tot, ls_cov, C_ls = self._joint_solve(iv, rest, self.coarse.C_b_n, np.zeros(3), 6,
-                                                                   np.deg2rad(1e-4))
-            traj = forward_trajectory(C0, iv, rest, b_g_tot, self.site.lat)
-            C_start = None
-            for i in range(self.config.max_passes):
-                if i:
-                    C_end, b_a_tot, b_g_tot = self._totals(p)
-                    # the previous pass's trajectory: its final attitude carried back
-                    traj = held_trajectory(C_end, iv, rest, b_g_tot, self.site.lat)
-                C0 = traj[0]
-                # Iterated pass, open loop (a linearized filter, Gauss-Newton style): the
-                # nominal is mechanized from the previous pass's start attitude and
-                # biases with no feedback, F is linearized along that pass's trajectory,
-                # and the prior stays where it was (zero-mean biases: the bias error
-                # starts at -b_nominal). Closed loop, the first orientation alone is a
-                # single-position problem whose prior split moves the running estimate
-                # by degrees, and the second orientation would then be processed
-                # degrees from the truth; re-centring the prior on the first pass
-                # instead would count the data twice.
-                p2 = self._new_pass(C0, b_a_tot, b_g_tot)
-                p2.x = np.zeros(self._n_states)
-                p2.x[em.BIAS] = -np.concatenate([b_a_tot, b_g_tot])  # prior mean of b - b_nominal
-                p2.C_traj = traj
-                self._run(p2, iv, rest)
-                moved = np.inf if C_start is None else np.linalg.norm(attitude_error(C0, C_start))
-                C_start, p = C0, p2
-                if moved < np.deg2rad(0.001):
-                    break
-        else:
-            # eq. 23 over every rest interval of every orientation, solved jointly
-            # for the biases, one attitude correction of the carried-back trajectory
-            # and one attitude error per motion; then the 6-state filter once with
-            # those means fixed. The report is the solve's: its end attitude (held
-            # through rest, where the truth does not move; the 6-state filter's
-            # random-walks with the gyro noise there, its tilt 2-3 of the solve's
-            # sigmas off on two-position, NEES 6.3 for 3 dof) and its covariance
-            # (the 15-state audit's, reported before, put the heading sigma at 3
-            # times and the vertical gyro bias's at 170 times the errors made)
-            C0 = held_trajectory(p.nav.C_b_n, iv, rest, p.b_g, self.site.lat)[0]
-            C0, b_a, b_g, ls_cov, C_end = self._joint_solve(iv, rest, C0, p.b_g, 3, hold_still=True)
-            p2 = self._new_pass(C0, b_a, b_g)
-            p2.fixed_U = (b_a, b_g)
-            if not self.aiding.magnetometer and self.aiding.reference_rpy is None:
-                # (eq. 23 knows the gyros and accelerometers only: a compass or a
-                # reference tells the heading far better than its solve, which would
-                # then hand back the coarse heading; there the 6-state filter's
-                # attitude, with those updates, and the audit's covariance stand)
-                p2.ls_solution = (C_end, ls_cov)
-            self._run(p2, iv, rest)
-            C_ls = C_end
-        return p2, (C_ls, ls_cov)
+            return conventional_second_pass(self, iv, rest, p)
+        return proposed_second_pass(self, iv, rest, p)
 
     def finalize(self) -> Estimate:
         """Finish: process what is pending, run the second pass when the vehicle changed

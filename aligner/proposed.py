@@ -22,6 +22,7 @@ from . import earth
 from . import errormodel as em
 from . import kalman
 from .attitude import rot3, skew
+from .strapdown import held_trajectory
 
 
 def bias_means(sum_f, sum_w, sum_T, A, T_ref, C_ref, g_n, w_ie):
@@ -183,3 +184,32 @@ class Steps:
         p, n = self.p, self.rc.n
         p.P, p.P6 = self.PJ[:n, :n].copy(), self.PJ[n:, n:].copy()
         p.b_a, p.b_g = self._means()
+
+
+def second_pass(al, iv, rest, p):
+    """The proposed method's pass over every stored rest interval after a turn. ``al``:
+    the aligner whose passes these are (its ``_joint_solve``, ``_new_pass``, ``_run``);
+    ``iv``, ``rest``: every stored interval and its verdict; ``p``: the streamed pass.
+    Returns the new pass and the joint solve ``(end attitude, (9, 9) covariance [eps,
+    b_a, b_g])``, which no compass or reference entered."""
+    # eq. 23 over every rest interval of every orientation, solved jointly
+    # for the biases, one attitude correction of the carried-back trajectory
+    # and one attitude error per motion; then the 6-state filter once with
+    # those means fixed. The report is the solve's: its end attitude (held
+    # through rest, where the truth does not move; the 6-state filter's
+    # random-walks with the gyro noise there, its tilt 2-3 of the solve's
+    # sigmas off on two-position, NEES 6.3 for 3 dof) and its covariance
+    # (the 15-state audit's, reported before, put the heading sigma at 3
+    # times and the vertical gyro bias's at 170 times the errors made)
+    C0 = held_trajectory(p.nav.C_b_n, iv, rest, p.b_g, al.site.lat)[0]
+    C0, b_a, b_g, ls_cov, C_end = al._joint_solve(iv, rest, C0, p.b_g, 3, hold_still=True)
+    p2 = al._new_pass(C0, b_a, b_g)
+    p2.fixed_U = (b_a, b_g)
+    if not al.aiding.magnetometer and al.aiding.reference_rpy is None:
+        # (eq. 23 knows the gyros and accelerometers only: a compass or a
+        # reference tells the heading far better than its solve, which would
+        # then hand back the coarse heading; there the 6-state filter's
+        # attitude, with those updates, and the audit's covariance stand)
+        p2.ls_solution = (C_end, ls_cov)
+    al._run(p2, iv, rest)
+    return p2, (C_end, ls_cov)
