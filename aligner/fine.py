@@ -25,11 +25,15 @@ covariance runs slowly.
 
 Both report through :func:`aligner.observability.report`: unobservable bias
 combinations are set to zero and reported as such (section 8), never as numbers.
+
+Where the parts live: :mod:`aligner.stream` (samples in, phases, the stored intervals),
+:mod:`aligner.conventional` (the 15-state step), :mod:`aligner.proposed` (eq. 24's means,
+eq. 25's step), :mod:`aligner.multiposition` (eq. 23's joint solve), :mod:`aligner.aids`
+(the checks of the aids and the site, the compass update). This module holds the
+:class:`Aligner` that joins them: the coarse window's use, the passes, the report.
 """
 
 from __future__ import annotations
-
-import copy
 
 import warnings
 from dataclasses import dataclass, field, replace
@@ -37,21 +41,28 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import earth
+from . import aids
 from . import errormodel as em
-from . import checks
-from . import kalman
 from . import noise as noise_mod
 from . import units as u
-from .attitude import attitude_error, euler_to_dcm, rot3, skew, wrap_pi
+from .attitude import attitude_error, euler_to_dcm, rot3
 from .coarse import CoarseResult, coarse_align, mean_standard_error
+from .conventional import Steps as ConventionalSteps
+from .conventional import second_pass as conventional_second_pass
+from .conventional import transition
 from .errors import AlignerError, BadInputError, HeadingUnavailableWarning, NoDataError
-from .imu import ImuBatch, validate
+from .imu import ImuBatch
 from .motion import RestDetector
+from .multiposition import RestModel, joint_solve, multiposition_means
 from .observability import OBSERVABLE_RATIO, AxisReport, Estimate, euler_jacobian, report
+from .proposed import Steps as ProposedSteps
+from .proposed import means_cov, pass_means
+from .proposed import second_pass as proposed_second_pass
 from .sensor import SensorModel
 from .swayfree import SwayMeans, base_velocity_sigma, carried, rest_rate
-from .strapdown import (Intervals, NavState, body_rotations, carry_back, compensate_rows, forward_trajectory, held_trajectory, merge_rest, nav_step,
-                        interval_starts, preintegrate, run_starts, sample_steps)
+from .stream import TURN_DEG, Stream
+from .strapdown import (Intervals, NavState, carry_back, compensate_rows, nav_step,
+                        interval_starts, preintegrate, run_starts)
 
 METHODS = ("proposed", "conventional")
 
@@ -107,9 +118,6 @@ class Aiding:
         return out
 
 
-#: a motion inside the fine data that turned the vehicle more than this (deg) is a new
-#: orientation: the fine filter is re-run over the stored data
-TURN_DEG = 2.0
 #: re-linearize a conventional rest segment once its estimate is this far (rad) from the
 #: attitude it is linearized at (as ``tr(C C_lin^T) = 1 + 2 cos angle``)
 RELINEARIZE_RAD = np.deg2rad(1.0)
@@ -155,6 +163,30 @@ class AlignConfig:
             raise BadInputError(f"coarse_s must be positive, got {self.coarse_s}")
 
 
+@dataclass(frozen=True)
+class RunConstants:
+    """What a pass's filter steps use and that does not change between calls
+    (:meth:`Aligner._run_constants`): noise densities, measurement matrices and noises."""
+
+    Qc: np.ndarray  # (12, 12) continuous noise densities [n_a, n_g, w_ba, w_bg] (errormodel.G_matrix's order)
+    tau_a: float | None  # s, accelerometer-bias correlation time (None: random constants)
+    tau_g: float | None  # s, gyro-bias correlation time
+    R_pos: np.ndarray  # (3, 3) known-position noise, [l, L, h]
+    R_v: np.ndarray  # (3, 3) zero-velocity noise
+    n: int  # states: 15, or 18 with the reference attitude's own error
+    H_v: np.ndarray  # (3, n) zero velocity
+    H_r: np.ndarray  # (3, n) known position
+    H_e: np.ndarray  # (3, n) reference attitude
+    R_e: np.ndarray  # (3, 3) its numerical floor (the reference's error is a state)
+    R_ref6: np.ndarray | None  # (3, 3) the reference's noise for the 6-state filter (no state for it)
+    C_ref: np.ndarray | None  # reference attitude, body to NED
+    w_ie: np.ndarray  # (3,) Earth rate in n
+    g_n: np.ndarray  # (3,) gravity in n, [0, 0, g]
+    site_r: np.ndarray  # (3,) the site, [l, L, h]
+    zeros_n: np.ndarray  # (n,) the closed-loop prior state (kalman.correct does not write into it)
+    mstack: dict  # measurement set -> stacked (H, R, ...): filled as the sets occur (mutable by design)
+
+
 @dataclass
 class _Pass:
     """State of one pass of the fine filter over the stored intervals."""
@@ -185,7 +217,7 @@ class _Pass:
     k: int = 0  # next interval index
     nis_sum: float = 0.0
     nis_n: int = 0
-    nis_aid: dict = field(default_factory=dict)  # aid -> _add_nis_parts' record: which update was inconsistent
+    nis_aid: dict = field(default_factory=dict)  # aid -> kalman.add_nis_parts' record: which update was inconsistent
     rejected: int = 0
     mag_skipped: int = 0  # compass updates skipped for a disturbed field
     moved: bool = False  # a motion has been carried through in this pass
@@ -195,7 +227,7 @@ class _Pass:
     cache6: tuple | None = None  # proposed: (key, Phi, Qd of the joint 21-state step, the 15-state cache it was made with)
 
 
-class Aligner:
+class Aligner(Stream):
     """Streaming coarse + fine alignment of one IMU at rest.
 
     Feed batches with :meth:`feed`; read the current :class:`Estimate` at any time with
@@ -259,177 +291,6 @@ class Aligner:
         self._field_seen: tuple | None = None  # (T, rad): the compass field's strength and dip over the coarse window
         self.profile = sensor  # the profile as given (self.sensor carries the measured noise)
 
-    # ------------------------------------------------------------------ input
-    def _setup(self, batch: ImuBatch):
-        rate = batch.rate_hz
-        if rate <= 0:
-            raise NoDataError("need at least two samples to know the IMU rate")
-        if rate < 2.0 * self.config.filter_rate_hz:
-            raise BadInputError(
-                f"IMU rate {rate:.3g} Hz is too low for the method: it needs at least "
-                f"{2 * self.config.filter_rate_hz:.0f} Hz (twice the {self.config.filter_rate_hz:g} Hz filter rate), "
-                f"and 50 Hz or more for a useful alignment"
-            )
-        if not self._lsb_set and (batch.accel_lsb or batch.gyro_lsb):
-            self.sensor = self.sensor.with_quantization(batch.accel_lsb, batch.gyro_lsb)
-            self._lsb_set = True
-        self.rate = rate
-        self._dt_nominal = 1.0 / rate
-        self._run_const = None  # made from the rate and the sensor
-        step = self.sensor.gyro_bias_sigma / self.config.filter_rate_hz  # rad: a prior bias over one filter step
-        if self.config.method == "conventional" and self.config.filter_rate_hz < 5.0 and step > 2.5e-3:
-            # measured, not a bound: the conventional filter starts at zero gyro bias, and a
-            # MEMS bias turns the attitude beyond its linear error model within a slow step
-            self.warnings.append(
-                f"the conventional filter at {self.config.filter_rate_hz:g} Hz with this gyro's bias prior "
-                f"({self.sensor.gyro_bias_sigma / u.DPH:.0f} deg/h, {np.degrees(step):.2f} deg over one filter step) "
-                "may report sigmas that are too small: on industrial MEMS it was measured inconsistent below 5 Hz "
-                "(NEES 26.9 over 4 seeds at 2 Hz, 4.5 over 50 at 5 and 10 Hz); use 5 Hz or more, or the proposed method"
-            )
-        s = self.sensor
-        self._detector = RestDetector(
-            window=s.rest_window,
-            max_rotation=s.rest_max_rotation,
-            max_accel_change=s.rest_max_accel_change,
-            gyro_sigma=s.gyro_sample_sigma(rate),
-            accel_sigma=s.accel_sample_sigma(rate),
-        )
-
-    def feed(self, batch: ImuBatch) -> None:
-        """Add consecutive samples (any batch size)."""
-        if len(batch) == 0:
-            return
-        validate(batch, g=self.site.g)
-        if self._t_last is not None and batch.t[0] <= self._t_last:
-            raise BadInputError(
-                f"sample time {batch.t[0]:.6f} s is not after the previous {self._t_last:.6f} s: the clock went back (reboot?)"
-            )
-        if self._detector is None:
-            self._setup(batch)
-            self.t_first = float(batch.t[0])
-        self._t_last = float(batch.t[-1])
-        self.n_samples += len(batch)
-        self._final = None
-        verdicts = self._detector.feed(batch.t, batch.gyro, batch.accel)
-        self._pending.append(batch)
-        if any(not r for _, r in verdicts):
-            self._motion_seen = True
-        if self.phase == "coarse":
-            self._coarse_step()
-        if self.phase == "fine":
-            self._fine_step()
-
-    def snapshot(self) -> "Aligner":
-        """A copy to continue or finalize independently (cheap: the stored intervals and
-        batches are never modified in place, so only the mutable state is copied)."""
-        c = copy.copy(self)
-        c._pass = copy.deepcopy(self._pass)
-        c._detector = copy.deepcopy(self._detector)
-        for name in ("_intervals", "_rest", "_pending", "_coarse_buf", "warnings"):
-            setattr(c, name, list(getattr(self, name)))
-        return c
-
-    @property
-    def detector(self) -> RestDetector | None:
-        """The stationarity detector (None before the first sample)."""
-        return self._detector
-
-    def coarse_rest_s(self) -> float:
-        """Seconds of uninterrupted rest collected towards the coarse window (coarse phase)."""
-        parts = [b for b in self._coarse_buf if len(b)] if self.phase == "coarse" else []
-        if not parts:
-            return 0.0
-        return float(parts[-1].t[-1] - parts[0].t[0] + self._dt_nominal)
-
-    def _judged_until(self) -> float:
-        """The time up to which the rest detector's verdicts are final (every verdict at
-        the end of the data)."""
-        det = self._detector
-        if self._flushing:
-            return det.history_t[-1] if det.history_t else -np.inf
-        return det.final_until
-
-    def _coarse_step(self):
-        """Collect the first ``coarse_s`` of uninterrupted rest; restart on motion. What
-        follows the window stays pending for the fine filter."""
-        judged = self._judged_until()
-        if judged == self._coarse_judged:
-            return  # no new verdict since the last step: nothing to take (a small feed)
-        self._coarse_judged = judged
-        allb = ImuBatch.concat(self._pending)
-        # the samples are in time order, so the judged ones are a prefix
-        j = int(np.searchsorted(allb.t, judged + 1e-9, side="right"))
-        new, later = allb[:j], allb[j:]
-        self._pending = [later]
-        if len(new) == 0:
-            return
-        # the buffer holds only rest that was judged before (a window's verdict does not
-        # change), so only the new samples are looked up, and the buffer is joined only
-        # when there is something to decide (a batch at a time, joining it at every
-        # call would make the coarse window quadratic)
-        nb = sum(len(b) for b in self._coarse_buf)
-        rest_new = self._detector.rest_at(new.t)
-        if rest_new.all():
-            t0 = next(b.t[0] for b in self._coarse_buf if len(b)) if nb else new.t[0]
-            if not new.t[-1] - t0 + self._dt_nominal >= self.config.coarse_s - 1e-9:
-                self._coarse_buf.append(new)
-                return
-        cand = ImuBatch.concat(self._coarse_buf + [new])
-        self._coarse_buf = []
-        rest = np.concatenate([np.ones(nb, bool), rest_new]) if nb else rest_new
-        start = 0
-        while start < len(cand):
-            moving = np.flatnonzero(~rest[start:]) + start
-            end = int(moving[0]) if len(moving) else len(cand)
-            if end > start and cand.t[end - 1] - cand.t[start] + self._dt_nominal >= self.config.coarse_s - 1e-9:
-                i_end = start + int(np.searchsorted(cand.t[start:end], cand.t[start] + self.config.coarse_s - self._dt_nominal - 1e-9)) + 1
-                self._pending = [cand[i_end:], later]
-                self._do_coarse(cand[start:i_end])
-                return
-            if not len(moving):
-                self._coarse_buf = [cand[start:]]
-                return
-            if end > start:
-                self._keep_short_rest(cand[start:end])
-                self.warnings.append(
-                    f"motion at t = {cand.t[end]:.2f} s during coarse alignment: coarse window restarted"
-                )
-            after = np.flatnonzero(rest[end:])
-            if not len(after):
-                return
-            start = end + int(after[0])
-
-    #: s, the least rest an alignment is made from when the data hold no full coarse window
-    #: (before the vehicle moves or the log ends): its sigmas are then that span's
-    MIN_REST_S = 5.0
-
-    def _keep_short_rest(self, buf: ImuBatch):
-        """Keep the longest rest span shorter than the coarse window, for :meth:`finalize`
-        when no full window comes (at most ``coarse_s`` of samples)."""
-        if len(buf) < 2:
-            return
-        have = float(buf.t[-1] - buf.t[0]) + self._dt_nominal
-        best = self._short_rest
-        if have >= self.MIN_REST_S - 1e-9 and (best is None or have > best.duration + self._dt_nominal):
-            self._short_rest = buf
-
-    def _align_short_rest(self) -> bool:
-        """At the end of data without a full coarse window: align from the longest rest
-        there was, if it reaches :attr:`MIN_REST_S`. Returns whether it did."""
-        parts = [b for b in self._coarse_buf if len(b)]
-        if parts:
-            self._keep_short_rest(ImuBatch.concat(parts))
-        buf = self._short_rest
-        if buf is None:
-            return False
-        have = float(buf.t[-1] - buf.t[0]) + self._dt_nominal
-        self.warnings.append(
-            f"only {have:.1f} s of rest before the vehicle moved or the data ended (the coarse window asks "
-            f"{self.config.coarse_s:g} s): aligned from that span, with the sigmas it allows")
-        self._coarse_buf, self._pending = [], []
-        self._do_coarse(buf)
-        return True
-
     #: measured white noise beyond this many times the profile's gets a warning
     NOISY_RATIO = 3.0
     #: a measured white noise is used for Q when its interval's upper end is within this
@@ -476,28 +337,6 @@ class Aligner:
                 f"{arw / u.ARW_DEG_RTH:.3g} deg/sqrt(h) against {prof.arw / u.ARW_DEG_RTH:.3g}, accelerometer VRW "
                 f"{vrw / u.VRW_UG_RTHZ:.3g} micro-g/sqrt(Hz) against {prof.vrw / u.VRW_UG_RTHZ:.3g}): vibration, a "
                 "running engine or another grade of sensor; sigmas widened to what the data show")
-
-    #: an interval holding fewer samples than the rate the stream began at gives by this
-    #: factor or more is counted as thinned (below it: a stream's ordinary jitter)
-    THIN_MIN = 1.5
-
-    def _thinning(self, iv: Intervals) -> np.ndarray:
-        """(K,) factor on each interval's noise variance: 1, or ``T rate / n`` where the
-        stream fell below the rate it began at (another request overrode ours, a log that
-        thins out). A stream thinned by an autopilot keeps one sample in several: that
-        sample carries the full noise of one at the first rate, not the smaller noise of a
-        mean over its longer interval that the preintegration takes it to be."""
-        with np.errstate(divide="ignore", invalid="ignore"):
-            f = np.where(iv.n > 0, iv.T * self.rate / np.maximum(iv.n, 1), 1.0)
-        f = np.where(f >= self.THIN_MIN, np.round(f, 1), 1.0)
-        if np.any(f > 1.0) and not self._thin_warned:
-            self._thin_warned = True
-            k = int(np.argmax(f > 1.0))
-            self.warnings.append(
-                f"the IMU stream thinned to about {self.rate / float(f[k]):.3g} Hz from {self.rate:.3g} Hz at "
-                f"t = {float(iv.t_end[k]):.1f} s: its samples are taken as single samples at the first rate, "
-                "not as means over the longer interval, and the sigmas widened accordingly")
-        return f
 
     def _swaying(self) -> bool:
         """The detector's sway verdict held against the gyro noise measured here: its
@@ -564,7 +403,7 @@ class Aligner:
         self._check_site(buf, w_mean_sigma)
         if self.aiding.magnetometer and buf.mag is not None and np.isfinite(buf.mag).all(axis=1).any():
             mag_b = np.nanmean(buf.mag, axis=0) - np.asarray(self.aiding.mag_hard_iron)
-            self._mag_update_sigma = self._mag_scatter(buf)
+            self._mag_update_sigma = aids.mag_scatter(buf, self.aiding.mag_hard_iron)
             if self._check_compass(buf, mag_b, cr) and cr.heading_source == "none":
                 cr, msgs = run(mag_b)
         for msg in msgs:
@@ -584,158 +423,27 @@ class Aligner:
         self._start_fine(buf)
 
     # ------------------------------------------------------------------ checks of the aids and the site
-    #: a compass field that moves from the coarse window's (which passed the WMM check) by
-    #: more than this share of its strength, or this dip, is disturbed: that update is skipped
-    MAG_DISTURBED_STRENGTH = 0.05
-    MAG_DISTURBED_DIP = np.deg2rad(2.0)
-
     def _check_site(self, buf: ImuBatch, w_mean_sigma):
-        """The stated latitude against the one the gyros imply, and gravity against the
-        measured specific force (:mod:`aligner.checks`): a warning naming what the data
-        show; the stated site is still what is used, and the warning says so."""
-        s, site = self.sensor, self.site
-        T = buf.duration + self._dt_nominal
-        f, w = buf.accel.mean(axis=0), buf.gyro.mean(axis=0)
-        arw = s.effective_arw(self.rate)
-        if np.all(np.isfinite(w_mean_sigma)):
-            arw = max(arw, float(np.max(w_mean_sigma)) * np.sqrt(T))  # the scatter the data show
-        try:
-            sc = checks.site_from_rates(w, f, T, arw, s.gyro_bias_sigma, site.lat,
-                                        accel_bias_sigma=s.accel_bias_sigma, vrw=s.effective_vrw(self.rate))
-            if sc.available and not sc.ok:
-                self.warnings.append(f"{sc.message}; the stated latitude {np.rad2deg(site.lat):.4f} deg is the one used")
-            gc = checks.gravity_check(f, site.g, s.accel_bias_sigma, s.effective_vrw(self.rate), T,
-                                      gravity_sigma=max(self._gravity_sigma(), checks.GRAVITY_MODEL_SIGMA)
-                                      if not site.g_measured else self._gravity_sigma())
-            if not gc.ok:
-                self.warnings.append(gc.message)
-        except BadInputError:
-            pass  # a window the checks cannot judge (the coarse step has validated it for its own use)
+        """:func:`aligner.aids.check_site` over the coarse window."""
+        self.warnings.extend(aids.check_site(buf, self.sensor, self.site, self.rate, buf.duration + self._dt_nominal,
+                                             w_mean_sigma, self._gravity_sigma()))
 
     def _check_compass(self, buf: ImuBatch, mag_b, cr: CoarseResult) -> bool:
-        """The compass checked before it is believed (method.md section 11): its field's
-        strength and dip against the WMM at the site, and its heading against the
-        gyrocompass where the gyros give one, within their joint sigma. A disagreeing
-        compass is dropped, or widened to what the disagreement shows, with a warning
-        giving the numbers; nothing else depends on it. Returns whether it is kept."""
-        from .attitude import dcm_to_euler
-        from .coarse import level, magnetic_heading
-        from .magnetic import earth_field
-
-        a, site = self.aiding, self.site
-        try:
-            field_n, _ = earth_field(np.rad2deg(site.lat), np.rad2deg(site.lon), site.alt)
-        except AlignerError:
-            return True  # no model to check against: the compass is used as configured
-        f = buf.accel.mean(axis=0)
-        n = int(np.isfinite(buf.mag).all(axis=1).sum())
-        try:
-            fc = checks.compass_field_check(mag_b, f, field_n, self.sensor.mag_noise, n)
-        except BadInputError as exc:
-            fc = None
-            self.warnings.append(f"compass not used: {exc}")
-            self.aiding = replace(a, magnetometer=False)
-            return False
-        sigma_mag = float(np.hypot(a.mag_heading_sigma, self._mag_update_sigma))
-        agreement = None
-        if cr.heading_source == "gyrocompass" and np.isfinite(cr.sigma[2]):
-            psi_mag = magnetic_heading(mag_b, *level(f), a.declination)
-            psi_gyro = float(dcm_to_euler(cr.C_b_n)[2])
-        if self._gyro_heading_decides(cr):
-            agreement = checks.heading_agreement(psi_gyro, float(cr.sigma[2]), psi_mag, sigma_mag)
-        elif cr.heading_source == "gyrocompass" and np.isfinite(cr.sigma[2]):
-            # a gyrocompass too wide to veto the compass still says when the two are far
-            # apart (an uncalibrated hard iron turns a compass by tens of degrees, and
-            # strength and dip may pass)
-            d = float(wrap_pi(psi_gyro - psi_mag))
-            joint = float(np.hypot(cr.sigma[2], sigma_mag))
-            if abs(d) > self.SOFT_DISAGREEMENT * joint:
-                self.warnings.append(
-                    f"the compass heading is {np.rad2deg(abs(d)):.1f} deg from the gyrocompass's "
-                    f"({abs(d) / joint:.1f} of their joint sigma, the gyrocompass too wide to decide): the heading "
-                    "is the compass's; check its calibration (hard iron), or turn the vehicle and rest again")
-        act = checks.compass_action(agreement, fc, sigma_mag=sigma_mag)
-        if act.action == "drop":
-            self.aiding = replace(a, magnetometer=False)
-            self.warnings.append(f"{act.message}: the compass is not used, and nothing else depends on it")
-            return False
-        if act.action == "widen":
-            self.aiding = replace(a, mag_heading_sigma=float(act.sigma_mag))
-            self.warnings.append(act.message)
-        m_n = euler_to_dcm(*level(f), 0.0) @ np.asarray(mag_b, dtype=float)
-        self._field_seen = (float(np.linalg.norm(m_n)), float(np.arctan2(m_n[2], np.hypot(m_n[0], m_n[1]))))
-        return True
-
-    #: a coarse gyrocompass heading checks an aid's heading only with a sigma below this: a
-    #: wider one is prior-limited (a tactical gyro's east bias against Earth rate), its
-    #: error far from Gaussian, and it must not veto a compass or a reference
-    AGREEMENT_MAX_SIGMA = np.deg2rad(5.0)
-    #: joint sigmas between a compass and a gyrocompass too wide to decide beyond which a
-    #: warning says so (about 5 % of agreeing pairs pass this)
-    SOFT_DISAGREEMENT = 2.0
-
-    def _gyro_heading_decides(self, cr: CoarseResult) -> bool:
-        return cr.heading_source == "gyrocompass" and bool(cr.sigma[2] < self.AGREEMENT_MAX_SIGMA)
-
-    def _field_disturbed(self, mag_b, C_level, turned=False) -> bool:
-        """Whether one compass reading (tesla, body) is off the coarse window's field by
-        more than :attr:`MAG_DISTURBED_STRENGTH` or :attr:`MAG_DISTURBED_DIP`. After a
-        motion (``turned``) the dip is levelled with a tilt whose accelerometer-bias error
-        has turned with the body, so its allowance grows by three of that error's sigmas
-        on either side (a MEMS accelerometer's 30 mg: 7 deg; the strength does not turn)."""
-        if self._field_seen is None:
-            return False
-        m = C_level @ (np.asarray(mag_b, dtype=float) - np.asarray(self.aiding.mag_hard_iron))
-        st = float(np.linalg.norm(m))
-        dip = float(np.arctan2(m[2], np.hypot(m[0], m[1])))
-        st0, dip0 = self._field_seen
-        dip_tol = self.MAG_DISTURBED_DIP
-        if turned:
-            dip_tol = max(dip_tol, 3.0 * np.sqrt(2.0) * self.sensor.accel_bias_sigma / self.site.g)
-        return abs(st / st0 - 1.0) > self.MAG_DISTURBED_STRENGTH or abs(dip - dip0) > dip_tol
+        """:func:`aligner.aids.check_compass` over the coarse window, applied: the aiding
+        as it decided, its warnings, the field seen. Returns whether the compass is kept."""
+        v = aids.check_compass(buf, mag_b, cr, self.aiding, self.site, self.sensor.mag_noise, self._mag_update_sigma)
+        self.aiding = v.aiding
+        self.warnings.extend(v.warnings)
+        if v.field_seen is not None:
+            self._field_seen = v.field_seen
+        return v.kept
 
     def _check_reference(self, buf: ImuBatch, cr: CoarseResult):
-        """A reference attitude checked against the accelerometers' level (and its heading
-        against a gyrocompass heading where one exists): one the data contradict is not
-        used, with a warning."""
-        from .attitude import dcm_to_euler
-
-        s, a = self.sensor, self.aiding
-        T = buf.duration + self._dt_nominal
-        gyro = self._gyro_heading_decides(cr)
-        try:
-            rc = checks.reference_check(euler_to_dcm(*a.reference_rpy), buf.accel.mean(axis=0),
-                                        np.asarray(a.reference_sigma, float), s.accel_bias_sigma, self.site.g,
-                                        vrw=s.effective_vrw(self.rate), T=T,
-                                        psi_gyro=float(dcm_to_euler(cr.C_b_n)[2]) if gyro else None,
-                                        sigma_gyro=float(cr.sigma[2]) if gyro else None)
-        except BadInputError as exc:
-            rc = None
-            msg = str(exc)
-        if rc is None or not rc.ok:
-            self.aiding = replace(a, reference_rpy=None)
-            self.warnings.append(f"{rc.message if rc is not None else msg}: the reference attitude is not used")
-
-    def _mag_scatter(self, buf: ImuBatch) -> float:
-        """Scatter (rad) of the magnetic heading of 1-s means over a resting window: real
-        magnetometers carry disturbances and noise far above a datasheet's white noise,
-        and an update that trusts them too much drags heading and gyro biases along."""
-        from .coarse import level, magnetic_heading
-
-        roll, pitch = level(buf.accel.mean(axis=0))
-        edges = np.arange(buf.t[0], buf.t[-1], 1.0)
-        if len(edges) < 5:
-            return 0.0
-        idx = np.searchsorted(buf.t, edges)
-        hs = []
-        for i0, i1 in zip(idx[:-1], idx[1:]):
-            m = np.nanmean(buf.mag[i0:i1], axis=0) - np.asarray(self.aiding.mag_hard_iron)
-            if np.all(np.isfinite(m)):
-                hs.append(magnetic_heading(m, roll, pitch, 0.0))
-        if len(hs) < 5:
-            return 0.0
-        hs = np.unwrap(np.asarray(hs))
-        return float(np.std(hs - np.mean(hs), ddof=1))
+        """:func:`aligner.aids.check_reference` over the coarse window, applied."""
+        self.aiding, msg = aids.check_reference(buf, cr, self.aiding, self.sensor, self.site.g, self.rate,
+                                                buf.duration + self._dt_nominal)
+        if msg is not None:
+            self.warnings.append(msg)
 
     def _mag_sigma(self) -> float:
         return float(self.aiding.mag_heading_sigma)
@@ -744,14 +452,14 @@ class Aligner:
     @property
     def _n_states(self) -> int:
         """15, plus 3 for the reference attitude's own (constant) error when one is given."""
-        return 18 if self.aiding.reference_rpy is not None else 15
+        return em.N_STATES_REF if self.aiding.reference_rpy is not None else em.N_STATES
 
     def _prior_cov(self) -> np.ndarray:
         sig = self._prior()
         P = np.diag(sig**2)
-        if self._n_states == 18:
+        if self._n_states == em.N_STATES_REF:
             C_ref = euler_to_dcm(*self.aiding.reference_rpy)
-            P[15:18, 15:18] = _euler_cov_to_eps(C_ref, np.asarray(self.aiding.reference_sigma, float))
+            P[em.REF, em.REF] = _euler_cov_to_eps(C_ref, np.asarray(self.aiding.reference_sigma, float))
         return P
 
     def _prior(self) -> np.ndarray:
@@ -771,7 +479,7 @@ class Aligner:
                 [s.gyro_bias_sigma] * 3,
             ]
         )
-        if self._n_states == 18:
+        if self._n_states == em.N_STATES_REF:
             C_ref = euler_to_dcm(*self.aiding.reference_rpy)
             cov = _euler_cov_to_eps(C_ref, np.asarray(self.aiding.reference_sigma, float))
             out = np.concatenate([out, np.sqrt(np.diag(cov))])
@@ -821,8 +529,8 @@ class Aligner:
                 for k in range(len(ci)):
                     p.sway.add(float(ci.T[k]), ci.alpha[k] + ci.beta[k], ci.dv_sum[k] + ci.dv_rot[k])
             g_n = np.array([0.0, 0.0, self.site.g])
-            p.b_a, p.b_g = self._proposed_means(p, g_n, earth.omega_ie_n(self.site.lat),
-                                                euler_to_dcm(*self.aiding.reference_rpy) if self.aiding.reference_rpy is not None else None)
+            p.b_a, p.b_g = pass_means(p, g_n, earth.omega_ie_n(self.site.lat),
+                                      euler_to_dcm(*self.aiding.reference_rpy) if self.aiding.reference_rpy is not None else None)
         self._fine_step()
 
     def _new_pass(self, C0, b_a0, b_g0) -> _Pass:
@@ -832,105 +540,20 @@ class Aligner:
         p.C_lin = C0.copy()
         if self.aiding.reference_rpy is not None:
             p.C_ref = euler_to_dcm(*self.aiding.reference_rpy)
-            if self._n_states == 18 and np.allclose(C0, p.C_ref, rtol=0.0, atol=1e-12):
+            if self._n_states == em.N_STATES_REF and np.allclose(C0, p.C_ref, rtol=0.0, atol=1e-12):
                 # a pass that starts at the reference attitude starts with its error: one
                 # error, not two independent ones (the attitude's prior and the reference
                 # state's would count the reference twice: attitude sigma 0.968 of the
                 # reference's on `paper`)
-                P[6:9, 6:9] = P[15:18, 15:18]
-                P[6:9, 15:18] = P[15:18, 15:18]
-                P[15:18, 6:9] = P[15:18, 15:18]
+                P[em.EPS, em.EPS] = P[em.REF, em.REF]
+                P[em.EPS, em.REF] = P[em.REF, em.REF]
+                P[em.REF, em.EPS] = P[em.REF, em.REF]
         if self.config.method == "proposed":
-            p.P6 = P[3:9, 3:9].copy()
+            p.P6 = P[em.NAV6, em.NAV6].copy()
         p.ref_valid = self.aiding.reference_rpy is not None
         return p
 
-    def _fine_step(self):
-        judged = self._judged_until()
-        if judged == self._fine_judged:
-            # no new verdict since the last step, so no interval can have completed (the
-            # step before took every one that had): the samples wait, unjoined
-            return
-        self._fine_judged = judged
-        allb = ImuBatch.concat(self._pending)
-        if len(allb) == 0:
-            return
-        period = 1.0 / self.config.filter_rate_hz
-        # complete intervals whose samples are all judged by the rest detector
-        kidx = np.ceil((allb.t - self._t0_filter) / period - 1e-9).astype(np.int64) - 1
-        last_complete = int(np.floor((min(judged, allb.t[-1]) - self._t0_filter) / period + 1e-9))
-        # the samples are in time order (imu.validate), so the complete intervals are a prefix
-        j = int(np.searchsorted(kidx, last_complete))
-        if j == 0:
-            self._pending = [allb]
-            return
-        use = allb[:j]
-        self._pending = [allb[j:]]
-        t, t_prev = use.t, self._t_prev_end()
-        dt = sample_steps(t, t[0] - self._dt_nominal if t_prev is None else t_prev)
-        np.minimum(dt, 5 * self._dt_nominal, out=dt)
-        starts = run_starts(kidx[:j])
-        iv = preintegrate(t, use.gyro, use.accel, dt, starts, use.mag)
-        rest = self._detector.rest_at(np.concatenate([iv.t_end, iv.t_end - iv.T + 1e-6])).reshape(2, -1).all(axis=0)
-        self._intervals.append(iv)
-        self._rest.append(rest)
-        self._fine_rest_s += float(np.sum(iv.T[rest]))
-        self._fine_rest_thin_s += float(np.sum((iv.T * self._thinning(iv))[rest]))
-        self._run(self._pass, iv, rest)
-        # the next intervals start where this one ended
-        self._detector.forget_before(float(iv.t_end[-1] - iv.T[-1]) - 2 * self.sensor.rest_window)
-        if len(self._intervals) - self._n_big > 256:
-            self._compact()
-
-    #: s of the newest stored intervals kept at the filter rate (the longest max_fine_s of
-    #: the sensor profiles: an alignment within them never sees a coarsened interval)
-    KEEP_FULL_S = 900.0
-    #: s, the length of a coarsened rest interval
-    MERGE_S = 1.0
-
-    def _compact(self):
-        """Consolidate the recent small blocks into one (copies of this aligner share the
-        blocks), and merge rest older than the newest :attr:`KEEP_FULL_S` into
-        :attr:`MERGE_S` intervals: what a second pass needs of a long rest is its sums,
-        so memory grows with the rest's length over MERGE_S, not with the filter rate
-        (the current pass has already used every stored interval). Blocks are never
-        re-concatenated, so a long stream does not churn (and fragment) the heap with
-        ever larger copies.
-
-        The second pass over 1-s steps is a little less efficient (the conventional
-        filter's bias sigma 3% larger on two-position with all of its rest coarsened),
-        and says so in its own sigma."""
-        nb = self._n_big
-        self._intervals[nb:] = [Intervals.concat(self._intervals[nb:])]
-        self._rest[nb:] = [np.concatenate(self._rest[nb:])]
-        self._n_big = nb + 1
-        nm = self._n_merged
-        keep = int(self.KEEP_FULL_S * self.config.filter_rate_hz)
-        full = [len(b) for b in self._intervals[nm:]]
-        if sum(full) <= keep + max(256, keep // 4):
-            return
-        # the oldest full-rate blocks, as long as the newest `keep` intervals stay
-        k, left = 0, sum(full)
-        while k < len(full) - 1 and left - full[k] >= keep:
-            left -= full[k]
-            k += 1
-        if k == 0:
-            return
-        old = Intervals.concat(self._intervals[nm:nm + k])
-        merged, mrest = merge_rest(old, np.concatenate(self._rest[nm:nm + k]), self.MERGE_S)
-        self._intervals[nm:nm + k] = [merged]
-        self._rest[nm:nm + k] = [mrest]
-        self._n_merged = nm + 1
-        self._n_big -= k - 1
-
-    def _t_prev_end(self):
-        for iv in reversed(self._intervals):
-            if len(iv):
-                return float(iv.t_end[-1])
-        return None
-
-    # one pass over intervals ------------------------------------------------
-    def _run_constants(self, zs: float) -> tuple:
+    def _run_constants(self, zs: float) -> RunConstants:
         """What a pass's filter steps use and that does not change between calls (noise
         densities, measurement matrices and noises, the stacked measurement sets): made
         once per ZUPT noise ``zs`` instead of at every call (a live feed calls ten times a
@@ -951,16 +574,16 @@ class Aligner:
         R_v = np.eye(3) * zs**2
         n = self._n_states
         H_v = np.zeros((3, n))
-        H_v[:, 3:6] = np.eye(3)
+        H_v[:, em.DV] = np.eye(3)
         H_r = np.zeros((3, n))
-        H_r[:, 0:3] = np.eye(3)
+        H_r[:, em.DR] = np.eye(3)
         # the reference attitude's error is one constant, not fresh noise at each update:
         # it is a state of its own (C_ref = exp(-[delta x]) C_true), so repeated updates
         # learn the gyro drift between them but never beat the reference's own sigma
         H_e = np.zeros((3, n))
-        H_e[:, 6:9] = np.eye(3)
-        if n == 18:
-            H_e[:, 15:18] = -np.eye(3)
+        H_e[:, em.EPS] = np.eye(3)
+        if n == em.N_STATES_REF:
+            H_e[:, em.REF] = -np.eye(3)
         R_e = np.eye(3) * (1e-9) ** 2  # numerical floor only
         R_ref6 = _euler_cov_to_eps(euler_to_dcm(*a.reference_rpy), np.asarray(a.reference_sigma, float)) if a.reference_rpy is not None else None
         C_ref = euler_to_dcm(*a.reference_rpy) if a.reference_rpy is not None else None
@@ -968,11 +591,18 @@ class Aligner:
         g_n = np.array([0.0, 0.0, site.g])
         zeros_n = np.zeros(n)  # the closed-loop prior state (correct() does not write into it)
         mstack: dict = {}  # measurement set -> (H, R, H6, R6): the same at every rest step without mag/reference
-        out = (Qc, tau_a, tau_g, R_pos, R_v, n, H_v, H_r, H_e, R_e, R_ref6, C_ref, w_ie, g_n, site.r, zeros_n, mstack)
+        out = RunConstants(Qc=Qc, tau_a=tau_a, tau_g=tau_g, R_pos=R_pos, R_v=R_v, n=n, H_v=H_v, H_r=H_r, H_e=H_e, R_e=R_e,
+                           R_ref6=R_ref6, C_ref=C_ref, w_ie=w_ie, g_n=g_n, site_r=site.r, zeros_n=zeros_n, mstack=mstack)
         self._run_const = (zs, out)
         return out
 
     def _run(self, p: _Pass, iv: Intervals, rest: np.ndarray):
+        """One pass's filter steps over the intervals ``iv`` (``rest``: their verdicts):
+        the mechanization through every interval, the 15-state transition linearized at
+        the rest segment's first estimate, and the aids' update at rest; what differs
+        between the methods is their :class:`Steps <aligner.conventional.Steps>`
+        (:class:`aligner.proposed.Steps`): the biases the intervals are compensated with,
+        the covariances stepped, and what a correction feeds back."""
         site, a = self.site, self.aiding
         conv = self.config.method == "conventional"
         g = None if not site.g_measured else site.g  # None: the normal-gravity model and its gradients
@@ -980,25 +610,13 @@ class Aligner:
             zs = max(self.config.zupt_sigma, self._base_velocity)
         else:
             zs = max(self.config.zupt_sigma, self._disturbance * float(np.mean(iv.T)) if len(iv) else 0.0)
-        (Qc, tau_a, tau_g, R_pos, R_v, n, H_v, H_r, H_e, R_e, R_ref6, C_ref, w_ie, g_n, site_r, zeros_n,
-         mstack) = self._run_constants(zs)
-        # proposed: the 15-state audit (p.P) and the 6-state filter (p.P6) are two filters
-        # on the same measurements; within a call they are stepped as one block-diagonal
-        # covariance (one prediction and one correction a step instead of two each; the
-        # zero blocks stay exactly zero)
-        joint = not conv
-        if joint:
-            PJ = _blockdiag([p.P, p.P6])
-            zeros_j = np.zeros(n + 6)
+        rc = self._run_constants(zs)
+        steps = ConventionalSteps(p, rc) if conv else ProposedSteps(p, rc)
         # the intervals' rows as Python lists once (indexing numpy rows per step costs more)
         rows = zip(iv.T.tolist(), (iv.alpha + iv.beta).tolist(), iv.c_con.tolist(), (iv.dv_sum + iv.dv_rot).tolist(),
                    iv.s_tdv.tolist(), iv.s_thdt.tolist(), iv.t_end.tolist(), self._thinning(iv).tolist())
         for k, (T, ab, cc, dd, st, sh, t_end, thin) in enumerate(rows):
-            if conv:
-                b_a, b_g = p.b_a, p.b_g
-            else:
-                b_a, b_g = p.fixed_U if p.fixed_U is not None else self._proposed_means(p, g_n, w_ie, C_ref)
-                p.b_a, p.b_g = b_a, b_g
+            b_a, b_g = steps.biases()
             phi, dvb = compensate_rows(T, ab, cc, dd, st, sh, b_a, b_g)
             C_prev = p.nav.C_b_n
             f_b = dvb / T
@@ -1029,13 +647,7 @@ class Aligner:
                 Phi, Qd = p.cache_val[0], p.cache_val[1]
             else:
                 f_lin = f_b if moving else C_lin.T @ np.array([0.0, 0.0, -site.g])
-                F = em.F_matrix(p.nav.r, p.nav.v_n, C_lin, f_lin, g=g, accel_tau=tau_a, gyro_tau=tau_g)
-                G = em.G_matrix(C_lin)
-                Phi, Qd = em.discretize(F, G @ Qc @ G.T, T)
-                if thin > 1.0:
-                    Qd = Qd * thin
-                if n == 18:
-                    Phi, Qd = _augment(Phi, Qd, 3)
+                Phi, Qd = transition(p.nav.r, p.nav.v_n, C_lin, f_lin, g, rc.tau_a, rc.tau_g, rc.Qc, T, thin, rc.n)
                 p.cache_key, p.cache_val = key, (Phi, Qd, C_lin.copy(), C_lin)
             p.nav = nav_step(p.nav, phi, dvb, T, g=g)
             if moving and p.C_traj is None:
@@ -1045,46 +657,19 @@ class Aligner:
                 p.C_lin = Z @ C_lin @ rot3(phi)
             if p.x is not None:
                 p.x = Phi @ p.x
-            if joint:
-                # the audit and the 6-state filter in one block-diagonal step
-                if key is not None and p.cache6 is not None and p.cache6[0] == key and p.cache6[3] is p.cache_val:
-                    PhiJ, QJ = p.cache6[1], p.cache6[2]
-                else:
-                    F6 = em.F6_matrix(p.nav.r, p.nav.v_n, C_lin, f_b, g=g)
-                    B6 = em.B6_matrix(C_lin)
-                    Phi6, Q6 = em.discretize(F6, B6 @ Qc[:6, :6] @ B6.T, T)
-                    if thin > 1.0:
-                        Q6 = Q6 * thin
-                    PhiJ, QJ = _blockdiag([Phi, Phi6]), _blockdiag([Qd, Q6])
-                    p.cache6 = (key, PhiJ, QJ, p.cache_val)
-                PJ = kalman.predict_cov(PJ, PhiJ, QJ)
-            else:
-                p.P = kalman.predict_cov(p.P, Phi, Qd)
+            steps.predict(Phi, Qd, key, C_lin, f_b, T, thin, g)
             if moving:
                 p.ref_valid = False
                 p.moved = True
                 continue
             if p.sway is not None and p.segments == 0 and t_end > p.t_preloaded + 1e-9:
                 p.sway.add(T, ab, dd)
-            if not conv and t_end > p.t_preloaded + 1e-9:
-                # eq. 24: this interval joins the running means (eq. 23 per sample,
-                # summed over the interval)
-                p.sum_f += iv.dv_sum[k]
-                p.sum_w += iv.alpha[k]
-                p.sum_T += T
-                p.sum_Tthin += T * thin
-                if C_ref is not None and p.ref_valid:
-                    p.T_ref += T
-                else:
-                    # C_n^b "from the current estimate": the rest segment's first
-                    # estimate (the linearization attitude). Using the attitude as the
-                    # 6-state filter corrects it would make the loop neutral: means and
-                    # attitude would agree at any tilt, and the tilt would wander.
-                    p.A += T * p.C_lin.T
+            steps.rest_interval(T, iv.dv_sum[k], iv.alpha[k], thin, t_end)
             # -------- measurements at rest
-            ref = C_ref is not None and p.ref_valid
+            ref = rc.C_ref is not None and p.ref_valid
             mag = a.magnetometer and t_end - p.last_mag_t >= 1.0 - 1e-9 and np.all(np.isfinite(iv.mag[k]))
-            if mag and self._field_disturbed(iv.mag[k], p.C_lin, turned=p.moved):
+            if mag and aids.field_disturbed(iv.mag[k], p.C_lin, self._field_seen, a.mag_hard_iron,
+                                            self.sensor.accel_bias_sigma, site.g, turned=p.moved):
                 p.last_mag_t = t_end
                 p.mag_skipped += 1
                 mag = False
@@ -1094,284 +679,44 @@ class Aligner:
             if a.zupt:
                 ys.append(p.nav.v_n)
             if a.position and conv:
-                ys.append(p.nav.r - site_r)
+                ys.append(p.nav.r - rc.site_r)
             if ref:
                 ys.append(attitude_error(p.nav.C_b_n, p.C_ref))
             if mag:
                 p.last_mag_t = t_end
-                yh, Hh, Rh = self._mag_measurement(p.nav.C_b_n, iv.mag[k], int(iv.n[k]), C_level=p.C_lin)
+                yh, Hh, Rh, self._mag_tilt = aids.mag_measurement(p.nav.C_b_n, iv.mag[k], int(iv.n[k]), a, self.sensor.mag_noise,
+                                                                  self._n_states, self._mag_update_sigma, C_level=p.C_lin)
                 ys.append(yh)
             # the 15-state filter (conventional) or its audit covariance (proposed):
             # both positions are known, so the position rows apply to the audit too
             audit_pos = not conv and a.position
             if audit_pos:
-                ys.append(p.nav.r - site_r)
+                ys.append(p.nav.r - rc.site_r)
             y = np.concatenate(ys)
-            stack = None if mag else mstack.get(ref)
+            stack = None if mag else rc.mstack.get(ref)
             if stack is None:
-                Hs, Rs, Rs6 = [], [], []  # Rs6: the 6-state filter's noise (no reference-error state)
-                if a.zupt:
-                    Hs.append(H_v)
-                    Rs.append(R_v)
-                    Rs6.append(R_v)
-                if a.position and conv:
-                    Hs.append(H_r)
-                    Rs.append(R_pos)
-                    Rs6.append(R_pos)
-                if ref:
-                    Hs.append(H_e)
-                    Rs.append(R_e)
-                    Rs6.append(R_ref6)
-                if mag:
-                    Hs.append(Hh)
-                    Rs.append(Rh)
-                    Rs6.append(Rh)
-                m6 = sum(r_.shape[0] for r_ in Rs6)
-                if audit_pos:
-                    Hs.append(H_r)
-                    Rs.append(R_pos)
-                names = ((["zero velocity"] if a.zupt else []) + (["position"] if a.position and conv else [])
-                         + (["reference attitude"] if ref else []) + (["compass"] if mag else [])
-                         + (["position"] if audit_pos else []))
-                groups, r0 = [], 0
-                for name_, r_ in zip(names, Rs):
-                    groups.append((name_, r0, r0 + r_.shape[0]))
-                    r0 += r_.shape[0]
-                H = np.vstack(Hs)
-                R = _blockdiag(Rs)
-                H6 = H[:m6, 3:9]
-                keep6 = np.flatnonzero(np.any(H6 != 0, axis=1))
-                R6k = _blockdiag(Rs6)[np.ix_(keep6, keep6)]
-                # proposed: the audit's rows, then the 6-state filter's (eq. 25: the dv
-                # and eps rows), block-diagonal: [y; y[keep6]] = y[rows_j]
-                m = H.shape[0]
-                H_j = np.zeros((m + len(keep6), n + 6))
-                H_j[:m, :n] = H
-                H_j[m:, n:] = H6[keep6]
-                stack = (H, R, keep6, H_j, _blockdiag([R, R6k]), np.concatenate([np.arange(m), keep6]), groups)
+                stack = aids.measurement_stack(rc, a.zupt, a.position and conv, ref, (Hh, Rh) if mag else None, audit_pos)
                 if not mag:
-                    mstack[ref] = stack
-            H, R, keep6, H_j, R_j, rows_j, groups = stack
-            if joint:
-                # one correction of both: S is block-diagonal, so the gain, the covariances
-                # and the audit's NIS are each filter's own
-                x, PJ, corr = kalman.correct(zeros_j, PJ, y[rows_j], H_j, R_j, gate=None, nis_rows=len(y))
-                p.nis_sum += corr.nis
-                p.nis_n += corr.dof
-                _add_nis_parts(p.nis_aid, groups, corr.parts, t_end)
-                if len(keep6):
-                    x6 = x[n:]
-                    p.nav.v_n = p.nav.v_n - x6[0:3]
-                    p.nav.C_b_n = rot3(x6[3:6]) @ p.nav.C_b_n
-                p.nav.r = site_r.copy()
-                continue
-            x0 = zeros_n if p.x is None else p.x
-            x, P, corr = kalman.correct(x0, p.P, y if p.x is None else y - H @ x0, H, R, gate=None)
-            p.nis_sum += corr.nis
-            p.nis_n += corr.dof
-            _add_nis_parts(p.nis_aid, groups, corr.parts, t_end)
-            p.P = P
-            if p.x is None:
-                self._feedback(p, x)
-            else:
-                p.x = x
-        if joint:
-            p.P, p.P6 = PJ[:n, :n].copy(), PJ[n:, n:].copy()
+                    rc.mstack[ref] = stack
+            steps.correct(y, stack, t_end)
+        steps.finish()
         p.k += len(iv)
-        if not conv:
-            p.b_a, p.b_g = p.fixed_U if p.fixed_U is not None else self._proposed_means(p, g_n, w_ie, C_ref)
 
-    def _proposed_means(self, p: _Pass, g_n, w_ie, C_ref):
-        """Eq. 23-24: bias means over the rest intervals, with ``C_n^b`` from the
-        reference (while valid) or from the current estimate through the recorded motion."""
-        if p.sum_T <= 0:
-            return p.b_a, p.b_g
-        if p.sway is not None and p.segments == 0 and p.sway.T > 0:
-            return p.sway.means(g_n)
-        Cn_b = p.A  # sum_j T_j C_j^T (read only)
-        if p.T_ref > 0:
-            Cn_b = Cn_b + p.T_ref * C_ref.T
-        b_a = (p.sum_f + Cn_b @ g_n) / p.sum_T
-        b_g = (p.sum_w - Cn_b @ w_ie) / p.sum_T
-        return b_a, b_g
+    def _rest_model(self, iv: Intervals) -> RestModel:
+        """What eq. 23's joint solve takes of this aligner, for the intervals ``iv``."""
+        s = self.sensor
+        return RestModel(lat=self.site.lat, g=self.site.g, vrw=s.effective_vrw(self.rate), arw=s.effective_arw(self.rate),
+                         prior=self._prior(), thin=self._thinning(iv))
 
     def _joint_solve(self, iv: Intervals, rest, C0, b_g, steps, tol=0.0, hold_still=False):
-        """Start attitude and biases from :meth:`_multiposition_means` iterated from
-        ``C0`` (Gauss-Newton on the attitude correction; it stops early once a step is
-        below ``tol`` rad). Also returns the last solve's covariance and end attitude."""
-        b_a = np.zeros(3)
-        cov = C_end = None
-        for _ in range(steps):
-            b_a, b_g, e, cov, C_end = self._multiposition_means(C0, iv, rest, b_g, hold_still)
-            C0 = rot3(e) @ C0
-            if np.linalg.norm(e) < tol:
-                break
-        return C0, b_a, b_g, cov, C_end
+        """:func:`aligner.multiposition.joint_solve` over the stored intervals."""
+        return joint_solve(C0, iv, rest, b_g, steps, self._rest_model(iv), tol=tol, hold_still=hold_still)
 
     def _multiposition_means(self, C0, iv: Intervals, rest, b_g, hold_still=False):
-        """Eq. 23 at every rest interval k along the trajectory ``C_k`` that starts at
-        ``C0`` and follows the recorded gyros, with the true attitude
-        ``exp([(e + d_k) x]) C_k``: ``b_a - C_k^T [g_n x] (e + d_k) = f~_k + C_k^T g_n`` and
-        ``b_g + C_k^T [w_ie x] (e + d_k) = w~_k - C_k^T w_ie``. ``d_k`` is the sum of one
-        attitude error per motion segment before k (``d_j``): the gyro noise that the
-        trajectory took through that motion, isotropic with variance ``ARW^2`` times its
-        duration (the trajectory is held through rest, where the truth does not move).
-        Weighted least squares over all intervals (weights T_k / noise density^2) with the
-        prior for ``(b_a, b_g, e, d_1..d_m)``: in two or more orientations the means of
-        eq. 24 and the attitude agree only at the truth. Without the ``d_j`` the second
-        orientation's tilt would be taken as known from the first's, and the horizontal
-        accelerometer biases as known to VRW/sqrt(T) (0.41 micro-g on `two-position`,
-        where the 10 s of the turn leave 4.6e-6 rad: 4.5 micro-g).
-
-        ``hold_still``: the trajectory is held also through the intervals of a flagged
-        motion that did not turn (the rest detector's 0.5-s windows flag up to a window on
-        either side of a motion: 2 s for the 1-s push of `bumped`); carried by the gyros
-        there it would take their noise for nothing. Not turning: the interval's rotation,
-        bias and Earth rate removed, within 5 sigma of the gyro noise (its norm over three
-        axes; a rate of about 3 deg/h over 0.2 s for a tactical gyro). Those intervals
-        stay out of the data.
-
-        Returns ``b_a``, ``b_g``, ``e``, the covariance of the errors of the biases and of
-        the attitude at the end (``e + sum d_j``), ordered ``[eps, b_a, b_g]``, and that
-        attitude (the trajectory's end corrected by ``e + sum d_j``)."""
-        w_ie = earth.omega_ie_n(self.site.lat)
-        g_n = np.array([0.0, 0.0, self.site.g])
-        s = self.sensor
-        rest = np.asarray(rest, dtype=bool)
-        idx = np.flatnonzero(rest)
-        # the trajectory held through rest (the true attitude is constant there) and
-        # carried by the gyros through motion
-        Cs = forward_trajectory(C0, iv, rest, b_g, self.site.lat)
-        hold = rest
-        if hold_still and not rest.all():
-            mv = np.flatnonzero(~rest)
-            turn = body_rotations(iv, b_g)[mv] - np.einsum("kji,j->ki", Cs[mv], w_ie) * iv.T[mv, None]
-            still = np.einsum("ki,ki->k", turn, turn) <= 25.0 * s.effective_arw(self.rate) ** 2 * iv.T[mv]
-            if still.any():
-                hold = rest.copy()
-                hold[mv[still]] = True
-                Cs = forward_trajectory(C0, iv, hold, b_g, self.site.lat)
-        Ct = np.transpose(Cs[idx], (0, 2, 1))  # C_k^T
-        T = iv.T[idx]
-        ya = iv.dv_sum[idx] / T[:, None] + Ct @ g_n
-        yg = iv.alpha[idx] / T[:, None] - Ct @ w_ie
-        Ja = -Ct @ skew(g_n)  # d(b_a eq.)/de
-        Jg = Ct @ skew(w_ie)
-        thin = self._thinning(iv)[idx]
-        wa = T / (s.effective_vrw(self.rate) ** 2 * thin)
-        wg = T / (s.effective_arw(self.rate) ** 2 * thin)
-        # motion segments: runs of intervals the trajectory is carried through; seg[k] of
-        # them start at or before interval k
-        moving = ~hold
-        starts = moving & ~np.concatenate([[False], moving[:-1]])
-        seg = np.cumsum(starts)
-        m = int(seg[-1]) if len(seg) else 0
-        dur = np.bincount(seg[moving] - 1, weights=iv.T[moving], minlength=m) if m else np.zeros(0)
-        nx = 9 + 3 * m
-        A = np.zeros((len(idx), 6, 9))  # over (b_a, b_g, the attitude error at interval k)
-        A[:, 0:3, 0:3] = np.eye(3)
-        A[:, 3:6, 3:6] = np.eye(3)
-        A[:, 0:3, 6:9] = Ja
-        A[:, 3:6, 6:9] = Jg
-        y = np.concatenate([ya, yg], axis=1)
-        Wt = np.concatenate([np.repeat(wa[:, None], 3, 1), np.repeat(wg[:, None], 3, 1)], axis=1)
-        # the attitude error at k is e + d_1 + ... + d_s (s motions before k): sum the normal
-        # equations per s, then spread them over (e, d_j) with suffix sums (group s adds to
-        # every pair of e and d_j, j <= s), so the cost grows with m^2 blocks, not n x m^2
-        grp = seg[idx]
-        S = np.zeros((m + 1, 9, 9))
-        R = np.zeros((m + 1, 9))
-        np.add.at(S, grp, np.einsum("kij,ki,kil->kjl", A, Wt, A))
-        np.add.at(R, grp, np.einsum("kij,ki,ki->kj", A, Wt, y))
-        Ssuf = np.cumsum(S[::-1], axis=0)[::-1]  # Ssuf[t] = sum over s >= t
-        Rsuf = np.cumsum(R[::-1], axis=0)[::-1]
-        # attitude coordinates: e (the first), then d_1..d_m; d_j is in the groups s >= j
-        first = np.arange(m + 1)
-        both = np.maximum(first[:, None], first[None, :])
-        N = np.zeros((nx, nx))
-        N[0:6, 0:6] = Ssuf[0, 0:6, 0:6]
-        N[0:6, 6:] = Ssuf[:, 0:6, 6:9].transpose(1, 0, 2).reshape(6, -1)
-        N[6:, 0:6] = N[0:6, 6:].T
-        N[6:, 6:] = Ssuf[both][:, :, 6:9, 6:9].transpose(0, 2, 1, 3).reshape(3 * (m + 1), 3 * (m + 1))
-        r = np.concatenate([Rsuf[0, 0:6], Rsuf[:, 6:9].reshape(-1)])
-        # the prior, as in the filter: zero-mean biases, and the attitude correction of the
-        # carried-back trajectory as uncertain as the coarse attitude; each motion's own
-        # attitude error zero-mean with the gyro noise of its duration
-        prior = self._prior()
-        arw2 = s.effective_arw(self.rate) ** 2
-        N += np.diag(np.concatenate([1.0 / np.concatenate([prior[9:15], prior[6:9]]) ** 2,
-                                     np.repeat(1.0 / np.maximum(arw2 * dur, 1e-30), 3)]))
-        x = np.linalg.solve(N, r)
-        # covariance of (eps at the end, b_a, b_g); as the filter's error [eps, b - b^,
-        # ...] every component is minus the estimate's error, so it carries over unchanged
-        cov = np.linalg.inv(N)
-        L = np.zeros((9, nx))
-        L[0:3, 6:9] = np.eye(3)
-        for j in range(m):
-            L[0:3, 9 + 3 * j:12 + 3 * j] = np.eye(3)
-        L[3:9, 0:6] = np.eye(6)
-        # the attitude at the end of the data: the trajectory's, after its last interval,
-        # corrected by e and by every motion's own error
-        C_last = Cs[-1]
-        if moving[-1]:
-            C_last = rot3(-w_ie * iv.T[-1]) @ C_last @ rot3(body_rotations(iv, b_g)[-1])
-        C_end = rot3(x[6:9] + (L[0:3, 9:] @ x[9:] if m else 0.0)) @ C_last
-        return x[0:3], x[3:6], x[6:9], L @ cov @ L.T, C_end
-
-    def _mag_measurement(self, C, mag_b, n, C_level=None):
-        """Magnetic heading update: innovation, H (1x15), R (1x1).
-
-        The magnetometer is levelled with the tilt of ``C_level`` (the rest segment's
-        linearization attitude), not with the filter's current tilt: the current tilt
-        moves as the filter converges, by ``tan(dip)`` per radian in the measured heading,
-        and a moving offset in the measured heading reads as vertical gyro drift
-        (conventional filter, mems, 50 seeds: gyro z error RMS 1.42 sigma, NEES 5.87 for
-        4 dof; levelled with the fixed tilt, 0.90 sigma and 4.53). A fixed tilt error is a
-        constant heading offset, which the systematic heading variance already carries.
-        """
-        from .attitude import dcm_to_euler
-        from .coarse import magnetic_heading, magnetic_heading_tilt_slopes
-
-        a = self.aiding
-        roll, pitch, yaw = dcm_to_euler(C)
-        if C_level is not None:
-            roll, pitch, _ = dcm_to_euler(C_level)
-        m = np.asarray(mag_b) - np.asarray(a.mag_hard_iron)
-        psi_m = magnetic_heading(m, roll, pitch, a.declination)
-        # how the measured heading moves with the tilt used to level the magnetometer (about
-        # tan(dip) per radian): the report carries a tilt error, set by an unobservable
-        # accelerometer bias, into the heading with it (the filter does not: the
-        # magnetometer would then seem to tell the tilt, counting the coarse heading twice)
-        self._mag_tilt = magnetic_heading_tilt_slopes(m, roll, pitch, a.declination, psi_m)
-        y = np.array([float(wrap_pi(yaw - psi_m))])
-        d = C[0, 0] ** 2 + C[1, 0] ** 2
-        H = np.zeros((1, self._n_states))
-        H[0, 6:9] = [C[2, 0] * C[0, 0] / d, C[2, 0] * C[1, 0] / d, -1.0]
-        bh = np.linalg.norm((euler_to_dcm(roll, pitch, 0.0) @ m)[:2])
-        white = self.sensor.mag_noise / np.sqrt(max(n, 1)) / max(bh, 1e-9)
-        # one update a second with the white noise of that interval's mean; the
-        # systematic part (declination model, calibration) does not average away and is
-        # added to the reported heading variance instead
-        return y, H, np.array([[max(white, self._mag_update_sigma) ** 2]])
-
-    def _feedback(self, p: _Pass, x):
-        p.nav.r = p.nav.r - x[0:3]
-        p.nav.v_n = p.nav.v_n - x[3:6]
-        p.nav.C_b_n = rot3(x[6:9]) @ p.nav.C_b_n
-        p.b_a = p.b_a + x[9:12]
-        p.b_g = p.b_g + x[12:15]
-        if len(x) == 18:
-            p.C_ref = rot3(x[15:18]) @ p.C_ref
+        """:func:`aligner.multiposition.multiposition_means` over the stored intervals."""
+        return multiposition_means(C0, iv, rest, b_g, self._rest_model(iv), hold_still=hold_still)
 
     # ------------------------------------------------------------------ output
-    def _all_intervals(self):
-        iv = Intervals.concat(self._intervals)
-        rest = np.concatenate(self._rest) if self._rest else np.zeros(0, bool)
-        self._intervals = [iv]
-        self._rest = [rest]
-        self._n_merged, self._n_big = 0, 1
-        return iv, rest
-
     #: after a turn, the running estimate is the re-run over the stored data, done again
     #: each time the rest since the turn has doubled (at RERUN_FIRST_S x 2^k)
     RERUN_FIRST_S = 5.0
@@ -1420,29 +765,6 @@ class Aligner:
                        motion_events=tuple(self._detector.events), moving=bool(self._detector.moving),
                        n_samples=self.n_samples)
 
-    def _fine_motion(self) -> list:
-        """The motion events inside the fine filter's data (motion before the coarse
-        window, such as handling at power-up, is simply not part of it)."""
-        if self._detector is None:
-            return []
-        first = self._intervals[0] if self._intervals else None
-        t_fine0 = float(first.t_end[0] - first.T[0]) if first is not None and len(first) else np.inf
-        margin = self.sensor.rest_window
-        return [e for e in self._detector.events if e.t_end is None or e.t_end > t_fine0 + margin]
-
-    def _turn_end(self) -> float | None:
-        """End time of the latest turn inside the fine data when the vehicle is at rest
-        again, else None."""
-        if self._detector is None or self._detector.moving:
-            return None
-        ends = [e.t_end for e in self._fine_motion() if e.t_end is not None and e.max_rotation_deg > TURN_DEG]
-        return max(ends) if ends else None
-
-    def _status_phase(self):
-        if self._detector is None:
-            return "waiting"
-        return self.phase
-
     def _report(self, p: _Pass, final=False) -> Estimate:
         t_fine = self._fine_rest_s
         C_est, b_a, b_g = self._totals(p)
@@ -1452,13 +774,14 @@ class Aligner:
             b_g = p.sway.reading_now(b_g) - C_est.T @ earth.omega_ie_n(self.site.lat)
         P = p.P
         if self.config.method == "proposed" and p.fixed_U is None and p.sum_T > 0:
-            P = self._proposed_cov(p, C_est)
+            P = means_cov(p.P, C_est, self.site.g, self.site.lat, p.sum_T, p.sum_Tthin, self.sensor.effective_vrw(self.rate),
+                          self.sensor.effective_arw(self.rate))
         elif self.config.method == "proposed" and p.ls_solution is not None:
             C_est, cov = p.ls_solution
             P = p.P.copy()
-            P[6:15, :] = 0.0
-            P[:, 6:15] = 0.0
-            P[6:15, 6:15] = cov
+            P[em.ATT_BIAS, :] = 0.0
+            P[:, em.ATT_BIAS] = 0.0
+            P[em.ATT_BIAS, em.ATT_BIAS] = cov
         args = dict(
             C_b_n=C_est,
             b_a=b_a,
@@ -1489,7 +812,7 @@ class Aligner:
         if p.mag_skipped:
             st0, dip0 = self._field_seen
             extra.append(f"{p.mag_skipped} compass update(s) skipped: the field moved more than "
-                         f"{100 * self.MAG_DISTURBED_STRENGTH:g} % or {np.rad2deg(self.MAG_DISTURBED_DIP):g} deg of dip "
+                         f"{100 * aids.MAG_DISTURBED_STRENGTH:g} % or {np.rad2deg(aids.MAG_DISTURBED_DIP):g} deg of dip "
                          f"from the coarse window's ({st0 / u.UT_T:.1f} micro-T, dip {np.rad2deg(dip0):.1f} deg): a magnetic "
                          "disturbance")
         if extra:
@@ -1538,40 +861,6 @@ class Aligner:
             return replace(est, warnings=(f"{note}: heading unavailable",) + est.warnings)
         return replace(est, warnings=(f"the coarse window alone gave no heading ({note}); the fine alignment "
                                       f"resolved it",) + est.warnings)
-
-    def _proposed_cov(self, p: _Pass, C):
-        """Covariance of the proposed method's own estimate (one orientation).
-
-        Eq. 23 with the attitude it used, ``C_u = (I - [eps x]) C``: the means err by
-        ``b^_a - b_a = n_a - C^T [g_n x] eps`` and ``b^_g - b_g = n_g + C^T [w_ie x] eps``,
-        with ``n`` the mean noise over the rest time (VRW^2/T, ARW^2/T). The attitude
-        covariance is the 15-state one. (The 15-state bias covariance would not do: eq. 23
-        takes the true rate at rest to be exactly Earth rate, which pins the vertical gyro
-        bias far better than the 15-state model, where it is only weakly observable.)"""
-        s = self.sensor
-        g_n = np.array([0.0, 0.0, self.site.g])
-        w_ie = earth.omega_ie_n(self.site.lat)
-        Ja = C.T @ skew(g_n)  # filter convention db = b - b^ = C^T [g x] eps - n
-        Jg = -C.T @ skew(w_ie)
-        J = np.vstack([np.eye(3), Ja, Jg])  # [eps; db_a; db_g] = J eps + noise
-        Pe = p.P[6:9, 6:9]
-        Pb = J @ Pe @ J.T
-        # the variance of a time-weighted mean: density^2 sum(T_k thin_k) / T^2 (1 / T when
-        # every interval held its samples)
-        T = p.sum_T * p.sum_T / max(p.sum_Tthin, p.sum_T)
-        arw2 = s.effective_arw(self.rate) ** 2
-        Pb[3:6, 3:6] += np.eye(3) * s.effective_vrw(self.rate) ** 2 / T
-        Pb[6:9, 6:9] += np.eye(3) * arw2 / T
-        # a thinned stream's noisier means turn the heading too (through the east gyro's
-        # mean, over W cos L), beyond what the audit's gyrocompassing carries
-        extra = arw2 * (1.0 / T - 1.0 / p.sum_T)
-        if extra > 0.0 and abs(np.cos(self.site.lat)) > 1e-3:
-            Pb[2, 2] += extra / (earth.OMEGA_E * np.cos(self.site.lat)) ** 2
-        P = p.P.copy()
-        P[6:15, :] = 0.0
-        P[:, 6:15] = 0.0
-        P[6:15, 6:15] = Pb
-        return P
 
     #: s, the least length of the block means whose spread gives a bias sigma's floor
     FLOOR_BLOCK_S = 1.0
@@ -1838,7 +1127,7 @@ class Aligner:
         open-loop pass."""
         if p.x is None:
             return p.nav.C_b_n, p.b_a, p.b_g
-        return rot3(p.x[6:9]) @ p.nav.C_b_n, p.b_a + p.x[9:12], p.b_g + p.x[12:15]
+        return rot3(p.x[em.EPS]) @ p.nav.C_b_n, p.b_a + p.x[em.BA], p.b_g + p.x[em.BG]
 
     def _gravity_sigma(self) -> float:
         if self.config.gravity_sigma is not None:
@@ -1846,94 +1135,13 @@ class Aligner:
         return 0.1 * u.UG if self.site.g_measured else 30.0 * u.UG
 
     def _second_pass(self, iv, rest, p):
-        """The pass over every stored rest interval after a turn (both methods); returns
-        it and the gyros' and accelerometers' own joint solve, ``(end attitude, (9, 9)
-        covariance [eps, b_a, b_g])``, which no compass or reference entered."""
+        """The pass over every stored rest interval after a turn (both methods:
+        :func:`aligner.conventional.second_pass`, :func:`aligner.proposed.second_pass`);
+        returns it and the gyros' and accelerometers' own joint solve, ``(end attitude,
+        (9, 9) covariance [eps, b_a, b_g])``, which no compass or reference entered."""
         if self.config.method == "conventional":
-            # re-run until the linearization point settles. The first linearization:
-            # eq. 23 over every rest interval, solved jointly for the biases and one
-            # attitude correction (as the proposed method's second pass), Gauss-Newton
-            # from the coarse attitude. The streamed pass's own end will not do as a
-            # start: one orientation leaves its heading up to tens of degrees off, and
-            # closed loop through a turn it can run away (bumped, prior-drawn biases:
-            # headings 30-160 deg off). The joint solve converges from 50 deg in 3-4 steps.
-            C0, b_a_tot, b_g_tot, ls_cov, C_ls = self._joint_solve(iv, rest, self.coarse.C_b_n, np.zeros(3), 6,
-                                                                   np.deg2rad(1e-4))
-            traj = forward_trajectory(C0, iv, rest, b_g_tot, self.site.lat)
-            C_start = None
-            for i in range(self.config.max_passes):
-                if i:
-                    C_end, b_a_tot, b_g_tot = self._totals(p)
-                    # the previous pass's trajectory: its final attitude carried back
-                    traj = held_trajectory(C_end, iv, rest, b_g_tot, self.site.lat)
-                C0 = traj[0]
-                # Iterated pass, open loop (a linearized filter, Gauss-Newton style): the
-                # nominal is mechanized from the previous pass's start attitude and
-                # biases with no feedback, F is linearized along that pass's trajectory,
-                # and the prior stays where it was (zero-mean biases: the bias error
-                # starts at -b_nominal). Closed loop, the first orientation alone is a
-                # single-position problem whose prior split moves the running estimate
-                # by degrees, and the second orientation would then be processed
-                # degrees from the truth; re-centring the prior on the first pass
-                # instead would count the data twice.
-                p2 = self._new_pass(C0, b_a_tot, b_g_tot)
-                p2.x = np.zeros(self._n_states)
-                p2.x[9:15] = -np.concatenate([b_a_tot, b_g_tot])  # prior mean of b - b_nominal
-                p2.C_traj = traj
-                self._run(p2, iv, rest)
-                moved = np.inf if C_start is None else np.linalg.norm(attitude_error(C0, C_start))
-                C_start, p = C0, p2
-                if moved < np.deg2rad(0.001):
-                    break
-        else:
-            # eq. 23 over every rest interval of every orientation, solved jointly
-            # for the biases, one attitude correction of the carried-back trajectory
-            # and one attitude error per motion; then the 6-state filter once with
-            # those means fixed. The report is the solve's: its end attitude (held
-            # through rest, where the truth does not move; the 6-state filter's
-            # random-walks with the gyro noise there, its tilt 2-3 of the solve's
-            # sigmas off on two-position, NEES 6.3 for 3 dof) and its covariance
-            # (the 15-state audit's, reported before, put the heading sigma at 3
-            # times and the vertical gyro bias's at 170 times the errors made)
-            C0 = held_trajectory(p.nav.C_b_n, iv, rest, p.b_g, self.site.lat)[0]
-            C0, b_a, b_g, ls_cov, C_end = self._joint_solve(iv, rest, C0, p.b_g, 3, hold_still=True)
-            p2 = self._new_pass(C0, b_a, b_g)
-            p2.fixed_U = (b_a, b_g)
-            if not self.aiding.magnetometer and self.aiding.reference_rpy is None:
-                # (eq. 23 knows the gyros and accelerometers only: a compass or a
-                # reference tells the heading far better than its solve, which would
-                # then hand back the coarse heading; there the 6-state filter's
-                # attitude, with those updates, and the audit's covariance stand)
-                p2.ls_solution = (C_end, ls_cov)
-            self._run(p2, iv, rest)
-            C_ls = C_end
-        return p2, (C_ls, ls_cov)
-
-    #: joint sigmas between the compass-aided heading and the gyros' own after a turn
-    #: beyond which the compass is contradicted
-    COMPASS_CONTRADICTED = 3.0
-
-    def _compass_contradicted(self, p2, C_gyro, cov_gyro) -> str | None:
-        """After a turn: the heading the gyros give alone (eq. 23's joint solve) against the
-        compass-aided pass's; a message when they differ beyond
-        :attr:`COMPASS_CONTRADICTED` joint sigmas (the compass's systematic sigma and the
-        gyros'), where the gyros' is below :attr:`AGREEMENT_MAX_SIGMA`; else None."""
-        from .attitude import dcm_to_euler
-        from .observability import euler_jacobian
-
-        if C_gyro is None or cov_gyro is None:
-            return None
-        J = euler_jacobian(C_gyro)
-        s_g = float(np.sqrt(max((J @ np.asarray(cov_gyro)[0:3, 0:3] @ J.T)[2, 2], 0.0)))
-        if not s_g < self.AGREEMENT_MAX_SIGMA:
-            return None
-        d = float(wrap_pi(dcm_to_euler(p2.nav.C_b_n)[2] - dcm_to_euler(C_gyro)[2]))
-        joint = float(np.hypot(s_g, self._mag_sigma()))
-        if abs(d) <= self.COMPASS_CONTRADICTED * joint:
-            return None
-        return (f"after the turn the gyros give the heading to {np.rad2deg(s_g):.2g} deg, and the compass-aided "
-                f"heading is {np.rad2deg(abs(d)):.1f} deg from it ({abs(d) / joint:.0f} of their joint sigma): the "
-                "compass is not used (check its calibration: hard iron, or steel nearby)")
+            return conventional_second_pass(self, iv, rest, p)
+        return proposed_second_pass(self, iv, rest, p)
 
     def finalize(self) -> Estimate:
         """Finish: process what is pending, run the second pass when the vehicle changed
@@ -1971,7 +1179,7 @@ class Aligner:
             )
         if turned and self.config.second_pass and len(iv):
             p2, solved = self._second_pass(iv, rest, p)
-            why = self._compass_contradicted(p2, *solved) if self.aiding.magnetometer else None
+            why = aids.compass_contradicted(p2.nav.C_b_n, *solved, self._mag_sigma()) if self.aiding.magnetometer else None
             if why is not None:
                 # the gyros resolve the heading after the turn and the compass disagrees:
                 # the gyros are believed, and the pass is made again without it
@@ -1986,54 +1194,6 @@ class Aligner:
         self.phase = "done"
         self._final = self._report(self._pass, final=True)
         return self._final
-
-
-def _augment(Phi, Qd, k):
-    """Append k constant states (identity transition, no process noise)."""
-    n = Phi.shape[0]
-    P2 = np.eye(n + k)
-    P2[:n, :n] = Phi
-    Q2 = np.zeros((n + k, n + k))
-    Q2[:n, :n] = Qd
-    return P2, Q2
-
-
-#: an aid's recent NIS share per dof (an exponential mean over about ten updates) beyond
-#: this marks when its updates went wrong: the first aid to go wrong is the cause, the
-#: others may follow it (a lying compass turns the attitude, and the zero-velocity
-#: updates then see gravity)
-NIS_ONSET = 25.0
-
-
-def _add_nis_parts(acc: dict, groups, parts, t: float) -> None:
-    """Add one update's per-row NIS shares to ``acc`` (aid -> [share sum, rows, recent
-    share per dof, onset time]) by the stack's ``groups`` (name, first row, end row)."""
-    if parts is None:
-        return
-    pl = parts.tolist()  # (a few rows: Python's floats are cheaper than numpy's slices here)
-    n = len(pl)
-    for name, r0, r1 in groups:
-        if r1 <= n:
-            v = acc.get(name)
-            if v is None:
-                v = acc[name] = [0.0, 0, 0.0, None]
-            share = sum(pl[r0:r1])
-            v[0] += share
-            v[1] += r1 - r0
-            v[2] += 0.1 * (share / (r1 - r0) - v[2])
-            if v[2] > NIS_ONSET and v[3] is None:
-                v[3] = t
-
-
-def _blockdiag(mats):
-    n = sum(m.shape[0] for m in mats)
-    out = np.zeros((n, n))
-    i = 0
-    for m in mats:
-        j = i + m.shape[0]
-        out[i:j, i:j] = m
-        i = j
-    return out
 
 
 def _euler_cov_to_eps(C, sigma_rpy):
