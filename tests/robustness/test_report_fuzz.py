@@ -126,8 +126,11 @@ def test_a_basis_of_six_degenerate_directions_with_a_pure_attitude_one_is_report
     V, lam = unobservable_basis(np.pad((Q @ Q.T) * np.outer(prior[6:15], prior[6:15]) * (1 - 1e-9), ((6, 0), (6, 0))),
                                 prior)
     assert V.shape[1] == 6
-    naive = V[3:, (V[3:] ** 2).sum(axis=0) > 0.2]  # the columns the report used to pick
-    assert naive.shape[1] == 6 and np.linalg.matrix_rank(naive.T @ naive, tol=1e-8) < 6  # what failed before
+    # the case that failed: a mixed basis of the span, picked column by column by its bias
+    # part, gives six dependent columns (which mix eigh returns for a degenerate span is
+    # LAPACK's: the basis the report gets may be another, so the case is shown on Q)
+    naive = Q[3:, (Q[3:] ** 2).sum(axis=0) > 0.2]
+    assert naive.shape[1] == 6 and np.linalg.matrix_rank(naive.T @ naive, tol=1e-8) < 6
     P = np.zeros((15, 15))
     P[6:15, 6:15] = (Q @ Q.T) * np.outer(prior[6:15], prior[6:15])
     est = _report(euler_to_dcm(0.01, -0.02, 0.7), np.full(3, 10 * u.UG), np.full(3, 0.002 * u.DPH), P, prior,
