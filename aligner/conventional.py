@@ -6,7 +6,7 @@ attitude's own constant error), linearized at a given attitude; the proposed met
 15-state audit takes the same step. :func:`feedback` moves a closed-loop correction
 into the nominal state; :func:`totals` reads an open-loop pass's estimate.
 
-Pure numpy; the pass (``aligner.fine._Pass``) is read and written by attribute.
+Pure numpy; the pass (``aligner.passes.Pass``) is read and written by attribute.
 """
 
 from __future__ import annotations

@@ -29,20 +29,23 @@ combinations are set to zero and reported as such (section 8), never as numbers.
 Where the parts live: :mod:`aligner.stream` (samples in, phases, the stored intervals),
 :mod:`aligner.conventional` (the 15-state step), :mod:`aligner.proposed` (eq. 24's means,
 eq. 25's step), :mod:`aligner.multiposition` (eq. 23's joint solve), :mod:`aligner.aids`
-(the checks of the aids and the site, the compass update). This module holds the
+(the checks of the aids and the site, the compass update), :mod:`aligner.floor` (the
+data's floor under every bias sigma), :mod:`aligner.options` (:class:`Aiding`,
+:class:`AlignConfig`), :mod:`aligner.passes` (a pass's state). This module holds the
 :class:`Aligner` that joins them: the coarse window's use, the passes, the report.
 """
 
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 
 from . import earth
 from . import aids
 from . import errormodel as em
+from . import floor as floor_mod
 from . import noise as noise_mod
 from . import units as u
 from .attitude import attitude_error, euler_to_dcm, rot3
@@ -54,177 +57,22 @@ from .errors import AlignerError, BadInputError, HeadingUnavailableWarning, NoDa
 from .imu import ImuBatch
 from .motion import RestDetector
 from .multiposition import RestModel, joint_solve, multiposition_means
-from .observability import OBSERVABLE_RATIO, AxisReport, Estimate, euler_jacobian, report
+from .observability import Estimate, euler_jacobian, report
+from .options import METHODS, Aiding, AlignConfig  # noqa: F401 (METHODS: imported from here)
+from .passes import Pass, RunConstants
 from .proposed import Steps as ProposedSteps
 from .proposed import means_cov, pass_means
 from .proposed import second_pass as proposed_second_pass
 from .sensor import SensorModel
-from .swayfree import SwayMeans, base_velocity_sigma, carried, rest_rate
+from .swayfree import SwayMeans, base_velocity_sigma, rest_rate
 from .stream import TURN_DEG, Stream
 from .strapdown import (Intervals, NavState, carry_back, compensate_rows, nav_step,
-                        interval_starts, preintegrate, run_starts)
-
-METHODS = ("proposed", "conventional")
-
-
-@dataclass(frozen=True)
-class Aiding:
-    """What the situation allows (all SI / radians).
-
-    Attributes
-    ----------
-    zupt : zero-velocity updates while at rest
-    position : known-position updates
-    reference_rpy : (3,) rad, a reference attitude (roll, pitch, yaw) valid while the
-        vehicle rests in its first orientation; None for self-alignment
-    reference_sigma : (3,) rad, its sigma per Euler angle
-    magnetometer : use magnetic heading
-    declination : rad, magnetic declination at the site (needed with magnetometer)
-    mag_hard_iron : (3,) tesla, compass calibration subtracted from the field
-    mag_heading_sigma : rad, systematic heading sigma of the compass (declination model
-        and calibration residual); white noise comes from the sensor profile
-    """
-
-    zupt: bool = True
-    position: bool = True
-    reference_rpy: tuple | None = None
-    reference_sigma: tuple = (np.deg2rad(1e-5),) * 3
-    magnetometer: bool = False
-    declination: float | None = None
-    mag_hard_iron: tuple = (0.0, 0.0, 0.0)
-    mag_heading_sigma: float = np.deg2rad(0.5)
-
-    def __post_init__(self):
-        if self.reference_rpy is not None:
-            ref = np.asarray(self.reference_rpy, dtype=float)
-            if ref.shape != (3,) or not np.all(np.isfinite(ref)):
-                raise BadInputError(f"reference_rpy must be three finite angles (roll, pitch, yaw), got shape {ref.shape}")
-            sig = np.asarray(self.reference_sigma, dtype=float)
-            if sig.shape != (3,) or not np.all(sig > 0):
-                raise BadInputError("reference_sigma must be three positive angles")
-        if self.declination is not None and not np.isfinite(self.declination):
-            raise BadInputError("declination must be finite")
-
-    def names(self) -> list[str]:
-        out = []
-        if self.zupt:
-            out.append("zupt")
-        if self.position:
-            out.append("position")
-        if self.reference_rpy is not None:
-            out.append("reference")
-        if self.magnetometer:
-            out.append("magnetometer")
-        return out
-
+                        interval_starts, preintegrate)
 
 #: re-linearize a conventional rest segment once its estimate is this far (rad) from the
 #: attitude it is linearized at (as ``tr(C C_lin^T) = 1 + 2 cos angle``)
 RELINEARIZE_RAD = np.deg2rad(1.0)
 RELINEARIZE_TRACE = 1.0 + 2.0 * np.cos(RELINEARIZE_RAD)
-
-
-@dataclass(frozen=True)
-class AlignConfig:
-    """Tuning that is not a property of the sensor.
-
-    Attributes
-    ----------
-    method : "proposed" or "conventional"
-    filter_rate_hz : covariance and update rate (the mechanization follows every sample)
-    coarse_s : s of rest for the coarse phase
-    position_sigma_m : how well the site is known
-    gravity_sigma : m/s^2, uncertainty of the gravity value (None: 30 micro-g for the
-        normal-gravity model, 0.1 micro-g for a measured value)
-    zupt_sigma : m/s, floor of the zero-velocity measurement noise (vibration adds to it)
-    second_pass : re-run the fine filter from the start after an orientation change
-        (method.md section 10: large initial heading errors break the linearization)
-    coarse_method : "auto", "analytic" or "inertial"
-    max_passes : at most this many re-runs of the conventional filter (it stops when the
-        start attitude moves less than 0.001 deg between passes)
-    """
-
-    method: str = "proposed"
-    filter_rate_hz: float = 5.0
-    coarse_s: float = 30.0
-    position_sigma_m: float = 1.0
-    gravity_sigma: float | None = None
-    zupt_sigma: float = 1e-5
-    second_pass: bool = True
-    coarse_method: str = "auto"
-    max_passes: int = 3
-
-    def __post_init__(self):
-        if self.method not in METHODS:
-            raise BadInputError(f"method must be one of {METHODS}, got {self.method!r}")
-        if not 0.5 <= self.filter_rate_hz <= 200.0:
-            raise BadInputError(f"filter_rate_hz must be within [0.5, 200], got {self.filter_rate_hz}")
-        if not self.coarse_s > 0:
-            raise BadInputError(f"coarse_s must be positive, got {self.coarse_s}")
-
-
-@dataclass(frozen=True)
-class RunConstants:
-    """What a pass's filter steps use and that does not change between calls
-    (:meth:`Aligner._run_constants`): noise densities, measurement matrices and noises."""
-
-    Qc: np.ndarray  # (12, 12) continuous noise densities [n_a, n_g, w_ba, w_bg] (errormodel.G_matrix's order)
-    tau_a: float | None  # s, accelerometer-bias correlation time (None: random constants)
-    tau_g: float | None  # s, gyro-bias correlation time
-    R_pos: np.ndarray  # (3, 3) known-position noise, [l, L, h]
-    R_v: np.ndarray  # (3, 3) zero-velocity noise
-    n: int  # states: 15, or 18 with the reference attitude's own error
-    H_v: np.ndarray  # (3, n) zero velocity
-    H_r: np.ndarray  # (3, n) known position
-    H_e: np.ndarray  # (3, n) reference attitude
-    R_e: np.ndarray  # (3, 3) its numerical floor (the reference's error is a state)
-    R_ref6: np.ndarray | None  # (3, 3) the reference's noise for the 6-state filter (no state for it)
-    C_ref: np.ndarray | None  # reference attitude, body to NED
-    w_ie: np.ndarray  # (3,) Earth rate in n
-    g_n: np.ndarray  # (3,) gravity in n, [0, 0, g]
-    site_r: np.ndarray  # (3,) the site, [l, L, h]
-    zeros_n: np.ndarray  # (n,) the closed-loop prior state (kalman.correct does not write into it)
-    mstack: dict  # measurement set -> stacked (H, R, ...): filled as the sets occur (mutable by design)
-
-
-@dataclass
-class _Pass:
-    """State of one pass of the fine filter over the stored intervals."""
-
-    nav: NavState
-    b_a: np.ndarray
-    b_g: np.ndarray
-    P: np.ndarray  # 15x15 covariance (both methods: the filter's, or the audit track)
-    P6: np.ndarray | None = None  # proposed: the 6-state filter covariance
-    # proposed: running sums of eq. 24
-    sum_f: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    sum_w: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    sum_T: float = 0.0
-    sum_Tthin: float = 0.0  # sum of T times the interval's noise thinning (Aligner._thinning)
-    A: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # sum T_j C_j^T over rest intervals
-    T_ref: float = 0.0  # rest time spent while the reference attitude held
-    ref_valid: bool = True
-    C_lin: np.ndarray | None = None  # linearization attitude: first estimate of the rest segment
-    C_ref: np.ndarray | None = None  # reference attitude, corrected by its estimated error
-    fixed_U: tuple | None = None  # proposed, second pass: bias means over all the rest data
-    ls_solution: tuple | None = None  # proposed, second pass: eq. 23's joint solve, (end attitude, (9, 9) covariance [eps, b_a, b_g])
-    t_preloaded: float = -np.inf  # proposed: the coarse window is already in the sums up to here
-    sway: SwayMeans | None = None  # proposed on a swaying base: eq. 23-24 with the motion removed (first rest)
-    x: np.ndarray | None = None  # iterated pass: the whole error state, open loop (no feedback)
-    C_traj: np.ndarray | None = None  # iterated pass: linearize along the previous pass's trajectory
-    was_moving: bool = False
-    segments: int = 0  # rest segments begun after a motion
-    k: int = 0  # next interval index
-    nis_sum: float = 0.0
-    nis_n: int = 0
-    nis_aid: dict = field(default_factory=dict)  # aid -> kalman.add_nis_parts' record: which update was inconsistent
-    rejected: int = 0
-    mag_skipped: int = 0  # compass updates skipped for a disturbed field
-    moved: bool = False  # a motion has been carried through in this pass
-    last_mag_t: float = -np.inf
-    cache_key: tuple | None = None
-    cache_val: tuple | None = None
-    cache6: tuple | None = None  # proposed: (key, Phi, Qd of the joint 21-state step, the 15-state cache it was made with)
 
 
 class Aligner(Stream):
@@ -263,7 +111,7 @@ class Aligner(Stream):
         self._t0_filter: float | None = None
         self._dt_nominal: float | None = None
         self.coarse: CoarseResult | None = None
-        self._pass: _Pass | None = None
+        self._pass: Pass | None = None
         self._detector: RestDetector | None = None
         self.n_samples = 0
         self.t_first: float | None = None
@@ -533,10 +381,10 @@ class Aligner(Stream):
                                       euler_to_dcm(*self.aiding.reference_rpy) if self.aiding.reference_rpy is not None else None)
         self._fine_step()
 
-    def _new_pass(self, C0, b_a0, b_g0) -> _Pass:
+    def _new_pass(self, C0, b_a0, b_g0) -> Pass:
         P = self._prior_cov()
         nav = NavState(C0.copy(), np.zeros(3), self.site.r.copy())
-        p = _Pass(nav, b_a0.copy(), b_g0.copy(), P)
+        p = Pass(nav, b_a0.copy(), b_g0.copy(), P)
         p.C_lin = C0.copy()
         if self.aiding.reference_rpy is not None:
             p.C_ref = euler_to_dcm(*self.aiding.reference_rpy)
@@ -596,7 +444,7 @@ class Aligner(Stream):
         self._run_const = (zs, out)
         return out
 
-    def _run(self, p: _Pass, iv: Intervals, rest: np.ndarray):
+    def _run(self, p: Pass, iv: Intervals, rest: np.ndarray):
         """One pass's filter steps over the intervals ``iv`` (``rest``: their verdicts):
         the mechanization through every interval, the 15-state transition linearized at
         the rest segment's first estimate, and the aids' update at rest; what differs
@@ -765,7 +613,7 @@ class Aligner(Stream):
                        motion_events=tuple(self._detector.events), moving=bool(self._detector.moving),
                        n_samples=self.n_samples)
 
-    def _report(self, p: _Pass, final=False) -> Estimate:
+    def _report(self, p: Pass, final=False) -> Estimate:
         t_fine = self._fine_rest_s
         C_est, b_a, b_g = self._totals(p)
         if p.sway is not None and p.segments == 0 and p.fixed_U is None and p.sway.T > 0:
@@ -862,267 +710,50 @@ class Aligner(Stream):
         return replace(est, warnings=(f"the coarse window alone gave no heading ({note}); the fine alignment "
                                       f"resolved it",) + est.warnings)
 
-    #: s, the least length of the block means whose spread gives a bias sigma's floor
-    FLOOR_BLOCK_S = 1.0
-    #: the least number of blocks a block length must leave to count towards the floor
-    FLOOR_MIN_BLOCKS = 10
-    #: a drift of the block means beyond this many of its sigmas is a bias instability
-    DRIFT_SIGMAS = 4.0
-
-    #: on a swaying base the floor is made again once the rest has grown by this share
-    #: (or at the end): carrying every interval costs tens of milliseconds, and a floor
-    #: from 10 % less data is at most 5 % wider
-    SWAY_FLOOR_GROWTH = 0.1
-
     def _bias_floor(self, C_end=None, b_g_end=None, final=False):
-        """The least sigma the rest data allow each body-axis bias (method.md section 11):
-        the standard error of the mean from the spread of block means over each rest
-        segment: at :attr:`FLOOR_BLOCK_S`, or at a longer block of x 2, 4, ... (that
-        leaves at least :attr:`FLOOR_MIN_BLOCKS` blocks) where its spread is larger beyond
-        its own uncertainty (so that correlated noise, sway and a drift are counted),
-        segments in one orientation pooled and groups combined by their information. A mean
-        that drifts beyond :attr:`DRIFT_SIGMAS` adds the drift over half its segment: the
-        bias at the end is not the mean.
-
-        On a swaying base (:meth:`_swaying`) the accelerometers' blocks are of the specific
-        force with the measured rotation removed (carried back from ``C_end`` with the
-        gyro bias ``b_g_end``: the report's), and the gyros' floor is the sigma of the rate
-        seen with it removed (:func:`aligner.swayfree.rest_rate`), per rest segment.
-
-        Returns ``(floor (6,), drift_over (6,), rest s)`` in SI (accelerometer, then gyro;
-        ``drift_over`` the part a drift added), or None without enough rest."""
+        """:func:`aligner.floor.bias_floor` over the stored intervals, carried from
+        ``C_end`` and ``b_g_end`` (the report's; the current pass's without them) on a
+        swaying base, where it is made again only once the rest has grown by
+        :data:`aligner.floor.SWAY_FLOOR_GROWTH` (or at the end)."""
         if not self._intervals:
             return None
         iv = Intervals.concat(self._intervals)
         rest = np.concatenate(self._rest)
-        idx = np.flatnonzero(rest)
-        if len(idx) < 3:
+        if np.count_nonzero(rest) < 3:
             return None
-        # rest segments, and groups of them in one orientation (a motion between them that
-        # turned the body by less than TURN_DEG leaves the body-frame means as they were,
-        # so their blocks pool: a knock splits a rest, not its statistics)
-        brk = np.flatnonzero(np.diff(idx) > 1)
-        seg = np.cumsum(np.concatenate([[True], np.diff(idx) > 1]))
-        group = seg.copy()
-        if len(brk):
-            w_rest = iv.alpha[idx].sum(axis=0) / iv.T[idx].sum()
-            same = []
-            for b in brk:
-                mv = slice(idx[b] + 1, idx[b + 1])
-                turn = iv.alpha[mv].sum(axis=0) - w_rest * iv.T[mv].sum()
-                same.append(np.linalg.norm(turn) < np.deg2rad(TURN_DEG))
-            grp_of_seg = np.cumsum(np.concatenate([[1], ~np.asarray(same, bool)]))
-            group = grp_of_seg[seg - 1]
-        T = iv.T[idx]
-        x = np.concatenate([iv.dv_sum[idx], iv.alpha[idx]], axis=1)  # (k, 6) integrals
-        t_end = iv.t_end[idx]
         swayed = self._sway_seen or self._swaying()
-        rest_s = float(T.sum())
-        if swayed and not final and self._sway_floor is not None and rest_s < (1 + self.SWAY_FLOOR_GROWTH) * self._sway_floor[0]:
+        if not swayed:
+            return floor_mod.bias_floor(iv, rest, swayed=False)
+        rest_s = float(iv.T[rest].sum())
+        if not final and self._sway_floor is not None and rest_s < (1 + floor_mod.SWAY_FLOOR_GROWTH) * self._sway_floor[0]:
             return self._sway_floor[1]
-        if swayed:
-            # a swaying base: the raw means hold the sway the gyros measured; the
-            # accelerometers' blocks are taken of the specific force with that rotation
-            # removed, the gyros' floor from the rate seen with it removed (below)
-            # (carried from the attitude reported at the end: Earth rate removed along
-            # the coarse heading instead would tilt the carried frame by W cos L times
-            # that heading's error)
-            C_tot, _, b_tot = self._totals(self._pass)
-            C_end, b_g = (C_tot, b_tot) if C_end is None else (C_end, b_g_end)
-            # (the gyro bias removed: a tactical gyro's 2 deg/h would tilt the carried
-            # frame by 0.3 deg over 10 min, 6 mg of specific force)
-            Cs = carried(iv, carry_back(C_end, iv, b_g, self.site.lat), self.site.lat, b_g)
-            seg_rows = np.split(np.arange(len(idx)), np.flatnonzero(np.diff(idx) > 1) + 1)
-            gyro_info = np.zeros(3)
-            lag_sum, lag_n = np.zeros(3), 0
-            for rows in seg_rows:
-                sub = iv.take(idx[rows])
-                C0t = Cs[idx[rows[0]]].T
-                x[rows, :3] = np.einsum("ij,kjl,kl->ki", C0t, Cs[idx[rows]], sub.dv_sum + sub.dv_rot)
-                if len(rows) > 2:
-                    r = x[rows, :3] - np.outer(sub.T, x[rows, :3].sum(axis=0) / sub.T.sum())
-                    lag_sum += np.sum(r[1:] * r[:-1], axis=0)
-                    lag_n += len(rows) - 1
-                rr = rest_rate(sub, self.sensor.effective_arw(self.rate))
-                if rr is not None:
-                    gyro_info += 1.0 / np.maximum(np.diag(rr.cov_w), 1e-300)
-        # a vibrating base: the velocity it adds stays bounded, so each block's mean holds
-        # the difference of that velocity at the block's ends, which telescopes out of the
-        # whole rest's mean. The increments' lag-one covariance is minus the variance of
-        # that velocity (zero for white noise; positive for a slow translation, so then
-        # nothing is taken off).
-        vib_var = np.zeros(6)
-        if swayed and lag_n:
-            vib_var[:3] = np.maximum(-lag_sum / lag_n, 0.0)
-
-        def excess(var, nb, block):
-            # a block's spread less that velocity's share 2 var(v) / b^2; a spread within
-            # twice the share (the velocity at a block's two ends may be correlated, a tone
-            # of the engine's) and its own uncertainty says nothing of the sensor's noise
-            share = 2.0 * vib_var / block**2
-            beyond = var > 2.0 * share * (1.0 + 3.0 * np.sqrt(2.0 / (nb - 1)))
-            return np.where(beyond, var - share, 0.0)
-        info = np.zeros(6)
-        drift_over = np.zeros(6)
-        for gi in np.unique(group):
-            sel = group == gi
-            Ts, xs, ts, sg = T[sel], x[sel], t_end[sel], seg[sel]
-            # time within each segment, so that no block spans a gap
-            tau = np.cumsum(Ts) - Ts
-            first = run_starts(sg)
-            tau = tau - np.repeat(tau[first], np.diff(np.append(first, len(tau))))
-            tau = np.round(tau, 6)  # (the same blocks whatever the batching: sums differ in the last bits)
-            se_max = None
-            block = self.FLOOR_BLOCK_S
-            while True:
-                blk = np.floor(tau / block + 1e-9).astype(np.int64) + (sg - sg[0]) * (1 << 40)
-                starts = run_starts(blk)
-                bT = np.add.reduceat(Ts, starts)
-                full = np.round(bT, 6) >= 0.75 * block  # (whole intervals; a short first or last block would weigh wrongly)
-                nb = int(full.sum())
-                if nb < self.FLOOR_MIN_BLOCKS:
-                    break
-                bm = (np.add.reduceat(xs, starts, axis=0) / bT[:, None])[full]
-                var = excess(np.var(bm, axis=0, ddof=1), nb, block) / nb
-                # and the same blocks half a block later, averaged: a spread of some tens of
-                # block means is itself uncertain by 10-20 %, and a floor must not hang on
-                # where the blocks fall
-                blk2 = np.floor(tau / block + 0.5 + 1e-9).astype(np.int64) + (sg - sg[0]) * (1 << 40)
-                st2 = run_starts(blk2)
-                bT2 = np.add.reduceat(Ts, st2)
-                f2 = np.round(bT2, 6) >= 0.75 * block
-                if f2.sum() >= self.FLOOR_MIN_BLOCKS:
-                    bm2 = (np.add.reduceat(xs, st2, axis=0) / bT2[:, None])[f2]
-                    var = 0.5 * (var + excess(np.var(bm2, axis=0, ddof=1), len(bm2), block) / len(bm2))
-                se = np.sqrt(var)
-                if se_max is None:
-                    se_max = se
-                else:
-                    # a longer block counts where its spread exceeds the shorter ones' beyond
-                    # its own uncertainty (correlated noise, a drift); for white noise it is
-                    # the same number, and the largest of noisy estimates would only inflate it
-                    se_max = np.where(se > se_max * (1.0 + 2.0 / np.sqrt(2.0 * (nb - 1))), se, se_max)
-                if block == self.FLOOR_BLOCK_S:
-                    bt = (np.add.reduceat(ts * Ts, starts) / bT)[full]
-                    tc = bt - bt.mean()
-                    slope = tc @ (bm - bm.mean(axis=0)) / (tc @ tc)
-                    res = bm - bm.mean(axis=0) - np.outer(tc, slope)
-                    sl_se = np.sqrt(np.sum(res**2, axis=0) / (nb - 2) / (tc @ tc))
-                    drift_over = np.maximum(drift_over, np.where(np.abs(slope) > self.DRIFT_SIGMAS * sl_se,
-                                                                 np.abs(slope) * float(Ts.sum()) / 2.0, 0.0))
-                block *= 2.0
-            if se_max is not None:
-                # (a spread all of it the vibration's leaves no floor: the filter's sigma stands)
-                info += np.where(se_max > 0, 1.0 / np.maximum(se_max, 1e-150) ** 2, np.inf)
-        if swayed:
-            info[3:] = gyro_info
-            drift_over[3:] = 0.0  # (a drift slower than the sway is not told from it here)
-        if not np.any(info > 0):
-            return None
-        floor = np.where(info > 0, 1.0 / np.sqrt(np.maximum(info, 1e-300)), 0.0)
-        out = np.sqrt(floor**2 + drift_over**2), drift_over, rest_s
-        if swayed:
-            self._sway_floor = (rest_s, out)
+        if C_end is None:
+            C_end, _, b_g_end = self._totals(self._pass)
+        out = floor_mod.bias_floor(iv, rest, swayed=True, C_end=C_end, b_g=b_g_end, lat=self.site.lat,
+                                   arw=self.sensor.effective_arw(self.rate))
+        if out is not None:
+            self._sway_floor = (out[2], out)
         return out
 
-    def _vertical_rate_checked(self, est: Estimate, floor) -> Estimate:
-        """The conventional filter's gyro bias along the measured down, held against what
-        the vertical gyro's own mean shows in one orientation: the rate along down is
-        ``-W sin L + b . d`` whatever the heading, so the mean gives ``b . d`` to its standard
-        error. The 15-state filter cannot use that (the gyros are its input, not a
-        measurement): with a compass it reads the vertical bias from the compass heading's
-        rate, and a compass that drifts sets it wrongly at a sigma that takes the compass
-        to be white (both read the same samples, so they should agree well within their joint
-        sigma). Beyond it the filter's sigma along down is widened to the disagreement, with
-        a warning."""
-        if self.config.method != "conventional" or not self.aiding.magnetometer or est.P is None or floor is None:
-            return est  # (without a compass the filter's weak heading coupling is consistent)
-        if any(e.max_rotation_deg > TURN_DEG for e in self._fine_motion()):
-            return est  # after a turn the filter sees the vertical bias through the turn
-        iv = Intervals.concat(self._intervals)
-        rest = np.concatenate(self._rest)
-        if not rest.any():
-            return est
-        T = float(iv.T[rest].sum())
-        w = iv.alpha[rest].sum(axis=0) / T
-        f = iv.dv_sum[rest].sum(axis=0) / T
-        d = -f / np.linalg.norm(f)
-        direct = float(w @ d) + earth.OMEGA_E * np.sin(self.site.lat)
-        var_direct = float(d @ (floor[3:6] ** 2 * d))
-        b = np.asarray(est.raw.get("b_report", np.zeros(6)), dtype=float)[3:6]
-        Pg = est.P[6:9, 6:9]
-        var_f = float(d @ Pg @ d)
-        diff = float(b @ d) - direct
-        if diff * diff <= var_f + var_direct:
-            return est
-        P = est.P.copy()
-        P[6:9, 6:9] = Pg + (diff * diff - var_f) * np.outer(d, d)
-        prior = self._prior()[12:15]
-        axes = []
-        for i, a in enumerate(est.gyro_bias):
-            sig = float(np.sqrt(P[6 + i, 6 + i]))
-            obs = bool(a.observable and sig < OBSERVABLE_RATIO * prior[i])
-            axes.append(AxisReport(a.value if obs else None, sig, obs))
-        note = (f"the conventional filter's gyro bias along down ({float(b @ d) / u.DPH:.3g} deg/h, set by the "
-                f"compass heading's drift) disagrees with the "
-                f"vertical gyro's own mean ({direct / u.DPH:.3g} +- {np.sqrt(var_direct) / u.DPH:.2g} deg/h) by "
-                f"{abs(diff) / np.sqrt(var_f + var_direct):.1f} joint sigma: its sigma widened to the disagreement")
-        return replace(est, P=P, gyro_bias=tuple(axes), warnings=est.warnings + (note,))
-
     def _floored(self, est: Estimate, final: bool = False) -> Estimate:
-        """``est`` with every bias sigma at least the data's floor (:meth:`_bias_floor`), the
-        level at least the accelerometer floor over ``g``, and a gyrocompass heading at
-        least the east gyro floor over ``W cos L``."""
+        """``est`` held to the data's floor (:func:`aligner.floor.floored`), the conventional
+        filter's vertical gyro bias first checked against the vertical gyro's mean where a
+        compass set it (:func:`aligner.floor.vertical_rate_checked`)."""
         if est.P is None or est.C_b_n is None:
             return est
         fl = self._bias_floor(est.C_b_n, np.asarray(est.raw.get("b_report", np.zeros(6)), dtype=float)[3:6], final)
         if fl is None:
             return est
-        floor, drift_over, rest_s = fl
-        est = self._vertical_rate_checked(est, floor)
-        P = est.P.copy()
-        var = np.diag(P)[3:9]
-        raise_ = floor**2 > var
-        warnings_ = list(est.warnings)
-        if not raise_.any() and not np.any(drift_over > 0):
-            return est
-        P[np.arange(3, 9)[raise_], np.arange(3, 9)[raise_]] = floor[raise_] ** 2
-        prior = self._prior()[9:15]
-        axes = []
-        for i, a in enumerate(est.accel_bias + est.gyro_bias):
-            sig = float(np.sqrt(P[3 + i, 3 + i]))
-            obs = bool(a.observable and sig < OBSERVABLE_RATIO * prior[i])
-            axes.append(AxisReport(a.value if obs else None, sig, obs))
-        names = ("accelerometer x", "accelerometer y", "accelerometer z", "gyro x", "gyro y", "gyro z")
-        for i in np.flatnonzero((drift_over > 0) & np.array([a.observable for a in axes])):
-            unit, scale = ("micro-g", u.UG) if i < 3 else ("deg/h", u.DPH)
-            warnings_.append(f"the {names[i]} mean drifted by {2 * drift_over[i] / scale:.3g} {unit} over the "
-                             f"{rest_s:.0f} s of rest (bias instability): its sigma widened to {np.sqrt(P[3 + i, 3 + i]) / scale:.3g} {unit}")
-        esig = np.array(est.euler_sigma, dtype=float)
-        # the level is read from the mean specific force: it is known no better than that
-        # mean's standard error over g, whatever the accelerometer biases' observability
-        # (roll from the body's y force, pitch from its x force)
-        t_floor = np.array([floor[1], floor[0], 0.0]) / self.site.g
-        add = np.maximum(t_floor**2 - esig**2, 0.0)
-        add[2] = 0.0
-        if add.any():
-            # (about the body's x and y axes, as roll and pitch are, turned into eps_n)
-            P[0:3, 0:3] += est.C_b_n @ np.diag(add) @ est.C_b_n.T
-            esig[:2] = np.sqrt(esig[:2] ** 2 + add[:2])
-        if "gyrocompass" in est.heading_source and est.euler[2] is not None:
-            Sn = est.C_b_n @ np.diag(floor[3:6] ** 2) @ est.C_b_n.T
-            h_floor = float(np.sqrt(Sn[1, 1])) / (earth.OMEGA_E * np.cos(self.site.lat))
-            if h_floor > esig[2]:
-                P[2, 2] += h_floor**2 - esig[2] ** 2
-                esig[2] = h_floor
-        if raise_.any():
-            warnings_.append("bias sigmas raised to the standard error of the rest's mean (block means over "
-                             f"{self.FLOOR_BLOCK_S:g} s): the data scatter more than the sensor profile's noise")
-        return replace(est, P=P, accel_bias=tuple(axes[:3]), gyro_bias=tuple(axes[3:]), euler_sigma=esig,
-                       warnings=tuple(warnings_))
+        # (without a compass the filter's weak heading coupling is consistent; after a
+        # turn the filter sees the vertical bias through the turn)
+        if (self.config.method == "conventional" and self.aiding.magnetometer
+                and not any(e.max_rotation_deg > TURN_DEG for e in self._fine_motion())):
+            est = floor_mod.vertical_rate_checked(est, fl[0], Intervals.concat(self._intervals),
+                                                  np.concatenate(self._rest), self.site.lat, self._prior()[12:15])
+        return floor_mod.floored(est, fl, self.site.g, self.site.lat, self._prior()[9:15])
 
     @staticmethod
-    def _totals(p: _Pass):
+    def _totals(p: Pass):
         """Attitude and biases of a pass: the nominal, corrected by the error state of an
         open-loop pass."""
         if p.x is None:

@@ -11,7 +11,7 @@ eq. 25's 6-state step.
 :func:`means_cov` is the covariance the report gives the means in one orientation
 (eq. 23's error carried from the attitude covariance, plus the means' own noise).
 
-Pure numpy; the pass (``aligner.fine._Pass``) is read and written by attribute.
+Pure numpy; the pass (``aligner.passes.Pass``) is read and written by attribute.
 """
 
 from __future__ import annotations
