@@ -178,7 +178,10 @@ class SwayMeans:
     frame of the rest's start (``C_B``) by the gyros, less ``b_g0`` and Earth rate, as
     the mechanization carries it: the sway is out of it. Then, in that frame:
 
-    * ``b_a = mean(f_B) + C_B^T g_n``, eq. 23 with the motion-removed mean;
+    * ``b_a = f_B(0) + C_B^T g_n``, eq. 23 with the motion-removed specific force at the
+      rest's start, where the carried frame is ``C_B``: its mean, less the trend's turn
+      across gravity over half the rest (the carried frame turns away from ``C_B`` at the
+      rate left in it, which is not a bias; along gravity the mean stands);
     * ``b_g = b_g0 + f x f' / |f|^2 + (rho' . d) d``: what the gyros still leave after
       ``b_g0`` and Earth rate along ``C_B`` (so eq. 23's ``w - C^T w_ie``, with its
       dependence on the attitude), read from the turn of the carried specific force
@@ -228,7 +231,12 @@ class SwayMeans:
         g2 = float(f @ f)
         d = -f / np.sqrt(g2)
         b_g = self.b_g0 + np.cross(f, df) / g2 + d * float(dr @ d)
-        return f + self.C_B.T @ g_n, b_g
+        # the carried frame turns away from C_B at the rate b_g reads, so the specific
+        # force's turn across gravity is no bias: the mean holds it at the rest's middle,
+        # the trend takes it back to the start, where the frame is C_B (along gravity the
+        # mean stands: the turn has no share there, and a trend's end would double the noise)
+        df_across = df - d * float(df @ d)
+        return f - df_across * (S1 / S0) + self.C_B.T @ g_n, b_g
 
     def reading_now(self, b_g):
         """(3,) rad/s, what a triad at rest reads in the body frame at the end of the data

@@ -13,7 +13,8 @@ from aligner import units as u
 from aligner.errors import HeadingUnavailableWarning
 from aligner.fine import AlignConfig, Aligner
 from aligner.strapdown import interval_starts, preintegrate, sample_steps
-from aligner.swayfree import base_velocity_sigma, rest_rate
+from aligner.attitude import euler_to_dcm, rot3
+from aligner.swayfree import SwayMeans, base_velocity_sigma, rest_rate
 from sim.imu_model import ErrorModel
 from sim.scenario import load_scenario, simulate
 
@@ -61,6 +62,26 @@ def test_the_rate_seen_on_a_still_base_is_the_mean_rate():
         joint = np.sqrt(np.diag(rr.cov_w) + s_raw**2)
         assert np.all(np.abs(rr.w_b - raw) < 3.0 * joint), ((rr.w_b - raw) / u.DPH, joint / u.DPH)
         assert abs(rr.horizontal_rate - earth.OMEGA_E * np.cos(r.truth.site.lat)) < 4.0 * rr.horizontal_sigma()
+
+
+def test_sway_means_read_the_accelerometer_bias_where_the_carried_frame_is_the_start():
+    """Noise-free rest, the carried frame started half a degree off in heading: it turns
+    away from the start attitude at W cos L times that error, so the carried specific
+    force turns across gravity. The bias is read at the rest's start, where the carried
+    frame is the start attitude, not at mid-rest (180 micro-g off horizontally there after
+    900 s, and 0.46 along the body's z through the tilt)."""
+    lat = np.deg2rad(34.0)
+    g_n = np.array([0.0, 0.0, 9.79])
+    w_ie = earth.omega_ie_n(lat)
+    C = euler_to_dcm(np.deg2rad(2.0), np.deg2rad(-1.5), np.deg2rad(40.0))
+    b_a = np.array([30.0, -20.0, 50.0]) * u.UG
+    sm = SwayMeans(rot3(np.array([0.0, 0.0, np.deg2rad(0.5)])) @ C, np.zeros(3), lat)
+    T = 0.2
+    for _ in range(4500):
+        sm.add(T, C.T @ w_ie * T, (b_a - C.T @ g_n) * T)
+    est, _ = sm.means(g_n)
+    err = (est - b_a) / u.UG
+    assert np.all(np.abs(err[:2]) < 2.0) and abs(err[2]) < 0.15, err
 
 
 def test_a_pure_rotation_leaves_the_zero_velocity_update_no_base_velocity():
