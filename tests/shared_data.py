@@ -3,7 +3,8 @@ the repository. Tests take it as the ``shared_data_dir`` fixture (tests/conftest
 call :func:`shared_data` where a module needs it at import (to parametrize over files).
 
 A clone made elsewhere (CI clones into a temporary directory) finds them beside the
-repository it was cloned from (its ``origin``); ``ALIGNER_SHARED_DATA`` overrides both.
+repository it was cloned from (its ``origin``), a git worktree beside its main checkout;
+``ALIGNER_SHARED_DATA`` overrides them all.
 The recordings are read in place, never copied into the project.
 """
 
@@ -19,6 +20,13 @@ def _candidates():
     if env:
         yield Path(env)
     yield ROOT.parent / "shared" / "data"
+    try:
+        common = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--path-format=absolute", "--git-common-dir"],
+                                capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        common = ""
+    if common:  # (a worktree's common .git is its main checkout's)
+        yield Path(common).parent.parent / "shared" / "data"
     try:
         url = subprocess.run(["git", "-C", str(ROOT), "config", "--get", "remote.origin.url"], capture_output=True,
                              text=True, timeout=10).stdout.strip()
