@@ -255,7 +255,7 @@ def test_allan_over_many_blocks_is_allantools():
     # in place and the sums a block at a time give allantools' values
     import allantools
 
-    from aligner.noise import _SUM_BLOCK
+    from aligner.allan import _SUM_BLOCK
 
     rng = np.random.default_rng(11)
     x = 3.0 + rng.normal(0.0, 1e-3, 3 * _SUM_BLOCK + 1234) + np.cumsum(rng.normal(0.0, 1e-6, 3 * _SUM_BLOCK + 1234))
