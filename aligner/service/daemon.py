@@ -133,10 +133,13 @@ class DaemonWatchMixin:
             rate = batch.rate_hz or self.input_info.get("rate_hz") or 100.0
             self._monitor = RestDetector(s.rest_window, s.rest_max_rotation, s.rest_max_accel_change,
                                          s.gyro_sample_sigma(rate), s.accel_sample_sigma(rate))
-        self._monitor.feed(batch.t, batch.gyro, batch.accel)
         m = self._monitor
+        n_events = len(m.events)
+        m.feed(batch.t, batch.gyro, batch.accel)
         del m.history_t[:-10], m.history_rest[:-10]  # bounded: only the latest verdicts matter here
-        if m.moving and not self._monitor_moved:
+        # (a motion that began and ended within this batch counts too: a backlog, or a
+        # vehicle far faster than real time, brings a whole turn and the rest after it at once)
+        if (m.moving or len(m.events) > n_events) and not self._monitor_moved:
             self._monitor_moved = True
             self.on_event({"event": "motion", "t": float(batch.t[-1])})
         if self._monitor_moved and not m.moving:

@@ -441,3 +441,25 @@ def test_imu_blocks_and_messages_give_the_same_samples_and_counts():
         assert len(x) > 0
         for f in ("t", "gyro", "accel", "mag"):
             np.testing.assert_array_equal(getattr(x, f), getattr(y, f), err_msg=f"{key} {f}")
+
+
+def test_daemon_sees_a_turn_that_begins_and_ends_within_one_batch():
+    """After a result the daemon watches for motion. A backlog (or a vehicle far faster
+    than real time on a loaded host) can bring the whole turn and the rest after it in
+    one batch: the motion is seen, and the next alignment starts, though the detector is
+    at rest again by the batch's end."""
+    from aligner.imu import ImuBatch
+
+    r = simulate(load_scenario("mems"), 2, duration_s=60.0)
+    b = r.imu
+    g = b.gyro.copy()
+    g[(b.t > b.t[0] + 20.0) & (b.t <= b.t[0] + 23.0), 2] += np.deg2rad(30.0)  # a 90-deg turn
+    events = []
+    live = LiveAligner(RunOptions(connect="udpin:127.0.0.1:0", daemon=True, send=False),
+                       _site(r), load_scenario("mems").sensor_model(), load_convergence("industrial-mems"),
+                       on_event=events.append)
+    live.results.append({"status": "aligned"})  # (as after a first result)
+    live._watch(ImuBatch(b.t, g, b.accel, b.mag, b.accel_lsb, b.gyro_lsb))
+    assert [e["event"] for e in events if e["event"] == "motion"] == ["motion"]
+    assert live.session is not None and live.phase == "waiting_for_rest"
+    assert any("moved after result 1" in w for w in live.warnings)
