@@ -13,8 +13,11 @@
 - NAMED_VALUE_FLOAT for scalars (``HDG_SIG`` heading sigma, rad; ``ALN_PHASE``,
   ``ALN_PROG``, ``ALN_OBS``: the phase number, its progress 0-1, and a bit mask of the
   observable biases: bits 0-2 accel x, y, z, bits 3-5 gyro x, y, z).
-- STATUSTEXT on each phase change and for the result, in 50-character chunks (MAVLink 2
-  ``id``/``chunk_seq`` so a ground station can join them), with a severity.
+- STATUSTEXT on each phase change, for the result and for the guided turn (``ALN turn the
+  vehicle about 90 deg and leave it still (...)`` at WARNING, then ``ALN turning``, ``ALN
+  at rest after the 90 deg turn ...``, ``ALN the turn was enough: heading sigma A -> B
+  deg`` at NOTICE), in 50-character chunks (MAVLink 2 ``id``/``chunk_seq`` so a ground
+  station can join them), with a severity.
 
 Never ODOMETRY, ATT_POS_MOCAP or VISION_*: autopilots fuse those as navigation input.
 """
@@ -133,6 +136,18 @@ def statustext(text: str, severity: int, msg_id: int = 0) -> list:
     chunks = [text[i:i + 50] for i in range(0, max(len(text), 1), 50)]
     mid = 0 if len(chunks) == 1 else (msg_id % 65535) + 1
     return [mv.MAVLink_statustext_message(severity, c.encode(), mid, k) for k, c in enumerate(chunks)]
+
+
+#: the STATUSTEXT that asks the operator to turn begins with this (an operator's tool, or
+#: the emulated vehicle's ``--obey-turn``, may watch for it)
+TURN_TEXT = "ALN turn the vehicle about 90 deg"
+
+
+def guidance_statustext(guidance: dict, msg_id: int = 0) -> list:
+    """STATUSTEXT of the result's ``guidance`` block: "ALN " and its message; the standing
+    instruction (state ``turn``) at WARNING, the others at NOTICE."""
+    sev = mv.MAV_SEVERITY_WARNING if guidance["state"] == "turn" else mv.MAV_SEVERITY_NOTICE
+    return statustext(f"ALN {guidance['message']}", sev, msg_id)
 
 
 def result_statustext(doc: dict, msg_id: int = 0) -> list:

@@ -196,6 +196,25 @@ def _state_line(st: Status, doc) -> Text:
     return _line(*parts)
 
 
+#: the guided turn's states (aligner.service.guidance) and how the dashboard marks them
+_GUIDE_STYLE = {"turn": "bold black on yellow", "turning": "bold yellow", "resting": "yellow", "enough": "bold green",
+                "not_enough": "bold red", "advised": "yellow"}
+
+
+def _guidance_line(doc) -> Text | None:
+    """The guided turn: the instruction while it stands (highlighted), then the turn, the
+    new rest and whether it was enough (the sigmas before and after)."""
+    g = (doc or {}).get("guidance")
+    if not g or not g.get("message"):
+        return None
+    style = _GUIDE_STYLE.get(g["state"], "yellow")
+    if g["state"] == "turn":
+        msg = g["message"]
+        head, _, rest = msg.partition(" (")
+        return _line("guide ", (f" {head.upper()} ", style), (f" ({rest}" if rest else "", "yellow"))
+    return _line("guide ", (g["message"], style))
+
+
 def _noise_line(doc) -> Text | None:
     """The white noise measured over the coarse window beside the profile's (yellow when
     more than 3 times it: the sigmas are widened to it); None before it is measured."""
@@ -295,7 +314,7 @@ def render(statuses: list[Status] | Status, width: int = 80, *, selected: int = 
         One per aligner (vehicle).
     width, height : int
         The space to fit in (columns, rows). The others' lines and the warnings are cut to
-        fit ``height``; the selected status needs 12 or 13 rows and up to 3 of warnings.
+        fit ``height``; the selected status needs 12 to 14 rows (the guided turn's line) and up to 3 of warnings.
     selected : int
         Index of the status shown in full (clamped to the list).
     warn_page : int or None
@@ -319,6 +338,9 @@ def render(statuses: list[Status] | Status, width: int = 80, *, selected: int = 
     noise = _noise_line(doc)
     if noise is not None:
         core.insert(3, noise)
+    guide = _guidance_line(doc)
+    if guide is not None:
+        core.append(guide)
     if st.final_status is not None and doc.get("message"):
         core.append(_line("      ", str(doc["message"])))
     table = _estimate_table(doc)

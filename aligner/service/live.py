@@ -16,7 +16,8 @@ link reader -> decoder -> bounded queue -> estimator -> publishers
   loop keeps reading meanwhile.
 - Publishers: HEARTBEAT at 1 Hz, ATTITUDE_QUATERNION_COV at ``attitude_rate_hz``, the
   DEBUG_VECT biases and NAMED_VALUE_FLOATs every second, STATUSTEXT on each phase
-  change and with the result; the dashboard or JSON lines; the raw tlog.
+  change, with the result and for the guided turn (:mod:`.guidance`: the ``guidance``
+  events); the dashboard or JSON lines; the raw tlog.
 
 Phases: connecting -> waiting_for_imu (stream requested) -> waiting_for_rest -> coarse
 -> fine -> result -> (daemon) monitoring.
@@ -468,6 +469,7 @@ class LiveAligner(IngestMixin, StreamRequestMixin, PublisherMixin, DaemonWatchMi
                 finally:
                     self._busy = False
                 self._track()
+                self._publish_guidance()
                 if doc is not None:
                     self._on_result(doc)
                     if self.opts.daemon and i0 + step < len(batch):
@@ -583,6 +585,8 @@ def _plain_line(ev) -> str | None:
         return "the vehicle rebooted: aligning again"
     if kind == "motion":
         return f"the vehicle moved (vehicle t = {ev['t']:.1f} s)"
+    if kind == "guidance":
+        return f"guidance: {ev['guidance']['message']}"
     if kind == "result" and ev.get("final") is False:
         r = ev["result"]
         return f"result: {r['status']}: {r['message']}"

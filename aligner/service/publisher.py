@@ -1,7 +1,9 @@
 """What the live service (:class:`~aligner.service.live.LiveAligner`) publishes: HEARTBEAT
 at 1 Hz, ATTITUDE_QUATERNION_COV at ``attitude_rate_hz``, the DEBUG_VECT biases and
 NAMED_VALUE_FLOATs every second (or at the intervals a ground station set), STATUSTEXT
-on each phase change and with the result; and the dashboard's :class:`Status`.
+on each phase change, with the result and for the guided turn (each change of its state,
+and the instruction again every :data:`GUIDANCE_REPEAT_S` while it stands); and the
+dashboard's :class:`Status`.
 """
 
 from __future__ import annotations
@@ -11,6 +13,10 @@ import struct
 import time
 
 from .status import HEADING_SOURCES, PHASES, LinkView, Status
+
+#: wall seconds between repeats of a standing turn instruction (a ground station that
+#: joined late, a lost datagram)
+GUIDANCE_REPEAT_S = 10.0
 
 
 class PublisherMixin:
@@ -76,6 +82,30 @@ class PublisherMixin:
         self._send(self._own_heartbeat())
         if phase in PHASES:
             self._send(phase_value(phase, self._boot_ms()))
+
+    def _publish_guidance(self):
+        """The guided turn (aligner.service.guidance): each change of its state as a
+        ``guidance`` event and a STATUSTEXT "ALN <what to do or what happened>"; the
+        instruction at MAV_SEVERITY_WARNING (a ground station shows and speaks it), the
+        rest at NOTICE; a standing instruction again every GUIDANCE_REPEAT_S."""
+        from drivers.publish import guidance_statustext
+
+        s = self.session
+        if s is None:
+            return
+        g = ((s.result if s.done else s.doc) or {}).get("guidance")
+        key = None if g is None else (id(s), g["state"], g["instructions"])
+        now = time.monotonic()
+        if key != self.__dict__.get("_guide_key"):
+            self._guide_key = key
+            if g is None:
+                return
+            self.on_event({"event": "guidance", "t_vehicle": s.t_last, "guidance": g})
+        elif g is None or g["state"] != "turn" or now - self._guide_sent < GUIDANCE_REPEAT_S:
+            return
+        self._guide_sent = now
+        for m in guidance_statustext(g, self._next_msg_id()):
+            self._send(m)
 
     def _own_heartbeat(self):
         from drivers.publish import heartbeat
@@ -200,6 +230,7 @@ class PublisherMixin:
             "moving": bool(s.moving) if s is not None else False,
             "attitude": {k: a.get(k) for k in ("roll_deg", "pitch_deg", "yaw_deg", "sigma_deg", "heading_source")} if a else None,
             "results": len(self.results),
+            "guidance": (d.get("guidance") or {}).get("state"),
         }
 
     def status(self) -> Status:

@@ -49,6 +49,7 @@ from ..imu import ImuBatch
 from ..kalman import chi2_ppf
 from .. import units as u
 from ..observability import inflated
+from .guidance import TurnGuide
 from .result import result_dict
 
 #: significance of the consistency test: a filter whose noise model fits has its mean
@@ -193,6 +194,7 @@ class Session:
         self.t_last: float | None = None
         self._last_unmet: list = []  # the targets the last judged result did not meet
         self._noise_cache: tuple | None = None  # (the measurement, its noise block)
+        self.guide = TurnGuide(self.conv)  # the guided turn (aligner.service.guidance)
 
     # ------------------------------------------------------------------ state
     @property
@@ -284,6 +286,7 @@ class Session:
         self.history, self.eta_s, self._fine_t0, self.t_last = [], None, None, None
         self._snapshot, self._snapshot_event, self._ring, self._hold = None, None, [], None
         self._next_trial, self._trial_wait, self._next_check = 0.0, 0.0, None
+        self.guide = TurnGuide(self.conv)
         return False
 
     def _feed(self, batch: ImuBatch) -> dict | None:
@@ -365,6 +368,9 @@ class Session:
             self._fail(exc)
             return
         self.doc = self._doc("running", "aligning", est)
+        d = self.aligner.detector
+        if self.guide.update(self.t_last, self.fine_elapsed_s, self.doc, d.events if d is not None else [], self.moving):
+            self.doc["guidance"] = self.guide.as_dict()
         q = _quantities(self.doc)
         t = self.fine_elapsed_s
         # the history is kept by the time of the data each estimate is from: after a turn
@@ -669,6 +675,7 @@ class Session:
                                         None)
                 return self.result
             doc = self._doc("aligned", "", est)
+            self.guide.finish(self.t_last, doc)
             q = _quantities(doc)
             self._record(est, q)
             state = self._judge(q, self.fine_elapsed_s)
@@ -798,4 +805,5 @@ class Session:
         doc = result_dict(status=status, message=message, method=self.opts.method, aiding=self.aiding.names(),
                           site=self.site, input_info=info, est=est, warnings=self.notes)
         doc["noise"] = noise
+        doc["guidance"] = self.guide.as_dict()
         return doc

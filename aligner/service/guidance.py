@@ -1,0 +1,222 @@
+"""The guided turn: when one orientation leaves the heading or the level unresolved and a
+turn would resolve it, tell the operator what to do and follow what happens.
+
+In one orientation at rest the east gyro bias cannot be told from the heading, nor the
+horizontal accelerometer biases from the tilt (method.md section 8): a gyrocompass
+heading and the level then sit at sigmas set by the profile's priors, however long the
+rest. A turn about the vertical and a second rest separate them. :class:`TurnGuide`
+decides from the running estimate, not from the profile: once the fine alignment has run
+the profile's ``min_fine_s`` at rest, an attitude angle that the data did not determine
+(``observability.attitude`` false) with a sigma above its target is one a turn resolves:
+
+- ``heading``: a gyrocompass heading (a compass or reference heading does not improve
+  with a turn);
+- ``level``: the larger of the roll and pitch sigmas.
+
+States (``state`` of the result's ``guidance`` block, docs/result-schema.md):
+
+``turn``
+    the instruction :data:`TURN_ACTION` stands (from ``t_instructed_s``, vehicle time);
+``turning``
+    a motion started after the instruction (``t_turn_start_s``);
+``resting``
+    it ended (``t_turn_end_s``; ``turned_deg``, the turn as the gyros measured it): the
+    new rest; waiting for the sigmas to fall;
+``enough``
+    every quantity the turn was to resolve is below its target (``t_enough_s``, the
+    sigmas before and after);
+``not_enough``
+    the session ended after the turn with a sigma still above its target;
+``advised``
+    a final result in one orientation whose heading or level a turn would resolve: the
+    advice for the next alignment (no turn came before the session ended, or it ended
+    early, as a MEMS alignment whose level is at its floor does after ``min_fine_s``).
+
+A rest after the turn that lasts ``min_fine_s`` with the attitude still undetermined (a
+push, too small a turn) gives the instruction again. The guide does no I/O: the session
+updates it at each convergence check, and the live service publishes its changes.
+"""
+
+from __future__ import annotations
+
+import math
+
+#: what the operator is told to do
+TURN_ACTION = "turn the vehicle about 90 deg and leave it still"
+STATES = ("turn", "turning", "resting", "enough", "not_enough", "advised")
+
+
+def _r(x, nd=6):
+    return None if x is None or not math.isfinite(x) else round(float(x), nd)
+
+
+def unresolved(doc, conv) -> dict:
+    """What a turn would resolve in ``doc`` (a result document): ``{"heading": sigma,
+    "level": sigma}`` (deg) for each attitude quantity the data did not determine whose
+    sigma is above its target (``conv``: the profile's Convergence)."""
+    a = (doc or {}).get("attitude") or {}
+    sig = a.get("sigma_deg") or [None] * 3
+    seen = ((doc or {}).get("observability") or {}).get("attitude") or [True] * 3
+    out = {}
+    if (a.get("heading_source") == "gyrocompass" and a.get("yaw_deg") is not None and sig[2] is not None
+            and not seen[2] and sig[2] > conv.heading_sigma_deg):
+        out["heading"] = float(sig[2])
+    if sig[0] is not None and sig[1] is not None and not (seen[0] and seen[1]):
+        lv = max(sig[0], sig[1])
+        if lv > conv.level_sigma_deg:
+            out["level"] = float(lv)
+    return out
+
+
+def _sigmas(doc) -> dict:
+    a = (doc or {}).get("attitude") or {}
+    sig = a.get("sigma_deg") or [None] * 3
+    out = {}
+    if a.get("yaw_deg") is not None and sig[2] is not None:
+        out["heading"] = float(sig[2])
+    if sig[0] is not None and sig[1] is not None:
+        out["level"] = float(max(sig[0], sig[1]))
+    return out
+
+
+def _turned(events):
+    """The turn's angle (deg): the largest excursion of the integrated gyros from the rest
+    attitude before it, over its motion events (the gyros measure the turn itself; the
+    estimated yaw also moves by the correction the new orientation brings)."""
+    ex = [getattr(e, "max_excursion_deg", None) for e in events]
+    ex = [float(x) for x in ex if x is not None and math.isfinite(x)]
+    return round(max(ex), 1) if ex else None
+
+
+class TurnGuide:
+    """The guided turn's state for one session (module docstring).
+
+    Parameters
+    ----------
+    conv : the sensor profile's :class:`~aligner.service.session.Convergence`
+    """
+
+    def __init__(self, conv):
+        self.conv = conv
+        self.state: str | None = None
+        self.resolves: list = []  # "heading", "level"
+        self.before: dict = {}  # quantity -> sigma (deg) when instructed
+        self.after: dict = {}
+        self.target: dict = {}
+        self.t_instructed = self.t_turn_start = self.t_turn_end = self.t_enough = None
+        self.turned_deg = None
+        self.instructions = 0  # how many times the instruction was given
+
+    def _targets(self, names):
+        return {n: self.conv.heading_sigma_deg if n == "heading" else self.conv.level_sigma_deg for n in names}
+
+    def _instruct(self, t, need, doc):
+        self.state = "turn"
+        self.resolves = sorted(need)
+        self.before = dict(need)
+        self.target = self._targets(self.resolves)
+        self.after = {}
+        self.t_instructed, self.t_turn_start, self.t_turn_end, self.t_enough = t, None, None, None
+        self.turned_deg = None
+        self.instructions += 1
+
+    def _met(self, doc) -> bool:
+        s = _sigmas(doc)
+        return all(n in s and s[n] <= self.target[n] for n in self.resolves)
+
+    def update(self, t, fine_elapsed_s, doc, events, moving) -> bool:
+        """One convergence check: ``t`` vehicle time (s), ``fine_elapsed_s`` the fine
+        alignment's time, ``doc`` the running estimate, ``events`` the rest detector's
+        motion events, ``moving`` its verdict now. True when the state changed."""
+        before = (self.state, self.instructions)
+        if self.state is None:
+            if fine_elapsed_s >= self.conv.min_fine_s and not moving:
+                need = unresolved(doc, self.conv)
+                if need:
+                    self._instruct(t, need, doc)
+        elif self.state == "turn":
+            ev = [e for e in events if e.t_start is not None and e.t_start >= self.t_instructed - 1.0]
+            if ev:
+                self.state = "turning"
+                self.t_turn_start = float(ev[0].t_start)
+        if self.state == "turning":
+            ev = [e for e in events if e.t_start is not None and e.t_start >= self.t_turn_start - 1e-9]
+            self.turned_deg = _turned(ev)
+            if ev and all(e.t_end is not None for e in ev) and not moving:
+                self.state = "resting"
+                self.t_turn_end = float(max(e.t_end for e in ev))  # (a turn in steps: the end of the last)
+        if self.state == "resting":
+            self.after = {n: v for n, v in _sigmas(doc).items() if n in self.resolves}
+            if self._met(doc):
+                self.state = "enough"
+                self.t_enough = t
+            elif t - self.t_turn_end >= self.conv.min_fine_s and not moving and unresolved(doc, self.conv):
+                self._instruct(t, unresolved(doc, self.conv), doc)  # the turn did not separate them: again
+        return (self.state, self.instructions) != before
+
+    def finish(self, t, doc) -> None:
+        """The session's result ``doc``: judge a turn under way by it, or give the advice
+        a final estimate calls for."""
+        if self.state in ("turning", "resting"):
+            self.after = {n: v for n, v in _sigmas(doc).items() if n in self.resolves}
+            if self._met(doc):
+                self.state, self.t_enough = "enough", t
+            else:
+                self.state = "not_enough"
+        elif self.state in (None, "turn"):
+            need = unresolved(doc, self.conv)
+            if need:
+                if self.state is None:
+                    self._instruct(t, need, doc)
+                self.before = need if self.state is None else self.before
+                self.state = "advised"
+            elif self.state == "turn":
+                self.state = None  # (resolved without a turn: nothing to advise)
+
+    @property
+    def instruction(self) -> str | None:
+        return TURN_ACTION if self.state in ("turn", "advised") else None
+
+    def message(self) -> str | None:
+        """The state in one short sentence (STATUSTEXT, the plain lines)."""
+        def pair(n):
+            b, a = self.before.get(n), self.after.get(n)
+            return f"{n} sigma {b:.3g}" + (f" -> {a:.3g} deg" if a is not None else " deg")
+
+        what = ", ".join(pair(n) for n in self.resolves)
+        if self.state == "turn":
+            return f"{TURN_ACTION} ({what})"
+        if self.state == "advised":
+            return f"for a better {' and '.join(self.resolves)}: {TURN_ACTION}, then align again ({what})"
+        if self.state == "turning":
+            return "turning" + (f" ({self.turned_deg:.0f} deg so far)" if self.turned_deg is not None else "")
+        if self.state == "resting":
+            turned = f" {abs(self.turned_deg):.0f} deg" if self.turned_deg is not None else ""
+            return f"at rest after the{turned} turn: keep it still ({what})"
+        if self.state == "enough":
+            return f"the turn was enough: {what}"
+        if self.state == "not_enough":
+            return f"the turn was not enough: {what}"
+        return None
+
+    def as_dict(self) -> dict | None:
+        """The result's ``guidance`` block (docs/result-schema.md), or None."""
+        if self.state is None:
+            return None
+        return {
+            "state": self.state,
+            "action": self.instruction,
+            "resolves": list(self.resolves),
+            "message": self.message(),
+            "t_instructed_s": _r(self.t_instructed, 3),
+            "t_turn_start_s": _r(self.t_turn_start, 3),
+            "t_turn_end_s": _r(self.t_turn_end, 3),
+            "turned_deg": self.turned_deg,
+            "t_enough_s": _r(self.t_enough, 3),
+            "instructions": self.instructions,
+            "heading_sigma_before_deg": _r(self.before.get("heading")),
+            "heading_sigma_after_deg": _r(self.after.get("heading")),
+            "level_sigma_before_deg": _r(self.before.get("level")),
+            "level_sigma_after_deg": _r(self.after.get("level")),
+            "target_deg": {n: v for n, v in self.target.items()},
+        }

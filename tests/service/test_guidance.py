@@ -1,0 +1,111 @@
+"""The guided turn (aligner.service.guidance) on simulated data through the Session: the
+instruction comes from what the rest showed, the turn and the new rest are followed, and
+the result says whether the turn was enough."""
+
+from dataclasses import replace
+
+import pytest
+
+from aligner.service.config import load_convergence
+from aligner.service.dashboard import render
+from aligner.service.guidance import TURN_ACTION, unresolved
+from aligner.service.session import Convergence, Session, SessionOptions, aiding_for
+from aligner.service.status import Status
+from drivers.publish import TURN_TEXT, guidance_statustext
+from sim.motion import YawTurn
+from sim.scenario import load_scenario, simulate
+
+from .test_dashboard import screen
+
+
+def _run(name, turn_at=None, angle=90.0, **opts):
+    """Feed the scenario in 1 s batches; returns (result, [(t, guidance) at each change])."""
+    sc = load_scenario(name)
+    if turn_at is not None:
+        sc = replace(sc, motion=tuple(sc.motion) + (YawTurn(turn_at, angle, 10.0, 0.5),))
+    imu = simulate(sc, 0).imu
+    s = Session(sc.site.site, sc.sensor_model(), aiding_for(sc.site.site, imu), SessionOptions(**opts),
+                load_convergence(sc.sensor))
+    seen, last = [], "start"
+    step = int(sc.rate_hz)
+    for i in range(0, len(imu), step):
+        r = s.feed(imu[i:i + step])
+        g = (s.doc or {}).get("guidance")
+        key = g and (g["state"], g["instructions"])
+        if key != last:
+            last = key
+            seen.append((s.t_last, g))
+        if r is not None:
+            break
+    return (r or s.finish()), seen
+
+
+def test_the_instruction_the_turn_the_rest_and_enough():
+    doc, seen = _run("self-tactical", turn_at=100.0)
+    states = [g["state"] if g else None for _, g in seen]
+    assert states == [None, "turn", "turning", "resting", "enough"], states
+    t_told, told = seen[1]
+    # told once the profile's min_fine_s (60 s) of fine alignment after the 30 s coarse
+    # window showed a gyrocompass heading at its one-orientation floor, before the turn
+    assert 90.0 <= t_told < 100.0 and told["action"] == TURN_ACTION
+    assert told["resolves"] == ["heading", "level"] and told["heading_sigma_before_deg"] > 10.0
+    assert seen[2][1]["t_turn_start_s"] == pytest.approx(100.0, abs=0.6)
+    assert seen[3][1]["turned_deg"] == pytest.approx(90.0, abs=2.0)
+    g = doc["guidance"]
+    assert doc["status"] == "aligned" and g["state"] == "enough" and g["action"] is None
+    assert g["heading_sigma_after_deg"] <= 0.5 < g["heading_sigma_before_deg"]
+    assert g["level_sigma_after_deg"] < g["level_sigma_before_deg"]
+    assert g["t_turn_end_s"] < g["t_enough_s"] and "the turn was enough" in g["message"]
+
+
+def test_no_instruction_when_the_data_already_hold_two_orientations():
+    # the turn comes before min_fine_s: by then the heading is determined, nothing to ask
+    doc, seen = _run("self-tactical", turn_at=45.0, fine_s=120.0)
+    assert all(g is None for _, g in seen), seen
+    assert doc["guidance"] is None and doc["observability"]["attitude"] == [True, True, True]
+
+
+def test_without_a_turn_the_result_advises_one():
+    doc, seen = _run("self-tactical", fine_s=100.0)
+    assert [g["state"] for _, g in seen if g] == ["turn"]
+    g = doc["guidance"]
+    assert g["state"] == "advised" and g["action"] == TURN_ACTION and "heading" in g["resolves"]
+    assert g["heading_sigma_after_deg"] is None and "then align again" in g["message"]
+
+
+def test_a_compass_heading_is_not_turned_for_but_the_mems_level_is():
+    # industrial MEMS with a compass: the session stops after min_fine_s (the level at its
+    # prior's floor has settled); the result advises a turn for the level only
+    doc, _ = _run("mems")
+    g = doc["guidance"]
+    assert doc["attitude"]["heading_source"] == "magnetometer"
+    assert g["state"] == "advised" and g["resolves"] == ["level"] and g["level_sigma_before_deg"] > 1.0
+
+
+def _doc(source="gyrocompass", sig=(0.03, 0.03, 13.7), seen=(False, False, False)):
+    return {"attitude": {"yaw_deg": 34.4, "sigma_deg": list(sig), "heading_source": source},
+            "observability": {"attitude": list(seen)}}
+
+
+def test_unresolved_takes_only_what_a_turn_resolves():
+    c = Convergence(level_sigma_deg=0.01, heading_sigma_deg=0.5)
+    assert unresolved(_doc(), c) == {"heading": 13.7, "level": 0.03}
+    assert unresolved(_doc(source="reference"), c) == {"level": 0.03}
+    assert unresolved(_doc(seen=(True, True, True)), c) == {}
+    assert unresolved(_doc(sig=(0.005, 0.005, 0.3)), c) == {}  # below the targets: nothing to gain
+    assert unresolved({"attitude": None}, c) == {}
+
+
+def test_the_instruction_on_the_dashboard_and_in_statustext():
+    doc, seen = _run("self-tactical", fine_s=65.0)
+    told = doc["guidance"]
+    running = dict(told, state="turn", message=f"{TURN_ACTION} (heading sigma 13.7 deg)")
+    text = screen(render(Status(phase="fine", doc=dict(doc, guidance=running))))
+    (line,) = [ln for ln in text.splitlines() if ln.startswith("guide")]
+    assert "TURN THE VEHICLE ABOUT 90 DEG AND LEAVE IT STILL" in line and "heading sigma 13.7" in line
+    (m, *more) = guidance_statustext(running, 7)
+    assert m.text.startswith(TURN_TEXT) and m.severity == 4  # MAV_SEVERITY_WARNING: shown and spoken
+    done = dict(told, state="enough", message="the turn was enough: heading sigma 13.7 -> 0.4 deg")
+    assert guidance_statustext(done)[0].severity == 5
+    text = screen(render(Status(phase="result", doc=dict(doc, guidance=done))))
+    assert any(ln.startswith("guide the turn was enough: heading sigma 13.7 -> 0.4") for ln in text.splitlines())
