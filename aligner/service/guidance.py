@@ -46,6 +46,20 @@ TURN_ACTION = "turn the vehicle about 90 deg and leave it still"
 STATES = ("turn", "turning", "resting", "enough", "not_enough", "advised")
 
 
+#: the start of each state's message (a monitor reads the state back from the STATUSTEXT)
+_PREFIX = (("turn", TURN_ACTION), ("turning", "turning"), ("resting", "at rest after the"),
+           ("enough", "the turn was enough"), ("not_enough", "the turn was not enough"), ("advised", "for a better "))
+
+
+def from_message(text: str) -> dict | None:
+    """A published guidance message (the STATUSTEXT after "ALN ") as a minimal guidance
+    block ``{state, action, message}``, or None when it is not one (``aligner monitor``)."""
+    for state, prefix in _PREFIX:
+        if text.startswith(prefix) and (state != "turn" or not text.startswith("turning")):
+            return {"state": state, "action": TURN_ACTION if state in ("turn", "advised") else None, "message": text}
+    return None
+
+
 def _r(x, nd=6):
     return None if x is None or not math.isfinite(x) else round(float(x), nd)
 

@@ -35,6 +35,7 @@ class RemoteAligner:
         self.att = None  # (roll, pitch, yaw deg, sigma deg [3])
         self.vec: dict = {}
         self.texts: list[str] = []
+        self.guidance: dict | None = None  # the latest guided-turn text (aligner.service.guidance)
         self.phases: list[str] = []
         self._chunks: dict = {}
         self.final_status: str | None = None
@@ -91,6 +92,12 @@ class RemoteAligner:
         self.texts.append(full)
         del self.texts[:-50]
         if full.startswith("ALN "):
+            from .guidance import from_message
+
+            g = from_message(full[4:])
+            if g is not None:
+                self.guidance = g
+                return
             head, _, rest = full[4:].partition(": ")
             if head in ("aligned", "not_converged", "no_data", "bad_input", "motion", "link_lost", "failed",
                         "interrupted"):
@@ -103,7 +110,7 @@ class RemoteAligner:
         hs = self.values.get("ALN_HSRC")
         src = HEADING_SOURCES[int(hs)] if hs is not None and 0 <= int(hs) < len(HEADING_SOURCES) else "none"
         d = {"schema": "aligner.result/1", "status": self.final_status or "running", "message": self.message,
-             "attitude": None, "accel_bias": None, "gyro_bias": None, "warnings": []}
+             "attitude": None, "accel_bias": None, "gyro_bias": None, "warnings": [], "guidance": self.guidance}
         if self.att is not None:
             r, p, y, sig = self.att
             d["attitude"] = {"roll_deg": round(r, 6), "pitch_deg": round(p, 6), "yaw_deg": None if y is None else round(y, 6),

@@ -109,3 +109,22 @@ def test_the_instruction_on_the_dashboard_and_in_statustext():
     assert guidance_statustext(done)[0].severity == 5
     text = screen(render(Status(phase="result", doc=dict(doc, guidance=done))))
     assert any(ln.startswith("guide the turn was enough: heading sigma 13.7 -> 0.4") for ln in text.splitlines())
+
+
+def test_the_monitor_reads_the_guidance_back_from_statustext():
+    from aligner.service.monitor import RemoteAligner
+
+    ra = RemoteAligner(1, 191)
+    told = {"state": "turn", "message": f"{TURN_ACTION} (heading sigma 13.7 deg, level sigma 0.0287 deg)"}
+    for m in guidance_statustext(told, 3):
+        ra.add(m)
+    g = ra.doc()["guidance"]
+    assert g == {"state": "turn", "action": TURN_ACTION, "message": told["message"]}
+    for state, text in (("turning", "turning (4 deg so far)"),
+                        ("enough", "the turn was enough: heading sigma 13.7 -> 0.407 deg")):
+        for m in guidance_statustext({"state": state, "message": text}, 4):
+            ra.add(m)
+        assert ra.doc()["guidance"]["state"] == state
+    assert ra.status("udpin:x").warnings == [] and ra.final_status is None
+    text = screen(render(ra.status("udpin:x")))
+    assert any(ln.startswith("guide the turn was enough") for ln in text.splitlines()), text
