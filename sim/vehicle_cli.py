@@ -49,6 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loop", action="store_true", help="after the scenario, keep sending heartbeats until Ctrl-C")
     p.add_argument("--sysid", type=int, default=1)
     p.add_argument("--compid", type=int, default=1)
+    p.add_argument("--obey-turn", action="store_true",
+                   help="the operator: when the aligner's STATUSTEXT says to turn, turn about 90 deg and rest again")
     p.add_argument("--record", metavar="FILE.json", help="save what the vehicle received")
     return p
 
@@ -61,7 +63,7 @@ def _options(args) -> VehicleOptions:
     return VehicleOptions(scenario=args.scenario, seed=args.seed, speed=args.speed, flavor=args.flavor,
                           message=message, sysid=args.sysid, compid=args.compid, duration_s=args.duration_s,
                           drop=args.drop, duplicate=args.duplicate, corrupt=args.corrupt, pause_at=args.pause_at,
-                          pause_s=args.pause_s, reboot_at=args.reboot_at, loop=args.loop)
+                          pause_s=args.pause_s, reboot_at=args.reboot_at, loop=args.loop, obey_turn=args.obey_turn)
 
 
 def _fmt_counts(d: dict) -> str:
@@ -141,6 +143,12 @@ async def _run_cli(vehicle: Vehicle, args) -> int:
         print(f"  request at {r['t']:.1f} s: {r['kind']} {what} -> {r.get('result')}")
     for st in s["statustext"]:
         print(f"  STATUSTEXT: {st['text']}")
+    for tn in rep.get("turns", []):
+        if tn.get("refused"):
+            print(f"  told to turn at {tn['heard_s']:.1f} s: not turned ({tn['refused']})")
+        else:
+            print(f"  told to turn at {tn['heard_s']:.1f} s: turned {tn['angle_deg']:g} deg from {tn['start_s']:.1f} to "
+                  f"{tn['end_s']:.1f} s (the {tn['prefix_samples']} samples before it unchanged)")
     if args.record:
         try:
             vehicle.received.save_json(args.record)
@@ -166,7 +174,8 @@ def main(argv=None) -> int:
         if args.connect is None:
             if args.out is None:
                 raise ConfigError("give --connect URL to run the vehicle on a link, or --out FILE.tlog to write its log")
-            live = [f"--{k.replace('_', '-')}" for k in ("drop", "duplicate", "corrupt", "pause_at", "reboot_at", "loop")
+            live = [f"--{k.replace('_', '-')}" for k in ("drop", "duplicate", "corrupt", "pause_at", "reboot_at", "loop",
+                                                          "obey_turn")
                     if getattr(args, k)]
             if live:
                 raise ConfigError(f"{', '.join(live)} act on a live link only: add --connect URL "

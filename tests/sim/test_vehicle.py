@@ -595,6 +595,7 @@ def test_options_refuse_bad_values():
     (["--out", "X"], "--scenario"),
     (["--scenario", "paper", "--drop", "0.1", "--reboot-at", "3", "--out", "X"], "--drop, --reboot-at act on a live link"),
     (["--scenario", "paper", "--flavor", "inav", "--out", "X"], "--flavor"),
+    (["--scenario", "paper", "--obey-turn", "--out", "X"], "--obey-turn act on a live link"),
 ])
 def test_main_bad_arguments_exit_4_with_one_sentence(tmp_path, capsys, argv, needle):
     argv = [str(tmp_path / "x.tlog") if a == "X" else a for a in argv]
@@ -677,3 +678,81 @@ def test_main_port_in_use_is_bad_input_in_one_sentence(capsys):
         s.close()
     err = capsys.readouterr().err
     assert code == 4 and err.startswith("aligner sim: cannot listen on udpin:") and "in use" in err and err.count("\n") == 1
+
+
+# --------------------------------------------------------------------------- the operator (obey_turn)
+
+
+def _instruction():
+    return publish.guidance_statustext({"state": "turn", "message": "turn the vehicle about 90 deg and leave it "
+                                                                    "still (heading sigma 13.7 deg)"}, 11)
+
+
+def test_obey_turn_turns_90_deg_after_the_instruction_on_a_consistent_stream():
+    told = {}
+
+    async def script(peer, v):
+        await peer.wait_for("HIGHRES_IMU")
+        await asyncio.sleep(0.25)  # 5 s of vehicle time at rest first
+        peer.link.send(mv.MAVLink_statustext_message(6, b"ALN fine alignment", 0, 0))  # not an instruction
+        told["t"] = v.time_s
+        for m in _instruction():
+            peer.link.send(m)
+        await asyncio.sleep(0.3)
+        for m in _instruction():  # again, while the turn is under way: not a second turn
+            peer.link.send(m)
+
+    opts = VehicleOptions("self-tactical", speed=20, duration_s=40.0, obey_turn=True)
+    plain = simulate("self-tactical", 0, duration_s=40.0)
+    v, peer, _ = asyncio.run(_pair(opts, script))
+    assert len(v.turns) == 1, v.turns
+    turn = v.turns[0]
+    assert "refused" not in turn and turn["prefix_identical"], turn
+    assert told["t"] <= turn["heard_s"] and turn["start_s"] == pytest.approx(turn["heard_s"] + Vehicle.OBEY_REACTION_S)
+    assert turn["sent_before"] <= turn["prefix_samples"]
+    assert v.report()["turns"] == v.turns
+
+    msgs = peer.of("HIGHRES_IMU")
+    t = _times(msgs)
+    gyro = np.array([[m.xgyro, m.ygyro, m.zgyro] for _, m in msgs])
+    # the stream before the turn is the simulation without it, message by message
+    idx = np.searchsorted(plain.imu.t, t - 1e-7)
+    prev = np.concatenate([[-1], idx[:-1]])
+    g0, _, _ = _block_means(plain, idx, prev)
+    before = t <= turn["start_s"]
+    assert before.sum() > 100 and np.allclose(gyro[before], g0[before], rtol=0, atol=1e-6)
+    assert np.all(np.abs(gyro[t < turn["heard_s"]]).max(axis=1) < math.radians(0.05))  # still until told
+    # then a 90 deg turn about the (near) vertical body z axis, and a rest
+    dt = np.diff(np.concatenate([[0.0], t]))
+    turned = math.degrees(np.sum(gyro[:, 2] * dt))
+    assert turned == pytest.approx(90.0, abs=0.5)
+    after = t > turn["end_s"] + 0.1
+    assert after.sum() > 100 and np.abs(gyro[after]).max() < math.radians(0.05)
+    yaw = np.rad2deg(v.sim.truth.euler_rad[:, 2])
+    assert yaw[-1] - yaw[0] == pytest.approx(90.0, abs=1e-9)
+    assert v.sim.truth.motion_intervals == [(turn["start_s"], turn["end_s"])]
+
+
+def test_obey_turn_refuses_when_the_scenario_is_nearly_over():
+    async def script(peer, v):
+        await peer.wait_for("HIGHRES_IMU")
+        await asyncio.sleep(0.2)
+        for m in _instruction():
+            peer.link.send(m)
+        await asyncio.sleep(0.2)
+
+    v, _, _ = asyncio.run(_pair(VehicleOptions("self-tactical", speed=20, duration_s=12.0, obey_turn=True), script))
+    assert len(v.turns) == 1 and "scenario ends at 12 s" in v.turns[0]["refused"], v.turns
+    assert v.sim.truth.motion_intervals == []
+
+
+def test_without_obey_turn_the_instruction_is_only_recorded():
+    async def script(peer, v):
+        await peer.wait_for("HIGHRES_IMU")
+        for m in _instruction():
+            peer.link.send(m)
+        await asyncio.sleep(0.2)
+
+    v, _, _ = asyncio.run(_pair(VehicleOptions("self-tactical", speed=20, duration_s=20.0), script))
+    assert v.turns == [] and v.sim.truth.motion_intervals == []
+    assert v.received.statustexts()[0]["text"].startswith(publish.TURN_TEXT)
