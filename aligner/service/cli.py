@@ -150,6 +150,11 @@ def cmd_demo(args) -> int:
     if args.speed <= 0:
         raise _UserError(f"--speed {args.speed:g}: the vehicle's time factor must be positive", EXIT_BAD_INPUT)
     _out_path(args.json)
+    if args.guided and args.offline:
+        raise _UserError("--guided needs the live demo (the vehicle turns when the aligner asks): drop --offline",
+                         EXIT_BAD_INPUT)
+    if args.scenario is None:
+        args.scenario = "self-tactical" if args.guided else "two-position"
     if not args.offline:
         from .demo import run_demo
         from .live import exit_code
@@ -159,7 +164,7 @@ def cmd_demo(args) -> int:
         with hold_signals():
             doc, live, _ = run_demo(args.scenario, args.seed, args.speed, args.flavor, args.method,
                                     headless=args.headless, json_out=args.json,
-                                    plain=not args.headless and not sys.stdout.isatty())
+                                    plain=not args.headless and not sys.stdout.isatty(), guided=args.guided)
             if not args.headless:
                 _print_result(doc)
         return exit_code(doc, live)
@@ -659,10 +664,11 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("sim_args", nargs=argparse.REMAINDER)  # (main() hands these to sim.vehicle_cli)
     d = sub.add_parser("demo", help="the emulated vehicle and the live aligner together, with the dashboard",
                        epilog="examples:\n  aligner demo\n  aligner demo --scenario mems --speed 20 --headless\n"
-                              "  aligner demo --offline --scenario paper\n\n" + help_epilog(),
+                              "  aligner demo --offline --scenario paper\n  aligner demo --guided\n\n" + help_epilog(),
                        formatter_class=_FORMATTER)
-    d.add_argument("--scenario", default="two-position", metavar="NAME",
-                   help=f"the simulated scenario: {_names('scenarios')} (default two-position)")
+    d.add_argument("--scenario", default=None, metavar="NAME",
+                   help=f"the simulated scenario: {_names('scenarios')} (default two-position; self-tactical with "
+                        "--guided)")
     d.add_argument("--seed", type=int, default=0, metavar="N", help="the simulation's random seed (default 0)")
     d.add_argument("--speed", type=float, default=10.0, metavar="X",
                    help="the vehicle's time factor, vehicle s per wall s (default 10)")
@@ -672,6 +678,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--headless", action="store_true", help="JSON lines instead of the dashboard")
     d.add_argument("--json", metavar="OUT", help="write the result (aligner.result/1); the directory must exist")
     d.add_argument("--offline", action="store_true", help="no link: align the simulated scenario with both methods")
+    d.add_argument("--guided", action="store_true",
+                   help="the guided turn: the vehicle stands in one orientation and turns when the aligner asks")
     d.set_defaults(func=cmd_demo)
     _list_parsers(sub)
     return ap

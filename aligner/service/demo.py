@@ -4,7 +4,10 @@ The vehicle (:mod:`sim.vehicle`) streams a scenario at ``speed`` times real time
 own clock; the aligner asks for the stream, aligns from the vehicle's timestamps and
 publishes back, with the live dashboard (or JSON lines with ``headless``). The default
 scenario, ``two-position`` at 10x, shows every phase: rest, coarse, fine, a 180 deg turn,
-the second rest that makes the heading observable, and the result.
+the second rest that makes the heading observable, and the result. ``guided``: the
+scenario ``self-tactical`` (one orientation) by default and a vehicle that turns when told
+(``--obey-turn``): the aligner asks for the turn once the rest has shown that one
+orientation cannot give the heading, and says when the turn was enough.
 """
 
 from __future__ import annotations
@@ -22,18 +25,24 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def run_demo(scenario="two-position", seed=0, speed=10.0, flavor="px4", method="proposed", headless=False,
-             json_out=None, console=None, plain=False):
-    """Run the demo to its result; returns ``(result document, LiveAligner, vehicle report)``."""
+GUIDED_SCENARIO = "self-tactical"
+
+
+def run_demo(scenario=None, seed=0, speed=10.0, flavor="px4", method="proposed", headless=False,
+             json_out=None, console=None, plain=False, guided=False):
+    """Run the demo to its result; returns ``(result document, LiveAligner, vehicle report)``.
+    ``scenario`` None: ``two-position``, or ``self-tactical`` when ``guided``."""
     from sim.scenario import load_scenario
     from sim.vehicle import Vehicle, VehicleOptions
 
+    if scenario is None:
+        scenario = GUIDED_SCENARIO if guided else "two-position"
     sc = load_scenario(scenario)
     site = sc.site.site
     sensor = sc.sensor_model()
     port = _free_udp_port()
     vehicle = Vehicle(f"udpout:127.0.0.1:{port}", VehicleOptions(scenario, seed=seed, speed=speed, flavor=flavor,
-                                                                 loop=True))
+                                                                 loop=True, obey_turn=guided))
     opts = RunOptions(connect=f"udpin:127.0.0.1:{port}", session=SessionOptions(method=method),
                       imu_rate_hz=min(sc.rate_hz, 100.0), timeout_s=max(5.0, 60.0 / speed))
     return run_live(opts, site, sensor, load_convergence(sc.sensor), headless=headless, json_out=json_out,

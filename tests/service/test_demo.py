@@ -26,3 +26,34 @@ def test_make_demo_headless_ends_aligned(tmp_path):
     err = (doc["attitude"]["yaw_deg"] - 225.0 + 180) % 360 - 180
     assert abs(err) < 3 * doc["attitude"]["sigma_deg"][2] and doc["attitude"]["sigma_deg"][2] < 0.5
     assert np.isfinite(doc["input"]["rate_hz"]) and doc["input"]["autopilot"] == "PX4"
+
+
+def _aligner(*args, timeout=300):
+    import os
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, "-m", "aligner", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout, env=env)
+
+
+def test_demo_guided_headless_turns_when_told_and_says_it_was_enough(tmp_path):
+    out = tmp_path / "demo.json"
+    pr = _aligner("demo", "--guided", "--headless", "--speed", "30", "--json", str(out))
+    assert pr.returncode == 0, pr.stderr[-2000:]
+    events = [json.loads(x) for x in pr.stdout.splitlines() if x.startswith("{")]
+    states = [e["guidance"]["state"] for e in events if e["event"] == "guidance"]
+    assert states == ["turn", "turning", "resting", "enough"], states
+    doc = json.loads(out.read_text())
+    g = doc["guidance"]
+    assert doc["status"] == "aligned" and g["state"] == "enough"
+    assert g["heading_sigma_before_deg"] > 5.0 > 0.5 >= g["heading_sigma_after_deg"]
+    # self-tactical turned 90 deg when told: the truth ends at 45 + 90 deg
+    err = (doc["attitude"]["yaw_deg"] - 135.0 + 180) % 360 - 180
+    assert abs(err) < 3 * doc["attitude"]["sigma_deg"][2] + 0.05, (err, doc["attitude"])
+
+
+def test_demo_guided_offline_is_bad_input_in_one_sentence():
+    pr = _aligner("demo", "--guided", "--offline", timeout=60)
+    assert pr.returncode == 4 and pr.stdout == "" and pr.stderr.count("\n") == 1, (pr.stdout, pr.stderr)
+    assert "--guided" in pr.stderr and "Traceback" not in pr.stderr
