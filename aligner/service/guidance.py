@@ -32,8 +32,8 @@ States (``state`` of the result's ``guidance`` block, docs/result-schema.md):
     advice for the next alignment (no turn came before the session ended, or it ended
     early, as a MEMS alignment whose level is at its floor does after ``min_fine_s``).
 
-A rest after the turn that lasts ``min_fine_s`` with the attitude still undetermined (a
-push, too small a turn) gives the instruction again. The guide does no I/O: the session
+A rest after the turn of ``min_fine_s`` that leaves a sigma above its target (a push, too
+small a turn) gives the instruction again, for what is still above. The guide does no I/O: the session
 updates it at each convergence check, and the live service publishes its changes.
 """
 
@@ -124,7 +124,7 @@ class TurnGuide:
     def _targets(self, names):
         return {n: self.conv.heading_sigma_deg if n == "heading" else self.conv.level_sigma_deg for n in names}
 
-    def _instruct(self, t, need, doc):
+    def _instruct(self, t, need):
         self.state = "turn"
         self.resolves = sorted(need)
         self.before = dict(need)
@@ -147,7 +147,7 @@ class TurnGuide:
             if fine_elapsed_s >= self.conv.min_fine_s and not moving:
                 need = unresolved(doc, self.conv)
                 if need:
-                    self._instruct(t, need, doc)
+                    self._instruct(t, need)
         elif self.state == "turn":
             ev = [e for e in events if e.t_start is not None and e.t_start >= self.t_instructed - 1.0]
             if ev:
@@ -164,8 +164,10 @@ class TurnGuide:
             if self._met(doc):
                 self.state = "enough"
                 self.t_enough = t
-            elif t - self.t_turn_end >= self.conv.min_fine_s and not moving and unresolved(doc, self.conv):
-                self._instruct(t, unresolved(doc, self.conv), doc)  # the turn did not separate them: again
+            elif t - self.t_turn_end >= self.conv.min_fine_s and not moving:
+                still = {n: v for n, v in self.after.items() if v > self.target[n]}
+                if still:  # too small a turn (or a push): another one
+                    self._instruct(t, still)
         return (self.state, self.instructions) != before
 
     def finish(self, t, doc) -> None:
@@ -177,15 +179,19 @@ class TurnGuide:
                 self.state, self.t_enough = "enough", t
             else:
                 self.state = "not_enough"
-        elif self.state in (None, "turn"):
+        elif self.state == "turn":
+            if not self._met(doc):
+                self.state = "advised"  # (no turn came after the instruction)
+            elif self.instructions > 1:  # the rest after an earlier turn did it in the end
+                self.after = {n: v for n, v in _sigmas(doc).items() if n in self.resolves}
+                self.state, self.t_enough = "enough", t
+            else:
+                self.state = None  # (met without a turn: nothing to advise)
+        elif self.state is None:
             need = unresolved(doc, self.conv)
             if need:
-                if self.state is None:
-                    self._instruct(t, need, doc)
-                self.before = need if self.state is None else self.before
+                self._instruct(t, need)  # (the sigmas of the end: the advice's "before")
                 self.state = "advised"
-            elif self.state == "turn":
-                self.state = None  # (resolved without a turn: nothing to advise)
 
     @property
     def instruction(self) -> str | None:

@@ -128,3 +128,28 @@ def test_the_monitor_reads_the_guidance_back_from_statustext():
     assert ra.status("udpin:x").warnings == [] and ra.final_status is None
     text = screen(render(ra.status("udpin:x")))
     assert any(ln.startswith("guide the turn was enough") for ln in text.splitlines()), text
+
+
+def test_a_push_is_not_enough_and_the_instruction_comes_again():
+    from sim.motion import Push
+
+    sc = load_scenario("self-tactical")
+    sc = replace(sc, motion=(Push(100.0, 2.0, 2.0),))  # 2 deg in 2 s: seen as a turn, too small to help
+    imu = simulate(sc, 0).imu
+    s = Session(sc.site.site, sc.sensor_model(), aiding_for(sc.site.site, imu), SessionOptions(fine_s=200.0),
+                load_convergence(sc.sensor))
+    seen, last = [], None
+    for i in range(0, len(imu), 100):
+        r = s.feed(imu[i:i + 100])
+        g = (s.doc or {}).get("guidance")
+        if g and (g["state"], g["instructions"]) != last:
+            last = (g["state"], g["instructions"])
+            seen.append(dict(g))
+        if r is not None:
+            break
+    doc = r or s.finish()
+    assert [(g["state"], g["instructions"]) for g in seen] == [("turn", 1), ("turning", 1), ("resting", 1), ("turn", 2)]
+    again = seen[-1]
+    assert again["turned_deg"] is None and again["t_instructed_s"] >= seen[2]["t_turn_end_s"] + 60.0 - 1.0
+    assert "heading" in again["resolves"] and again["heading_sigma_before_deg"] > 0.5
+    assert doc["guidance"]["state"] == "advised" and doc["guidance"]["instructions"] == 2
