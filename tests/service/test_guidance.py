@@ -153,3 +153,10 @@ def test_a_push_is_not_enough_and_the_instruction_comes_again():
     assert again["turned_deg"] is None and again["t_instructed_s"] >= seen[2]["t_turn_end_s"] + 60.0 - 1.0
     assert "heading" in again["resolves"] and again["heading_sigma_before_deg"] > 0.5
     assert doc["guidance"]["state"] == "advised" and doc["guidance"]["instructions"] == 2
+
+
+def test_the_plain_line_of_a_guidance_event():
+    from aligner.service.live import _plain_line
+
+    ev = {"event": "guidance", "t_vehicle": 90.6, "guidance": {"state": "turn", "message": f"{TURN_ACTION} (...)"}}
+    assert _plain_line(ev) == f"guidance: {TURN_ACTION} (...)"
