@@ -356,6 +356,7 @@ class LiveAligner(IngestMixin, StreamRequestMixin, PublisherMixin, DaemonWatchMi
                 s.notes.append(f"{lost}: the result is from the data before it")
                 doc = s.finish(reason="the end of the IMU stream")
                 self._remember(doc)
+                self._set_phase("result")  # (as a result during the run announces it)
                 return doc
             if self.session is not None and not self.session.done and self.session.phase == "fine":
                 partial = self.session.finish(reason="link lost")

@@ -375,6 +375,8 @@ def test_when_the_emulated_stream_ends_the_live_result_is_replays(tmp_path):
     assert live["status"] == rep["status"], (live["message"], rep["message"])
     assert out.code == STATUS_EXIT[rep["status"]]
     assert any("the result is from the data before it" in w for w in live["warnings"])
+    # the result phase is announced as for a result during the run (a monitor, the JSON lines)
+    assert [e["phase"] for e in out.events if e["event"] == "phase"][-1] == "result"
     # the same data (the live stream starts at the stream request, a fraction of a second
     # in): the attitude agrees to a small part of its sigma
     for i, n in enumerate(("roll", "pitch", "yaw")):
