@@ -29,6 +29,20 @@ async def link_open(live, task) -> None:
         await asyncio.sleep(0.01)
 
 
+async def watch_child(proc, task, sample, every_s: float = 0.5) -> None:
+    """Call ``sample()`` every ``every_s`` until the child process ``proc`` exits or the
+    aligner's ``task`` ends (the memory and soak sections' series)."""
+    while True:
+        try:
+            await asyncio.wait_for(proc.wait(), every_s)
+            return
+        except asyncio.TimeoutError:
+            pass
+        if task.done():
+            return
+        sample()
+
+
 def rss_mb() -> float:
     try:
         with open("/proc/self/status") as fh:

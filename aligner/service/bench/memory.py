@@ -9,7 +9,7 @@ import math
 import sys
 import time
 
-from .host import ROOT, child_env, free_port, link_open, rss_mb
+from .host import ROOT, child_env, free_port, link_open, rss_mb, watch_child
 from .plan import Plan, plan_for
 from .report import fmt
 
@@ -41,15 +41,7 @@ async def _memory_async(plan: Plan, site, sensor, conv):
         arrived = (live._bench_last_us or 0) * 1e-6
         series.append((time.monotonic() - w0, fed, arrived, rss_mb()))
 
-    while True:
-        try:
-            await asyncio.wait_for(proc.wait(), 0.5)
-            break
-        except asyncio.TimeoutError:
-            pass
-        if task.done():
-            break
-        sample()
+    await watch_child(proc, task, sample)
     t_end = time.monotonic()
     lag_at_end = ((live._bench_last_us or 0) - (live._bench_fed_us or 0)) * 1e-6
     while (time.monotonic() - t_end < 120.0 and not task.done() and live._bench_last_us is not None

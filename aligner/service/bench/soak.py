@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from ..config import shipped_dir
-from .host import ROOT, child_env, free_port, link_open, rss_mb
+from .host import ROOT, child_env, free_port, link_open, rss_mb, watch_child
 from .plan import Plan, plan_for
 
 
@@ -73,17 +73,13 @@ async def _soak_async(plan: Plan, scenario: Path, pause_at, reboot_at):
                                                 stderr=asyncio.subprocess.PIPE)
     series = []
     w0 = time.monotonic()
-    while True:
-        try:
-            await asyncio.wait_for(proc.wait(), 0.5)
-            break
-        except asyncio.TimeoutError:
-            pass
-        if task.done():
-            break
+
+    def sample():
         s = live.session
         series.append((time.monotonic() - w0, None if s is None or s.t_last is None else s.t_last, rss_mb(),
                        len(live.results)))
+
+    await watch_child(proc, task, sample)
     t_end = time.monotonic()
     while time.monotonic() - t_end < 60.0 and not task.done() and live._busy:
         await asyncio.sleep(0.1)
