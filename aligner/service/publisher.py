@@ -100,7 +100,8 @@ class PublisherMixin:
             self._guide_key = key
             if g is None:
                 return
-            self.on_event({"event": "guidance", "t_vehicle": s.t_last, "guidance": g})
+            self.on_event({"event": "guidance", "t_vehicle": None if s.t_last is None else round(s.t_last, 3),
+                           "guidance": g})
         elif g is None or g["state"] != "turn" or now - self._guide_sent < GUIDANCE_REPEAT_S:
             return
         self._guide_sent = now
