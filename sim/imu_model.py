@@ -13,7 +13,8 @@ evaluated once (the mean of a constant is the constant).
 Errors, applied in this order (measured = true + bias + noise)::
 
     y = (I + diag(scale) + M) x_true             scale factor, misalignment
-      + b_const + b_GM(t)                          constant + first-order Gauss-Markov bias
+      + b_const + b_GM(t) + b_RW(t) + b_F(t)       constant, first-order Gauss-Markov bias,
+                                                   rate random walk, flicker (bias instability)
       + n_white                                    sigma = ARW sqrt(rate), VRW sqrt(rate)
     y = clip(y, -range, range)                     saturation
     y = lsb * round(y / lsb)                       quantization (after noise)
@@ -29,6 +30,7 @@ enabling one error never changes the draws of another.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -99,6 +101,9 @@ class ErrorModel:
     accel_rrw, gyro_rrw : m/s^2/sqrt(s), rad/s/sqrt(s), a random walk of the bias (rate
         random walk: Allan variance ``K^2 tau / 3``), from the constant at the first sample;
         0 disables
+    accel_flicker, gyro_flicker : m/s^2, rad/s, bias instability: the IEEE Std 952 coefficient
+        B of a flicker (1/f) bias, Allan variance ``(2 ln 2 / pi) B^2`` (deviation floor
+        ``0.664 B``), from the constant at the first sample (:func:`flicker`); 0 disables
     accel_scale, gyro_scale : (3,) dimensionless scale-factor errors (1 ppm = 1e-6)
     accel_misalignment, gyro_misalignment : (3, 3) small matrices, see :func:`misalignment_matrix`
     accel_lsb, gyro_lsb : m/s^2, rad/s, quantization step (0: float output)
@@ -115,6 +120,8 @@ class ErrorModel:
     gyro_bias_tau: float = 3600.0
     accel_rrw: float = 0.0
     gyro_rrw: float = 0.0
+    accel_flicker: float = 0.0
+    gyro_flicker: float = 0.0
     accel_scale: tuple = (0.0, 0.0, 0.0)
     gyro_scale: tuple = (0.0, 0.0, 0.0)
     accel_misalignment: tuple = ((0.0,) * 3,) * 3
@@ -130,7 +137,7 @@ class ErrorModel:
         for name in ("accel_misalignment", "gyro_misalignment"):
             object.__setattr__(self, name, _mat3(getattr(self, name), name))
         for name in ("vrw", "arw", "accel_bias_instability", "gyro_bias_instability", "accel_rrw", "gyro_rrw",
-                     "accel_lsb", "gyro_lsb"):
+                     "accel_flicker", "gyro_flicker", "accel_lsb", "gyro_lsb"):
             x = float(getattr(self, name))
             if not (np.isfinite(x) and x >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {x}")
@@ -299,6 +306,61 @@ def random_walk(n: int, density: float, dt: float, rng: np.random.Generator) -> 
     return np.cumsum(steps, axis=0)
 
 
+#: correlation times of the flicker band: the shortest, in sample intervals ...
+FLICKER_TC_MIN = 0.9
+#: ... the ratio of neighbours ...
+FLICKER_RATIO = 4.0
+#: ... and the longest at least this many record lengths
+FLICKER_TC_MAX = 30.0
+
+
+def flicker_band(n: int, dt: float) -> tuple[np.ndarray, float]:
+    """The Gauss-Markov band that :func:`flicker` sums, for ``n`` samples every ``dt`` s.
+
+    Returns
+    -------
+    tcs : (k,) s, correlation times ``FLICKER_TC_MIN dt * FLICKER_RATIO**j`` up to the first
+        one at or beyond ``FLICKER_TC_MAX n dt``
+    sigma : stationary 1-sigma of each member per unit of B, ``sqrt(ln(ratio) / pi)``
+
+    Notes
+    -----
+    A Gauss-Markov process of variance ``s^2`` and time ``T`` has the Allan variance
+    ``s^2 A(tau / T)``, ``A(x) = 2 / x (1 - (3 - 4 e^-x + e^-2x) / (2 x))``, and
+    ``int_0^inf A(x) dx / x = 2 ln 2``; a band of times spaced by ``r`` in the logarithm
+    sums to ``s^2 2 ln 2 / ln r`` where it is dense, which is ``(2 ln 2 / pi) B^2`` for
+    ``s^2 = B^2 ln r / pi`` (its one-sided spectrum ``B^2 / (pi f)``). At ratio 4 the ripple
+    between members is below 3e-4; the edges set the flatness: from the exact Allan variance
+    of the sampled (discrete first-order) members, the deviation is 0.971-1.002 of
+    ``0.664 B`` at every averaging time from one sample to half the record (lowest near two
+    samples: members shorter than a sample alias to white noise, so the band starts just
+    below ``dt``), whatever the rate and length, since the band scales with them.
+    """
+    if n <= 0 or not dt > 0:
+        raise ValueError(f"flicker band needs n > 0 and dt > 0, got {n}, {dt}")
+    tc0 = FLICKER_TC_MIN * dt
+    k = int(math.ceil(math.log(FLICKER_TC_MAX * n * dt / tc0) / math.log(FLICKER_RATIO) - 1e-9)) + 1
+    return tc0 * FLICKER_RATIO ** np.arange(k), math.sqrt(math.log(FLICKER_RATIO) / math.pi)
+
+
+def flicker(n: int, b: float, dt: float, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3) flicker (bias instability) noise of IEEE coefficient ``b``, 0 at the first sample.
+
+    The sum of first-order Gauss-Markov processes (:func:`gauss_markov`, each drawn in turn
+    from ``rng``) over the band of :func:`flicker_band`, less its first sample (a constant,
+    which no Allan variance sees: the slowest members are nearly constant over the record).
+    Allan deviation ``0.664 b`` from one sample to half the record, to the flatness given
+    there. Unit of ``b``.
+    """
+    if b == 0 or n == 0:
+        return np.zeros((n, 3))
+    tcs, s = flicker_band(n, dt)
+    x = np.zeros((n, 3))
+    for tc in tcs:
+        x += gauss_markov(n, s * b, float(tc), dt, rng)
+    return x - x[0]
+
+
 def quantize(x: np.ndarray, lsb: float) -> np.ndarray:
     """Round to the nearest multiple of ``lsb`` (no-op for ``lsb == 0``)."""
     if lsb <= 0:
@@ -332,13 +394,15 @@ def apply_errors(
     rate_hz : Hz, sample rate (white-noise sigma ``ARW sqrt(rate)``, ``VRW sqrt(rate)``;
         Gauss-Markov step ``1 / rate``)
     rng : generator; four streams are spawned from it (gyro white, accel white,
-        gyro Gauss-Markov, accel Gauss-Markov), and two more (gyro and accel random walk)
-        only with a random walk, so the other errors draw the same with and without one
+        gyro Gauss-Markov, accel Gauss-Markov), two more (gyro and accel random walk)
+        only with a random walk or a flicker, and two more after them (gyro and accel
+        flicker) only with a flicker, so the other errors draw the same with and without
+        either, and a flicker the same with and without a random walk
 
     Returns
     -------
     dict with ``gyro`` (N, 3) rad/s, ``accel`` (N, 3) m/s^2, ``gyro_bias`` (N, 3) rad/s
-    and ``accel_bias`` (N, 3) m/s^2 (constant + Gauss-Markov + random walk, the truth the aligner
+    and ``accel_bias`` (N, 3) m/s^2 (constant + Gauss-Markov + random walk + flicker, the truth the aligner
     should estimate), ``gyro_saturated`` and ``accel_saturated`` (sample counts)
     """
     n = len(w_true)
@@ -350,10 +414,15 @@ def apply_errors(
     accel_bias = np.asarray(errors.accel_bias)[None, :] + gauss_markov(
         n, errors.accel_bias_instability, errors.accel_bias_tau, dt, r_am
     )
-    if errors.gyro_rrw > 0 or errors.accel_rrw > 0:
+    has_flicker = errors.gyro_flicker > 0 or errors.accel_flicker > 0
+    if errors.gyro_rrw > 0 or errors.accel_rrw > 0 or has_flicker:
         r_gr, r_ar = rng.spawn(2)
         gyro_bias = gyro_bias + random_walk(n, errors.gyro_rrw, dt, r_gr)
         accel_bias = accel_bias + random_walk(n, errors.accel_rrw, dt, r_ar)
+    if has_flicker:
+        r_gf, r_af = rng.spawn(2)
+        gyro_bias = gyro_bias + flicker(n, errors.gyro_flicker, dt, r_gf)
+        accel_bias = accel_bias + flicker(n, errors.accel_flicker, dt, r_af)
     gyro = w_true @ errors.gyro_matrix().T + gyro_bias
     accel = f_true @ errors.accel_matrix().T + accel_bias
     if errors.arw > 0:

@@ -20,8 +20,10 @@ Schema (every table but ``[imu]`` optional; defaults are the site and attitude o
     [imu]       accel_bias_ug | accel_bias_mg (3), gyro_bias_dph | gyro_bias_dps (3),
                 arw_deg_rth, vrw_ug_rthz,
                 optional: accel_bias_instability_ug, accel_bias_tau_s,
-                gyro_bias_instability_dph, gyro_bias_tau_s, gyro_rrw_deg_h_rth,
-                accel_rrw_ug_rth (bias random walks), accel_scale_ppm (3),
+                gyro_bias_instability_dph, gyro_bias_tau_s (first-order Gauss-Markov),
+                gyro_rrw_deg_h_rth, accel_rrw_ug_rth (bias random walks),
+                gyro_flicker_dph, accel_flicker_ug (flicker bias instability B: Allan
+                deviation floor 0.664 B), accel_scale_ppm (3),
                 gyro_scale_ppm (3), misalignment_mrad (3 or 6, both triads),
                 accel_misalignment_mrad, gyro_misalignment_mrad (3 or 6),
                 accel_range_m_s2, gyro_range_rad_s, accel_lsb_mg, gyro_lsb_mrad_s
@@ -437,6 +439,8 @@ def scenario_from_dict(data: dict, name: str = "custom", path: str | None = None
             gyro_bias_tau=it.number("gyro_bias_tau_s", 0.0, 1e9, 3600.0, lo_open=True),
             gyro_rrw=it.number("gyro_rrw_deg_h_rth", 0.0, 1e6, 0.0) * u.RRW_DEG_H_RTH,
             accel_rrw=it.number("accel_rrw_ug_rth", 0.0, 1e6, 0.0) * u.ACCEL_RW_UG_RTH,
+            gyro_flicker=it.number("gyro_flicker_dph", 0.0, 1e6, 0.0) * u.DPH,
+            accel_flicker=it.number("accel_flicker_ug", 0.0, 1e6, 0.0) * u.UG,
             accel_scale=tuple(x * 1e-6 for x in it.vector("accel_scale_ppm", (3,), 1e5, (0.0, 0.0, 0.0))),
             gyro_scale=tuple(x * 1e-6 for x in it.vector("gyro_scale_ppm", (3,), 1e5, (0.0, 0.0, 0.0))),
             accel_misalignment=mis["accel"],
@@ -534,8 +538,8 @@ class Truth:
     t : (N,) s
     C_b_n : (N, 3, 3) true attitude (body FRD -> NED)
     euler_rad : (N, 3) rad, ``[roll, pitch, yaw]``; yaw continuous, not wrapped
-    accel_bias : (N, 3) m/s^2, accelerometer bias (constant + Gauss-Markov)
-    gyro_bias : (N, 3) rad/s, gyro bias (constant + Gauss-Markov)
+    accel_bias : (N, 3) m/s^2, accelerometer bias (constant + Gauss-Markov + random walk + flicker)
+    gyro_bias : (N, 3) rad/s, gyro bias (constant + Gauss-Markov + random walk + flicker)
     mag_field_n : (3,) tesla, Earth field in NED (WMM), present even without a magnetometer
     declination_rad : rad, east positive
     hard_iron : (3,) tesla (zeros without a magnetometer)

@@ -206,3 +206,68 @@ def test_rate_random_walk_has_its_density_and_leaves_the_other_draws_alone():
         d = b[L:] - b[:-L]
         v = np.mean(d[::L] ** 2, axis=0)  # (non-overlapping lags: independent increments)
         assert np.all(np.abs(v / (dens**2 * L / rate) - 1.0) < 0.25), v / (dens**2 * L / rate)
+
+
+def test_flicker_takes_streams_of_its_own_and_starts_at_the_constant():
+    # every draw without the flicker (white noise, Gauss-Markov, random walk) is the one
+    # drawn with it, and the flicker drawn beside a random walk is the one drawn without
+    n, rate = 5000, 100.0
+    w = np.zeros((n, 3))
+    f = np.tile([0.0, 0.0, -9.8], (n, 1))
+    base = im.ErrorModel(arw=1e-4, vrw=1e-3, gyro_bias=(1e-5, 0, 0), gyro_bias_instability=2e-6,
+                         gyro_bias_tau=10.0, accel_bias_instability=1e-4, accel_bias_tau=5.0)
+    flk = dict(gyro_flicker=3e-5, accel_flicker=2e-4)
+    rrw = dict(gyro_rrw=3e-5, accel_rrw=6e-5)
+
+    def run(**kw):
+        return im.apply_errors(w, f, replace(base, **kw), rate, np.random.default_rng(7))
+
+    plain, with_f, with_r, with_rf = run(), run(**flk), run(**rrw), run(**flk, **rrw)
+    for key in ("gyro", "accel"):
+        part = with_f[f"{key}_bias"] - plain[f"{key}_bias"]  # the flicker alone
+        assert np.all(np.std(part, axis=0) > 0)
+        np.testing.assert_array_equal(part[0], 0.0)
+        np.testing.assert_allclose(with_f[key] - part, plain[key], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(with_rf[key] - part, with_r[key], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(with_rf[f"{key}_bias"] - with_r[f"{key}_bias"], part, rtol=0, atol=1e-15)
+
+
+def _plain_avar(x, m):
+    """Non-overlapping Allan variance of each column at an averaging of m samples, from
+    the definition: half the mean square difference of successive m-sample means."""
+    k = len(x) // m
+    means = x[: k * m].reshape(k, m, -1).mean(axis=1)
+    return 0.5 * np.mean(np.diff(means, axis=0) ** 2, axis=0)
+
+
+def _ar1_avar(m, u):
+    """Exact Allan variance at m samples of a unit-variance sampled first-order Gauss-Markov
+    process, ``R(k) = exp(-u |k|)``: ``(1 / m^2) sum_{k>=1} w_k (R(k) - 1)``, with w the
+    autocorrelation of the difference of two successive m-sample sums."""
+    k = np.arange(1, 2 * m)
+    w = np.where(k < m, 2 * m - 3 * k, k - 2 * m)
+    return np.sum(w * np.expm1(-k * u)) / m**2
+
+
+def test_flicker_band_allan_deviation_is_0664_b():
+    # 60 independent records (20 seeds x 3 axes): at each averaging time the mean of their
+    # Allan variances is (2 ln 2 / pi) B^2 to within 4 standard errors of that mean (from
+    # their spread); there the band departs from flat by less than 0.6 % in variance
+    n, rate, B = 20_000, 100.0, 2e-5
+    ms = (4, 64, 256, 1024)
+    av = np.array([[_plain_avar(im.flicker(n, B, 1.0 / rate, np.random.default_rng(s)), m) for m in ms]
+                   for s in range(20)]).transpose(1, 0, 2).reshape(len(ms), -1)
+    floor = 2.0 * np.log(2.0) / np.pi * B**2
+    tcs, sig = im.flicker_band(n, 1.0 / rate)
+    exact = np.array([sum((sig * B) ** 2 * _ar1_avar(m, 1.0 / (rate * tc)) for tc in tcs) for m in ms])
+    mean = av.mean(axis=1)
+    se = av.std(axis=1, ddof=1) / np.sqrt(av.shape[1])
+    assert np.all(np.abs(mean - exact) < 4.0 * se), (mean - exact) / se
+    assert np.all(np.abs(mean[1:] - floor) < 4.0 * se[1:]), ((mean - floor) / se, np.sqrt(mean / floor))
+    assert np.all(se / floor < [0.005, 0.02, 0.04, 0.1]), se / floor  # the check has teeth
+    # the documented flatness, from the exact variance: ADEV 0.971-1.002 of 0.664 B from one
+    # sample to half the record (lowest at two samples, where members shorter than a sample alias)
+    m_all = np.unique(np.geomspace(1, (n - 1) // 2, 80).astype(int))
+    ratio = np.sqrt([sum(sig**2 * _ar1_avar(m, 1.0 / (rate * tc)) for tc in tcs) for m in m_all]
+                    / (2.0 * np.log(2.0) / np.pi))
+    assert 0.97 < ratio.min() < 0.972 and ratio.max() < 1.0025, (ratio.min(), ratio.max())
