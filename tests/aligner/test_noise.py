@@ -15,6 +15,7 @@ from aligner import units as u
 from aligner.errors import BadInputError, NoDataError
 from aligner.sensor import SensorModel
 from sim.imu_model import ErrorModel, apply_errors, gauss_markov
+from sim.scenario import scenario_from_dict, simulate
 
 MIN_HITS = 25  # of 30 trials, for a 95 % interval
 
@@ -118,6 +119,32 @@ def test_bias_instability_of_gauss_markov_flicker_inside_its_interval():
         fit, _ = noise.measure_axis(x, rate)
         hits += fit.bias_instability[1] <= b_true <= fit.bias_instability[2]
     assert hits >= MIN_HITS, hits
+
+
+def test_simulator_flicker_bias_instability_inside_its_interval():
+    # the simulator's flicker (scenario keys gyro_flicker_dph, accel_flicker_ug) beside white
+    # noise, through simulate: white and floor cross near 1 s, so the floor holds the eight
+    # octaves up to five minutes; B and the white noise each inside their interval in >= 25
+    # of 30 axes for both triads
+    arw, vrw, b_g, b_a = 0.3, 100.0, 30.0, 150.0  # deg/sqrt(h), micro-g/sqrt(Hz), deg/h, micro-g
+    sc = scenario_from_dict({
+        "sensor": "industrial-mems", "rate_hz": 100.0, "duration_s": 600.0,
+        "imu": {"accel_bias_ug": [0.0] * 3, "gyro_bias_dph": [0.0] * 3, "arw_deg_rth": arw, "vrw_ug_rthz": vrw,
+                "gyro_flicker_dph": b_g, "accel_flicker_ug": b_a}}, "flicker")
+    truth = ((b_g * u.DPH, arw * u.ARW_DEG_RTH), (b_a * u.UG, vrw * u.VRW_UG_RTHZ))
+    hits = np.zeros(4, int)
+    ratio = []
+    for seed in range(10):
+        r = simulate(sc, 500 + seed)
+        m = noise.measure(r.imu.t, r.imu.gyro, r.imu.accel)
+        for i, (tri, (B, N)) in enumerate(zip((m.gyro, m.accel), truth)):
+            hits[2 * i] += int(np.sum((tri.bias_instability_lo <= B) & (B <= tri.bias_instability_hi)))
+            hits[2 * i + 1] += int(np.sum((tri.white_lo <= N) & (N <= tri.white_hi)))
+            ratio += list(tri.bias_instability / B)
+    assert np.all(hits >= MIN_HITS), hits  # (gyro B, ARW, accel B, VRW) of 30 axes each
+    # each interval is about +-9 % wide; the mean over the 60 axes is known to 0.5 %
+    # (measured 0.99), and a flicker 20 % weak puts it at 0.79 (and no interval holds B)
+    assert 0.9 < np.mean(ratio) < 1.1, np.mean(ratio)
 
 
 def test_sway_is_not_sensor_noise():
