@@ -240,10 +240,13 @@ def floored(est: Estimate, fl, g: float, lat: float, bias_prior) -> Estimate:
     esig = np.array(est.euler_sigma, dtype=float)
     # the level is read from the mean specific force: it is known no better than that
     # mean's standard error over g, whatever the accelerometer biases' observability
-    # (roll from the body's y force, pitch from its x force)
+    # (roll from the body's y force, pitch from its x force). Not so with a reference
+    # attitude: it gives the level, and the mean specific force gives the biases
     t_floor = np.array([floor[1], floor[0], 0.0]) / g
     add = np.maximum(t_floor**2 - esig**2, 0.0)
     add[2] = 0.0
+    if est.heading_source == "reference":
+        add[:] = 0.0
     if add.any():
         # (about the body's x and y axes, as roll and pitch are, turned into eps_n)
         P[0:3, 0:3] += est.C_b_n @ np.diag(add) @ est.C_b_n.T

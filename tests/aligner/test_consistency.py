@@ -54,9 +54,12 @@ def test_nees_inside_the_95_percent_interval(name, method, request):
         # vertical gyro bias, which that heading bends through the 2-deg tilt, 5.4 of its
         # sigmas off: its sigma holds the heading density's second moments, not its tail
         request.applymarker(pytest.mark.xfail(strict=True, reason="vertical gyro bias in the heading's tail"))
-    total, dof, worst = 0.0, 0, []
+    total, dof, worst, level_z2 = 0.0, 0, [], []
     for seed in NEES_SEEDS:
         est, tr, _ = run(name, method, seed, randomize=True, measured_gravity=True)
+        if est.heading_source == "reference":
+            eps = errors(est, tr)[0]
+            level_z2.append((eps[:2] / np.sqrt(np.diag(est.P)[:2])) ** 2)
         v, k = nees(est, tr)
         if k < 3 or not all(est.attitude_observable):  # the heading, where the NEES left it out
             h, kh = heading_z2(est, tr)
@@ -69,6 +72,13 @@ def test_nees_inside_the_95_percent_interval(name, method, request):
     lo, hi = chi2.ppf([0.025, 0.975], dof)
     assert lo <= total <= hi, (total / dof, lo / dof, hi / dof)
     assert max(worst)[0] <= 0.0, max(worst)
+    if level_z2:
+        # with a reference attitude the level is the reference's, not the mean specific
+        # force's: its sigma held at that mean's standard error over g was 1.4-1.8 times
+        # the error made on paper (north, east)
+        z2 = np.mean(level_z2, axis=0)
+        lo, hi = chi2.ppf([0.025, 0.975], len(level_z2)) / len(level_z2)
+        assert np.all((lo <= z2) & (z2 <= hi)), (np.round(z2, 3), lo, hi)
 
 
 def test_after_a_turn_the_proposed_heading_and_vertical_gyro_sigmas_are_the_errors_made():
