@@ -31,8 +31,10 @@ def nees(est, truth):
 
 
 #: seeds of the NEES test: with 2-3 degrees of freedom a seed, 30 seeds catch a sigma 1.5
-#: times too small (NEES 2.25 per dof) far outside the interval, where 5 seeds left it inside
-NEES_SEEDS = range(30)
+#: times too small (NEES 2.25 per dof) far outside the interval, where 5 seeds left it inside;
+#: with 9 a seed (several orientations: every state observable) 20 do (the interval's upper
+#: end 1.21 per dof) at two thirds of the cost; paper keeps 30 for its level check below
+NEES_SEEDS = {"paper": range(30), "two-position": range(20), "self-tactical": range(30)}
 
 
 def heading_z2(est, truth):
@@ -55,7 +57,7 @@ def test_nees_inside_the_95_percent_interval(name, method, request):
         # sigmas off: its sigma holds the heading density's second moments, not its tail
         request.applymarker(pytest.mark.xfail(strict=True, reason="vertical gyro bias in the heading's tail"))
     total, dof, worst, level_z2 = 0.0, 0, [], []
-    for seed in NEES_SEEDS:
+    for seed in NEES_SEEDS[name]:
         est, tr, _ = run(name, method, seed, randomize=True, measured_gravity=True)
         if est.heading_source == "reference":
             eps = errors(est, tr)[0]
@@ -68,7 +70,7 @@ def test_nees_inside_the_95_percent_interval(name, method, request):
         dof += k
         # a per-seed tail bound (0.1 % over all the seeds): one seed far out is a bug the
         # mean over the seeds would hide
-        worst.append((v - chi2.ppf(1 - 1e-3 / len(NEES_SEEDS), max(k, 1)), seed))
+        worst.append((v - chi2.ppf(1 - 1e-3 / len(NEES_SEEDS[name]), max(k, 1)), seed))
     lo, hi = chi2.ppf([0.025, 0.975], dof)
     assert lo <= total <= hi, (total / dof, lo / dof, hi / dof)
     assert max(worst)[0] <= 0.0, max(worst)
