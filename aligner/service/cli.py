@@ -39,6 +39,13 @@ def _say(msg: str) -> None:
     print(f"aligner: {' '.join(str(msg).split())}", file=sys.stderr, flush=True)
 
 
+def _say_unaligned(doc) -> None:
+    """With --headless the result is a JSON line on stdout; one not aligned is also said in
+    one line on stderr, as without it."""
+    if doc.get("status") != "aligned":
+        _say(f"{doc['status']}: {doc['message']}")
+
+
 def _out_path(path, what="--json"):
     """Check an output file before a run (a long alignment must not end in "cannot
     write"): its directory must exist (none is created unasked) and be writable."""
@@ -277,6 +284,7 @@ def cmd_replay(args) -> int:
         _write_json(st.output.json, doc)
     if st.output.headless:
         print(json.dumps(doc))
+        _say_unaligned(doc)
     else:
         _print_result(doc)
     return STATUS_EXIT[doc["status"]]
@@ -365,6 +373,8 @@ def cmd_run(args) -> int:
                                 plain=not st.output.headless and not sys.stdout.isatty())
         if not st.output.headless:
             _print_result(doc)
+        else:
+            _say_unaligned(doc)
     return exit_code(doc, live)
 
 

@@ -117,3 +117,14 @@ def test_signing_options_without_a_key_or_together_are_one_sentence(tmp_path, ca
         assert text in err and err.count("\n") == 1 and "Traceback" not in err
     assert main(["monitor", "--connect", "udpin:127.0.0.1:9", "--allow-unsigned", "--headless"]) == 4
     assert "--allow-unsigned needs --signing-key" in capsys.readouterr().err
+
+
+def test_headless_replay_refused_says_it_in_one_line_on_stderr(shared_data_dir):
+    """--headless puts the result on stdout as JSON; a refused log (RAW_IMU and SCALED_IMU2
+    at 4 Hz, armed) is also one sentence on stderr, as without --headless."""
+    pr = subprocess.run([sys.executable, "-m", "aligner", "replay", str(shared_data_dir / "ardupilot-sitl-vtol.tlog"),
+                         "--site", "canberra-sitl", "--headless"], capture_output=True, text=True, timeout=120)
+    assert pr.returncode == 4
+    assert json.loads(pr.stdout.strip().splitlines()[-1])["status"] == "bad_input"
+    lines = pr.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("aligner: bad_input: ") and "4.17 Hz" in lines[0], pr.stderr
