@@ -376,10 +376,16 @@ def _df_open(p: Path):
         return _Reader(str(p))
 
 
-def _df_columns(buf, offsets, fmt, want, warnings, source, chunk: int = 65536) -> tuple[dict | None, int]:
+def _df_columns(buf, offsets, fmt, want, warnings, source, chunk: int = 65536,
+                groups: dict | None = None) -> tuple[dict | None, int]:
     """Columns ``want`` (those the format has) of every complete message of one type,
     vectorized: ``{column: float array}`` and the number of messages cut off by the end
-    of the file. A format whose columns do not fit its length gives None (and a warning)."""
+    of the file; ``groups`` (``{name: [column, ...]}``) gathers columns into one
+    ``(n, k)`` float array each, under ``name``, when the format has all of them. A
+    format whose columns do not fit its length gives None (and a warning).
+
+    Each output is allocated once and filled ``chunk`` messages at a time: what is held
+    besides the outputs is one chunk's bytes."""
     cols = list(fmt.columns)
     chars = str(fmt.format)[: len(cols)]
     names, formats, offs, scale = [], [], [], {}
@@ -403,14 +409,25 @@ def _df_columns(buf, offsets, fmt, want, warnings, source, chunk: int = 65536) -
     o = np.asarray(offsets, dtype=np.int64) + 3
     complete = o + body <= len(buf)
     cut = int(np.sum(~complete))
-    o = o[complete]
+    if cut:
+        o = o[complete]
+    n = len(o)
+    out, where = {}, {}
+    for g, members in (groups or {}).items():
+        if all(m in names for m in members):
+            out[g] = np.empty((n, len(members)))
+            where.update({m: (g, j) for j, m in enumerate(members)})
+    for c in names:
+        if c not in where:
+            out[c] = np.empty(n)
     span = np.arange(body)
-    parts = []
-    for i in range(0, len(o), chunk):
-        rows = buf[o[i:i + chunk, None] + span]  # (n, body) bytes, a copy
-        parts.append(rows.view(dtype).reshape(-1))
-    rec = np.concatenate(parts) if parts else np.zeros(0, dtype)
-    out = {c: rec[c].astype(float) * scale.get(c, 1.0) for c in names}
+    for i in range(0, n, chunk):
+        rec = buf[o[i:i + chunk, None] + span].view(dtype).reshape(-1)  # (k, body) bytes, a copy
+        for c in names:
+            dst = out[where[c][0]][i:i + chunk, where[c][1]] if c in where else out[c][i:i + chunk]
+            dst[...] = rec[c]
+            if c in scale:
+                dst *= scale[c]
     return out, cut
 
 
@@ -438,11 +455,13 @@ def read_dataflash(path) -> LogData:
         why = "".join(ch if ch.isprintable() else "?" for ch in str(exc))[:120] or type(exc).__name__
         raise BadInputError(f"{p}: not a readable ArduPilot DataFlash log ({why})") from None
     df.close()
+    # its index holds a Python int a message (36 B); as arrays, 8 B
+    df.offsets = [np.asarray(o, dtype=np.int64) for o in df.offsets]
     with p.open("rb") as fh:  # our own read-only map, released with the last array on it
         buf = np.frombuffer(mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ), dtype=np.uint8)
     out = LogData(source=str(p), autopilot="ArduPilot")
+    out.corrupt, tail = _df_corrupt(df, buf)  # (before the samples: its temporaries are of the index's size)
     out.streams, out.armed_at, out.disarmed_seen, cut = _df_decode(df, buf, p, out.warnings)
-    out.corrupt, tail = _df_corrupt(df, buf)
     if cut or tail:
         out.warnings.append(f"{p.name}: the last message is cut off (truncated file?); read what is complete")
     if out.corrupt:
@@ -461,10 +480,12 @@ def _df_types(df, names):
 
 
 def _df_time(c):
-    if "TimeUS" in c:
-        return c["TimeUS"] * 1e-6
-    if "TimeMS" in c:
-        return c["TimeMS"] * 1e-3
+    """s, from a column dict's ``TimeUS`` (or ``TimeMS``), scaled in place and taken out of it."""
+    for name, scale in (("TimeUS", 1e-6), ("TimeMS", 1e-3)):
+        if name in c:
+            t = c.pop(name)
+            t *= scale
+            return t
     return None
 
 
@@ -474,24 +495,27 @@ def _df_decode(df, buf, p, warnings):
     rows: dict = {}
     for name, fmt, offs in _df_types(df, _DF_IMU_NAMES):
         want = {"TimeUS", "TimeMS", "I"} | {f"{s}{ax}" for s in ("Gyr", "Acc") for ax in "XYZ"}
-        c, n_cut = _df_columns(buf, offs, fmt, want, warnings, p.name)
+        groups = {"gyro": [f"Gyr{ax}" for ax in "XYZ"], "accel": [f"Acc{ax}" for ax in "XYZ"]}
+        c, n_cut = _df_columns(buf, offs, fmt, want, warnings, p.name, groups=groups)
         if c is None:
             continue
         cut += n_cut
         t = _df_time(c)
-        if t is None or not all(f"{s}{ax}" in c for s in ("Gyr", "Acc") for ax in "XYZ"):
+        if t is None or "gyro" not in c or "accel" not in c:
             warnings.append(f"{p.name}: {name} messages without TimeUS, GyrX..Z and AccX..Z skipped")
             continue
-        w = np.column_stack([c[f"Gyr{ax}"] for ax in "XYZ"])
-        a = np.column_stack([c[f"Acc{ax}"] for ax in "XYZ"])
+        w, a = c.pop("gyro"), c.pop("accel")
         inst = c["I"].astype(int) if "I" in c else np.full(len(t), _DF_IMU_NAMES[name])
+        del c
         for i in np.unique(inst):
             k = inst == i
             if int(i) in rows:
                 warnings.append(f"{p.name}: IMU instance {int(i)} logged twice ({name}); keeping the longer")
                 if rows[int(i)][0].size >= k.sum():
                     continue
-            rows[int(i)] = (t[k], w[k], a[k])
+            # one instance (the common log): the arrays themselves, not a copy of them
+            rows[int(i)] = (t, w, a) if k.all() else (t[k], w[k], a[k])
+        del t, w, a
     if not rows:
         if not df.name_to_id:
             raise BadInputError(f"{p}: no DataFlash message format could be read: not an ArduPilot .bin log?")
@@ -559,12 +583,14 @@ def _df_corrupt(df, buf) -> tuple[int, bool]:
     for mtype, offs in enumerate(df.offsets):
         if len(offs) and mtype in df.formats:
             starts.append(np.asarray(offs, dtype=np.int64))
-            lens.append(np.full(len(offs), int(df.formats[mtype].len), dtype=np.int64))
+            lens.append(np.full(len(offs), int(df.formats[mtype].len), dtype=np.uint16))
     if not starts:
         return (1 if len(buf) else 0), False
     s = np.concatenate(starts)
+    del starts
     order = np.argsort(s, kind="stable")
-    s, e = s[order], (s + np.concatenate(lens))[order]
+    s, e = s[order], s[order] + np.concatenate(lens)[order]
+    del order, lens
     tail = buf[e[-1]:e[-1] + 3].tobytes() if e[-1] < len(buf) else b""
     return int(s[0] > 0) + int(np.sum(s[1:] != e[:-1])), 0 < len(tail) < 3 and DATAFLASH_HEAD.startswith(tail)
 
