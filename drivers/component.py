@@ -7,10 +7,15 @@ is tested without a link or an event loop; the live service sends the answers an
 the operator's commands through the ``control`` callback. docs/mavlink.md lists the
 commands and parameters.
 
-Addressing: a command, a parameter request or a message-interval request is for us when
-its ``target_component`` is our component id and its ``target_system`` is our system id
-(the vehicle's, once chosen) or 0. A PING with target 0/0 is a ping request and is
-answered by everyone (the ping protocol).
+Addressing: a parameter request is for us when its ``target_component`` is our component
+id and its ``target_system`` is our system id (the vehicle's, once chosen) or 0. A command
+is for us so addressed, and also when it is broadcast: ``target_component`` 0 with
+``target_system`` ours or 0 (MAVLink routing: a component processes the messages addressed
+to it and the broadcast ones). A broadcast command we carry out is acknowledged as an
+addressed one; one we do not support gets no answer (an UNSUPPORTED from us would reach a
+ground station waiting for the component that does support it, e.g. the autopilot's
+MAV_CMD_GET_HOME_POSITION). A PING with target 0/0 is a ping request and is answered by
+everyone (the ping protocol). docs/mavlink.md has the references.
 """
 
 from __future__ import annotations
@@ -224,6 +229,10 @@ class Component:
     def _for_us(self, msg) -> bool:
         return msg.target_component == self.compid and msg.target_system in (0, self.sysid)
 
+    def _broadcast_to_us(self, msg) -> bool:
+        """Addressed to every component of our system (or of every system)."""
+        return msg.target_component == mv.MAV_COMP_ID_ALL and msg.target_system in (0, self.sysid)
+
     def interval(self, message_id: int) -> float | None:
         """Seconds between our messages of ``message_id`` (None: off)."""
         return self.intervals.get(message_id)
@@ -238,10 +247,16 @@ class Component:
                 return [mv.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent())]
             return None
         if t in ("COMMAND_LONG", "COMMAND_INT"):
-            if not self._for_us(msg):
+            if self._for_us(msg):
+                self.handled += 1
+                return self._command(msg)
+            if not self._broadcast_to_us(msg):
                 return None
+            out = self._command(msg)
+            if out and out[0].get_type() == "COMMAND_ACK" and out[0].result == UNSUPPORTED:
+                return []  # not ours to do: silent, the component that does it answers
             self.handled += 1
-            return self._command(msg)
+            return out
         if t in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             if not self._for_us(msg):
                 return None

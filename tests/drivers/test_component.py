@@ -83,3 +83,33 @@ def test_commands_and_parameters():
     # a MAVLink 1 ping request: answered (in MAVLink 1 by the live service)
     [p] = comp.handle(_parsed(mv.MAVLink_ping_message(9, 3, 0, 0), 255, 190, v1=True))
     assert (p.time_usec, p.seq, p.target_system, p.target_component) == (9, 3, 255, 190)
+
+
+def test_broadcast_commands_done_and_acked_the_unsupported_ones_silent():
+    """Target component 0 (MAV_COMP_ID_ALL), system ours or 0: a command we carry out is
+    done and acknowledged; one we do not support gets no answer (the component that does
+    support it answers); a broadcast to another system is not ours."""
+    comp, calls = _component()
+    cmd = lambda c, *p, tgt: _parsed(mv.MAVLink_command_long_message(*tgt, c, 0, *(list(p) + [0] * (7 - len(p)))),
+                                     255, 190)
+    cmd_int = lambda c, *p, tgt: _parsed(mv.MAVLink_command_int_message(*tgt, 0, c, 0, 0, *(list(p) + [0] * (4 - len(p))),
+                                                                        0, 0, 0.0), 255, 190)
+    for tgt in ((0, 0), (7, 0)):
+        # MAVProxy's periodic MAV_CMD_GET_HOME_POSITION: the autopilot's, not ours
+        assert not comp.handle(cmd(mv.MAV_CMD_GET_HOME_POSITION, tgt=tgt))
+        assert not comp.handle(cmd_int(mv.MAV_CMD_DO_SET_MODE, 1, tgt=tgt))
+        assert not comp.handle(cmd(mv.MAV_CMD_REQUEST_MESSAGE, mv.MAVLINK_MSG_ID_HOME_POSITION, tgt=tgt))
+        assert not comp.handle(cmd(mv.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 0, 0, 1, tgt=tgt))  # accel
+        assert not comp.handle(cmd(mv.MAV_CMD_SET_MESSAGE_INTERVAL, mv.MAVLINK_MSG_ID_HIGHRES_IMU, 1e4, tgt=tgt))
+        ack, av = comp.handle(cmd(mv.MAV_CMD_REQUEST_MESSAGE, mv.MAVLINK_MSG_ID_AUTOPILOT_VERSION, tgt=tgt))
+        assert (ack.result, ack.target_system, ack.target_component) == (mv.MAV_RESULT_ACCEPTED, 255, 190)
+        assert _parsed(av).flight_sw_version == flight_sw_version("1.2.3")
+        [ack] = comp.handle(cmd(mv.MAV_CMD_SET_MESSAGE_INTERVAL, 61, 2e5, tgt=tgt))
+        assert ack.result == mv.MAV_RESULT_ACCEPTED and comp.interval(61) == pytest.approx(0.2)
+    assert calls == []  # nothing unsupported was acted on
+    [ack] = comp.handle(cmd_int(mv.MAV_CMD_PREFLIGHT_CALIBRATION, 1, tgt=(0, 0)))
+    assert ack.result == mv.MAV_RESULT_IN_PROGRESS and calls == ["restart"] and comp.pending is not None
+    assert comp.pending.sysid == 255 and comp.pending.compid == 190
+    # a broadcast to the components of another system is not for us
+    assert comp.handle(cmd(mv.MAV_CMD_REQUEST_MESSAGE, mv.MAVLINK_MSG_ID_AUTOPILOT_VERSION, tgt=(3, 0))) is None
+    assert comp.handle(cmd(mv.MAV_CMD_GET_HOME_POSITION, tgt=(3, 0))) is None

@@ -315,6 +315,44 @@ def test_other_calibrations_are_the_autopilots_unsupported():
     assert doc["status"] == "aligned" and not any("restarted" in w for w in doc["warnings"])
 
 
+def test_broadcast_commands_from_a_ground_station_done_and_acked_the_unsupported_silent():
+    """Commands to every component (target component 0, system 0 or the vehicle's): the
+    aligner answers what it does (REQUEST_MESSAGE, a gyro calibration's restart) and stays
+    silent on what it does not (MAVProxy's periodic MAV_CMD_GET_HOME_POSITION)."""
+    seen = {}
+
+    async def during(live, vehicle, router):
+        await _others_first(router)
+        assert await _until_phase(live, ("fine",))
+        for tgt in ((0, 0), (7, 0)):
+            seen[f"home_{tgt}"] = await router.command(mv.MAV_CMD_GET_HOME_POSITION, target=tgt, timeout=0.7)
+            seen[f"home_msg_{tgt}"] = await router.command(mv.MAV_CMD_REQUEST_MESSAGE, mv.MAVLINK_MSG_ID_HOME_POSITION,
+                                                           target=tgt, timeout=0.7)
+            seen[f"mode_int_{tgt}"] = await router.command(mv.MAV_CMD_DO_SET_MODE, 1, target=tgt, kind="int", timeout=0.7)
+            seen[f"av_{tgt}"] = await router.command(mv.MAV_CMD_REQUEST_MESSAGE, mv.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                                     target=tgt)
+        seen["av_msg"] = router.messages("AUTOPILOT_VERSION")
+        seen["other_system"] = await router.command(mv.MAV_CMD_REQUEST_MESSAGE, mv.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                                    target=(3, 0), timeout=0.7)
+        seen["restart"] = await router.command(mv.MAV_CMD_PREFLIGHT_CALIBRATION, 1, target=(0, 0))
+
+    doc, live, vehicle, router = _run(during)
+    for tgt in ((0, 0), (7, 0)):
+        assert seen[f"home_{tgt}"] is None and seen[f"home_msg_{tgt}"] is None and seen[f"mode_int_{tgt}"] is None, tgt
+        ack = seen[f"av_{tgt}"]
+        assert ack is not None and ack.result == mv.MAV_RESULT_ACCEPTED, (tgt, ack)
+        assert (ack.get_srcSystem(), ack.get_srcComponent()) == (7, ALN)
+    assert len(seen["av_msg"]) == 2
+    assert seen["other_system"] is None
+    assert seen["restart"] is not None and seen["restart"].result == mv.MAV_RESULT_IN_PROGRESS
+    results = [a.result for a in _acks(router, mv.MAV_CMD_PREFLIGHT_CALIBRATION)]
+    assert results[-1] == mv.MAV_RESULT_ACCEPTED, results
+    assert doc["status"] == "aligned" and "alignment restarted by the operator" in doc["warnings"]
+    # nothing unsupported answered: every ACK the aligner sent was for a command it does
+    assert {a.command for a in router.messages("COMMAND_ACK") if a.target_system == GCS_SYSID} == {
+        mv.MAV_CMD_REQUEST_MESSAGE, mv.MAV_CMD_PREFLIGHT_CALIBRATION}
+
+
 # ----------------------------------------------------------------------------- the stream kept
 
 
