@@ -40,6 +40,7 @@ updates it at each convergence check, and the live service publishes its changes
 from __future__ import annotations
 
 import math
+import re
 
 from .. import units as u
 
@@ -53,13 +54,59 @@ _PREFIX = (("turn", TURN_ACTION), ("turning", "turning"), ("resting", "at rest a
            ("enough", "the turn was enough"), ("not_enough", "the turn was not enough"), ("advised", "for a better "))
 
 
-def from_message(text: str) -> dict | None:
-    """A published guidance message (the STATUSTEXT after "ALN ") as a minimal guidance
-    block ``{state, action, message}``, or None when it is not one (``aligner monitor``)."""
-    for state, prefix in _PREFIX:
-        if text.startswith(prefix) and (state != "turn" or not text.startswith("turning")):
-            return {"state": state, "action": TURN_ACTION if state in ("turn", "advised") else None, "message": text}
-    return None
+#: "heading sigma 13.7 -> 0.407 deg" in a message: a quantity, its sigma before (and after)
+_PAIR = re.compile(r"\b(heading|level) sigma ([0-9.eE+-]+)(?: -> ([0-9.eE+-]+))? deg")
+#: the turn's angle in the turning and resting messages
+_TURNED = re.compile(r"^(?:turning \((-?\d+) deg so far\)|at rest after the (\d+) deg turn)")
+#: what a published message carries beyond state, action and message (the rest of the
+#: block, its vehicle times, instruction count and targets, is not published)
+PUBLISHED = ("resolves", "turned_deg", "heading_sigma_before_deg", "heading_sigma_after_deg",
+             "level_sigma_before_deg", "level_sigma_after_deg")
+
+
+def _num(x):
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def from_message(text: str, prev: dict | None = None) -> dict | None:
+    """A published guidance message (the STATUSTEXT after "ALN ") as the part of the
+    guidance block it carries, or None when it is not one (``aligner monitor``).
+
+    ``{state, action, message}`` and :data:`PUBLISHED`: ``resolves`` and the sigmas (deg,
+    to the message's 3 significant digits) named in the text, ``turned_deg`` from the
+    turning and resting messages. ``prev`` (the block from the messages before) gives what
+    a message does not repeat, as the aligner's block keeps it from state to state: the
+    sigmas and ``resolves`` through ``turning``, the angle after ``resting``; a new
+    instruction starts afresh."""
+    state = None
+    for st, prefix in _PREFIX:
+        if text.startswith(prefix) and (st != "turn" or not text.startswith("turning")):
+            state = st
+            break
+    if state is None:
+        return None
+    g = {"state": state, "action": TURN_ACTION if state in ("turn", "advised") else None, "message": text}
+    keep = prev if prev is not None and state != "turn" else {}
+    pairs = _PAIR.findall(text)
+    if pairs:
+        g["resolves"] = [name for name, _, _ in pairs]
+        for name, before, after in pairs:
+            g[f"{name}_sigma_before_deg"] = _num(before)
+            g[f"{name}_sigma_after_deg"] = _num(after) if after else None
+    else:
+        for k in PUBLISHED:
+            if k in keep and k != "turned_deg":
+                g[k] = keep[k]
+    m = _TURNED.match(text)
+    if m:
+        g["turned_deg"] = _num(m.group(1) or m.group(2))
+    elif "turned_deg" in keep and state != "advised":
+        g["turned_deg"] = keep["turned_deg"]
+    return g
 
 
 def _r(x, nd=6):

@@ -35,7 +35,7 @@ class RemoteAligner:
         self.att = None  # (roll, pitch, yaw deg, sigma deg [3])
         self.vec: dict = {}
         self.texts: list[str] = []
-        self.guidance: dict | None = None  # the latest guided-turn text (aligner.service.guidance)
+        self.guidance: dict | None = None  # the guided turn as published (aligner.service.guidance.from_message)
         self.phases: list[str] = []
         self._chunks: dict = {}
         self.final_status: str | None = None
@@ -94,7 +94,7 @@ class RemoteAligner:
         if full.startswith("ALN "):
             from .guidance import from_message
 
-            g = from_message(full[4:])
+            g = from_message(full[4:], self.guidance)
             if g is not None:
                 self.guidance = g
                 return

@@ -153,7 +153,9 @@ def test_the_monitor_reads_the_guidance_back_from_statustext():
     for m in guidance_statustext(told, 3):
         ra.add(m)
     g = ra.doc()["guidance"]
-    assert g == {"state": "turn", "action": TURN_ACTION, "message": told["message"]}
+    assert g == {"state": "turn", "action": TURN_ACTION, "message": told["message"], "resolves": ["heading", "level"],
+                 "heading_sigma_before_deg": 13.7, "heading_sigma_after_deg": None,
+                 "level_sigma_before_deg": 0.0287, "level_sigma_after_deg": None}
     for state, text in (("turning", "turning (4 deg so far)"),
                         ("enough", "the turn was enough: heading sigma 13.7 -> 0.407 deg")):
         for m in guidance_statustext({"state": state, "message": text}, 4):
@@ -162,6 +164,63 @@ def test_the_monitor_reads_the_guidance_back_from_statustext():
     assert ra.status("udpin:x").warnings == [] and ra.final_status is None
     text = screen(render(ra.status("udpin:x")))
     assert any(ln.startswith("guide the turn was enough") for ln in text.splitlines()), text
+
+
+def _over_the_link(msgs):
+    """STATUSTEXTs as a ground station receives them: packed by the aligner's side, parsed
+    by a separate pymavlink instance."""
+    from pymavlink.dialects.v20 import common as mv
+
+    tx, rx = mv.MAVLink(None, srcSystem=1, srcComponent=191), mv.MAVLink(None)
+    return [m for b in (m.pack(tx) for m in msgs) for m in rx.parse_buffer(b)]
+
+
+def test_the_monitor_shows_the_sigmas_and_the_angle_the_messages_carry_and_no_more():
+    """Each guidance state the aligner went through, sent as it publishes it (STATUSTEXT),
+    gives the monitor the block's published part: resolves, the sigmas before and after
+    (to the message's 3 significant digits) and the turn's angle; not the vehicle times,
+    the instruction count or the targets, which are not published."""
+    from aligner.service.guidance import PUBLISHED
+    from aligner.service.monitor import RemoteAligner
+
+    doc, seen = _run("self-tactical", turn_at=100.0)
+    ra = RemoteAligner(1, 191)
+    blocks = [g for _, g in seen if g is not None]
+    assert [g["state"] for g in blocks] == ["turn", "turning", "resting", "enough"]
+    for k, g in enumerate(blocks):
+        for m in _over_the_link(guidance_statustext(g, k)):
+            ra.add(m)
+        got = ra.doc()["guidance"]
+        assert set(got) <= {"state", "action", "message", *PUBLISHED}, set(got)
+        assert (got["state"], got["action"], got["message"]) == (g["state"], g["action"], g["message"])
+        assert got["resolves"] == g["resolves"] == ["heading", "level"]
+        for key in PUBLISHED[2:]:
+            if g[key] is None:
+                assert got.get(key) is None, (g["state"], key)
+            else:
+                assert got[key] == pytest.approx(g[key], rel=5e-3), (g["state"], key, got)
+        if g["state"] in ("turning", "resting"):
+            assert got["turned_deg"] == pytest.approx(g["turned_deg"], abs=0.5)
+    assert got["heading_sigma_before_deg"] > 10.0 and got["heading_sigma_after_deg"] < 1.0
+    assert got["turned_deg"] == pytest.approx(90.0, abs=2.0)  # from the resting message, kept
+    # and the dashboard's guide line reads as the live one
+    text = screen(render(ra.status("udpin:x")))
+    assert any(ln.startswith("guide the turn was enough: heading sigma") for ln in text.splitlines()), text
+
+
+def test_a_message_read_alone_gives_only_what_it_says():
+    from aligner.service.guidance import from_message
+
+    g = from_message("turning (4 deg so far)")
+    assert g == {"state": "turning", "action": None, "message": "turning (4 deg so far)", "turned_deg": 4.0}
+    g = from_message("the turn was enough: level sigma 0.0287 -> 2.51e-05 deg")
+    assert g["resolves"] == ["level"] and g["level_sigma_after_deg"] == pytest.approx(2.51e-05)
+    assert "heading_sigma_before_deg" not in g and "turned_deg" not in g
+    # a new instruction starts afresh: nothing kept from the turn before it
+    prev = from_message("at rest after the 12 deg turn: keep it still (heading sigma 13.7 -> 9 deg)")
+    g = from_message(f"{TURN_ACTION} (heading sigma 9 deg)", prev)
+    assert g["heading_sigma_before_deg"] == 9.0 and g["heading_sigma_after_deg"] is None and "turned_deg" not in g
+    assert from_message("aligned: roll 1 deg") is None
 
 
 def test_a_push_is_not_enough_and_the_instruction_comes_again():
