@@ -46,6 +46,8 @@ HIGHRES_MAG = 0x1C0
 TESLA_PER_GAUSS = u.GAUSS_T
 
 _TS = struct.Struct(">Q")
+#: samples encoded and written at a time
+CHUNK = 65536
 
 
 class _Sink:
@@ -120,13 +122,10 @@ def write_tlog(
         time_f = np.rint(t * 1e6).astype(np.int64)
         flags = np.where(has_mag, HIGHRES_ACC_GYRO | HIGHRES_MAG, HIGHRES_ACC_GYRO)
         cols = np.column_stack([batch.accel, batch.gyro, mag / TESLA_PER_GAUSS])
-        rows = cols.tolist()
-        flags_l = flags.tolist()
         cls = mavlink.MAVLink_highres_imu_message
 
-        def make(k, tk):
-            r = rows[k]
-            return cls(tk, r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], 0.0, 0.0, 0.0, 0.0, flags_l[k], imu_id)
+        def make(r, tk):
+            return cls(tk, r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], 0.0, 0.0, 0.0, 0.0, r[9], imu_id)
 
     else:
         if message == "SCALED_IMU":
@@ -135,26 +134,22 @@ def write_tlog(
                 raise ValueError("time_boot_ms overflows uint32")
         else:
             time_f = np.rint(t * 1e6).astype(np.int64)
-        ints = np.column_stack(
+        cols = np.column_stack(
             [_int16(batch.accel / u.MG), _int16(batch.gyro / u.MRAD_S), _int16(mag / u.MGAUSS_T)]
         )
-        rows = ints.tolist()
         if message == "SCALED_IMU":
             cls = mavlink.MAVLink_scaled_imu_message
 
-            def make(k, tk):
-                r = rows[k]
+            def make(r, tk):
                 return cls(tk, r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], 0)
 
         else:
             cls = mavlink.MAVLink_raw_imu_message
 
-            def make(k, tk):
-                r = rows[k]
+            def make(r, tk):
                 return cls(tk, r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7], r[8], imu_id, 0)
 
-    times = time_f.tolist()
-    stamp = np.rint((t0_unix + t) * 1e6).astype(np.int64).tolist()
+    stamp = np.rint((t0_unix + t) * 1e6).astype(np.int64)
 
     # heartbeat schedule: from floor(t0) every 1/heartbeat_hz up to the last sample
     hb_times: list[float] = []
@@ -171,20 +166,28 @@ def write_tlog(
         3,
     )
 
-    out: list[bytes] = []
     hb_i = 0
     n_hb = len(hb_times)
-    tl = t.tolist()
-    for k in range(n):
-        tk = tl[k]
-        while hb_i < n_hb and hb_times[hb_i] <= tk:
-            out.append(_TS.pack(int(round((t0_unix + hb_times[hb_i]) * 1e6))))
-            out.append(hb.pack(mav, force_mavlink1=force1))
-            mav.seq = (mav.seq + 1) % 256
-            hb_i += 1
-        out.append(_TS.pack(stamp[k]))
-        out.append(make(k, times[k]).pack(mav, force_mavlink1=force1))
-        mav.seq = (mav.seq + 1) % 256
-    data = b"".join(out)
-    Path(path).write_bytes(data)
-    return {"imu": n, "heartbeat": hb_i, "bytes": len(data)}
+    size = 0
+    with Path(path).open("wb") as fh:
+        # CHUNK samples at a time: what is held as Python objects is one chunk's rows and frames
+        for i in range(0, n, CHUNK):
+            j = min(n, i + CHUNK)
+            out: list[bytes] = []
+            rows = cols[i:j].tolist()
+            if message == "HIGHRES_IMU":
+                for r, f in zip(rows, flags[i:j].tolist()):
+                    r.append(f)
+            for tk, sk, fk, r in zip(t[i:j].tolist(), stamp[i:j].tolist(), time_f[i:j].tolist(), rows):
+                while hb_i < n_hb and hb_times[hb_i] <= tk:
+                    out.append(_TS.pack(int(round((t0_unix + hb_times[hb_i]) * 1e6))))
+                    out.append(hb.pack(mav, force_mavlink1=force1))
+                    mav.seq = (mav.seq + 1) % 256
+                    hb_i += 1
+                out.append(_TS.pack(sk))
+                out.append(make(r, fk).pack(mav, force_mavlink1=force1))
+                mav.seq = (mav.seq + 1) % 256
+            data = b"".join(out)
+            fh.write(data)
+            size += len(data)
+    return {"imu": n, "heartbeat": hb_i, "bytes": size}
