@@ -7,15 +7,18 @@ is tested without a link or an event loop; the live service sends the answers an
 the operator's commands through the ``control`` callback. docs/mavlink.md lists the
 commands and parameters.
 
-Addressing: a parameter request is for us when its ``target_component`` is our component
-id and its ``target_system`` is our system id (the vehicle's, once chosen) or 0. A command
-is for us so addressed, and also when it is broadcast: ``target_component`` 0 with
-``target_system`` ours or 0 (MAVLink routing: a component processes the messages addressed
-to it and the broadcast ones). A broadcast command we carry out is acknowledged as an
-addressed one; one we do not support gets no answer (an UNSUPPORTED from us would reach a
-ground station waiting for the component that does support it, e.g. the autopilot's
-MAV_CMD_GET_HOME_POSITION). A PING with target 0/0 is a ping request and is answered by
-everyone (the ping protocol). docs/mavlink.md has the references.
+Addressing: a command or a parameter request is for us when its ``target_component`` is
+our component id and its ``target_system`` is our system id (the vehicle's, once chosen)
+or 0, and also when it is broadcast: ``target_component`` 0 with ``target_system`` ours or
+0 (MAVLink routing: a component processes the messages addressed to it and the broadcast
+ones). A broadcast command we carry out is acknowledged as an addressed one; one we do not
+support gets no answer (an UNSUPPORTED from us would reach a ground station waiting for
+the component that does support it, e.g. the autopilot's MAV_CMD_GET_HOME_POSITION). A
+broadcast PARAM_REQUEST_LIST is answered with all our parameters (the parameter protocol:
+every component answers one addressed to MAV_COMP_ID_ALL, which is what QGroundControl
+sends); a broadcast read or set of a name we do not have is another component's. A PING
+with target 0/0 is a ping request and is answered by everyone (the ping protocol).
+docs/mavlink.md has the references.
 """
 
 from __future__ import annotations
@@ -258,16 +261,18 @@ class Component:
             self.handled += 1
             return out
         if t in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
-            if not self._for_us(msg):
+            ours = self._for_us(msg)
+            if not ours and not self._broadcast_to_us(msg):
                 return None
-            self.handled += 1
             if t == "PARAM_REQUEST_LIST":
-                return self.params.all_messages()
-            if t == "PARAM_REQUEST_READ":
-                m = self.params.read(_param_id(msg), int(msg.param_index))
+                out = self.params.all_messages()
             else:
-                m = self.params.set(_param_id(msg), msg.param_value)
-            return [] if m is None else [m]
+                m = (self.params.read(_param_id(msg), int(msg.param_index)) if t == "PARAM_REQUEST_READ"
+                     else self.params.set(_param_id(msg), msg.param_value))
+                out = [] if m is None else [m]
+            if ours or out:  # a broadcast read or set of a name we do not have: another component's
+                self.handled += 1
+            return out
         return None
 
     def ack(self, msg, result: int, progress: int = 0):

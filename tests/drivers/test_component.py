@@ -113,3 +113,23 @@ def test_broadcast_commands_done_and_acked_the_unsupported_ones_silent():
     # a broadcast to the components of another system is not for us
     assert comp.handle(cmd(mv.MAV_CMD_REQUEST_MESSAGE, mv.MAVLINK_MSG_ID_AUTOPILOT_VERSION, tgt=(3, 0))) is None
     assert comp.handle(cmd(mv.MAV_CMD_GET_HOME_POSITION, tgt=(3, 0))) is None
+
+
+def test_broadcast_parameter_requests_answered_for_the_names_we_have():
+    """The parameter protocol: every component answers a request addressed to
+    MAV_COMP_ID_ALL (QGroundControl's PARAM_REQUEST_LIST); a broadcast read or set of a
+    name we do not have is another component's, and gets nothing from us."""
+    comp, calls = _component()
+    for ts in (0, 7):
+        lst = comp.handle(_parsed(mv.MAVLink_param_request_list_message(ts, 0), 255, 190))
+        assert [(m.param_id, m.param_index, m.param_count) for m in map(_parsed, lst)] == [("ALN_A", 0, 2), ("ALN_B", 1, 2)]
+        [m] = comp.handle(_parsed(mv.MAVLink_param_request_read_message(ts, 0, b"ALN_B", -1), 255, 190))
+        assert (_parsed(m).param_id, m.param_value) == ("ALN_B", 5.0)
+        assert comp.handle(_parsed(mv.MAVLink_param_request_read_message(ts, 0, b"SYSID_THISMAV", -1), 255, 190)) == []
+        assert comp.handle(_parsed(mv.MAVLink_param_set_message(ts, 0, b"ATC_RAT_RLL_P", 0.1,
+                                                                mv.MAV_PARAM_TYPE_REAL32), 255, 190)) == []
+    assert calls == []
+    [m] = comp.handle(_parsed(mv.MAVLink_param_set_message(0, 0, b"ALN_A", 0.0, mv.MAV_PARAM_TYPE_REAL32), 255, 190))
+    assert m.param_value == 0.0 and calls == [("ALN_A", 0.0)]
+    # another system's components: not ours
+    assert comp.handle(_parsed(mv.MAVLink_param_request_list_message(3, 0), 255, 190)) is None
