@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 
+import numpy as np
 import pytest
 
 from aligner.fine import AlignConfig
@@ -90,6 +91,22 @@ def test_memory(bench):
     assert _pos(mm["rss_mb_start"]) and _pos(mm["rss_mb_end"]) and _pos(mm["emulated_hours"])
     assert mm["emulated_hours"] * 3600 > mm["start_at_vehicle_s"] > 0
     assert mm["samples"] > 0 and mm["series"]
+
+
+def test_noise_reads_each_format_and_measures_the_noise_it_was_given(bench):
+    from aligner.service.bench.noise import ARW_RAD_RTS
+
+    _, doc, _ = bench
+    nz = doc["noise"]
+    assert set(nz["formats"]) == {"tlog", "dataflash"}
+    arw_deg_rth = float(np.rad2deg(ARW_RAD_RTS) * 60.0)
+    for name, r in nz["formats"].items():
+        run = r["runs"][-1]
+        assert r["rc"] == 0 and run["samples"] == nz["samples"] > 0, (name, r)
+        assert _pos(r["wall_s"]) and _pos(r["peak_rss_mb"]) and _pos(r["file_mb"])
+        assert run["rest_s"] == pytest.approx(nz["duration_s"], rel=0.05)  # a static record: all of it is rest
+        # the command measured the white noise the log was written with (30 s at 1 kHz: a few %)
+        assert np.allclose(run["arw_deg_rth"], arw_deg_rth, rtol=0.1), (name, run["arw_deg_rth"], arw_deg_rth)
 
 
 def test_soak_gives_every_result_and_counts_every_fault(bench):

@@ -25,6 +25,10 @@ Sections (each timed in this process, on this machine, in the same run):
     Resident size (``VmRSS``) of this process running a LiveAligner over the emulated
     vehicle (:mod:`sim.vehicle`, in a subprocess) faster than real time, filtering the
     whole stream (no early stop).
+``noise``
+    ``aligner noise`` (:mod:`aligner.service.noise_cmd`) in a fresh interpreter on a tlog
+    and on a DataFlash log of a synthetic static hour at 1 kHz: wall time and the child's
+    peak resident size.
 ``accuracy``
     Both methods on the scenarios of ``config/scenarios``, biases drawn from the sensor
     prior for each seed and a reference attitude's error from its stated sigma (so that
@@ -56,7 +60,7 @@ asserted anywhere).
 
 The package: this module is the command (:func:`add_parser`, :func:`cmd_bench`,
 :func:`run_bench`); one module per section (``core``, ``replay``, ``live``, ``memory``,
-``soak``, ``accuracy``, ``paper``); ``plan`` (the schema, the targets, the plans),
+``noise``, ``soak``, ``accuracy``, ``paper``); ``plan`` (the schema, the targets, the plans),
 ``host`` (the host's probes), ``inputs`` (the simulated data of the timed sections),
 ``timed_live`` (the recording LiveAligner), ``stats`` (the statistics), ``report`` (the
 JSON's rounding, the tables, the Markdown report and plots). ``sender.py`` and
@@ -80,6 +84,7 @@ from .core import bench_core
 from .host import machine_info
 from .live import bench_live
 from .memory import bench_memory
+from .noise import bench_noise
 from .paper import bench_paper
 from .plan import METHODS, SCHEMA, STATES, TARGETS, Plan, plan_for
 from .replay import bench_replay
@@ -105,14 +110,14 @@ def add_parser(subparsers):
     p.add_argument("--report", metavar="DIR", help="write a Markdown report (and PNG plots with matplotlib) here")
     p.add_argument("--seeds", type=int, metavar="N", help="seeds per scenario and method for the accuracy section "
                                                            "(default 20; --quick 2)")
-    p.add_argument("--only", metavar="SECTIONS", help="comma-separated subset of core,replay,live,memory,accuracy,paper")
+    p.add_argument("--only", metavar="SECTIONS", help="comma-separated subset of " + ",".join(SECTIONS))
     p.add_argument("--scenarios", metavar="NAMES", help="comma-separated scenarios for the accuracy section (default: all "
                                                          "of config/scenarios; --quick self-tactical)")
     p.set_defaults(func=cmd_bench)
     return p
 
 
-SECTIONS = ("core", "replay", "live", "memory", "soak", "accuracy", "paper")
+SECTIONS = ("core", "replay", "live", "memory", "noise", "soak", "accuracy", "paper")
 
 
 def run_bench(quick=False, seeds=None, only=None, say=print, scenarios=None) -> dict:
@@ -145,6 +150,9 @@ def run_bench(quick=False, seeds=None, only=None, say=print, scenarios=None) -> 
             doc["live"] = timed("live", bench_live, plan, tmp, say)
     if "memory" in want:
         doc["memory"] = timed("memory", bench_memory, plan, say)
+    if "noise" in want:
+        with tempfile.TemporaryDirectory(prefix="aligner-noise-") as td:
+            doc["noise"] = timed("noise", bench_noise, plan, Path(td), say)
     if "soak" in want:
         with tempfile.TemporaryDirectory(prefix="aligner-soak-") as td:
             doc["soak"] = timed("soak", bench_soak, plan, Path(td), say)

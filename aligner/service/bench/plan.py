@@ -54,6 +54,7 @@ class Plan:
     profile: bool = False  # profile the core (cProfile) and keep its top functions
     live_warmup_s: float = 1.0  # s at the start of each live run left out of the latencies
     live_floor_s: float = 10.0  # s of the bare reader at 1 kHz (bench_live_floor)
+    noise_s: float = 3600.0  # s of the 1-kHz static log that aligner noise reads
 
 
 def plan_for(quick: bool, seeds: int | None = None) -> Plan:
@@ -65,7 +66,7 @@ def plan_for(quick: bool, seeds: int | None = None) -> Plan:
                     memory_speed=60.0, memory_start_s=30.0, scenarios=("self-tactical",), seeds=seeds or 2,
                     accuracy_duration_s=60.0, paper=False, workers=1, soak_emulated_s=200.0, soak_speed=60.0,
                     soak_period_s=100.0, soak_fine_s=30.0, soak_pause_after_s=10.0,
-                    live_warmup_s=0.3, live_floor_s=0.3)
+                    live_warmup_s=0.3, live_floor_s=0.3, noise_s=30.0)
     return Plan("full", core_s=300.0, core_repeats=3, replay_s=120.0, replay_coarse_s=30.0, live_s=30.0,
                 live_coarse_s=5.0, live_variant_s=10.0, vehicles=10, vehicles_rate_hz=400.0, vehicles_s=30.0, memory_emulated_s=3600.0,
                 memory_speed=50.0, memory_start_s=120.0, scenarios=None, seeds=seeds or 50,

@@ -75,6 +75,13 @@ def targets_rows(doc) -> list:
         g = mm["rss_mb_growth"]
         rows.append((f"memory growth over {mm['emulated_hours']:.2f} emulated h at {mm['speed']:g}x, MB",
                      fmt(g, "+.1f"), "within 5 MB over 1 h", (abs(g) <= 5.0) if mm["emulated_hours"] >= 0.99 else None))
+    nz = doc.get("noise")
+    if nz:
+        for name, r in nz["formats"].items():
+            # not a target: what holding the samples costs (the file's readers keep them all)
+            rows.append((f"aligner noise, {name}, {nz['duration_s'] / 3600:.2f} h at {nz['imu_rate_hz']:g} Hz: s; "
+                         "peak RSS MB", f"{r['wall_s']:.1f}; {r['peak_rss_mb']:.0f}", "(measured)", None if r["rc"] == 0
+                         else False))
     sk = doc.get("soak")
     if sk:
         bad = [k for k, v in sk["checks"].items() if not v]
@@ -180,6 +187,14 @@ def write_report(doc: dict, out_dir) -> Path:
               f"`Session.feed` took {fmt(mm['feed_cpu_ms_per_vehicle_s_first_tenth'], '.2f')} ms CPU per vehicle second "
               f"in the first tenth of the run and {fmt(mm['feed_cpu_ms_per_vehicle_s_last_tenth'], '.2f')} ms in the "
               "last."]
+    nz = doc.get("noise")
+    if nz:
+        L += ["", "## aligner noise on a long log", "", nz["run"] + ".", "",
+              "| format | file MB | wall s | peak RSS MB | MB per million samples | rest s |", "|---|---:|---:|---:|---:|---:|"]
+        for name, r in nz["formats"].items():
+            last = r["runs"][-1]
+            L.append(f"| {name} | {r['file_mb']:.0f} | {r['wall_s']:.1f} | {r['peak_rss_mb']:.0f} | "
+                     f"{fmt(r['peak_rss_mb_per_million_samples'], '.0f')} | {fmt(last.get('rest_s'), '.0f')} |")
     acc = doc.get("accuracy") or {}
     if acc:
         L += ["", "## Accuracy", "", doc.get("accuracy_note", ""), "",
