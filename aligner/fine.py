@@ -58,7 +58,7 @@ from .imu import ImuBatch
 from .motion import RestDetector
 from .multiposition import RestModel, joint_solve, multiposition_means
 from .observability import Estimate, euler_jacobian
-from .options import METHODS, Aiding, AlignConfig  # noqa: F401 (METHODS: imported from here)
+from .options import Aiding, AlignConfig
 from .passes import Pass, RunConstants
 from .reporting import Reporting
 from .proposed import Steps as ProposedSteps

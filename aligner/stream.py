@@ -20,6 +20,7 @@ intervals. The state it reads and writes is the aligner's (made in
 from __future__ import annotations
 
 import copy
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,6 +29,9 @@ from .errors import BadInputError, NoDataError
 from .imu import ImuBatch, validate
 from .motion import RestDetector
 from .strapdown import Intervals, merge_rest, preintegrate, run_starts, sample_steps
+
+if TYPE_CHECKING:
+    from .fine import Aligner
 
 #: a motion inside the fine data that turned the vehicle more than this (deg) is a new
 #: orientation: the fine filter is re-run over the stored data

@@ -19,7 +19,6 @@ interval that ends there, as :class:`aligner.imu.ImuBatch` defines).
 from __future__ import annotations
 
 import io
-from pathlib import Path
 
 import numpy as np
 

@@ -206,7 +206,7 @@ _LISTS = {  # command -> (what it lists, where the user's go in the user's confi
 
 
 def _list_parsers(sub) -> None:
-    from .config import user_dir
+    from ..configfiles import user_dir
 
     home = user_dir() or "$XDG_CONFIG_HOME/aligner"
     for command, (what, files) in _LISTS.items():

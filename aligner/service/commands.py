@@ -198,7 +198,8 @@ def _resolve(args):
     """Settings (command line > ALIGNER_* > --config > config/default.toml), the site,
     the sensor and its convergence thresholds."""
     from ..earth import Site
-    from .config import load_convergence, load_sensor_profile, load_site
+    from ..configfiles import load_sensor_profile
+    from .config import load_convergence, load_site
     from .settings import load_settings
 
     cli = {key: getattr(args, dest) for dest, key in _SETTING_OF.items() if hasattr(args, dest)}

@@ -2,8 +2,8 @@
 thresholds, and the catalogue that ``aligner sites|sensors|scenarios`` lists.
 
 Where the files are found, the user's directory, the precedence of a name and the
-reading of sensor profiles are :mod:`aligner.configfiles`, which the simulator shares;
-its names are re-exported here for the service's modules.
+reading of sensor profiles are :mod:`aligner.configfiles`, which the simulator shares
+(import them from there).
 
 TOML is read with the standard library's :mod:`tomllib`. Unknown keys, bad types and
 out-of-range values are refused with the key named.
@@ -14,11 +14,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..configfiles import (KINDS, SHIPPED, USER, ConfigFile, config_files,  # noqa: F401  (re-exported)
-                           find_config_file, load_sensor_profile, load_toml, sensor_profile_names,
-                           sensor_profile_path, shipped_dir, user_dir)
+from ..configfiles import KINDS, SHIPPED, USER, config_files, load_toml, sensor_profile_path, shipped_dir, user_dir
 from ..errors import ConfigError
-from ..sensor import SensorModel, finite_number, sensor_from_dict  # noqa: F401  (SensorModel, sensor_from_dict: re-exported)
+from ..sensor import finite_number
 
 
 def __getattr__(name: str):

@@ -24,7 +24,7 @@ class ComponentMixin:
         from drivers.links import mavlink2 as mv
 
         from .. import __version__
-        from ..fine import METHODS
+        from ..options import METHODS
 
         o = self.opts
         so = o.session
@@ -72,7 +72,7 @@ class ComponentMixin:
     def _param_set(self, name, value):
         """A parameter set from the ground: it applies from the next alignment (the
         running one keeps its settings)."""
-        from ..fine import METHODS
+        from ..options import METHODS
 
         so = self.opts.session
         if name == "ALN_METHOD":

@@ -17,9 +17,11 @@ import time
 
 import numpy as np
 
+from drivers.publish import HEADING_SOURCES, PHASES
+
 from .. import units as u
 from ..attitude import dcm_to_euler, quat_to_dcm, wrap_360
-from .status import HEADING_SOURCES, PHASES, LinkView, Status
+from .status import LinkView, Status
 
 
 def _fin(x):

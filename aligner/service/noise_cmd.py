@@ -88,7 +88,7 @@ def cmd_noise(args) -> int:
     """Measure the noise of an IMU at rest (module docstring)."""
     import json
 
-    from .config import load_sensor_profile
+    from ..configfiles import load_sensor_profile
 
     if (args.path is None) == (args.connect is None):
         raise BadInputError("give a log file or --connect URL (one of them)")

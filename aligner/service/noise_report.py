@@ -106,7 +106,7 @@ def gauss_markov_from_allan(B: float, N: float, K: float, taus) -> tuple[float, 
 
 def _profiles():
     """Every sensor profile that loads, by name (a broken user's file is skipped, said)."""
-    from .config import load_sensor_profile, sensor_profile_names
+    from ..configfiles import load_sensor_profile, sensor_profile_names
 
     out, bad = {}, []
     for name in sensor_profile_names():
@@ -184,7 +184,7 @@ def profile_toml(m, doc: dict, name: str = "measured") -> str:
     Bias priors, the magnetometer, the rest detector and the convergence thresholds: the
     closest profile's, and the file says so.
     """
-    from .config import find_config_file, load_toml
+    from ..configfiles import find_config_file, load_toml
 
     closest = (doc.get("closest_profile") or {}).get("name")
     if closest is None:
@@ -194,7 +194,7 @@ def profile_toml(m, doc: dict, name: str = "measured") -> str:
              f"# ({doc['rest']['seconds']:g} s of rest of {doc['rest']['of_seconds']:g} s, {doc['input']['rate_hz']:g} Hz,"
              f" {doc['input']['stream']}).",
              f"# Noise: measured, the largest of the three axes ({m.confidence * 100:g} % intervals in the comments).",
-             f"# Bias priors (bias_sigma_*), [mag], [rest] and [converge]: taken from the closest profile,",
+             "# Bias priors (bias_sigma_*), [mag], [rest] and [converge]: taken from the closest profile,",
              f"# '{closest}' (distance {doc['closest_profile']['distance']:g}); the measurement says nothing about a",
              "# turn-on bias. Set them from the datasheet if it gives them.",
              f'name = "{name}"',

@@ -12,8 +12,10 @@ import asyncio
 import struct
 import time
 
+from drivers.publish import HEADING_SOURCES, PHASES
+
 from .result import result_document
-from .status import HEADING_SOURCES, PHASES, LinkView, Status
+from .status import LinkView, Status
 
 #: wall seconds between repeats of a standing turn instruction (a ground station that
 #: joined late, a lost datagram)

@@ -75,7 +75,8 @@ def replay_record(path, site, sensor, opts: ReplayOptions | None = None, converg
 
     opts = opts or ReplayOptions()
     if convergence is None:
-        from .config import load_convergence, sensor_profile_names
+        from ..configfiles import sensor_profile_names
+        from .config import load_convergence
 
         convergence = load_convergence(sensor.name) if sensor.name in sensor_profile_names() else Convergence()
     notes: list[Note] = []

@@ -514,7 +514,7 @@ class Session:
         if self._noise_cache is not None and self._noise_cache[0] is m:
             return self._noise_cache[1]
         from ..noise import white_distance
-        from .config import load_sensor_profile, sensor_profile_names
+        from ..configfiles import load_sensor_profile, sensor_profile_names
 
         ok = al.noise_informative()
         arw = np.where(ok[:3], m.density[:3], np.nan)

@@ -32,7 +32,8 @@ from typing import Any
 from drivers.decode import INPUT_STREAMS
 
 from ..errors import ConfigError
-from .config import load_toml, sensor_profile_names, shipped_dir, site_names
+from ..configfiles import load_toml, sensor_profile_names, shipped_dir
+from .config import site_names
 
 ENV_PREFIX = "ALIGNER_"
 ENV_CONFIG = "ALIGNER_CONFIG"  # names the config file (when load_settings gets none)

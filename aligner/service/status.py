@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-# the phases in order and the heading sources: their numbers are what ALN_PHASE and
-# ALN_HSRC publish, so the published protocol (drivers.publish) holds them
-from drivers.publish import HEADING_SOURCES, PHASES  # noqa: F401  (re-exported)
+# the phases in order: their numbers are what ALN_PHASE publishes, so the published
+# protocol (drivers.publish) holds them
+from drivers.publish import PHASES
 
 from .guidance import sigma_deg
 

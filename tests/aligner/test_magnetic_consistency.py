@@ -95,7 +95,7 @@ def test_after_a_turn_the_compass_heading_stands(tmp_path):
     # accelerometers are all the aiding: the solve does not see the compass, and on a MEMS
     # IMU it would hand back the coarse heading (1.4 deg RMS off over 12 seeds, at z 2)
     # where the 6-state filter with the compass updates is 0.01 deg off
-    from aligner.service.config import shipped_dir
+    from aligner.configfiles import shipped_dir
 
     src = shipped_dir() / "scenarios" / "mems.toml"
     path = tmp_path / "mems-turn.toml"

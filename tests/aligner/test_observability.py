@@ -15,7 +15,7 @@ from aligner.errors import HeadingUnavailableWarning
 from aligner.fine import Aiding, AlignConfig, align
 from aligner.kalman import chi2_ppf
 from aligner.observability import report
-from aligner.service.config import load_sensor_profile
+from aligner.configfiles import load_sensor_profile
 from sim.scenario import load_scenario, simulate
 
 LAT = np.deg2rad(34.35)

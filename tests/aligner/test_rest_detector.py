@@ -8,7 +8,7 @@ import pytest
 from aligner import units as u
 from aligner.motion import RestDetector
 from aligner.sensor import sensor_from_dict
-from aligner.service.config import load_sensor_profile
+from aligner.configfiles import load_sensor_profile
 from sim.disturbance import Sway
 from sim.motion import Drive, YawTurn
 from sim.scenario import load_scenario, simulate

@@ -10,7 +10,7 @@ import pytest
 
 from aligner.earth import Site
 from aligner.errors import BadInputError, NoDataError
-from aligner.service.config import load_sensor_profile
+from aligner.configfiles import load_sensor_profile
 from aligner.service.replay import ReplayOptions, replay
 from drivers.logs import read_log
 from shared_data import shared_data

@@ -24,7 +24,7 @@ import pytest
 from aligner.service.config import load_convergence
 from aligner.service.exits import STATUS_EXIT
 from aligner.service.session import SessionOptions
-from aligner.service.status import PHASES
+from drivers.publish import PHASES
 from sim.vehicle import VehicleOptions
 
 from ._harness import check_vehicle_got_the_result, run_pair

@@ -48,7 +48,7 @@ import numpy as np
 import pytest
 
 from aligner.earth import Site
-from aligner.service.config import load_sensor_profile
+from aligner.configfiles import load_sensor_profile
 from aligner.service.replay import ReplayOptions, replay
 from shared_data import shared_data
 

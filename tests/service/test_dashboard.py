@@ -7,7 +7,8 @@ import pytest
 from rich.console import Console
 
 from aligner.service.dashboard import BLOCKS, Dashboard, KeyReader, render, sparkline
-from aligner.service.status import PHASE_LABEL, PHASES, LinkView, Status
+from aligner.service.status import PHASE_LABEL, LinkView, Status
+from drivers.publish import PHASES
 
 NUMBER = re.compile(r"-?\d+\.\d+")
 

@@ -18,7 +18,7 @@ from aligner.service.config import load_convergence
 from aligner.service.live import LiveAligner, LiveObserver, RunOptions, exit_code
 from aligner.service.result import result_document
 from aligner.service.session import SessionOptions
-from aligner.service.status import PHASES
+from drivers.publish import PHASES
 from sim.scenario import load_scenario, simulate
 
 from ._peer import Peer, free_port

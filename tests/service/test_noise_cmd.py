@@ -10,7 +10,7 @@ import pytest
 
 from aligner import units as u
 from aligner.service.cli import main
-from aligner.service.config import load_sensor_profile, sensor_profile_names
+from aligner.configfiles import load_sensor_profile, sensor_profile_names
 
 from ._peer import free_port
 

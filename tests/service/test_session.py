@@ -5,7 +5,8 @@ import pytest
 
 from aligner.fine import Aiding
 from aligner.imu import ImuBatch
-from aligner.service.config import load_convergence, load_sensor_profile
+from aligner.configfiles import load_sensor_profile
+from aligner.service.config import load_convergence
 from aligner.service.result import result_document
 from aligner.service.session import Session, SessionOptions
 from sim.scenario import load_scenario, simulate

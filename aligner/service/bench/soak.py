@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..config import shipped_dir
+from ...configfiles import shipped_dir
 from .host import ROOT, child_env, free_port, link_open, rss_mb, watch_child
 from .plan import Plan, plan_for
 
