@@ -178,6 +178,31 @@ def test_gauss_markov_constants_are_the_processes_peak():
     assert gauss_markov_from_allan(0.0, N, K, [1.0, 500.0])[0] == 0.0
 
 
+def test_a_sampled_gauss_markov_peaks_where_the_constants_say():
+    """The constants against samples, not the formula: the simulator's Gauss-Markov
+    process (sim.imu_model.gauss_markov) through allantools' overlapping Allan deviation
+    peaks at GM_PEAK_ADEV * sigma near GM_PEAK_TAU * T, so the profile a measurement writes
+    (sigma, T) puts the process's peak on the floor that was measured."""
+    import allantools
+    import numpy as np
+
+    from aligner.service.noise_report import GM_PEAK_ADEV, GM_PEAK_TAU
+    from sim.imu_model import gauss_markov
+
+    rate, T, sigma = 20.0, 2.0, 1.0
+    taus = T * GM_PEAK_TAU * np.array([0.5, 1.0, 2.0])
+    adev = []
+    for seed in range(4):  # 4 seeds x 3 axes of 4000 correlation times each
+        x = gauss_markov(int(8000 * T * rate), sigma, T, 1.0 / rate, np.random.default_rng(seed))
+        for ax in range(3):
+            _, d, _, _ = allantools.oadev(x[:, ax], rate=rate, data_type="freq", taus=taus)
+            adev.append(d)
+    adev = np.mean(adev, axis=0)
+    # the peak: at the middle tau, the flanks an octave either side lower
+    assert adev[1] == pytest.approx(GM_PEAK_ADEV * sigma, rel=0.02)
+    assert adev[0] < adev[1] and adev[2] < adev[1]
+
+
 def test_plot_and_its_missing_matplotlib(tmp_path, monkeypatch, capsys):
     pytest.importorskip("matplotlib")
     png = tmp_path / "allan.png"
