@@ -197,8 +197,8 @@ _SETTING_OF = {
 def _resolve(args):
     """Settings (command line > ALIGNER_* > --config > config/default.toml), the site,
     the sensor and its convergence thresholds."""
-    from ..earth import Site
     from ..configfiles import load_sensor_profile
+    from ..earth import Site
     from .config import load_convergence, load_site
     from .settings import load_settings
 

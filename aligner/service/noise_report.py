@@ -305,10 +305,11 @@ def _cell(f: dict, nd=3) -> str:
 
 def print_tables(doc: dict, console=None) -> None:
     """The figures of :func:`noise_document` as rich tables."""
-    from rich.console import Console
     from rich.table import Table
 
-    con = console or Console()
+    from .cli_output import console as stdout_console
+
+    con = console or stdout_console()  # (no wrapping into a file or a pipe: a note stays one line)
     i, r = doc["input"], doc["rest"]
     con.print(f"[bold]{i['source']}[/]: {i['stream']}, {i['rate_hz']:g} Hz; rest used [cyan]{r['seconds']:.1f} s of "
               f"{r['of_seconds']:.1f} s[/] ({r['samples']} samples, {r['runs']} run{'s' if r['runs'] != 1 else ''})")

@@ -513,8 +513,8 @@ class Session:
             return None
         if self._noise_cache is not None and self._noise_cache[0] is m:
             return self._noise_cache[1]
-        from ..noise import white_distance
         from ..configfiles import load_sensor_profile, sensor_profile_names
+        from ..noise import white_distance
 
         ok = al.noise_informative()
         arw = np.where(ok[:3], m.density[:3], np.nan)

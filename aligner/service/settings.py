@@ -31,8 +31,8 @@ from typing import Any
 
 from drivers.decode import INPUT_STREAMS
 
-from ..errors import ConfigError
 from ..configfiles import load_toml, sensor_profile_names, shipped_dir
+from ..errors import ConfigError
 from .config import site_names
 
 ENV_PREFIX = "ALIGNER_"

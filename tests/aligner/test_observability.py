@@ -10,12 +10,12 @@ import pytest
 from aligner import units as u
 from aligner.attitude import attitude_error, euler_to_dcm
 from aligner.coarse import CoarseResult, heading_check
+from aligner.configfiles import load_sensor_profile
 from aligner.earth import omega_ie_n
 from aligner.errors import HeadingUnavailableWarning
 from aligner.fine import Aiding, AlignConfig, align
 from aligner.kalman import chi2_ppf
 from aligner.observability import report
-from aligner.configfiles import load_sensor_profile
 from sim.scenario import load_scenario, simulate
 
 LAT = np.deg2rad(34.35)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from aligner import units as u
+from aligner.configfiles import load_sensor_profile
 from aligner.motion import RestDetector
 from aligner.sensor import sensor_from_dict
-from aligner.configfiles import load_sensor_profile
 from sim.disturbance import Sway
 from sim.motion import Drive, YawTurn
 from sim.scenario import load_scenario, simulate

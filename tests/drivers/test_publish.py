@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from aligner.attitude import dcm_to_euler, dcm_to_quat, quat_to_dcm
+from aligner.configfiles import load_sensor_profile
 from aligner.earth import Site
 from aligner.observability import attitude_correlation
-from aligner.configfiles import load_sensor_profile
 from aligner.service.replay import replay_record
 from aligner.service.result import result_document
 from drivers import publish

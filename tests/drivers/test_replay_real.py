@@ -8,9 +8,9 @@ import sys
 import numpy as np
 import pytest
 
+from aligner.configfiles import load_sensor_profile
 from aligner.earth import Site
 from aligner.errors import BadInputError, NoDataError
-from aligner.configfiles import load_sensor_profile
 from aligner.service.replay import ReplayOptions, replay
 from drivers.logs import read_log
 from shared_data import shared_data

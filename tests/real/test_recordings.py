@@ -47,8 +47,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from aligner.earth import Site
 from aligner.configfiles import load_sensor_profile
+from aligner.earth import Site
 from aligner.service.replay import ReplayOptions, replay
 from shared_data import shared_data
 

@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 
 from aligner import units as u
+from aligner.configfiles import config_files, load_sensor_profile, sensor_profile_names, shipped_dir, user_dir
 from aligner.errors import ConfigError
 from aligner.service.cli import main
-from aligner.configfiles import config_files, load_sensor_profile, sensor_profile_names, shipped_dir, user_dir
 from aligner.service.config import catalogue, known_sites, load_site, site_names
 
 ROOT = Path(__file__).resolve().parents[2]

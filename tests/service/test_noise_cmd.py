@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from aligner import units as u
-from aligner.service.cli import main
 from aligner.configfiles import load_sensor_profile, sensor_profile_names
+from aligner.service.cli import main
 
 from ._peer import free_port
 
@@ -332,3 +332,18 @@ def test_a_live_recording_is_measured_as_it_comes_as_the_file_path_would():
         for tw, tg in ((want.gyro, got.gyro), (want.accel, got.accel)):
             for attr in ("white", "white_hi", "bias_instability", "rrw", "mean", "mean_se", "drift_p"):
                 np.testing.assert_allclose(getattr(tg, attr), getattr(tw, attr), rtol=1e-8, err_msg=attr)
+
+
+
+def test_notes_are_one_line_each_into_a_pipe(tmp_path, shared_data_dir):
+    # the x-io recording: its Allan curves are not all white-noise ones, and the note that
+    # says so is longer than a terminal's 80 columns
+    js = tmp_path / "n.json"
+    pr = subprocess.run([sys.executable, "-m", "aligner", "noise", str(shared_data_dir / "xio-fusion-sensor-data.csv"),
+                         "--json", str(js)], capture_output=True, text=True, timeout=300)
+    assert pr.returncode == 0, pr.stderr
+    warnings = json.loads(js.read_text())["warnings"]
+    assert any(len(w) > 80 for w in warnings), warnings
+    lines = pr.stdout.splitlines()
+    for w in warnings:  # each note whole on one line of the pipe, not wrapped at 80 columns
+        assert f"note: {w}" in lines, (w, pr.stdout)

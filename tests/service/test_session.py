@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from aligner.configfiles import load_sensor_profile
 from aligner.fine import Aiding
 from aligner.imu import ImuBatch
-from aligner.configfiles import load_sensor_profile
 from aligner.service.config import load_convergence
 from aligner.service.result import result_document
 from aligner.service.session import Session, SessionOptions

@@ -7,9 +7,9 @@ import pytest
 
 from aligner import earth
 from aligner import units as u
+from aligner.configfiles import load_sensor_profile
 from aligner.errors import ConfigError
 from aligner.imu import ImuBatch, validate
-from aligner.configfiles import load_sensor_profile
 from sim.imu_model import ErrorModel
 from sim.disturbance import RandomVibration, Sway, Vibration
 from sim.motion import Push, YawTurn, euler_to_dcm
