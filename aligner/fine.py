@@ -176,15 +176,19 @@ class Aligner(Stream, Reporting):
             return
         self.noise = m
         prof = self.profile
-        arw, vrw = (x or 0.0 for x in self.measured_white())
+        arw_m, vrw_m = self.measured_white()
+        arw, vrw = arw_m or 0.0, vrw_m or 0.0
         if arw > prof.arw or vrw > prof.vrw:
             self.sensor = replace(self.sensor, arw=max(prof.arw, arw), vrw=max(prof.vrw, vrw))
             self._run_const = None
         if arw > self.NOISY_RATIO * prof.arw or vrw > self.NOISY_RATIO * prof.vrw:
+            # a triad the data do not pin down is said to be so, not given as 0
+            g = (f"gyro ARW {arw / u.ARW_DEG_RTH:.3g} deg/sqrt(h) against {prof.arw / u.ARW_DEG_RTH:.3g}"
+                 if arw_m is not None else "gyro ARW not pinned down by the data")
+            a = (f"accelerometer VRW {vrw / u.VRW_UG_RTHZ:.3g} micro-g/sqrt(Hz) against {prof.vrw / u.VRW_UG_RTHZ:.3g}"
+                 if vrw_m is not None else "accelerometer VRW not pinned down by the data")
             self.warnings.append(
-                f"the measured noise is well above the '{prof.name}' profile's (gyro ARW "
-                f"{arw / u.ARW_DEG_RTH:.3g} deg/sqrt(h) against {prof.arw / u.ARW_DEG_RTH:.3g}, accelerometer VRW "
-                f"{vrw / u.VRW_UG_RTHZ:.3g} micro-g/sqrt(Hz) against {prof.vrw / u.VRW_UG_RTHZ:.3g}): vibration, a "
+                f"the measured noise is well above the '{prof.name}' profile's ({g}, {a}): vibration, a "
                 "running engine or another grade of sensor; sigmas widened to what the data show")
 
     def _swaying(self) -> bool:

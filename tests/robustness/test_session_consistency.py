@@ -48,6 +48,17 @@ def test_a_profile_far_below_the_measured_noise_gives_way_to_the_measurement(res
     assert np.all(b > 0.8 * g), (b, g)
 
 
+def test_a_triad_the_data_do_not_pin_down_is_not_reported_as_noiseless(rest):
+    # gyros that read one value throughout (a coarse quantization, a stuck sensor): their
+    # white noise is not measured, and the warning on the accelerometers' says so
+    sc, r = rest
+    imu = replace(r.imu, gyro=np.tile(r.imu.gyro.mean(axis=0), (len(r.imu), 1)))
+    sens = sc.sensor_model()
+    doc = result_document(_session(sc, replace(r, imu=imu), replace(sens, vrw=sens.vrw / 30)).finish())
+    [w] = [w for w in doc["warnings"] if "measured noise is well above" in w]
+    assert "gyro ARW not pinned down by the data" in w and "accelerometer VRW 10" in w, w
+
+
 def test_a_noise_model_too_small_for_the_data_widens_every_sigma_and_says_so(rest, monkeypatch):
     sc, r = rest
     good = result_document(_session(sc, r).finish())
