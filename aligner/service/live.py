@@ -403,8 +403,11 @@ class LiveAligner(IngestMixin, StreamRequestMixin, PublisherMixin, DaemonWatchMi
                 return (f"no IMU data from {who} on {self.opts.connect} within {t:g} s: {refused} message(s) refused "
                         "for their signature (signed-only mode: unsigned, wrongly signed or replayed); check that the "
                         "vehicle signs with the same key")
-            return (f"no IMU data from {who} on {self.opts.connect} within {t:g} s ({seen}; stream asked for by "
-                    f"{self.requested or 'nothing yet'}): check the link and that the autopilot streams IMU messages")
+            asked = (f"the stream asked for with {self.requested}" if self.requested
+                     else "no stream asked for: --no-send" if not self.opts.send
+                     else "no stream asked for yet: that waits for the vehicle's HEARTBEAT")
+            return (f"no IMU data from {who} on {self.opts.connect} within {t:g} s ({seen}; {asked}): check the link "
+                    "and that the autopilot streams IMU messages")
         why = f": {self._link_error_text(err)}" if err is not None else ""
         return f"the IMU stream stopped: no data for {t:g} s on {self.opts.connect} (link lost){why}"
 

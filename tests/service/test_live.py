@@ -245,6 +245,8 @@ def test_run_without_a_vehicle_is_link_lost_with_a_clear_sentence(tmp_path):
     assert pr.returncode == 6, pr.stderr
     doc = json.loads(out.read_text())
     assert doc["status"] == "link_lost" and "no IMU data" in doc["message"] and "Traceback" not in pr.stderr
+    # why no stream was asked for: the request waits for the vehicle's heartbeat
+    assert "no HEARTBEAT either; no stream asked for yet: that waits for the vehicle's HEARTBEAT" in doc["message"]
     lines = [json.loads(x) for x in pr.stdout.splitlines()]
     assert lines[-1]["event"] == "result" and lines[-1]["result"]["status"] == "link_lost"
 
