@@ -18,9 +18,10 @@ import warnings
 import numpy as np
 
 from .. import __version__
+from ..record import STATUS_EXIT
 
 from .cli_output import UserError, console, out_path, print_result, say, say_unaligned, write_json
-from .exits import EXIT_BAD_INPUT, EXIT_OK, STATUS_EXIT
+from .exits import EXIT_BAD_INPUT, EXIT_OK
 
 EXIT_NO_DATA = STATUS_EXIT["no_data"]
 

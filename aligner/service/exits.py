@@ -9,14 +9,18 @@ the signal's number, as a shell reports a process a signal ended).
 
 from __future__ import annotations
 
-from ..record import EXIT_CODES, EXIT_INTERNAL, STATUS_EXIT  # noqa: F401  (the table; re-exported)
+import signal
+
+from ..record import EXIT_CODES, EXIT_INTERNAL, STATUS_EXIT
 
 EXIT_OK = STATUS_EXIT["aligned"]
 EXIT_BAD_INPUT = STATUS_EXIT["bad_input"]
 EXIT_INTERRUPTED = STATUS_EXIT["interrupted"]
 
 #: what stopped a run -> its exit code ("quit": the dashboard's q)
-SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143, "quit": 130, "operator": 130}  # "operator": the stop command (docs/mavlink.md)
+#: (128 plus the signal's number; "operator": the stop command, docs/mavlink.md)
+SIGNAL_EXIT = {"SIGINT": 128 + signal.SIGINT, "SIGTERM": 128 + signal.SIGTERM, "quit": 128 + signal.SIGINT,
+               "operator": 128 + signal.SIGINT}
 
 
 def exit_for(status: str, stopped_by: str | None = None) -> int:

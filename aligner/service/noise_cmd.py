@@ -27,9 +27,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import BadInputError, NoDataError
+from ..record import STATUS_EXIT
 from .noise_input import _Progress, load_file, rest_mask
 from .noise_report import _profiles, noise_document, print_tables, profile_toml, write_plot
-from .exits import STATUS_EXIT
 
 #: the profile whose rest detector finds the rest first (the aligner's default profile)
 DEFAULT_SENSOR = "industrial-mems"

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from aligner.service.config import load_convergence
-from aligner.service.exits import STATUS_EXIT
+from aligner.record import STATUS_EXIT
 from aligner.service.session import SessionOptions
 from drivers.publish import PHASES
 from sim.vehicle import VehicleOptions

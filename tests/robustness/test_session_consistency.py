@@ -12,7 +12,7 @@ from aligner.errors import HeadingUnavailableWarning
 from aligner.fine import Aiding, Aligner
 from aligner.service.config import load_convergence
 from aligner.record import Status
-from aligner.service.exits import STATUS_EXIT
+from aligner.record import STATUS_EXIT
 from aligner.service.result import result_document
 from aligner.service.consistency import NIS_GROSS, nis_interval
 from aligner.service.session import Session, SessionOptions

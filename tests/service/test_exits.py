@@ -1,4 +1,4 @@
-"""The exit codes: one table (aligner.service.exits), and the README, --help, the errors
+"""The exit codes: one table (aligner.record.EXIT_CODES), and the README, --help, the errors
 and the processes agree with it."""
 
 import json
@@ -14,13 +14,20 @@ from pathlib import Path
 import pytest
 
 from aligner import errors
-from aligner.service.exits import EXIT_CODES, STATUS_EXIT, exit_for
+from aligner.record import EXIT_CODES, STATUS_EXIT
 from aligner.service.cli import main
+from aligner.service.exits import SIGNAL_EXIT, exit_for
 
 from ._peer import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 CMD = [sys.executable, "-m", "aligner"]
+
+
+def test_a_signal_exits_with_a_code_of_the_table_for_interrupted():
+    interrupted = {code for code, status, _ in EXIT_CODES if status == "interrupted"}
+    assert set(SIGNAL_EXIT.values()) == interrupted == {128 + signal.SIGINT, 128 + signal.SIGTERM}
+    assert exit_for("aligned", "SIGTERM") == 128 + signal.SIGTERM and exit_for("aligned", "quit") == 128 + signal.SIGINT
 
 
 def test_the_readme_table_is_the_exit_table():
