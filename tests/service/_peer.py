@@ -23,8 +23,12 @@ def free_port() -> int:
 
 
 class Peer(asyncio.DatagramProtocol):
-    def __init__(self, batch, port, speed=20.0, sysid=1, compid=1, wait_request=True, stop_after_s=None):
+    def __init__(self, batch, port, speed=20.0, sysid=1, compid=1, wait_request=True, stop_after_s=None,
+                 hold_at_s=None, release=None):
         self.batch, self.port, self.speed = batch, port, speed
+        # hold_at_s (vehicle s from the start) and release (an asyncio.Event): the stream
+        # pauses there until the event is set (at most 30 wall s), then goes on from there
+        self.hold_at_s, self.release = hold_at_s, release
         self.mav = mv.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         self.rx = mv.MAVLink(None)
@@ -84,6 +88,14 @@ class Peer(asyncio.DatagramProtocol):
             t_vehicle = t_start + (time.monotonic() - wall0) * self.speed
             if self.stop_after_s is not None and t_vehicle - t_start > self.stop_after_s:
                 break
+            if self.hold_at_s is not None and t_vehicle - t_start >= self.hold_at_s:
+                t_vehicle = t_start + self.hold_at_s
+                self.hold_at_s = None
+                try:
+                    await asyncio.wait_for(self.release.wait(), 30.0)
+                except asyncio.TimeoutError:
+                    pass
+                wall0 = time.monotonic() - (t_vehicle - t_start) / self.speed  # on from where it stopped
             while k < len(rows) and rows[k][0] * 1e-6 <= t_vehicle:
                 tu, a, g, m = rows[k]
                 flags = 0x3F if m[0] != m[0] else 0x1FF

@@ -198,7 +198,7 @@ def test_a_restart_while_a_step_runs_leaves_the_old_alignment_behind():
     r = simulate("mems", 2, duration_s=150.0)
 
     class RestartMidBatch(LiveObserver):
-        live = loop = None
+        live = loop = released = None
         armed = done = False
 
         def batch(self, batch):
@@ -212,6 +212,7 @@ def test_a_restart_while_a_step_runs_leaves_the_old_alignment_behind():
             if self.armed:
                 self.armed, self.done = False, True
                 self.loop.call_soon_threadsafe(self.live.restart)  # before the step's own hand-back
+                self.loop.call_soon_threadsafe(self.released.set)
 
     async def go():
         port = free_port()
@@ -222,7 +223,12 @@ def test_a_restart_while_a_step_runs_leaves_the_old_alignment_behind():
                            _site(r), load_scenario("mems").sensor_model(), load_convergence("industrial-mems"),
                            on_event=events.append, observer=obs)
         obs.live = live
-        peer = Peer(r.imu, port, speed=25.0)
+        # the vehicle's data after 30 s wait for the restart: a loaded host's estimator may
+        # hold everything sent so far in one backlog, which the restart leaves behind, and
+        # the new alignment still needs data of its own
+        released = asyncio.Event()
+        obs.released = released
+        peer = Peer(r.imu, port, speed=25.0, hold_at_s=30.0, release=released)
         run = asyncio.create_task(live.run())
         ptask = asyncio.create_task(peer.run())
         doc = await asyncio.wait_for(run, 60)
@@ -232,7 +238,7 @@ def test_a_restart_while_a_step_runs_leaves_the_old_alignment_behind():
 
     doc, live, obs = asyncio.run(go())
     assert obs.done, "no batch of several steps came in fine alignment"
-    assert doc["status"] == "aligned", doc["message"]
+    assert doc["status"] == "aligned", (doc["message"], doc["warnings"], doc["input"])
     assert "alignment restarted by the operator" in doc["warnings"]
     assert len(live.results) == 1  # the new alignment's, not the abandoned one's
 
