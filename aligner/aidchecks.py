@@ -13,7 +13,7 @@ import numpy as np
 
 from . import units as u
 from .attitude import dcm_to_euler, wrap_pi
-from .checks import K_DEFAULT, _down, _scalar, _vec3
+from .checks import K_DEFAULT, down_of, checked_scalar, checked_vec3
 from .errors import BadInputError
 
 #: Default tolerances of the compass field check. Consumer compasses are calibrated to a
@@ -75,7 +75,7 @@ class CompassFieldCheck:
 
 def field_strength_dip(field_n) -> tuple[float, float]:
     """Strength (T) and dip (rad, positive down) of a NED field vector (3,)."""
-    F = _vec3(field_n, "field_n")
+    F = checked_vec3(field_n, "field_n")
     return float(np.linalg.norm(F)), float(math.atan2(F[2], math.hypot(F[0], F[1])))
 
 
@@ -117,17 +117,17 @@ def compass_field_check(
     tilt_sigma : rad, per-axis sigma of the accelerometers' level (bias prior / g)
     k : sigmas of a fault
     """
-    m = _vec3(mag_b_mean, "mag_b_mean")
-    d, _ = _down(f_b_mean)
+    m = checked_vec3(mag_b_mean, "mag_b_mean")
+    d, _ = down_of(f_b_mean)
     B0, dip0 = field_strength_dip(field_n_wmm)
     if B0 <= 0.0:
         raise BadInputError("field_n_wmm is zero: give the WMM field at the site in tesla")
-    noise = _scalar(mag_noise, "mag_noise", nonneg=True)
-    n = _scalar(n, "n", positive=True)
-    stol = _scalar(strength_tol, "strength_tol", nonneg=True)
-    dtol = _scalar(dip_tol, "dip_tol", nonneg=True)
-    tilt = _scalar(tilt_sigma, "tilt_sigma", nonneg=True)
-    k = _scalar(k, "k", positive=True)
+    noise = checked_scalar(mag_noise, "mag_noise", nonneg=True)
+    n = checked_scalar(n, "n", positive=True)
+    stol = checked_scalar(strength_tol, "strength_tol", nonneg=True)
+    dtol = checked_scalar(dip_tol, "dip_tol", nonneg=True)
+    tilt = checked_scalar(tilt_sigma, "tilt_sigma", nonneg=True)
+    k = checked_scalar(k, "k", positive=True)
     B = float(np.linalg.norm(m))
     if B < 1e-9:
         raise BadInputError(
@@ -200,11 +200,11 @@ def heading_agreement(psi_gyro, sigma_gyro, psi_mag, sigma_mag, k=K_DEFAULT, *, 
     k : sigmas of a fault
     other : the word for the second heading in the message ("compass", "reference")
     """
-    pg = _scalar(psi_gyro, "psi_gyro")
-    sg = _scalar(sigma_gyro, "sigma_gyro", nonneg=True)
-    pm = _scalar(psi_mag, "psi_mag")
-    sm = _scalar(sigma_mag, "sigma_mag", nonneg=True)
-    k = _scalar(k, "k", positive=True)
+    pg = checked_scalar(psi_gyro, "psi_gyro")
+    sg = checked_scalar(sigma_gyro, "sigma_gyro", nonneg=True)
+    pm = checked_scalar(psi_mag, "psi_mag")
+    sm = checked_scalar(sigma_mag, "sigma_mag", nonneg=True)
+    k = checked_scalar(k, "k", positive=True)
     joint = math.hypot(sg, sm)
     if joint <= 0.0:
         raise BadInputError("heading_agreement needs a positive sigma for at least one heading")
@@ -259,13 +259,13 @@ def compass_action(
 
     ``sigma_mag`` (rad) is the compass sigma when there is no ``agreement``.
     """
-    k_use = _scalar(k_use, "k_use", positive=True)
+    k_use = checked_scalar(k_use, "k_use", positive=True)
     if field is not None and not field.ok:
         return CompassAction("drop", math.inf, f"compass dropped: {field.message}")
     if agreement is None:
         if sigma_mag is None:
             raise BadInputError("compass_action without a heading agreement needs the compass's sigma_mag")
-        s0 = _scalar(sigma_mag, "sigma_mag", nonneg=True)
+        s0 = checked_scalar(sigma_mag, "sigma_mag", nonneg=True)
         return CompassAction("use", s0, "compass used: no gyrocompass heading to check it against")
     a = agreement
     if abs(a.z) <= k_use:
@@ -361,17 +361,17 @@ def reference_check(
         raise BadInputError(f"C_ref_b_n must be a finite 3x3 rotation, got shape {C.shape}")
     if np.max(np.abs(C @ C.T - np.eye(3))) > 1e-6 or np.linalg.det(C) < 0:
         raise BadInputError("C_ref_b_n is not a rotation matrix (C C^T != I or det < 0)")
-    d_acc, _ = _down(f_b_mean)
+    d_acc, _ = down_of(f_b_mean)
     sr = np.broadcast_to(np.asarray(sigma_ref, dtype=float), (3,))
     if not np.all(np.isfinite(sr)) or np.any(sr < 0):
         raise BadInputError(f"sigma_ref must be non-negative and finite, got {np.asarray(sigma_ref).tolist()}")
-    sba = _scalar(accel_bias_sigma, "accel_bias_sigma", nonneg=True)
-    g = _scalar(g, "g", positive=True)
-    vrw = _scalar(vrw, "vrw", nonneg=True)
+    sba = checked_scalar(accel_bias_sigma, "accel_bias_sigma", nonneg=True)
+    g = checked_scalar(g, "g", positive=True)
+    vrw = checked_scalar(vrw, "vrw", nonneg=True)
     T = float(T)
     if not T > 0:
         raise BadInputError(f"T must be positive, got {T}")
-    k = _scalar(k, "k", positive=True)
+    k = checked_scalar(k, "k", positive=True)
 
     roll, pitch, yaw = (float(x) for x in dcm_to_euler(C))
     d_ref = C[2, :].copy()  # C^T e_3: the reference's down in body

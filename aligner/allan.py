@@ -140,7 +140,7 @@ class AllanStream:
     estimator) while ``m <= resolution``; beyond, those that start at a multiple of the
     stride ``s = m / resolution``. That is the fully overlapping estimator of the phase
     decimated by ``s`` at ``k = resolution`` of its steps (its edf is Greenhall's for
-    ``k`` and the decimated series' length: :func:`_curve_from_sums`). Each stride keeps the last
+    ``k`` and the decimated series' length: :func:`curve_from_sums`). Each stride keeps the last
     ``2 resolution`` decimated phase points (a stride is started from the one below while
     that one still holds the run from its start), so a run of ``L`` samples holds
     at most ``2 resolution (1 + log2(L / resolution))`` points a series.
@@ -286,10 +286,10 @@ def _sums(x: np.ndarray, rate_hz: float, runs: _Runs) -> tuple[np.ndarray, np.nd
 def _curve(x: np.ndarray, rate_hz: float, runs: _Runs, alpha=0, confidence: float = CONFIDENCE,
            sums=None) -> AllanCurve:
     sums = _sums(x, rate_hz, runs) if sums is None else sums
-    return _curve_from_sums(sums, runs.lengths, rate_hz, alpha, confidence)
+    return curve_from_sums(sums, runs.lengths, rate_hz, alpha, confidence)
 
 
-def _curve_from_sums(sums, run_lengths, rate_hz: float, alpha=0, confidence: float = CONFIDENCE) -> AllanCurve:
+def curve_from_sums(sums, run_lengths, rate_hz: float, alpha=0, confidence: float = CONFIDENCE) -> AllanCurve:
     """The curve of pooled sums ``(ms, total_s, total_n[, strides])`` of runs of
     ``run_lengths`` samples: a stride ``s`` (:class:`AllanStream`) is the fully
     overlapping estimator of the phase decimated by ``s`` at ``m / s`` of its steps, so
@@ -334,7 +334,7 @@ def allan(x, rate_hz: float, alpha=0, confidence: float = CONFIDENCE):
     lo, hi : (K,) the interval of ``adev`` (chi-square with Greenhall's degrees of freedom)
     """
     x = _series(x, "x")
-    rate_hz = _rate(rate_hz)
+    rate_hz = checked_rate(rate_hz)
     c = _curve(x, rate_hz, _Runs([0], [len(x)]), alpha, confidence)
     return c.taus, c.adev, c.lo, c.hi
 
@@ -349,7 +349,7 @@ def allan_curve(x, rate_hz: float, runs=None, alpha=0, confidence: float = CONFI
     runs : ``(starts, stops)`` index arrays of contiguous runs (default: all of ``x``)
     """
     x = _series(x, "x")
-    rate_hz = _rate(rate_hz)
+    rate_hz = checked_rate(rate_hz)
     r = _Runs([0], [len(x)]) if runs is None else _Runs(*runs)
     return _curve(x, rate_hz, r, alpha, confidence)
 
@@ -365,7 +365,7 @@ def _series(x, name: str) -> np.ndarray:
     return a
 
 
-def _rate(rate_hz) -> float:
+def checked_rate(rate_hz) -> float:
     r = float(rate_hz)
     if not (np.isfinite(r) and r > 0):
         raise BadInputError(f"rate_hz must be a positive number, got {rate_hz!r}")
@@ -521,7 +521,7 @@ def fit_allan(taus, adev, lo, hi, sine_hz=(), rate_hz: float | None = None, conf
     return AllanFit(taus, avar, c, c_lo, c_hi, tuple(float(f) for f in sine_hz), rate_hz, chi2_dof)
 
 
-def _dominant_alpha(fit: AllanFit) -> np.ndarray:
+def dominant_alpha(fit: AllanFit) -> np.ndarray:
     """The noise type (phase PSD exponent) of the power-law term that dominates each tau."""
     parts = fit.design(fit.taus)[:, :4] * fit.coef[None, :4]
     idx = np.argmax(parts, axis=1)

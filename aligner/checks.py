@@ -50,7 +50,7 @@ FREE_AIR_GRADIENT = -3.086e-6
 
 
 
-def _vec3(x, name: str) -> np.ndarray:
+def checked_vec3(x, name: str) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if a.shape != (3,):
         raise BadInputError(f"{name} must be a 3-vector, got shape {a.shape}")
@@ -59,7 +59,7 @@ def _vec3(x, name: str) -> np.ndarray:
     return a
 
 
-def _scalar(x, name: str, *, positive: bool = False, nonneg: bool = False) -> float:
+def checked_scalar(x, name: str, *, positive: bool = False, nonneg: bool = False) -> float:
     try:
         v = float(x)
     except (TypeError, ValueError):
@@ -73,8 +73,8 @@ def _scalar(x, name: str, *, positive: bool = False, nonneg: bool = False) -> fl
     return v
 
 
-def _down(f_b_mean) -> tuple[np.ndarray, float]:
-    f = _vec3(f_b_mean, "f_b_mean")
+def down_of(f_b_mean) -> tuple[np.ndarray, float]:
+    f = checked_vec3(f_b_mean, "f_b_mean")
     nf = float(np.linalg.norm(f))
     if nf < 1.0:
         raise BadInputError(
@@ -187,18 +187,18 @@ def site_from_rates(
     -------
     SiteCheck
     """
-    w = _vec3(w_b_mean, "w_b_mean")
-    d, nf = _down(f_b_mean)
-    T = _scalar(T, "T", positive=True)
-    arw = _scalar(arw, "arw", nonneg=True)
-    sbg = _scalar(gyro_bias_sigma, "gyro_bias_sigma", nonneg=True)
-    lat_s = _scalar(lat_stated, "lat_stated")
+    w = checked_vec3(w_b_mean, "w_b_mean")
+    d, nf = down_of(f_b_mean)
+    T = checked_scalar(T, "T", positive=True)
+    arw = checked_scalar(arw, "arw", nonneg=True)
+    sbg = checked_scalar(gyro_bias_sigma, "gyro_bias_sigma", nonneg=True)
+    lat_s = checked_scalar(lat_stated, "lat_stated")
     if abs(lat_s) > math.pi / 2 + 1e-12:
         raise BadInputError(f"lat_stated must be within [-pi/2, pi/2] rad, got {lat_s}")
-    lat_ss = _scalar(lat_stated_sigma, "lat_stated_sigma", nonneg=True)
-    sba = _scalar(accel_bias_sigma, "accel_bias_sigma", nonneg=True)
-    vrw = _scalar(vrw, "vrw", nonneg=True)
-    k = _scalar(k, "k", positive=True)
+    lat_ss = checked_scalar(lat_stated_sigma, "lat_stated_sigma", nonneg=True)
+    sba = checked_scalar(accel_bias_sigma, "accel_bias_sigma", nonneg=True)
+    vrw = checked_scalar(vrw, "vrw", nonneg=True)
+    k = checked_scalar(k, "k", positive=True)
 
     W = earth.OMEGA_E
     w_D = float(w @ d)
@@ -293,13 +293,13 @@ def gravity_check(f_b_mean, g_model, accel_bias_sigma, vrw, T, gravity_sigma=GRA
     gravity_sigma : m/s^2, uncertainty of ``g_model`` as the local value
     k : sigmas of a fault
     """
-    _, g_meas = _down(f_b_mean)
-    g0 = _scalar(g_model, "g_model", positive=True)
-    sba = _scalar(accel_bias_sigma, "accel_bias_sigma", nonneg=True)
-    vrw = _scalar(vrw, "vrw", nonneg=True)
-    T = _scalar(T, "T", positive=True)
-    sgm = _scalar(gravity_sigma, "gravity_sigma", nonneg=True)
-    k = _scalar(k, "k", positive=True)
+    _, g_meas = down_of(f_b_mean)
+    g0 = checked_scalar(g_model, "g_model", positive=True)
+    sba = checked_scalar(accel_bias_sigma, "accel_bias_sigma", nonneg=True)
+    vrw = checked_scalar(vrw, "vrw", nonneg=True)
+    T = checked_scalar(T, "T", positive=True)
+    sgm = checked_scalar(gravity_sigma, "gravity_sigma", nonneg=True)
+    k = checked_scalar(k, "k", positive=True)
     sigma = math.sqrt(sba**2 + vrw**2 / T + sgm**2)
     if sigma <= 0.0:
         raise BadInputError("gravity_check needs a positive sigma: give accel_bias_sigma, vrw or gravity_sigma")

@@ -65,7 +65,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import units as u
-from .allan import (CONFIDENCE, OVERLAP_INFLATION, AllanCurve, AllanFit, _curve_from_sums, _dominant_alpha, _rate,
+from .allan import (CONFIDENCE, OVERLAP_INFLATION, AllanCurve, AllanFit, curve_from_sums, dominant_alpha, checked_rate,
                     _Runs, _series, _sums, _z, fit_allan)
 from .errors import BadInputError, NoDataError
 from .spectrum import find_sines
@@ -82,18 +82,18 @@ def measure_axis(x, rate_hz: float, runs=None, confidence: float = CONFIDENCE) -
     runs : ``(starts, stops)`` of the rest runs (default: all of ``x``)
     """
     x = _series(x, "x")
-    rate_hz = _rate(rate_hz)
+    rate_hz = checked_rate(rate_hz)
     r = _Runs([0], [len(x)]) if runs is None else _Runs(*runs)
     sines, df = find_sines(x, rate_hz, r)
-    return _fit_axis(_sums(x, rate_hz, r), r.lengths, rate_hz, sines, df, confidence)
+    return fit_axis(_sums(x, rate_hz, r), r.lengths, rate_hz, sines, df, confidence)
 
 
-def _fit_axis(sums, run_lengths, rate_hz: float, sines: tuple, df: float,
+def fit_axis(sums, run_lengths, rate_hz: float, sines: tuple, df: float,
               confidence: float = CONFIDENCE) -> tuple[AllanFit, AllanCurve]:
     """:func:`measure_axis` from the pooled Allan sums (``_sums`` or
     :meth:`AllanStream.sums`) and the sinusoids of the spectrum."""
     span = float(np.max(run_lengths)) / rate_hz
-    curve = _curve_from_sums(sums, run_lengths, rate_hz, 0, confidence)
+    curve = curve_from_sums(sums, run_lengths, rate_hz, 0, confidence)
 
     def fit_with(freqs):
         return fit_allan(curve.taus, curve.adev, curve.lo, curve.hi, freqs, rate_hz, confidence, span_s=span)
@@ -102,7 +102,7 @@ def _fit_axis(sums, run_lengths, rate_hz: float, sines: tuple, df: float,
     for _ in range(2):
         sines = _refine_sines(fit_with, sines, df)
         fit = fit_with(sines)
-        curve = _curve_from_sums(sums, run_lengths, rate_hz, _dominant_alpha(fit), confidence)
+        curve = curve_from_sums(sums, run_lengths, rate_hz, dominant_alpha(fit), confidence)
         fit = fit_with(sines)
     return fit, curve
 
@@ -168,7 +168,7 @@ def white_noise(x, rate_hz: float, confidence: float = CONFIDENCE, min_segments:
     parts = [np.asarray(p, dtype=float) for p in (x if isinstance(x, (tuple, list)) else (x,))]
     if any(p.ndim != 2 or len(p) != len(parts[0]) for p in parts) or len(parts[0]) < 4 * min_segments:
         raise NoDataError("too few samples to measure the white noise")
-    rate = _rate(rate_hz)
+    rate = checked_rate(rate_hz)
     n = len(parts[0])
     k = sum(p.shape[1] for p in parts)
     tau0 = 1.0 / rate
@@ -327,7 +327,7 @@ class NoiseMeasurement:
         return np.column_stack([self.accel.white_lo, self.accel.white_hi])
 
 
-def _triad(fits, curves, rate_hz: float, sample_rms: np.ndarray, mean: np.ndarray, blk: dict) -> TriadNoise:
+def triad_noise(fits, curves, rate_hz: float, sample_rms: np.ndarray, mean: np.ndarray, blk: dict) -> TriadNoise:
     col = lambda attr, k: np.array([getattr(f, attr)[k] for f in fits])  # noqa: E731
     white = col("white", 0)
     dist = np.sqrt(np.maximum(sample_rms**2 - white**2 * rate_hz, 0.0))

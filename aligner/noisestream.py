@@ -17,10 +17,10 @@ import math
 
 import numpy as np
 
-from .allan import ALLAN_RESOLUTION, CONFIDENCE, MIN_RUN_SAMPLES, AllanStream, _rate
+from .allan import ALLAN_RESOLUTION, CONFIDENCE, MIN_RUN_SAMPLES, AllanStream, checked_rate
 from .errors import BadInputError, NoDataError
-from .noise import NoiseMeasurement, _fit_axis, _triad
-from .spectrum import _lines, _nper, _nper_max, _periodograms, _psd
+from .noise import NoiseMeasurement, fit_axis, triad_noise
+from .spectrum import spectral_lines, welch_segment, welch_segment_max, periodogram_sum, density_of_sum
 
 #: s, the shortest block whose means give the standard error of the sample mean
 BLOCK_S = 1.0
@@ -132,11 +132,11 @@ class NoiseStream:
     """
 
     def __init__(self, rate_hz: float, confidence: float = CONFIDENCE, resolution: int = ALLAN_RESOLUTION):
-        self.rate_hz = _rate(rate_hz)
+        self.rate_hz = checked_rate(rate_hz)
         self.confidence = float(confidence)
         self._step = 1.0 / self.rate_hz
         self._b = max(1, int(math.ceil(BLOCK_S * self.rate_hz)))
-        self._nper = _nper_max(self.rate_hz)
+        self._nper = welch_segment_max(self.rate_hz)
         self._allan = AllanStream(6, resolution)
         self._t_last = None
         self._in = False  # the last sample fed is at rest (in a run, or in one too short yet)
@@ -252,7 +252,7 @@ class NoiseStream:
         for c in range(6):
             col = np.ascontiguousarray(buf[:nper + (nseg - 1) * step, c])
             segs = np.lib.stride_tricks.sliding_window_view(col, nper)[::step][:nseg]
-            r.wacc[:, c] += _periodograms(segs, nper)
+            r.wacc[:, c] += periodogram_sum(segs, nper)
         r.nseg += nseg
         rest = buf[nseg * step:].copy()
         r.wbuf, r.wlen = [rest], len(rest)
@@ -282,15 +282,15 @@ class NoiseStream:
         if r.wacc is not None:
             nper, nseg, acc = self._nper, r.nseg, r.wacc
         else:  # shorter than a full segment: the run is all in the buffer
-            nper = _nper(r.length, self.rate_hz)
+            nper = welch_segment(r.length, self.rate_hz)
             if nper < 64:
                 return None
             buf = np.concatenate(r.wbuf)
             step = nper // 2
             nseg = (len(buf) - nper) // step + 1
-            acc = np.column_stack([_periodograms(np.lib.stride_tricks.sliding_window_view(
+            acc = np.column_stack([periodogram_sum(np.lib.stride_tricks.sliding_window_view(
                 np.ascontiguousarray(buf[:, c]), nper)[::step][:nseg], nper) for c in range(6)])
-        psd = np.column_stack([_psd(acc[:, c], self.rate_hz, nper, nseg) for c in range(6)])
+        psd = np.column_stack([density_of_sum(acc[:, c], self.rate_hz, nper, nseg) for c in range(6)])
         return np.fft.rfftfreq(nper, 1.0 / self.rate_hz), psd, nseg
 
     # ------------------------------------------------------------------ the measurement
@@ -311,8 +311,8 @@ class NoiseStream:
         spec = self._best[1]
         fits, curves = [], []
         for c in range(6):
-            sines, df = _lines(spec[0], spec[1][:, c], spec[2], rate) if spec is not None else ((), 0.0)
-            f, cv = _fit_axis((ms, total_s[:, c], total_n, strides), lengths, rate, sines, df, self.confidence)
+            sines, df = spectral_lines(spec[0], spec[1][:, c], spec[2], rate) if spec is not None else ((), 0.0)
+            f, cv = fit_axis((ms, total_s[:, c], total_n, strides), lengths, rate, sines, df, self.confidence)
             fits.append(f)
             curves.append(cv)
         sample_rms = np.sqrt(self._ss / max(self._ndof, 1))
@@ -320,8 +320,8 @@ class NoiseStream:
         blk = _block_result(self._all_blocks, self._stt, self._sty, self._syy, self._nblk, self._nblk_runs,
                             self._b / rate)
         part = lambda d, sl: {k: (v[sl] if isinstance(v, np.ndarray) else v) for k, v in d.items()}  # noqa: E731
-        g_t = _triad(fits[:3], curves[:3], rate, sample_rms[:3], mean[:3], part(blk, slice(0, 3)))
-        a_t = _triad(fits[3:], curves[3:], rate, sample_rms[3:], mean[3:], part(blk, slice(3, 6)))
+        g_t = triad_noise(fits[:3], curves[:3], rate, sample_rms[:3], mean[:3], part(blk, slice(0, 3)))
+        a_t = triad_noise(fits[3:], curves[3:], rate, sample_rms[3:], mean[3:], part(blk, slice(3, 6)))
         return NoiseMeasurement(
             gyro=g_t, accel=a_t, rate_hz=rate, n_samples=self.n_samples, seconds=self.n_samples / rate,
             n_runs=self.n_runs, confidence=self.confidence, block_s=self._b / rate,

@@ -4,8 +4,8 @@ Welch's averaged periodogram (Hann segments of at most 32 s at half overlap, eac
 mean and trend), its floor a running median, and the lines above that floor at a false-alarm
 probability over the whole spectrum (:func:`find_sines`). :mod:`aligner.noise` fits the
 Allan curve with these frequencies; :class:`aligner.noisestream.NoiseStream` sums the
-periodograms of a run a segment at a time (:func:`_periodograms`, :func:`_psd`) and finds
-the lines of the longest run (:func:`_lines`). Inputs and outputs are SI.
+periodograms of a run a segment at a time (:func:`periodogram_sum`, :func:`density_of_sum`) and finds
+the lines of the longest run (:func:`spectral_lines`). Inputs and outputs are SI.
 """
 
 from __future__ import annotations
@@ -35,23 +35,23 @@ def find_sines(x: np.ndarray, rate_hz: float, runs: _Runs | None = None, max_lin
         runs = _Runs([0], [len(x)])
     j = int(np.argmax(runs.lengths))
     seg = x[runs.starts[j]:runs.stops[j]]
-    nper = _nper(len(seg), rate_hz)
+    nper = welch_segment(len(seg), rate_hz)
     if nper < 64:
         return (), 0.0
     f, p, nseg = _welch(seg, rate_hz, nper)
-    return _lines(f, p, nseg, rate_hz, max_lines)
+    return spectral_lines(f, p, nseg, rate_hz, max_lines)
 
 
-def _nper(n: int, rate_hz: float) -> int:
+def welch_segment(n: int, rate_hz: float) -> int:
     """Samples a Welch segment of a run of ``n`` samples: a power of two, at most 32 s."""
-    return int(min(2 ** math.floor(math.log2(max(n, 1))), _nper_max(rate_hz)))
+    return int(min(2 ** math.floor(math.log2(max(n, 1))), welch_segment_max(rate_hz)))
 
 
-def _nper_max(rate_hz: float) -> int:
+def welch_segment_max(rate_hz: float) -> int:
     return int(2 ** math.ceil(math.log2(32.0 * rate_hz)))
 
 
-def _lines(f: np.ndarray, p: np.ndarray, nseg: int, rate_hz: float, max_lines: int = MAX_SINUSOIDS) -> tuple:
+def spectral_lines(f: np.ndarray, p: np.ndarray, nseg: int, rate_hz: float, max_lines: int = MAX_SINUSOIDS) -> tuple:
     """:func:`find_sines` on a Welch periodogram ``(f, p)`` of ``nseg`` segments."""
     from scipy.special import chdtri
 
@@ -89,11 +89,11 @@ def _welch(x: np.ndarray, rate_hz: float, nper: int, chunk: int = 32) -> tuple[n
     step = nper // 2
     nseg = (len(x) - nper) // step + 1
     segs = np.lib.stride_tricks.sliding_window_view(x, nper)[::step][:nseg]
-    acc = _periodograms(segs, nper, chunk)
-    return np.fft.rfftfreq(nper, 1.0 / rate_hz), _psd(acc, rate_hz, nper, nseg), nseg
+    acc = periodogram_sum(segs, nper, chunk)
+    return np.fft.rfftfreq(nper, 1.0 / rate_hz), density_of_sum(acc, rate_hz, nper, nseg), nseg
 
 
-def _periodograms(segs: np.ndarray, nper: int, chunk: int = 32) -> np.ndarray:
+def periodogram_sum(segs: np.ndarray, nper: int, chunk: int = 32) -> np.ndarray:
     """(nper // 2 + 1,) the sum of the squared magnitudes of the Hann-windowed transforms of
     ``segs`` (S, nper), each less its mean and trend, ``chunk`` segments at a time."""
     win, tt, tt2 = _segment_basis(nper)
@@ -114,8 +114,8 @@ def _segment_basis(nper: int) -> tuple[np.ndarray, np.ndarray, float]:
     return win, tt, float(tt @ tt)
 
 
-def _psd(acc: np.ndarray, rate_hz: float, nper: int, nseg: int) -> np.ndarray:
-    """The one-sided density (unit^2/Hz) of :func:`_periodograms`' sum over ``nseg`` segments."""
+def density_of_sum(acc: np.ndarray, rate_hz: float, nper: int, nseg: int) -> np.ndarray:
+    """The one-sided density (unit^2/Hz) of :func:`periodogram_sum`' sum over ``nseg`` segments."""
     win = _segment_basis(nper)[0]
     psd = acc * (1.0 / (rate_hz * (win**2).sum())) / nseg
     psd[1:-1] *= 2.0

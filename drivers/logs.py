@@ -51,7 +51,7 @@ class LogData:
         return k, b
 
 
-def _check_file(path) -> Path:
+def check_file(path) -> Path:
     p = Path(path)
     if not p.exists():
         raise BadInputError(f"{p}: no such file")
@@ -64,7 +64,7 @@ def _check_file(path) -> Path:
     return p
 
 
-def _monotonic(t, arrays, source, warnings):
+def longest_increasing_run(t, arrays, source, warnings):
     """Keep the longest run of strictly increasing timestamps (a reboot restarts the
     clock; repeated stamps are dropped), saying what was dropped."""
     if len(t) < 2:
@@ -99,7 +99,7 @@ def read_tlog(path, progress=None, mag: bool = True) -> LogData:
     after the damage. Both give the same samples. ``progress(fraction)``: called as the
     vectorized reader goes (not by pymavlink's). ``mag`` False: the batches' ``mag`` is
     None (what needs only the IMU holds a quarter less)."""
-    p = _check_file(path)
+    p = check_file(path)
     out = LogData(source=str(p))
     with open(p, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
         got = _tlog_fast(mm, out, progress, mag)
@@ -109,7 +109,7 @@ def read_tlog(path, progress=None, mag: bool = True) -> LogData:
     for key in list(streams):
         t, w, a, m, log_t = streams.pop(key)  # each stream's arrays let go as its batch is made
         m = m if mag else None
-        t, (w, a, log_t, *m) = _monotonic(t, [w, a, log_t] + ([] if m is None else [m]), f"{p.name} {key}",
+        t, (w, a, log_t, *m) = longest_increasing_run(t, [w, a, log_t] + ([] if m is None else [m]), f"{p.name} {key}",
                                           out.warnings)
         m = m[0] if m else None
         if arm_log_t and not out.armed_at and len(t) > 1:
@@ -140,7 +140,7 @@ def _tlog_fast(buf, out: LogData, progress=None, mag: bool = True):
     bytes. ``progress(fraction)`` is called as it goes. ``mag`` False: the magnetometer
     is not kept (None in its place)."""
     from .decode import decode_records
-    from .tlogscan import HEARTBEAT_ID, IMU_IDS, NotClean, _release, scan_chunks
+    from .tlogscan import HEARTBEAT_ID, IMU_IDS, NotClean, release_pages, scan_chunks
 
     n_bytes = len(buf)
     tick = (lambda f: None) if progress is None else progress
@@ -188,7 +188,7 @@ def _tlog_fast(buf, out: LogData, progress=None, mag: bool = True):
                     u, i0 = np.unique(used, return_index=True)
                     for cc, j in zip(u.tolist(), i0.tolist()):
                         first.setdefault((mid, cc), int(at[use][j]))
-        freed = _release(buf, end, freed)
+        freed = release_pages(buf, end, freed)
         tick(0.5 + 0.5 * end / n_bytes)
     streams: dict = {}
     for mid, c in cols.items():
@@ -265,7 +265,7 @@ def read_ulog(path) -> LogData:
     PX4's own attitude from ``vehicle_attitude``, armed state from ``actuator_armed``."""
     from pyulog import ULog
 
-    p = _check_file(path)
+    p = check_file(path)
     try:
         ul = ULog(str(p), message_name_filter_list=["sensor_combined", "vehicle_magnetometer", "vehicle_attitude", "actuator_armed"])
     except Exception as exc:
@@ -289,7 +289,7 @@ def read_ulog(path) -> LogData:
     except (KeyError, IndexError, ValueError):
         if "magnetometer_ga[0]" in sc:
             mag = np.column_stack([sc[f"magnetometer_ga[{i}]"] for i in range(3)]) * 1e-4
-    t, (w, a, mag) = _monotonic(t, [w, a, mag], f"{p.name} sensor_combined", out.warnings)
+    t, (w, a, mag) = longest_increasing_run(t, [w, a, mag], f"{p.name} sensor_combined", out.warnings)
     key = StreamKey(1, 1, "sensor_combined", 0)
     out.streams[key] = ImuBatch(t, w, a, mag, 0.0, 0.0, {"stream": "sensor_combined"})
     try:
@@ -443,7 +443,7 @@ def read_dataflash(path) -> LogData:
     11 DISARMED) and ``ARM`` (``ArmState``). A message cut off by the end of the file is
     left out; ``corrupt`` counts the runs of bytes that are no message.
     """
-    p = _check_file(path)
+    p = check_file(path)
     with p.open("rb") as fh:
         head = fh.read(65536)
     if _DF_FMT_HEAD not in head:
@@ -544,13 +544,13 @@ def _df_decode(df, buf, p, warnings):
     if mags:
         i_mag = min(mags)
         tm, field = mags[i_mag]
-        tm, (field,) = _monotonic(tm, [field], f"{p.name} MAG[{i_mag}]", warnings)
+        tm, (field,) = longest_increasing_run(tm, [field], f"{p.name} MAG[{i_mag}]", warnings)
         mag_src = (tm, field)
     streams = {}
     for i in sorted(rows):
         t, w, a = rows[i]
         key = StreamKey(1, 1, "IMU", i)
-        t, (w, a) = _monotonic(t, [w, a], f"{p.name} {key}", warnings)
+        t, (w, a) = longest_increasing_run(t, [w, a], f"{p.name} {key}", warnings)
         mag = None
         if mag_src is not None and len(t):
             tm, field = mag_src
@@ -599,7 +599,7 @@ def read_log(path, progress=None, mag: bool = True) -> LogData:
     """Any supported log, by its content (ULog magic, DataFlash FMT, MATLAB 5 header,
     x-io CSV header) or extension. ``progress`` and ``mag``: :func:`read_tlog`'s, for a
     telemetry log (the other readers ignore them)."""
-    p = _check_file(path)
+    p = check_file(path)
     with p.open("rb") as fh:
         head = fh.read(4096)
     if head[:7] == b"ULog\x01\x12\x35":

@@ -263,7 +263,7 @@ class Chunks:
         return _unpack(a, mid, st[mid].astype(np.int64), pos)
 
 
-def _release(buf, upto: int, freed: int) -> int:
+def release_pages(buf, upto: int, freed: int) -> int:
     """An ``mmap``'s pages below ``upto`` given back (a mapped file's pages count in the
     process's memory); the new bound."""
     import mmap
@@ -303,7 +303,7 @@ def scan_chunks(buf, chunk_bytes: int = CHUNK_BYTES, done=None) -> Chunks:
                 out.counts[mid] = out.counts.get(mid, 0) + len(st[mid])
         out.chunks.append((pos, end, st))
         pos = n if how == _END else pos + nxt
-        freed = _release(buf, pos, freed)
+        freed = release_pages(buf, pos, freed)
         if done is not None:
             done(pos)
     return out

@@ -57,9 +57,9 @@ def read_xio_csv(path):
         a header and no sample.
     """
     from .decode import StreamKey
-    from .logs import LogData, _check_file, _monotonic
+    from .logs import LogData, check_file, longest_increasing_run
 
-    p = _check_file(path)
+    p = check_file(path)
     raw = p.read_bytes()
     if not looks_like_xio(raw[:4096]):
         raise BadInputError(f"{p}: not an x-io sensor CSV (its first line should name Time, Gyroscope and Accelerometer)")
@@ -90,7 +90,7 @@ def read_xio_csv(path):
     f = (a[:, 4:7] * u.G0) @ T.T
     mag = (a[:, 7:10] * u.UT_T) @ T.T if cols == 10 else None
     arrays = [w, f] + ([mag] if mag is not None else [])
-    t, arrays = _monotonic(t, arrays, f"{p.name}", out.warnings)
+    t, arrays = longest_increasing_run(t, arrays, f"{p.name}", out.warnings)
     key = StreamKey(1, 1, "XIO_CSV", 0)
     out.streams[key] = ImuBatch(t, arrays[0], arrays[1], arrays[2] if mag is not None else None, 0.0, 0.0,
                                 {"stream": str(key), "source": "x-io CSV",

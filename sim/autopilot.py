@@ -20,7 +20,7 @@ from aligner.errors import ConfigError  # noqa: E402
 from drivers.imu_messages import BY_NAME  # noqa: E402
 from drivers.links import mavlink2 as mv  # noqa: E402
 
-from .tlog import HIGHRES_ACC_GYRO, HIGHRES_MAG, MESSAGES, TESLA_PER_GAUSS, _int16  # noqa: E402
+from .tlog import HIGHRES_ACC_GYRO, HIGHRES_MAG, MESSAGES, TESLA_PER_GAUSS, int16_clipped  # noqa: E402
 
 FLAVORS = ("px4", "ardupilot")
 #: IMU messages each flavour streams (the first is its default ``message``)
@@ -150,7 +150,7 @@ def imu_message(name: str, t_boot: float, gyro, accel, mag=None, imu_id: int = 0
         a, g, m = [float(x) for x in accel], [float(x) for x in gyro], (m3 / TESLA_PER_GAUSS).tolist()
         flags = HIGHRES_ACC_GYRO | (HIGHRES_MAG if has_mag else 0)
         return mv.MAVLink_highres_imu_message(int(round(t_boot * 1e6)), *a, *g, *m, 0.0, 0.0, 0.0, 0.0, flags, imu_id)
-    r = _int16(np.concatenate([np.asarray(accel, float) / u.MG, np.asarray(gyro, float) / u.MRAD_S,
+    r = int16_clipped(np.concatenate([np.asarray(accel, float) / u.MG, np.asarray(gyro, float) / u.MRAD_S,
                                m3 / u.MGAUSS_T])).tolist()
     if name == "RAW_IMU":
         return mv.MAVLink_raw_imu_message(int(round(t_boot * 1e6)), *r, imu_id, 0)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .motion import _TWO_PI, Profile, _t
+from .motion import TWO_PI, Profile, as_times
 
 _DEFAULT_PHASES_DEG = (0.0, 120.0, 240.0)
 
@@ -63,9 +63,9 @@ class Sway(Profile):
         object.__setattr__(self, "phase_deg", _phases(self.phase_deg))
 
     def angles(self, t):
-        t = _t(t)
+        t = as_times(t)
         A = np.deg2rad(np.broadcast_to(np.asarray(self.amplitude_deg, dtype=float), (3,)))
-        w = _TWO_PI * self.freq_hz
+        w = TWO_PI * self.freq_hz
         ph = np.deg2rad(np.asarray(self.phase_deg))
         arg = w * t[:, None] + ph[None, :]
         return A * np.sin(arg), A * w * np.cos(arg)
@@ -104,9 +104,9 @@ class Vibration(Profile):
         object.__setattr__(self, "phase_deg", _phases(self.phase_deg))
 
     def linear(self, t):
-        t = _t(t)
+        t = as_times(t)
         A = float(self.amplitude_m_s2)
-        w = _TWO_PI * self.freq_hz
+        w = TWO_PI * self.freq_hz
         ph = np.deg2rad(np.asarray(self.phase_deg))
         arg = w * t[:, None] + ph[None, :]
         s, c = np.sin(arg), np.cos(arg)
@@ -178,8 +178,8 @@ class RandomVibration(Profile):
         pitch, yaw, north, east, down."""
         rng = np.random.default_rng(0 if self.seed is None else self.seed)
         f = rng.uniform(self.band_hz[0], self.band_hz[1], (6, self.tones))
-        ph = rng.uniform(0.0, _TWO_PI, (6, self.tones))
-        return _TWO_PI * f, ph
+        ph = rng.uniform(0.0, TWO_PI, (6, self.tones))
+        return TWO_PI * f, ph
 
     def _sum(self, t, rows, amp, powers):
         """``sum_k amp w_k^p sin|cos(w_k t + ph_k)`` for each power p, chunked over t."""
@@ -195,7 +195,7 @@ class RandomVibration(Profile):
         return out
 
     def angles(self, t):
-        t = _t(t)
+        t = as_times(t)
         if not self.is_rotating:
             z = np.zeros((t.size, 3))
             return z, z.copy()
@@ -207,7 +207,7 @@ class RandomVibration(Profile):
         return ang, rate
 
     def linear(self, t):
-        t = _t(t)
+        t = as_times(t)
         z = np.zeros((t.size, 3))
         if not self.is_translating:
             return z, z.copy(), z.copy()

@@ -28,10 +28,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
-_TWO_PI = 2.0 * np.pi
+TWO_PI = 2.0 * np.pi
 
 
-def _t(t) -> np.ndarray:
+def as_times(t) -> np.ndarray:
     return np.atleast_1d(np.asarray(t, dtype=float))
 
 
@@ -114,7 +114,7 @@ class Profile:
         angles : (N, 3) rad, offsets of ``[roll, pitch, yaw]``
         rates : (N, 3) rad/s, their exact time derivatives
         """
-        t = _t(t)
+        t = as_times(t)
         z = np.zeros((t.size, 3))
         return z, z.copy()
 
@@ -131,7 +131,7 @@ class Profile:
         v_n : (N, 3) m/s
         p_n : (N, 3) m, displacement from the site (north, east, down)
         """
-        t = _t(t)
+        t = as_times(t)
         z = np.zeros((t.size, 3))
         return z, z.copy(), z.copy()
 
@@ -230,7 +230,7 @@ class YawTurn(_Transient):
         return self.start_s + self.duration_s
 
     def angles(self, t):
-        t = _t(t)
+        t = as_times(t)
         A, R, Tr, Tc = self._shape
         s = t - self.start_s
         yaw = np.zeros_like(s)
@@ -289,12 +289,12 @@ class Push(_Transient):
         return self.start_s + self.duration_s
 
     def angles(self, t):
-        t = _t(t)
+        t = as_times(t)
         A = np.deg2rad(self.yaw_deg)
         D = self.duration_s
         s = np.clip(t - self.start_s, 0.0, D)
-        w = _TWO_PI / D
-        yaw = A * (s / D - np.sin(w * s) / _TWO_PI)
+        w = TWO_PI / D
+        yaw = A * (s / D - np.sin(w * s) / TWO_PI)
         inside = (t > self.start_s) & (t < self.end_s)
         rate = np.where(inside, (A / D) * (1.0 - np.cos(w * s)), 0.0)
         z = np.zeros_like(t)
@@ -380,7 +380,7 @@ class Drive(Profile):
         return a, v, x
 
     def linear(self, t):
-        t = _t(t)
+        t = as_times(t)
         a, v, x = self._speed(t - self.start_s)
         h = np.deg2rad(self.heading_deg)
         u = np.array([np.cos(h), np.sin(h), 0.0])
@@ -440,7 +440,7 @@ class Motion:
 
     def evaluate(self, t) -> Kinematics:
         """Exact kinematics at times ``t`` ((N,) s); see :class:`Kinematics`."""
-        t = _t(t)
+        t = as_times(t)
         n = t.size
         euler = np.broadcast_to(np.asarray(self.base_euler), (n, 3)).copy()
         euler_dot = np.zeros((n, 3))

@@ -57,7 +57,7 @@ class _Sink:
         pass
 
 
-def _int16(x: np.ndarray) -> np.ndarray:
+def int16_clipped(x: np.ndarray) -> np.ndarray:
     """Round to the nearest integer and clip to int16; NaN -> 0."""
     x = np.where(np.isfinite(x), x, 0.0)
     return np.clip(np.rint(x), -32768, 32767).astype(np.int64)
@@ -135,7 +135,7 @@ def write_tlog(
         else:
             time_f = np.rint(t * 1e6).astype(np.int64)
         cols = np.column_stack(
-            [_int16(batch.accel / u.MG), _int16(batch.gyro / u.MRAD_S), _int16(mag / u.MGAUSS_T)]
+            [int16_clipped(batch.accel / u.MG), int16_clipped(batch.gyro / u.MRAD_S), int16_clipped(mag / u.MGAUSS_T)]
         )
         if message == "SCALED_IMU":
             cls = mavlink.MAVLink_scaled_imu_message

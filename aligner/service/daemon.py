@@ -76,7 +76,7 @@ class ResultFile:
 
         tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
         try:
-            tmp.write_text(json.dumps(doc, indent=2, default=_json_default) + "\n")
+            tmp.write_text(json.dumps(doc, indent=2, default=json_default) + "\n")
             os.replace(tmp, self.path)
         except OSError as exc:
             with contextlib.suppress(OSError):
@@ -114,7 +114,7 @@ def watchdog_period_s() -> float | None:
     return usec / 2e6
 
 
-def _json_default(x):
+def json_default(x):
     if isinstance(x, (np.floating, np.integer)):
         return x.item()
     if isinstance(x, float) and not math.isfinite(x):

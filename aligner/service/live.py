@@ -45,7 +45,7 @@ from ..fine import Aiding
 from ..motion import RestDetector
 from ..record import AlignmentRecord, Note, Status
 from .convergence import Convergence
-from .daemon import DaemonWatchMixin, ResultFile, _json_default, sd_notify
+from .daemon import DaemonWatchMixin, ResultFile, json_default, sd_notify
 from .exits import SIGNAL_EXIT, exit_for
 from .ingest import IngestMixin
 from .live_component import ComponentMixin
@@ -631,7 +631,7 @@ def run_live(opts: RunOptions, site, sensor, convergence=None, headless=False, j
 
     def emit(ev):
         if headless:
-            sys.stdout.write(json.dumps(ev, default=_json_default) + "\n")
+            sys.stdout.write(json.dumps(ev, default=json_default) + "\n")
             sys.stdout.flush()
         elif plain:
             line = _plain_line(ev)

@@ -28,8 +28,8 @@ from pathlib import Path
 
 from ..errors import BadInputError, NoDataError
 from ..record import STATUS_EXIT
-from .noise_input import _Progress, load_file, rest_mask
-from .noise_report import _profiles, noise_document, print_tables, profile_toml, write_plot
+from .noise_input import Progress, load_file, rest_mask
+from .noise_report import loadable_profiles, noise_document, print_tables, profile_toml, write_plot
 
 #: the profile whose rest detector finds the rest first (the aligner's default profile)
 DEFAULT_SENSOR = "industrial-mems"
@@ -53,7 +53,7 @@ def _write_text(path, text: str) -> None:
         raise BadInputError(f"cannot write {p}: {exc.strerror}") from None
 
 
-def _measure_rest(inp, detector, progress: _Progress):
+def _measure_rest(inp, detector, progress: Progress):
     """:func:`aligner.noisestream.measure` over what ``detector``'s rest detector calls rest (of a
     :class:`~aligner.service.noise_input.NoiseInput`; of a :class:`LiveInput`, its lane's measurement)."""
     from ..noisestream import measure
@@ -95,8 +95,8 @@ def cmd_noise(args) -> int:
     if args.out and Path(args.out).suffix != ".toml":
         raise BadInputError(f"--out {args.out}: a sensor profile must end in .toml (--sensor FILE reads it as a path)")
     detector = load_sensor_profile(args.sensor or DEFAULT_SENSOR)
-    profiles, bad = _profiles()
-    with _Progress(True) as progress:
+    profiles, bad = loadable_profiles()
+    with Progress(True) as progress:
         if args.connect:
             from .noise_live import record_live  # (the live service's imports: only for a link)
 

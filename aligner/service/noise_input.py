@@ -4,7 +4,7 @@
 :class:`NoiseInput`, leaving out the samples from the first arming on and a BROAD trial's own
 movement flags; :func:`rest_mask` is the verdict of the alignment's rest detector
 (:class:`aligner.motion.RestDetector`, built from a sensor profile as
-:class:`aligner.fine.Aligner` builds it), fed :data:`CHUNK_S` at a time; :class:`_Progress`
+:class:`aligner.fine.Aligner` builds it), fed :data:`CHUNK_S` at a time; :class:`Progress`
 is the rich progress bar of the long steps, shown only on a terminal.
 """
 
@@ -72,7 +72,7 @@ class NoiseInput:
         return int(len(self.t))
 
 
-class _Progress:
+class Progress:
     """A rich progress bar on stderr, shown only when stderr is a terminal and the work
     is long (:meth:`enable`); otherwise every call is a no-op."""
 
@@ -136,8 +136,8 @@ def rest_mask(t, gyro, accel, sensor, progress=None, rate_hz: float | None = Non
     if n < 2:
         return np.zeros(n, dtype=bool)
     rate = float(rate_hz) if rate_hz else 1.0 / median_step(t)
-    det = _detector(sensor, rate)
-    step = _chunk(rate)
+    det = rest_detector(sensor, rate)
+    step = chunk_samples(rate)
     for i in range(0, n, step):
         det.feed(t[i:i + step], gyro[i:i + step], accel[i:i + step])
         if progress is not None:
@@ -150,7 +150,7 @@ def rest_mask(t, gyro, accel, sensor, progress=None, rate_hz: float | None = Non
     return out
 
 
-def _detector(sensor, rate_hz: float):
+def rest_detector(sensor, rate_hz: float):
     """The rest detector of a profile at a sample rate (as :class:`aligner.fine.Aligner` builds it)."""
     from ..motion import RestDetector
 
@@ -159,7 +159,7 @@ def _detector(sensor, rate_hz: float):
                         accel_sigma=sensor.accel_sample_sigma(rate_hz))
 
 
-def _chunk(rate_hz: float) -> int:
+def chunk_samples(rate_hz: float) -> int:
     """Samples fed to the rest detector at a time (:data:`CHUNK_S`)."""
     return max(1, int(round(CHUNK_S * rate_hz)))
 
@@ -179,7 +179,7 @@ def _read(path, progress=None):
         raise BadInputError(f"{path}: not a log the aligner can read ({type(exc).__name__}: {exc})") from None
 
 
-def load_file(path, message=None, sysid=None, progress: _Progress | None = None) -> NoiseInput:
+def load_file(path, message=None, sysid=None, progress: Progress | None = None) -> NoiseInput:
     """A log's IMU stream and the samples that may be at rest (see the module docstring).
 
     Raises
@@ -187,7 +187,7 @@ def load_file(path, message=None, sysid=None, progress: _Progress | None = None)
     BadInputError : not a readable log
     NoDataError : no IMU stream, or too few samples
     """
-    progress = progress or _Progress(False)
+    progress = progress or Progress(False)
     p = Path(path)
     big = p.is_file() and p.stat().st_size >= LONG_BYTES
     progress.enable(big)

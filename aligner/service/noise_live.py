@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import BadInputError, LinkError, NoDataError
 from .live import LiveAligner, LiveObserver, RunOptions
-from .noise_input import CHUNK_S, _chunk, _detector, _Progress
+from .noise_input import CHUNK_S, chunk_samples, rest_detector, Progress
 
 #: what the recorder of a live link sends: its heartbeat and the stream request
 _RECORDER_SENDS = frozenset({"HEARTBEAT", "COMMAND_LONG", "REQUEST_DATA_STREAM"})
@@ -35,7 +35,7 @@ class _Lane:
         from ..noisestream import NoiseStream
 
         self.sensor = sensor
-        self.det = _detector(sensor, rate_hz)
+        self.det = rest_detector(sensor, rate_hz)
         self.stream = NoiseStream(rate_hz)
         self.pending: list = []  # (t, gyro, accel) fed to the detector, verdicts not final yet
         self.rest_samples = 0  # samples called rest
@@ -90,7 +90,7 @@ class _Recorder(LiveObserver):
     measurement keeps them as a separate run.
 
     The first :data:`CHUNK_S` s are kept to find the sample rate (their median step); from
-    then on the samples go, :func:`_chunk` at a time as :func:`rest_mask` feeds them, to a
+    then on the samples go, :func:`chunk_samples` at a time as :func:`rest_mask` feeds them, to a
     :class:`_Lane` per profile in ``sensors``, and what is kept does not grow with the
     recording."""
 
@@ -161,7 +161,7 @@ class _Recorder(LiveObserver):
     def _to_lanes(self, t, g, a):
         self._group.append((t, g, a))
         self._ngroup += len(t)
-        step = _chunk(self.rate_hz)
+        step = chunk_samples(self.rate_hz)
         while self._ngroup >= step:
             tt, gg, aa = (np.concatenate([p[i] for p in self._group]) for i in range(3))
             for lane in self.lanes.values():
@@ -185,7 +185,7 @@ class _Recorder(LiveObserver):
 
 
 def record_live(url, duration_s, sensor, message=None, sysid=None, imu_rate_hz=100.0, timeout_s=5.0,
-                send=True, progress: _Progress | None = None, candidates: dict | None = None) -> LiveInput:
+                send=True, progress: Progress | None = None, candidates: dict | None = None) -> LiveInput:
     """``duration_s`` of the vehicle's clock from a live link, measured as it comes.
 
     Parameters
@@ -204,7 +204,7 @@ def record_live(url, duration_s, sensor, message=None, sysid=None, imu_rate_hz=1
     parse_url(url)
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise BadInputError(f"--duration must be a positive number of seconds, got {duration_s!r}")
-    progress = progress or _Progress(False)
+    progress = progress or Progress(False)
     progress.enable(True)
     adv = progress.task(f"recording {url}", float(duration_s))
     opts = RunOptions(connect=url, message=message, sysid=sysid, imu_rate_hz=imu_rate_hz, timeout_s=timeout_s,

@@ -104,7 +104,7 @@ def gauss_markov_from_allan(B: float, N: float, K: float, taus) -> tuple[float, 
     return FLICKER_ADEV * B / GM_PEAK_ADEV, tau_min / GM_PEAK_TAU, basis
 
 
-def _profiles():
+def loadable_profiles():
     """Every sensor profile that loads, by name (a broken user's file is skipped, said)."""
     from ..configfiles import load_sensor_profile, sensor_profile_names
 

@@ -372,7 +372,7 @@ def test_allan_stream_within_a_few_permille_of_the_overlapping_estimator():
     # the default resolution (1024 shifts per averaging time) on 2^17 samples of white and
     # random-walk rate noise: exact up to m = 1024, within 5e-3 of allantools beyond (the
     # top octave differs most, the loss of shifts being largest against the fewest spans)
-    from aligner.allan import ALLAN_RESOLUTION, AllanStream, _curve_from_sums
+    from aligner.allan import ALLAN_RESOLUTION, AllanStream, curve_from_sums
 
     worst = 0.0
     for seed in range(3):
@@ -382,7 +382,7 @@ def test_allan_stream_within_a_few_permille_of_the_overlapping_estimator():
         st = AllanStream(1, ALLAN_RESOLUTION)
         _feed_uneven(st, x[:, None], rng)
         ms, S, N, strides = st.sums()
-        c = _curve_from_sums((ms, S[:, 0], N, strides), st.run_lengths, 100.0)
+        c = curve_from_sums((ms, S[:, 0], N, strides), st.run_lengths, 100.0)
         _, ad_ref, _, _ = allan.allan(x, 100.0)
         r = c.adev / ad_ref[:len(c.adev)]
         assert len(c.adev) == len(ad_ref)
@@ -394,13 +394,13 @@ def test_allan_stream_within_a_few_permille_of_the_overlapping_estimator():
 def test_a_strided_octave_has_greenhalls_edf_of_the_decimated_series():
     from allantools import ci
 
-    from aligner.allan import _curve_from_sums
+    from aligner.allan import curve_from_sums
 
     ms = np.array([512, 1024, 2048, 4096])
     strides = np.array([1, 1, 2, 4])
     lengths = [30_000, 9_000]
     sums = (ms, np.ones(4), np.full(4, 100), strides)
-    c = _curve_from_sums(sums, lengths, 100.0, alpha=[0, 0, -1, -2])
+    c = curve_from_sums(sums, lengths, 100.0, alpha=[0, 0, -1, -2])
     for i, (m, s, al) in enumerate(zip(ms, strides, (0, 0, -1, -2))):
         k = m // s
         want = sum(ci.edf_greenhall(alpha=al, d=2, m=k, N=L // s + 1, overlapping=True, modified=False)

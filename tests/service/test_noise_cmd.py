@@ -302,7 +302,7 @@ def test_a_live_recording_is_measured_as_it_comes_as_the_file_path_would():
     from types import SimpleNamespace
 
     from aligner.noisestream import measure
-    from aligner.service.noise_input import _chunk, rest_mask
+    from aligner.service.noise_input import chunk_samples, rest_mask
     from aligner.service.noise_live import _Recorder
 
     rate, n = 100.0, 30_000
@@ -322,7 +322,7 @@ def test_a_live_recording_is_measured_as_it_comes_as_the_file_path_would():
         if rec.lanes:
             held.append(rec._ngroup + max(sum(len(p[0]) for p in lane.pending) for lane in rec.lanes.values()))
     rec.finish()
-    assert max(held) < 3 * _chunk(rate)
+    assert max(held) < 3 * chunk_samples(rate)
     for name, sensor in sensors.items():
         rest = rest_mask(t, g, a, sensor, rate_hz=rate)
         lane = rec.lanes[name]
