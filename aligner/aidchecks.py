@@ -13,7 +13,7 @@ import numpy as np
 
 from . import units as u
 from .attitude import dcm_to_euler, wrap_pi
-from .checks import K_DEFAULT, down_of, checked_scalar, checked_vec3
+from .checks import K_DEFAULT, checked_scalar, checked_vec3, down_of
 from .errors import BadInputError
 
 #: Default tolerances of the compass field check. Consumer compasses are calibrated to a

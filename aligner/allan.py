@@ -35,7 +35,7 @@ _LN2 = 2.0 * math.log(2.0) / math.pi  # AVAR of the flicker floor per B^2
 _ALPHA = {"angle": 2, "white": 0, "flicker": -1, "rrw": -2}  # S(f) ~ f^alpha of the phase
 
 
-def _z(confidence: float = CONFIDENCE) -> float:
+def z_quantile(confidence: float = CONFIDENCE) -> float:
     from scipy.special import ndtri
 
     return float(ndtri(0.5 + confidence / 2.0))
@@ -239,7 +239,7 @@ class AllanStream:
     # ------------------------------------------------------------------ results
 
     def sums(self):
-        """``(ms, total_s, total_n, strides)`` as :func:`_sums` (plus the stride of each m),
+        """``(ms, total_s, total_n, strides)`` as :func:`octave_sums` (plus the stride of each m),
         ``total_s`` (K, ncols)."""
         if self._len is not None:
             raise BadInputError("end the run (end_run) before reading the sums")
@@ -256,7 +256,7 @@ class AllanStream:
         return ms[keep], total_s[keep], total_n[keep], strides[keep]
 
 
-class _Runs:
+class Runs:
     """Contiguous runs of one series (index slices)."""
 
     def __init__(self, starts: np.ndarray, stops: np.ndarray):
@@ -268,7 +268,7 @@ class _Runs:
         return self.stops - self.starts
 
 
-def _sums(x: np.ndarray, rate_hz: float, runs: _Runs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def octave_sums(x: np.ndarray, rate_hz: float, runs: Runs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Octave averaging factors and the pooled sums of squared second differences."""
     longest = int(runs.lengths.max())
     kmax = max(0, int(math.floor(math.log2(max(1, (longest - 1) // 2)))))
@@ -283,9 +283,9 @@ def _sums(x: np.ndarray, rate_hz: float, runs: _Runs) -> tuple[np.ndarray, np.nd
     return ms[keep], total_s[keep], total_n[keep]
 
 
-def _curve(x: np.ndarray, rate_hz: float, runs: _Runs, alpha=0, confidence: float = CONFIDENCE,
+def _curve(x: np.ndarray, rate_hz: float, runs: Runs, alpha=0, confidence: float = CONFIDENCE,
            sums=None) -> AllanCurve:
-    sums = _sums(x, rate_hz, runs) if sums is None else sums
+    sums = octave_sums(x, rate_hz, runs) if sums is None else sums
     return curve_from_sums(sums, runs.lengths, rate_hz, alpha, confidence)
 
 
@@ -333,9 +333,9 @@ def allan(x, rate_hz: float, alpha=0, confidence: float = CONFIDENCE):
     adev : (K,) unit of ``x``
     lo, hi : (K,) the interval of ``adev`` (chi-square with Greenhall's degrees of freedom)
     """
-    x = _series(x, "x")
+    x = checked_series(x, "x")
     rate_hz = checked_rate(rate_hz)
-    c = _curve(x, rate_hz, _Runs([0], [len(x)]), alpha, confidence)
+    c = _curve(x, rate_hz, Runs([0], [len(x)]), alpha, confidence)
     return c.taus, c.adev, c.lo, c.hi
 
 
@@ -348,13 +348,13 @@ def allan_curve(x, rate_hz: float, runs=None, alpha=0, confidence: float = CONFI
     rate_hz : Hz
     runs : ``(starts, stops)`` index arrays of contiguous runs (default: all of ``x``)
     """
-    x = _series(x, "x")
+    x = checked_series(x, "x")
     rate_hz = checked_rate(rate_hz)
-    r = _Runs([0], [len(x)]) if runs is None else _Runs(*runs)
+    r = Runs([0], [len(x)]) if runs is None else Runs(*runs)
     return _curve(x, rate_hz, r, alpha, confidence)
 
 
-def _series(x, name: str) -> np.ndarray:
+def checked_series(x, name: str) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if a.ndim != 1:
         raise BadInputError(f"{name} must be one series (N,), got shape {a.shape}")
@@ -484,7 +484,7 @@ def fit_allan(taus, adev, lo, hi, sine_hz=(), rate_hz: float | None = None, conf
     if not (taus.shape == avar.shape == lo.shape == hi.shape) or taus.ndim != 1 or taus.size < 2:
         raise BadInputError("taus, adev, lo and hi must be equal-length 1-D arrays of at least 2 points")
     rate_hz = float(1.0 / taus[0]) if rate_hz is None else float(rate_hz)
-    z = _z(confidence)
+    z = z_quantile(confidence)
     # relative 1-sigma of each Allan variance from the width of its interval
     rel = np.maximum((hi**2 - lo**2) / (2.0 * z * np.maximum(avar, 1e-300)), 1e-6)
     A = _design(taus, tuple(sine_hz), rate_hz)

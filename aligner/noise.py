@@ -65,8 +65,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import units as u
-from .allan import (CONFIDENCE, OVERLAP_INFLATION, AllanCurve, AllanFit, curve_from_sums, dominant_alpha, checked_rate,
-                    _Runs, _series, _sums, _z, fit_allan)
+from .allan import (CONFIDENCE, OVERLAP_INFLATION, AllanCurve, AllanFit, Runs, checked_rate, checked_series,
+                    curve_from_sums, dominant_alpha, fit_allan, octave_sums, z_quantile)
 from .errors import BadInputError, NoDataError
 from .spectrum import find_sines
 
@@ -81,16 +81,16 @@ def measure_axis(x, rate_hz: float, runs=None, confidence: float = CONFIDENCE) -
     rate_hz : Hz
     runs : ``(starts, stops)`` of the rest runs (default: all of ``x``)
     """
-    x = _series(x, "x")
+    x = checked_series(x, "x")
     rate_hz = checked_rate(rate_hz)
-    r = _Runs([0], [len(x)]) if runs is None else _Runs(*runs)
+    r = Runs([0], [len(x)]) if runs is None else Runs(*runs)
     sines, df = find_sines(x, rate_hz, r)
-    return fit_axis(_sums(x, rate_hz, r), r.lengths, rate_hz, sines, df, confidence)
+    return fit_axis(octave_sums(x, rate_hz, r), r.lengths, rate_hz, sines, df, confidence)
 
 
 def fit_axis(sums, run_lengths, rate_hz: float, sines: tuple, df: float,
-              confidence: float = CONFIDENCE) -> tuple[AllanFit, AllanCurve]:
-    """:func:`measure_axis` from the pooled Allan sums (``_sums`` or
+             confidence: float = CONFIDENCE) -> tuple[AllanFit, AllanCurve]:
+    """:func:`measure_axis` from the pooled Allan sums (``octave_sums`` or
     :meth:`AllanStream.sums`) and the sinusoids of the spectrum."""
     span = float(np.max(run_lengths)) / rate_hz
     curve = curve_from_sums(sums, run_lengths, rate_hz, 0, confidence)
@@ -199,7 +199,7 @@ def white_noise(x, rate_hz: float, confidence: float = CONFIDENCE, min_segments:
         avar[i] = np.einsum("ij,ij->j", d, d) / (len(d) * 2.0 * taus[i] ** 2)
     dof = np.maximum((n + 1 - 2.0 * span) / span, 1.0)
     A = np.column_stack([taus**-2, taus**-1])
-    z = _z(confidence)
+    z = z_quantile(confidence)
     dens, lo, hi, bnd = (np.empty(k) for _ in range(4))
     for j in range(k):
         # the fit is linear in y: made on y over its largest value (a quantized or

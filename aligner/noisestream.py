@@ -20,7 +20,7 @@ import numpy as np
 from .allan import ALLAN_RESOLUTION, CONFIDENCE, MIN_RUN_SAMPLES, AllanStream, checked_rate
 from .errors import BadInputError, NoDataError
 from .noise import NoiseMeasurement, fit_axis, triad_noise
-from .spectrum import spectral_lines, welch_segment, welch_segment_max, periodogram_sum, density_of_sum
+from .spectrum import density_of_sum, periodogram_sum, spectral_lines, welch_segment, welch_segment_max
 
 #: s, the shortest block whose means give the standard error of the sample mean
 BLOCK_S = 1.0

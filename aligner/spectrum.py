@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .allan import _Runs
+from .allan import Runs
 
 #: at most this many sinusoids are taken from the spectrum of one axis
 MAX_SINUSOIDS = 2
@@ -23,7 +23,7 @@ MAX_SINUSOIDS = 2
 LINE_FALSE_ALARM = 1e-3
 
 
-def find_sines(x: np.ndarray, rate_hz: float, runs: _Runs | None = None, max_lines: int = MAX_SINUSOIDS) -> tuple:
+def find_sines(x: np.ndarray, rate_hz: float, runs: Runs | None = None, max_lines: int = MAX_SINUSOIDS) -> tuple:
     """Frequencies (Hz) of sinusoids that stand out of one series' spectrum, and the bin width.
 
     Welch periodogram over segments of up to 32 s (of the longest run), the floor a running
@@ -32,7 +32,7 @@ def find_sines(x: np.ndarray, rate_hz: float, runs: _Runs | None = None, max_lin
     log power of the peak and its neighbours.
     """
     if runs is None:
-        runs = _Runs([0], [len(x)])
+        runs = Runs([0], [len(x)])
     j = int(np.argmax(runs.lengths))
     seg = x[runs.starts[j]:runs.stops[j]]
     nper = welch_segment(len(seg), rate_hz)

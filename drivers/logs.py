@@ -109,8 +109,8 @@ def read_tlog(path, progress=None, mag: bool = True) -> LogData:
     for key in list(streams):
         t, w, a, m, log_t = streams.pop(key)  # each stream's arrays let go as its batch is made
         m = m if mag else None
-        t, (w, a, log_t, *m) = longest_increasing_run(t, [w, a, log_t] + ([] if m is None else [m]), f"{p.name} {key}",
-                                          out.warnings)
+        t, (w, a, log_t, *m) = longest_increasing_run(t, [w, a, log_t] + ([] if m is None else [m]),
+                                                      f"{p.name} {key}", out.warnings)
         m = m[0] if m else None
         if arm_log_t and not out.armed_at and len(t) > 1:
             # arming seen in log time: the vehicle time of the IMU stream at that moment

@@ -151,7 +151,7 @@ def imu_message(name: str, t_boot: float, gyro, accel, mag=None, imu_id: int = 0
         flags = HIGHRES_ACC_GYRO | (HIGHRES_MAG if has_mag else 0)
         return mv.MAVLink_highres_imu_message(int(round(t_boot * 1e6)), *a, *g, *m, 0.0, 0.0, 0.0, 0.0, flags, imu_id)
     r = int16_clipped(np.concatenate([np.asarray(accel, float) / u.MG, np.asarray(gyro, float) / u.MRAD_S,
-                               m3 / u.MGAUSS_T])).tolist()
+                                      m3 / u.MGAUSS_T])).tolist()
     if name == "RAW_IMU":
         return mv.MAVLink_raw_imu_message(int(round(t_boot * 1e6)), *r, imu_id, 0)
     if name == "SCALED_IMU":

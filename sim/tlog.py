@@ -45,7 +45,7 @@ HIGHRES_ACC_GYRO = 0x3F
 HIGHRES_MAG = 0x1C0
 TESLA_PER_GAUSS = u.GAUSS_T
 
-_TS = struct.Struct(">Q")
+TLOG_STAMP = struct.Struct(">Q")
 #: samples encoded and written at a time
 CHUNK = 65536
 
@@ -180,11 +180,11 @@ def write_tlog(
                     r.append(f)
             for tk, sk, fk, r in zip(t[i:j].tolist(), stamp[i:j].tolist(), time_f[i:j].tolist(), rows):
                 while hb_i < n_hb and hb_times[hb_i] <= tk:
-                    out.append(_TS.pack(int(round((t0_unix + hb_times[hb_i]) * 1e6))))
+                    out.append(TLOG_STAMP.pack(int(round((t0_unix + hb_times[hb_i]) * 1e6))))
                     out.append(hb.pack(mav, force_mavlink1=force1))
                     mav.seq = (mav.seq + 1) % 256
                     hb_i += 1
-                out.append(_TS.pack(sk))
+                out.append(TLOG_STAMP.pack(sk))
                 out.append(make(r, fk).pack(mav, force_mavlink1=force1))
                 mav.seq = (mav.seq + 1) % 256
             data = b"".join(out)

@@ -107,7 +107,7 @@ from .autopilot import (GYRO_OFFSET_PARAMS, HEARTBEAT_HZ, INT16_MESSAGES, PARAMS
 from .operator import Operator  # noqa: E402
 from .received import Received, message_fields  # noqa: E402
 from .scenario import load_scenario, simulate  # noqa: E402
-from .tlog import _TS, write_tlog  # noqa: E402
+from .tlog import TLOG_STAMP, write_tlog  # noqa: E402
 
 _ID_TO_NAME = {v: k for k, v in MESSAGE_IDS.items()}
 _RESULT_NAMES = {e: v.name.replace("MAV_RESULT_", "") for e, v in mv.enums["MAV_RESULT"].items()}
@@ -275,7 +275,7 @@ class Vehicle:
         self._out_len += len(buf)
         self._sent[name] += 1
         if self._tlog is not None:
-            self._tlog.write(_TS.pack(int(time.time() * 1e6)) + buf)
+            self._tlog.write(TLOG_STAMP.pack(int(time.time() * 1e6)) + buf)
 
     def _flush(self) -> None:
         """Send the frames queued by :meth:`_put`, several to a datagram."""

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import BadInputError, LinkError, NoDataError
 from .live import LiveAligner, LiveObserver, RunOptions
-from .noise_input import CHUNK_S, chunk_samples, rest_detector, Progress
+from .noise_input import CHUNK_S, Progress, chunk_samples, rest_detector
 
 #: what the recorder of a live link sends: its heartbeat and the stream request
 _RECORDER_SENDS = frozenset({"HEARTBEAT", "COMMAND_LONG", "REQUEST_DATA_STREAM"})
