@@ -40,6 +40,8 @@ NOT_A_VEHICLE = frozenset({
     mv.MAV_TYPE_ILLUMINATOR, mv.MAV_TYPE_GRIPPER, mv.MAV_TYPE_ANTENNA_TRACKER,
 })
 AUTOPILOT_COMPONENT = mv.MAV_COMP_ID_AUTOPILOT1  # 1
+#: the autopilots by HEARTBEAT.autopilot, as the results name them (live and from a log)
+AUTOPILOT_NAMES = {mv.MAV_AUTOPILOT_ARDUPILOTMEGA: "ArduPilot", mv.MAV_AUTOPILOT_PX4: "PX4"}
 
 
 def is_autopilot(msg, compid: int = AUTOPILOT_COMPONENT) -> bool:

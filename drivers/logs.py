@@ -20,6 +20,7 @@ import numpy as np
 from aligner.errors import BadInputError, NoDataError
 from aligner.imu import ImuBatch
 
+from .component import AUTOPILOT_NAMES
 from .decode import IMU_MESSAGES, PREFERENCE, StreamKey, decode, quantization, screen, screen_note
 
 
@@ -123,7 +124,7 @@ def read_tlog(path, progress=None, mag: bool = True) -> LogData:
 def _heartbeat(out: LogData, mav_type: int, autopilot: int, base_mode: int, log_t: float, arm_log_t: list) -> None:
     if mav_type == 6 or autopilot == 8:  # a GCS, or MAV_AUTOPILOT_INVALID
         return
-    out.autopilot = {3: "ardupilot", 12: "px4"}.get(autopilot, str(autopilot))
+    out.autopilot = AUTOPILOT_NAMES.get(autopilot, f"autopilot {autopilot}")
     if base_mode & 128:  # MAV_MODE_FLAG_SAFETY_ARMED
         arm_log_t.append(log_t)
     else:
@@ -270,7 +271,7 @@ def read_ulog(path) -> LogData:
         ul = ULog(str(p), message_name_filter_list=["sensor_combined", "vehicle_magnetometer", "vehicle_attitude", "actuator_armed"])
     except Exception as exc:
         raise BadInputError(f"{p}: not a readable PX4 ULog ({exc})") from None
-    out = LogData(source=str(p), autopilot="px4")
+    out = LogData(source=str(p), autopilot=AUTOPILOT_NAMES[12])  # (MAV_AUTOPILOT_PX4)
     try:
         sc = ul.get_dataset("sensor_combined").data
     except (KeyError, IndexError, ValueError):
@@ -459,7 +460,7 @@ def read_dataflash(path) -> LogData:
     df.offsets = [np.asarray(o, dtype=np.int64) for o in df.offsets]
     with p.open("rb") as fh:  # our own read-only map, released with the last array on it
         buf = np.frombuffer(mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ), dtype=np.uint8)
-    out = LogData(source=str(p), autopilot="ArduPilot")
+    out = LogData(source=str(p), autopilot=AUTOPILOT_NAMES[3])  # (MAV_AUTOPILOT_ARDUPILOTMEGA)
     out.corrupt, tail = _df_corrupt(df, buf)  # (before the samples: its temporaries are of the index's size)
     out.streams, out.armed_at, out.disarmed_seen, cut = _df_decode(df, buf, p, out.warnings)
     if cut or tail:

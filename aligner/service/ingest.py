@@ -12,7 +12,6 @@ import time
 from ..record import as_note
 
 
-AUTOPILOTS = {3: "ArduPilot", 12: "PX4"}  # MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
 
 
 class IngestMixin:
@@ -131,12 +130,12 @@ class IngestMixin:
         return True
 
     def _heartbeat(self, msg):
-        from drivers.component import is_autopilot, is_mavlink1
+        from drivers.component import AUTOPILOT_NAMES, is_autopilot, is_mavlink1
 
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
         if not is_autopilot(msg, self.opts.target_compid):  # a ground station, a peripheral, another aligner
             return
-        name = AUTOPILOTS.get(msg.autopilot, f"autopilot {msg.autopilot}")
+        name = AUTOPILOT_NAMES.get(msg.autopilot, f"autopilot {msg.autopilot}")
         if self._vehicle_sysid is None and (not self.opts.sysid or self.opts.sysid == sysid):
             self._choose_vehicle(sysid)
         if sysid != self._vehicle_sysid:

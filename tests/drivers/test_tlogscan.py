@@ -95,7 +95,7 @@ def test_v1_v2_signed_mixed_and_truncated_payloads(tmp_path):
     assert {str(k) for k in fast[0]} == {"HIGHRES_IMU[0] from 1/1", "HIGHRES_IMU[1] from 1/1",
                                          "HIGHRES_IMU[0] from 2/1"}
     assert len(fast[0][next(k for k in fast[0] if k.instance == 0 and k.sysid == 1)][0]) == 100  # v1 and v2 interleaved
-    assert fo.autopilot == "px4" and len(fast[1]) == 5
+    assert fo.autopilot == "PX4" and len(fast[1]) == 5  # (as the live service names it)
 
 
 @pytest.mark.parametrize("damage", ["crc", "junk", "truncated", "unknown id"])
