@@ -142,10 +142,8 @@ class Aligner(Stream, Reporting):
 
     #: measured white noise beyond this many times the profile's gets a warning
     NOISY_RATIO = 3.0
-    #: a measured white noise is used for Q when its interval's upper end is within this
-    #: factor of its lower end (under sway or vibration a short window leaves it wider,
-    #: and the profile's value stands)
-    INFORMATIVE_RATIO = 3.0
+    #: :data:`aligner.noise.INFORMATIVE_RATIO` (a class attribute, so a test may set it)
+    INFORMATIVE_RATIO = noise_mod.INFORMATIVE_RATIO
 
     def noise_informative(self) -> np.ndarray:
         """Which of the measured white noises (gyro x, y, z, accel x, y, z) the data
@@ -153,7 +151,7 @@ class Aligner(Stream, Reporting):
         m = self.noise
         if m is None:
             return np.zeros(6, bool)
-        return np.isfinite(m.density) & (m.lo > 0) & (m.hi < self.INFORMATIVE_RATIO * m.lo)
+        return noise_mod.pinned_down(m.density, m.lo, m.hi, self.INFORMATIVE_RATIO)
 
     def measured_white(self) -> tuple[float | None, float | None]:
         """The largest informative measured gyro ARW and accelerometer VRW (SI), None for

@@ -132,6 +132,16 @@ def _refine_sines(fit_with, sines: tuple, df: float) -> tuple:
 
 #: points of the phase :func:`white_noise` works on at most (longer windows are strided)
 WHITE_POINTS = 2048
+#: a measured white noise is taken (for the filters' Q, for a written profile) when its
+#: interval's upper end is within this factor of its lower end (under sway or vibration a
+#: short window leaves it wider, and the profile's value stands)
+INFORMATIVE_RATIO = 3.0
+
+
+def pinned_down(value, lo, hi, ratio: float = INFORMATIVE_RATIO) -> np.ndarray:
+    """Which measured values their intervals ``[lo, hi]`` pin down (:data:`INFORMATIVE_RATIO`)."""
+    value, lo, hi = (np.asarray(x, dtype=float) for x in (value, lo, hi))
+    return np.isfinite(value) & (lo > 0) & (hi < ratio * lo)
 
 
 @dataclass(frozen=True)

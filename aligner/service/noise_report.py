@@ -175,11 +175,31 @@ def _clamp(x, rng):
     return min(max(x, rng[0]), rng[1])
 
 
+def _white_entry(tri, wscale: float, wrng, base_value: float, closest: str) -> tuple[float, str, bool]:
+    """A profile's white noise from a triad's measurement: ``(value in the profile's unit,
+    its comment, measured)``: the largest axis the data pin down, else ``base_value``."""
+    from ..noise import pinned_down
+
+    ok = pinned_down(tri.white, tri.white_lo, tri.white_hi)
+    if ok.any() and np.max(tri.white[ok]) > 0:
+        i = int(np.argmax(np.where(ok, tri.white, -1.0)))
+        return (_clamp(float(tri.white[i]) / wscale, wrng),
+                f"measured, axis {'xyz'[i]}: [{_num(tri.white_lo[i] / wscale)}, {_num(tri.white_hi[i] / wscale)}]", True)
+    if np.nanmax(np.nan_to_num(tri.white)) > 0:
+        j = int(np.argmax(np.nan_to_num(tri.white)))
+        seen = (f"the measurement does not pin it down (largest, axis {'xyz'[j]}: {_num(tri.white[j] / wscale)} "
+                f"[{_num(tri.white_lo[j] / wscale)}, {_num(tri.white_hi[j] / wscale)}])")
+    else:
+        seen = "the measurement found no white noise"
+    return float(base_value), f"from '{closest}': {seen}", False
+
+
 def profile_toml(m, doc: dict, name: str = "measured") -> str:
     """A sensor profile (the format of config/sensors/*.toml) from a measurement.
 
-    White noise: the largest axis (a filter whose Q is below an axis's noise reports
-    sigmas too small). Bias instability: the largest axis's, as the profile's first-order
+    White noise: the largest axis whose interval pins it down (:func:`aligner.noise.pinned_down`;
+    a filter whose Q is below an axis's noise reports sigmas too small); where no axis is
+    pinned down, the closest profile's value, and the file says so. Bias instability: the largest axis's, as the profile's first-order
     Gauss-Markov ``bias_instability_*`` and ``bias_tau_s`` (:func:`gauss_markov_from_allan`).
     Bias priors, the magnetometer, the rest detector and the convergence thresholds: the
     closest profile's, and the file says so.
@@ -193,28 +213,26 @@ def profile_toml(m, doc: dict, name: str = "measured") -> str:
     lines = [f"# Sensor profile measured by `aligner noise` from {doc['input']['source']}",
              f"# ({doc['rest']['seconds']:g} s of rest of {doc['rest']['of_seconds']:g} s, {doc['input']['rate_hz']:g} Hz,"
              f" {doc['input']['stream']}).",
-             f"# Noise: measured, the largest of the three axes ({m.confidence * 100:g} % intervals in the comments).",
+             f"# Noise: measured, the largest axis the data pin down, else the closest profile's ({m.confidence * 100:g} %",
+             "# intervals in the comments).",
              "# Bias priors (bias_sigma_*), [mag], [rest] and [converge]: taken from the closest profile,",
              f"# '{closest}' (distance {doc['closest_profile']['distance']:g}); the measurement says nothing about a",
              "# turn-on bias. Set them from the datasheet if it gives them.",
-             f'name = "{name}"',
-             f'description = "measured: {_num(np.max(m.gyro.white) / u.ARW_DEG_RTH)} deg/sqrt(h) ARW, '
-             f'{_num(np.max(m.accel.white) / u.VRW_UG_RTHZ)} micro-g/sqrt(Hz) VRW"', ""]
+             f'name = "{name}"']
     sections = (("accel", m.accel, "vrw_ug_rthz", u.VRW_UG_RTHZ, _VRW_RANGE, "bias_sigma_ug", "bias_instability_ug",
                  u.UG, "micro-g"),
                 ("gyro", m.gyro, "arw_deg_rth", u.ARW_DEG_RTH, _ARW_RANGE, "bias_sigma_dph", "bias_instability_dph",
                  u.DPH, "deg/h"))
+    white = {sec: _white_entry(tri, wscale, wrng, base.get(sec, {})[wkey], closest)
+             for sec, tri, wkey, wscale, wrng, *_ in sections}
+    how = lambda sec: "measured" if white[sec][2] else f"from {closest}"  # noqa: E731
+    lines += [f'description = "{_num(white["gyro"][0])} deg/sqrt(h) ARW ({how("gyro")}), '
+              f'{_num(white["accel"][0])} micro-g/sqrt(Hz) VRW ({how("accel")})"', ""]
     for sec, tri, wkey, wscale, wrng, pkey, bkey, bscale, bunit in sections:
         btab = base.get(sec, {})
         lines.append(f"[{sec}]")
         lines.append(f"{pkey} = {_num(btab[pkey])}  # from '{closest}'")
-        i = int(np.argmax(np.nan_to_num(tri.white)))
-        w = float(tri.white[i]) / wscale
-        if w > 0 and math.isfinite(w):
-            lines.append(f"{wkey} = {_num(_clamp(w, wrng))}  # measured, axis {'xyz'[i]}: "
-                         f"[{_num(tri.white_lo[i] / wscale)}, {_num(tri.white_hi[i] / wscale)}]")
-        else:
-            lines.append(f"{wkey} = {_num(btab[wkey])}  # from '{closest}': the measurement found no white noise")
+        lines.append(f"{wkey} = {_num(white[sec][0])}  # {white[sec][1]}")
         rscale = u.RRW_DEG_H_RTH if sec == "gyro" else u.ACCEL_RW_UG_RTH
         runit = "deg/h/sqrt(h)" if sec == "gyro" else "micro-g/sqrt(h)"
         gms = [gauss_markov_from_allan(float(tri.bias_instability[j]), float(tri.white[j]), float(tri.rrw[j]),

@@ -347,3 +347,27 @@ def test_notes_are_one_line_each_into_a_pipe(tmp_path, shared_data_dir):
     lines = pr.stdout.splitlines()
     for w in warnings:  # each note whole on one line of the pipe, not wrapped at 80 columns
         assert f"note: {w}" in lines, (w, pr.stdout)
+
+
+def test_a_profile_takes_only_the_noise_the_data_pin_down(tmp_path, shared_data_dir):
+    # the PX4 bench log: 63 s of rest through PX4's on-board filter, the white-noise
+    # intervals reach down to 0; the profile keeps the closest profile's values there
+    out = tmp_path / "bench-imu.toml"
+    js = tmp_path / "bench.json"
+    assert main(["noise", str(shared_data_dir / "px4-bench-sample.ulg"), "--out", str(out), "--json", str(js)]) == 0
+    doc = json.loads(js.read_text())
+    closest = load_sensor_profile(doc["closest_profile"]["name"])
+    prof = load_sensor_profile(str(out))
+    for sensor, key, written, base in (("accel", "vrw_ug_rthz", prof.vrw, closest.vrw), ("gyro", "arw_deg_rth", prof.arw,
+                                                                                         closest.arw)):
+        lows = [doc[sensor][ax][key]["interval"][0] for ax in "xyz"]
+        highs = [doc[sensor][ax][key]["interval"][1] for ax in "xyz"]
+        pinned = [lo > 0 and hi < 3 * lo for lo, hi in zip(lows, highs)]
+        assert not any(pinned), (sensor, lows, highs)  # (what the check is about)
+        assert written == pytest.approx(base), (sensor, written, base)
+    assert "does not pin it down" in out.read_text()
+    # a long simulated rest pins the noise down: the profile carries the measured value
+    tlog = _sim_tlog(tmp_path, 5)
+    out2 = tmp_path / "sim-imu.toml"
+    assert main(["noise", str(tlog), "--out", str(out2)]) == 0
+    assert load_sensor_profile(str(out2)).arw / u.ARW_DEG_RTH == pytest.approx(ARW, rel=0.05)
