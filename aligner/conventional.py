@@ -15,7 +15,8 @@ import numpy as np
 
 from . import errormodel as em
 from . import kalman
-from .attitude import attitude_error, rot3
+from . import earth
+from .attitude import attitude_error, rot3, skew
 from .strapdown import forward_trajectory, held_trajectory
 
 
@@ -45,12 +46,35 @@ def augment(Phi, Qd, k):
     return P2, Q2
 
 
+def mean_coupled(P, C_lin, C_mean, g, lat):
+    """The filter's covariance ``P`` with the trade of its attitude against its biases
+    moved from the attitude it was linearized at, ``C_lin``, to ``C_mean``.
+
+    At rest the data see ``db_a - C^T [g_n x] eps`` and ``db_g + C^T [w_ie x] eps``
+    (eq. 16, filter convention ``db = b - b^``) at every attitude the base took, so on a
+    swaying base at the sway's time-mean attitude, while F frozen at the rest's first
+    estimate puts them at ``C_lin``. To first order the filter is then exact for
+    ``db' = db + (J_lin - J_mean) eps`` (``J`` those two slopes), and the errors it makes
+    are ``db = db' + (J_mean - J_lin) eps``: ``P`` is carried through that map. Only the
+    bias rows change (`sway`, 50 seeds: the vertical accelerometer's slope on the level
+    from 40.1, 10.1 micro-g/mrad to 43.1, 6.2; the errors' 43.8, 6.2). Linearizing along
+    the measured sway instead gets the same slope, but lets the filter read the
+    horizontal biases from the sway's modulation of them: its level z^2 rose to 1.7-2.0."""
+    D = np.asarray(C_mean, dtype=float) - np.asarray(C_lin, dtype=float)
+    T = np.eye(P.shape[0])
+    T[em.BA, em.EPS] = D.T @ skew(np.array([0.0, 0.0, g]))
+    T[em.BG, em.EPS] = -D.T @ skew(earth.omega_ie_n(lat))
+    return T @ P @ T.T
+
+
 def feedback(p, x):
     """Closed loop: the correction ``x`` (errormodel's order) into the pass's nominal
     position, velocity, attitude, biases (and the reference attitude's estimate)."""
     p.nav.r = p.nav.r - x[em.DR]
     p.nav.v_n = p.nav.v_n - x[em.DV]
     p.nav.C_b_n = rot3(x[em.EPS]) @ p.nav.C_b_n
+    if p.rest_att is not None:
+        p.rest_att = rot3(x[em.EPS]) @ p.rest_att
     p.b_a = p.b_a + x[em.BA]
     p.b_g = p.b_g + x[em.BG]
     if len(x) == em.N_STATES_REF:

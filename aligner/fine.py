@@ -513,6 +513,10 @@ class Aligner(Stream, Reporting):
                 continue
             if p.sway is not None and p.segments == 0 and t_end > p.t_preloaded + 1e-9:
                 p.sway.add(T, ab, dd)
+            if self._sway_seen and p.segments == 0 and p.C_traj is None and p.x is None:
+                # the rest's mean attitude (Pass.mean_rest_attitude), the interval's at its end
+                p.rest_att = T * p.nav.C_b_n if p.rest_att is None else p.rest_att + T * p.nav.C_b_n
+                p.rest_att_T += T
             steps.rest_interval(T, iv.dv_sum[k], iv.alpha[k], thin, t_end)
             # -------- measurements at rest
             ref = rc.C_ref is not None and p.ref_valid

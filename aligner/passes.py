@@ -59,6 +59,11 @@ class Pass:
     ls_solution: tuple | None = None  # proposed, second pass: eq. 23's joint solve, (end attitude, (9, 9) covariance [eps, b_a, b_g])
     t_preloaded: float = -np.inf  # proposed: the coarse window is already in the sums up to here
     sway: SwayMeans | None = None  # proposed on a swaying base: eq. 23-24 with the motion removed (first rest)
+    # on a swaying base, before any motion: sum T C over the rest intervals of the attitude,
+    # each correction applied to it as to the attitude (so it is the trajectory that ends at
+    # the current estimate, carried by the gyros), and its time (mean_rest_attitude)
+    rest_att: np.ndarray | None = None
+    rest_att_T: float = 0.0
     x: np.ndarray | None = None  # iterated pass: the whole error state, open loop (no feedback)
     C_traj: np.ndarray | None = None  # iterated pass: linearize along the previous pass's trajectory
     was_moving: bool = False
@@ -74,3 +79,12 @@ class Pass:
     cache_key: tuple | None = None
     cache_val: tuple | None = None
     cache6: tuple | None = None  # proposed: (key, Phi, Qd of the joint 21-state step, the 15-state cache it was made with)
+
+    def mean_rest_attitude(self) -> np.ndarray | None:
+        """The time-mean attitude of the rest before any motion on a swaying base (None
+        elsewhere): the sway's mean, where the data trade the tilt against the
+        accelerometer biases (its start and end lie up to the sway's amplitude from it)."""
+        if self.rest_att is None or not self.rest_att_T > 0:
+            return None
+        U, _, Vt = np.linalg.svd(self.rest_att / self.rest_att_T)
+        return U @ Vt

@@ -91,7 +91,9 @@ def means_cov(P, C, g, lat, sum_T, sum_Tthin, vrw, arw):
 
     Eq. 23 with the attitude it used, ``C_u = (I - [eps x]) C``: the means err by
     ``b^_a - b_a = n_a - C^T [g_n x] eps`` and ``b^_g - b_g = n_g + C^T [w_ie x] eps``,
-    with ``n`` the mean noise over the rest time (VRW^2/T, ARW^2/T). The attitude
+    with ``n`` the mean noise over the rest time (VRW^2/T, ARW^2/T); ``C`` is the attitude
+    the means were read over (the report's; on a swaying base the rest's time-mean
+    attitude, where the sway's data trade the tilt against the biases). The attitude
     covariance is the 15-state one, ``P`` (the audit's). (The 15-state bias covariance
     would not do: eq. 23 takes the true rate at rest to be exactly Earth rate, which pins
     the vertical gyro bias far better than the 15-state model, where it is only weakly
@@ -177,6 +179,8 @@ class Steps:
             x6 = x[n:]
             p.nav.v_n = p.nav.v_n - x6[em.DV6]
             p.nav.C_b_n = rot3(x6[em.EPS6]) @ p.nav.C_b_n
+            if p.rest_att is not None:
+                p.rest_att = rot3(x6[em.EPS6]) @ p.rest_att
         p.nav.r = self.rc.site_r.copy()
 
     def finish(self):

@@ -18,6 +18,7 @@ from . import units as u
 from .errors import BadInputError, NoDataError
 from .observability import Estimate, report
 from .passes import Pass
+from .conventional import mean_coupled
 from .proposed import means_cov
 from .stream import TURN_DEG
 from .strapdown import Intervals
@@ -84,15 +85,20 @@ class Reporting:
             # data (eq. 23's means are in the frame of the rest's start)
             b_g = p.sway.reading_now(b_g) - C_est.T @ earth.omega_ie_n(self.site.lat)
         P = p.P
+        # on a swaying base the data trade the tilt against the biases at the sway's
+        # mean attitude, not at the end's or the rest's start (Pass.mean_rest_attitude)
+        C_mean = p.mean_rest_attitude() if p.segments == 0 else None
         if self.config.method == "proposed" and p.fixed_U is None and p.sum_T > 0:
-            P = means_cov(p.P, C_est, self.site.g, self.site.lat, p.sum_T, p.sum_Tthin, self.sensor.effective_vrw(self.rate),
-                          self.sensor.effective_arw(self.rate))
+            P = means_cov(p.P, C_est if C_mean is None else C_mean, self.site.g, self.site.lat, p.sum_T, p.sum_Tthin,
+                          self.sensor.effective_vrw(self.rate), self.sensor.effective_arw(self.rate))
         elif self.config.method == "proposed" and p.ls_solution is not None:
             C_est, cov = p.ls_solution
             P = p.P.copy()
             P[em.ATT_BIAS, :] = 0.0
             P[:, em.ATT_BIAS] = 0.0
             P[em.ATT_BIAS, em.ATT_BIAS] = cov
+        elif self.config.method == "conventional" and C_mean is not None:
+            P = mean_coupled(p.P, p.C_lin, C_mean, self.site.g, self.site.lat)
         args = dict(
             C_b_n=C_est,
             b_a=b_a,

@@ -13,7 +13,7 @@ from aligner import units as u
 from aligner.errors import HeadingUnavailableWarning
 from aligner.fine import AlignConfig, Aligner
 from aligner.strapdown import interval_starts, preintegrate, sample_steps
-from aligner.attitude import euler_to_dcm, rot3
+from aligner.attitude import euler_to_dcm, rot3, skew
 from aligner.swayfree import SwayMeans, base_velocity_sigma, rest_rate
 from sim.imu_model import ErrorModel
 from sim.scenario import load_scenario, simulate
@@ -143,3 +143,28 @@ def test_both_methods_align_on_a_swaying_base(name, seeds, duration_s, method):
         assert abs(az.value - r.truth.accel_bias[-1][2]) < 3.5 * az.sigma
     z = np.array(z)
     assert np.all(np.abs(z) < 3.5), z
+
+
+def _level_accel_z_slope(P):
+    """micro-g/mrad: the vertical accelerometer bias's error on the level error (eps N, E)
+    as a covariance says it, ``P[b_az, eps_h] P[eps_h, eps_h]^-1`` (report order)."""
+    return np.linalg.solve(P[0:2, 0:2], P[0:2, 5]) / u.UG / 1e3
+
+
+@pytest.mark.parametrize("method", ["proposed", "conventional"])
+def test_the_level_trades_against_the_vertical_accelerometer_at_the_sways_mean_attitude(method):
+    """In one orientation the level trades against the accelerometer biases by
+    ``b^_a - b_a = -C^T [g x] eps``; on a swaying base the data hold every attitude of the
+    sway, and the trade is at their mean (over 50 seeds of `sway`, the vertical
+    accelerometer's error on the level: 43.9, 6.2 micro-g/mrad; at the mean attitude
+    43.1, 6.2). The report's covariance put it at the rest's start and end (40.1, 10.1,
+    the same attitude: the sway's periods fit the 900 s), and the joint NEES of the level
+    and that bias was 1.73 per dof (95 % interval 0.79-1.24) with each alone about 1."""
+    est, r = _align("sway", method, 0)
+    C_mean = euler_to_dcm(*np.asarray(r.truth.euler_rad).mean(axis=0))
+    g_x = skew(np.array([0.0, 0.0, r.truth.site.g]))
+    geo = -(C_mean.T @ g_x)[2, 0:2] / u.UG / 1e3
+    at_end = -(r.truth.C_b_n[-1].T @ g_x)[2, 0:2] / u.UG / 1e3
+    assert np.linalg.norm(geo - at_end) > 4.0, (geo, at_end)  # (the test's premise)
+    slope = _level_accel_z_slope(np.asarray(est.P))
+    assert np.linalg.norm(slope - geo) < 1.0, (slope, geo, at_end)
