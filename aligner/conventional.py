@@ -56,10 +56,10 @@ def mean_coupled(P, C_lin, C_mean, g, lat):
     estimate puts them at ``C_lin``. To first order the filter is then exact for
     ``db' = db + (J_lin - J_mean) eps`` (``J`` those two slopes), and the errors it makes
     are ``db = db' + (J_mean - J_lin) eps``: ``P`` is carried through that map. Only the
-    bias rows change (`sway`, 50 seeds: the vertical accelerometer's slope on the level
-    from 40.1, 10.1 micro-g/mrad to 43.1, 6.2; the errors' 43.8, 6.2). Linearizing along
-    the measured sway instead gets the same slope, but lets the filter read the
-    horizontal biases from the sway's modulation of them: its level z^2 rose to 1.7-2.0."""
+    bias rows change (docs/accuracy.md has the slopes measured on `sway`). Linearizing
+    along the measured sway instead gets the same slope, but lets the filter read the
+    horizontal biases from the sway's modulation of them, and its level was then
+    overconfident."""
     D = np.asarray(C_mean, dtype=float) - np.asarray(C_lin, dtype=float)
     T = np.eye(P.shape[0])
     T[em.BA, em.EPS] = D.T @ skew(np.array([0.0, 0.0, g]))

@@ -27,7 +27,9 @@ async def _scene():
     live = LiveAligner(RunOptions(connect=f"udpin:127.0.0.1:{p_aligner}", session=SessionOptions(coarse_s=10.0),
                                   timeout_s=3.0), r.truth.site, load_scenario("mems").sensor_model(),
                        load_convergence("industrial-mems"), on_event=events.append)
-    peer = Peer(r.imu, p_relay, speed=20.0)
+    # 400 Hz through the Python relay: at 20x (8000 datagrams a second) a loaded host's
+    # sockets dropped enough for the alignment to miss the end of the data
+    peer = Peer(r.imu, p_relay, speed=10.0)
     run = asyncio.create_task(live.run())
     ptask = asyncio.create_task(peer.run())
     doc = await asyncio.wait_for(run, 60)
@@ -40,7 +42,7 @@ async def _scene():
 
 def test_monitor_shows_what_the_aligner_published():
     doc, mon, phases = asyncio.run(_scene())
-    assert doc["status"] == "aligned", doc["message"]
+    assert doc["status"] == "aligned", (doc["message"], doc["warnings"], doc["input"], phases)
     assert list(mon.aligners) == [1]
     ra = mon.aligners[1]
     st = ra.status("test")
