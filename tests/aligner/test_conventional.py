@@ -58,9 +58,11 @@ def test_feedback_moves_the_error_into_the_nominal():
 
     C = np.eye(3)
     p = SimpleNamespace(nav=NavState(C.copy(), np.zeros(3), np.array([1.0, 0.5, 100.0])), b_a=np.zeros(3),
-                        b_g=np.zeros(3), C_ref=C.copy())
+                        b_g=np.zeros(3), C_ref=C.copy(), rest_att=2.0 * C)
     x = np.arange(1, 19, dtype=float) * 1e-3
     feedback(p, x)
+    # the rest's attitude sum (Pass.rest_att, a swaying base's) takes the correction as the attitude does
+    assert np.allclose(p.rest_att, 2.0 * rot3(x[em.EPS]))
     assert np.allclose(p.nav.r, [1.0 - 1e-3, 0.5 - 2e-3, 100.0 - 3e-3])
     assert np.allclose(p.nav.v_n, -x[em.DV])
     assert np.allclose(p.nav.C_b_n, rot3(x[em.EPS]))

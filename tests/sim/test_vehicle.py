@@ -569,7 +569,7 @@ def test_write_log_reads_back(tmp_path, flavor, message, expect):
     stats = write_log(VehicleOptions("mems", seed=2, flavor=flavor, message=message, duration_s=5, sysid=3), p)
     assert stats["imu"] == 2000 and stats["message"] == expect and stats["heartbeat"] == 6
     log = read_log(p)
-    assert log.autopilot == flavor and log.corrupt == 0 and log.disarmed_seen
+    assert log.autopilot == {"px4": "PX4", "ardupilot": "ArduPilot"}[flavor] and log.corrupt == 0 and log.disarmed_seen
     key, b = log.pick()
     assert key.message == expect and key.sysid == 3 and len(b) == 2000
     sim = simulate("mems", 2, duration_s=5)

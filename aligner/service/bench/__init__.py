@@ -65,7 +65,9 @@ The package: this module is the command (:func:`add_parser`, :func:`cmd_bench`,
 ``timed_live`` (the recording LiveAligner), ``stats`` (the statistics), ``report`` (the
 JSON's rounding, the tables, the Markdown report and plots). ``sender.py`` and
 ``floor.py`` are the live section's standard-library programs, run as scripts in their
-own interpreters. The accuracy runs, limits, error draws and NEES are
+own interpreters; ``published_nees`` (``python -m aligner.service.bench.published_nees``)
+measures the joint NEES of the attitude as the result document publishes it
+(docs/accuracy.md). The accuracy runs, limits, error draws and NEES are
 :mod:`sim.accuracy`'s.
 """
 

@@ -1,10 +1,10 @@
-"""The published attitude's NEES kit (sim/published_nees.py): it reads the result document
+"""The published attitude's NEES kit (aligner/service/bench/published_nees.py): it reads the result document
 as it leaves the product, and its Euler difference is the small-angle error of method.md
 to first order."""
 
 import numpy as np
 
-from sim.published_nees import published_run, summary
+from aligner.service.bench.published_nees import published_run, summary
 
 
 def test_the_published_block_is_read_back_and_its_nees_is_the_small_angle_one():

@@ -14,7 +14,7 @@ the published roll, pitch and yaw less the true ones (the yaw wrapped): to first
 Beside it, on a swaying base, the joint NEES of the level and the vertical accelerometer
 bias from the report's covariance (not published: the cross term is the report's own).
 
-    python -m sim.published_nees --scenarios sway,engine --seeds 50
+    python -m aligner.service.bench.published_nees --scenarios sway,engine --seeds 50
 """
 
 from __future__ import annotations
@@ -26,14 +26,14 @@ import warnings
 
 import numpy as np
 
-from aligner.attitude import attitude_error, euler_to_dcm
-from aligner.earth import Site
-from aligner.fine import AlignConfig, Aligner
-from aligner.observability import euler_jacobian
-from aligner.record import AlignmentRecord, Status
+from sim.accuracy import aiding_for, declination_error_for, nees_interval, reference_error_for
+from sim.scenario import load_scenario, simulate
 
-from .accuracy import aiding_for, declination_error_for, nees_interval, reference_error_for
-from .scenario import load_scenario, simulate
+from ...attitude import attitude_error, euler_to_dcm
+from ...earth import Site
+from ...fine import AlignConfig, Aligner
+from ...observability import euler_jacobian
+from ...record import AlignmentRecord, Status
 
 SCENARIOS = ("sway", "engine", "self-tactical", "mems", "two-position", "paper")
 METHODS = ("proposed", "conventional")
@@ -43,8 +43,8 @@ def published_run(name: str, method: str, seed: int) -> dict:
     """One scenario, method and seed: the published attitude's error (rad, roll, pitch,
     yaw), its published covariance, their NEES (``k`` dof) and z^2 per angle, and the
     level and vertical accelerometer bias error and covariance of the report."""
-    from aligner.service.consistency import consistency
-    from aligner.service.result import result_document
+    from ..consistency import consistency
+    from ..result import result_document
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
