@@ -596,29 +596,42 @@ def _df_corrupt(df, buf) -> tuple[int, bool]:
     return int(s[0] > 0) + int(np.sum(s[1:] != e[:-1])), 0 < len(tail) < 3 and DATAFLASH_HEAD.startswith(tail)
 
 
-def read_log(path, progress=None, mag: bool = True) -> LogData:
-    """Any supported log, by its content (ULog magic, DataFlash FMT, MATLAB 5 header,
-    x-io CSV header) or extension. ``progress`` and ``mag``: :func:`read_tlog`'s, for a
-    telemetry log (the other readers ignore them)."""
+def log_kind(path) -> str:
+    """What a log is, by its content (ULog magic, DataFlash FMT, MATLAB 5 header, x-io CSV
+    header), then its extension: ``"ulog"``, ``"dataflash"``, ``"broad"``, ``"xio"`` or
+    ``"tlog"`` (anything else is read as a telemetry log)."""
+    from .xio import looks_like_xio
+
     p = check_file(path)
     with p.open("rb") as fh:
         head = fh.read(4096)
     if head[:7] == b"ULog\x01\x12\x35":
-        return read_ulog(p)
+        return "ulog"
     if head[:3] == _DF_FMT_HEAD:  # an ArduPilot DataFlash log starts with its FMT messages
-        return read_dataflash(p)
-    from .xio import looks_like_xio, read_xio_csv
-
+        return "dataflash"
     if head[:6] == b"MATLAB" or p.suffix.lower() == ".mat":  # a BROAD trial (MATLAB 5 file)
+        return "broad"
+    if looks_like_xio(head) or p.suffix.lower() == ".csv":
+        return "xio"
+    if p.suffix.lower() in (".tlog", ".mavlink", ".log", ".raw") or p.suffix == "":
+        return "tlog"
+    return {".ulg": "ulog", ".bin": "dataflash"}.get(p.suffix.lower(), "tlog")
+
+
+def read_log(path, progress=None, mag: bool = True) -> LogData:
+    """Any supported log, of the kind :func:`log_kind` tells. ``progress`` and ``mag``:
+    :func:`read_tlog`'s, for a telemetry log (the other readers ignore them)."""
+    kind = log_kind(path)
+    if kind == "ulog":
+        return read_ulog(path)
+    if kind == "dataflash":
+        return read_dataflash(path)
+    if kind == "broad":
         from .broad import read_broad
 
-        return read_broad(p)
-    if looks_like_xio(head) or p.suffix.lower() == ".csv":
-        return read_xio_csv(p)
-    if p.suffix.lower() in (".tlog", ".mavlink", ".log", ".raw") or p.suffix == "":
-        return read_tlog(p, progress, mag)
-    if p.suffix.lower() == ".ulg":
-        return read_ulog(p)
-    if p.suffix.lower() == ".bin":
-        return read_dataflash(p)
-    return read_tlog(p, progress, mag)
+        return read_broad(path)
+    if kind == "xio":
+        from .xio import read_xio_csv
+
+        return read_xio_csv(path)
+    return read_tlog(path, progress, mag)

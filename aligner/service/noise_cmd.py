@@ -24,17 +24,21 @@ makes them.
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 from ..errors import BadInputError, NoDataError
 from ..record import STATUS_EXIT
-from .noise_input import Progress, load_file, rest_mask
+from .noise_input import Progress, load_file, measure_tlog, open_tlog, rest_mask
 from .noise_report import loadable_profiles, noise_document, print_tables, profile_toml, write_plot
 
 #: the profile whose rest detector finds the rest first (the aligner's default profile)
 DEFAULT_SENSOR = "industrial-mems"
 #: a progress bar is shown (on a terminal) from this many samples on: a few seconds of work
 LONG_SAMPLES = 500_000
+#: bytes of a telemetry log from which it is read a chunk at a time (held whole, a log
+#: costs about 60 MB a million samples and is read about 3 times faster: docs/speed.md)
+STREAM_BYTES = 100_000_000
 #: s, the least rest to measure on (the detector calls its first window rest; the
 #: Allan deviation needs a few octaves of taus)
 MIN_REST_S = 10.0
@@ -55,11 +59,11 @@ def _write_text(path, text: str) -> None:
 
 def _measure_rest(inp, detector, progress: Progress):
     """:func:`aligner.noisestream.measure` over what ``detector``'s rest detector calls rest (of a
-    :class:`~aligner.service.noise_input.NoiseInput`; of a :class:`LiveInput`, its lane's measurement)."""
+    :class:`~aligner.service.noise_input.NoiseInput`; of a :class:`~aligner.service.noise_lanes.MeasuredInput`, its lane's measurement)."""
     from ..noisestream import measure
-    from .noise_live import LiveInput
+    from .noise_lanes import MeasuredInput
 
-    live = isinstance(inp, LiveInput)
+    live = isinstance(inp, MeasuredInput)
     if live:
         lane = inp.lanes[detector.name]
         rest_s = lane.rest_samples / inp.rate_hz
@@ -84,6 +88,13 @@ def _measure_rest(inp, detector, progress: Progress):
     return m
 
 
+def _is_tlog(path) -> bool:
+    """A telemetry log, as :func:`drivers.logs.read_log` tells them (by content, then name)."""
+    from drivers.logs import log_kind
+
+    return log_kind(path) == "tlog"
+
+
 def cmd_noise(args) -> int:
     """Measure the noise of an IMU at rest (module docstring)."""
     import json
@@ -96,7 +107,8 @@ def cmd_noise(args) -> int:
         raise BadInputError(f"--out {args.out}: a sensor profile must end in .toml (--sensor FILE reads it as a path)")
     detector = load_sensor_profile(args.sensor or DEFAULT_SENSOR)
     profiles, bad = loadable_profiles()
-    with Progress(True) as progress:
+    tlog = None
+    with Progress(True) as progress, contextlib.ExitStack() as stack:
         if args.connect:
             from .noise_live import record_live  # (the live service's imports: only for a link)
 
@@ -104,16 +116,24 @@ def cmd_noise(args) -> int:
                               args.imu_rate_hz, args.timeout_s, progress=progress,
                               candidates=profiles if args.sensor is None else None)
         else:
-            inp = load_file(args.path, args.message, args.sysid or None, progress=progress)
+            # a long telemetry log is read a chunk at a time (what is held does not grow with it)
+            big = Path(args.path).is_file() and Path(args.path).stat().st_size >= STREAM_BYTES
+            tlog = open_tlog(args.path, args.message, args.sysid or None, progress) if big and _is_tlog(args.path) else None
+            stack.callback(lambda: tlog is not None and tlog.close())
+            inp = (measure_tlog(tlog, {detector.name: detector}, progress) if tlog is not None else
+                   load_file(args.path, args.message, args.sysid or None, progress=progress))
         m = _measure_rest(inp, detector, progress)
         if args.sensor is None and profiles:
             # the rest detector's thresholds are a grade's: find the rest again with the
-            # closest grade's when it is another one
+            # closest grade's when it is another one (a streamed log: read again with it)
             from ..noise import closest_profile
+            from .noise_lanes import MeasuredInput
 
             prof, _ = closest_profile(m, list(profiles.values()))
             if prof.name != detector.name:
                 detector = prof
+                if isinstance(inp, MeasuredInput) and prof.name not in inp.lanes:
+                    inp = measure_tlog(tlog, {prof.name: prof}, progress)
                 m = _measure_rest(inp, detector, progress)
     doc = noise_document(m, inp, profiles)
     doc["rest"]["detector"] = detector.name

@@ -213,3 +213,80 @@ def load_file(path, message=None, sysid=None, progress: Progress | None = None) 
             if moving.any():
                 notes.append(f"the trial's own movement flags leave out {moving.mean() * 100:.0f} % of the samples")
     return NoiseInput(b.t, b.gyro, b.accel, keep, str(p), str(key), key.message, notes)
+
+
+def open_tlog(path, message=None, sysid=None, progress: Progress | None = None):
+    """A clean telemetry log's chosen IMU stream, surveyed (:class:`drivers.tlogstream.TlogStream`:
+    its chunk index, arming, the streams' counts and clock runs), for :func:`measure_tlog`;
+    None for a log the chunked scan does not understand (a damaged one: :func:`load_file`
+    reads it). Close it after use.
+
+    Raises
+    ------
+    BadInputError : not a readable file
+    NoDataError : no IMU stream (of ``message``, from ``sysid``)
+    """
+    from drivers.tlogstream import TlogStream
+
+    progress = progress or Progress(False)
+    p = Path(path)
+    progress.enable(p.is_file() and p.stat().st_size >= LONG_BYTES)
+    done = progress.task(f"scanning {p.name}", 1.0)
+    try:
+        ts = TlogStream.open(p, lambda f: done(0.5 * f))
+        if ts is None:
+            return None
+        ts.survey(lambda f: done(0.5 + 0.5 * f))
+        try:
+            ts.pick(message, sysid)
+        except NoDataError:
+            ts.close()
+            raise
+        done()
+    finally:
+        progress.enable(False)
+    return ts
+
+
+def measure_tlog(ts, sensors: dict, progress: Progress | None = None):
+    """The chosen stream of a surveyed log (:func:`open_tlog`) measured a chunk at a time,
+    its samples never all held: those :func:`load_file` would take (the stream's longest
+    clock run, screened, before the first arming) go to a
+    :class:`~aligner.service.noise_lanes.Lane` per profile in ``sensors``.
+
+    Raises
+    ------
+    NoDataError : too few samples
+    """
+    from .noise_lanes import LaneFeed, MeasuredInput
+
+    progress = progress or Progress(False)
+    p, key = ts.path, ts.key
+    progress.enable(p.stat().st_size >= LONG_BYTES)
+    done = progress.task(f"reading {p.name} ({', '.join(sensors)})", 1.0)
+    feed = LaneFeed(sensors)
+    t_arm_log = min(ts.arm_log_t) if ts.arm_log_t else None
+    n, t_first, t_last, t_arm = 0, None, None, None
+    ts.warnings = []
+    try:
+        for t, w, a, log_t in ts.samples(key, done):
+            n += len(t)
+            t_first = float(t[0]) if t_first is None else t_first
+            t_last = float(t[-1])
+            before = None
+            if t_arm_log is not None:  # (what follows the arming goes to the rest detector only)
+                before = log_t < t_arm_log
+                if not before.all() and t_arm is None:
+                    t_arm = float(t[np.argmin(before)])
+            feed.take(t, w, a, before)
+        done()
+    finally:
+        progress.enable(False)
+    if feed.samples < 2:
+        raise NoDataError(f"{p}: {key} has {feed.samples} sample(s), nothing to measure")
+    feed.finish()
+    notes = list(ts.warnings)
+    if t_arm is not None:
+        notes.append(f"armed at {t_arm - t_first:.1f} s into the log: the samples from there on are not used")
+    return MeasuredInput(str(p), str(key), key.message, notes, n, feed.rate_hz, t_last - t_first + 1.0 / feed.rate_hz,
+                         feed.lanes)

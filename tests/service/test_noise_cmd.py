@@ -371,3 +371,75 @@ def test_a_profile_takes_only_the_noise_the_data_pin_down(tmp_path, shared_data_
     out2 = tmp_path / "sim-imu.toml"
     assert main(["noise", str(tlog), "--out", str(out2)]) == 0
     assert load_sensor_profile(str(out2)).arw / u.ARW_DEG_RTH == pytest.approx(ARW, rel=0.05)
+
+
+def _part(path, r, i0, i1, t_shift=0.0, armed=False, t0_unix=1.7e9, index=None):
+    """A slice of a simulation (or the samples ``index``) as a tlog of its own (to be joined
+    to others), the vehicle's clock shifted by ``t_shift``, its heartbeats armed or not."""
+    from pymavlink.dialects.v20 import common as mv
+
+    from aligner.imu import ImuBatch
+    from sim.tlog import write_tlog
+
+    b = r.imu
+    sl = slice(i0, i1) if index is None else index
+    hb = mv.MAVLink_heartbeat_message(mv.MAV_TYPE_QUADROTOR, mv.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                      mv.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0, 0, mv.MAV_STATE_STANDBY, 3)
+    write_tlog(path, ImuBatch(b.t[sl] + t_shift, b.gyro[sl], b.accel[sl]), t0_unix=t0_unix, heartbeat=hb)
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("case", ["turn", "armed", "reboot", "repeated"])
+def test_a_log_read_a_chunk_at_a_time_gives_the_document_of_the_whole_log(tmp_path, monkeypatch, case):
+    # the streamed reader (drivers.tlogstream, lanes as a live link) against the whole-log
+    # path (read_tlog, rest_mask, measure): the same document, numbers to 1e-9
+    from aligner.service import noise_cmd
+    from sim.scenario import load_scenario, simulate
+
+    sc = load_scenario(_scenario(tmp_path, MOTION if case == "turn" else ""))
+    r = simulate(sc, 4)
+    n = len(r.imu)
+    log = tmp_path / f"{case}.tlog"
+    if case == "turn":
+        log.write_bytes(_part(tmp_path / "a.part", r, 0, n))
+    elif case == "armed":  # disarmed for 200 s, then armed: the last 100 s are not used
+        k = int(200 * RATE)
+        log.write_bytes(_part(tmp_path / "a.part", r, 0, k) + _part(tmp_path / "b.part", r, k, n, armed=True))
+    elif case == "reboot":  # the clock restarts at 100 s: the longer run (the last 200 s) is used
+        k = int(100 * RATE)
+        log.write_bytes(_part(tmp_path / "a.part", r, 0, k)
+                        + _part(tmp_path / "b.part", r, k, n, t_shift=-float(r.imu.t[k]) + 0.005, t0_unix=1.7e9 + 200))
+    else:  # 50 samples written twice each (a logger's repeated stamps), at 150 s
+        k = int(150 * RATE)
+        twice = np.concatenate([np.repeat(np.arange(k, k + 50), 2), np.arange(k + 50, n)])
+        log.write_bytes(_part(tmp_path / "a.part", r, 0, k) + _part(tmp_path / "b.part", r, 0, 0, index=twice))
+    docs = {}
+    real = {"whole": noise_cmd.load_file, "streamed": noise_cmd.measure_tlog}
+
+    def not_this(*a, **k):
+        raise AssertionError("the other path was taken")
+
+    for how, limit, other in (("whole", 10 ** 12, "measure_tlog"), ("streamed", 0, "load_file")):
+        monkeypatch.setattr(noise_cmd, "STREAM_BYTES", limit)
+        monkeypatch.setattr(noise_cmd, "load_file", real["whole"])
+        monkeypatch.setattr(noise_cmd, "measure_tlog", real["streamed"])
+        monkeypatch.setattr(noise_cmd, other, not_this)  # (each run takes its own path, and only it)
+        js = tmp_path / f"{how}.json"
+        assert main(["noise", str(log), "--json", str(js)]) == 0
+        docs[how] = json.loads(js.read_text())
+    a, b = docs["whole"], docs["streamed"]
+    assert a["input"] == b["input"] and a["rest"] == b["rest"] and a["closest_profile"] == b["closest_profile"]
+    assert sorted(a["warnings"]) == sorted(b["warnings"]), (a["warnings"], b["warnings"])
+    for sensor in ("gyro", "accel"):
+        for ax in "xyz":
+            for k, v in a[sensor][ax].items():
+                w = b[sensor][ax][k]
+                if isinstance(v, dict) and "value" in v:
+                    np.testing.assert_allclose([w["value"], *w["interval"]], [v["value"], *v["interval"]], rtol=1e-9,
+                                               atol=1e-12, err_msg=f"{sensor} {ax} {k}")
+    if case == "armed":
+        assert any("armed at 200.0 s" in w for w in b["warnings"]) and b["rest"]["seconds"] < 201.0
+    if case == "reboot":
+        assert any("clock went back 1 time" in w for w in b["warnings"]) and 199.0 < b["input"]["duration_s"] < 201.0
+    if case == "repeated":
+        assert any("50 repeated timestamp(s) dropped" in w for w in b["warnings"])
