@@ -24,6 +24,20 @@ def _num(x, nd=6):
     return round(float(x), nd)
 
 
+#: significant digits a printed sigma keeps at least
+SIGMA_DIGITS = 6
+
+
+def _sigma(x, nd=6):
+    """A sigma to ``nd`` decimals, or to :data:`SIGMA_DIGITS` significant digits where that
+    is finer: a small sigma (a reference-aided attitude's 1e-5 deg) is not cut to a digit or
+    to 0, which would claim less uncertainty than there is."""
+    v = _num(x, nd)
+    if v is None or float(x) == 0.0:
+        return v
+    return round(float(x), max(nd, SIGMA_DIGITS - 1 - math.floor(math.log10(abs(float(x))))))
+
+
 def attitude_correlation(est) -> list | None:
     """:func:`aligner.observability.attitude_correlation` as the result prints it: rows of
     floats to four decimals, None where unknown (the yaw's row and column without a
@@ -41,7 +55,7 @@ def estimate_dict(est) -> dict:
     """The estimate in datasheet units (the ``attitude``/``accel_bias``/``gyro_bias`` part
     of ``aligner.result/1``)."""
     r, p, y = est.euler
-    sig = [_num(np.rad2deg(s)) for s in est.euler_sigma]
+    sig = [_sigma(np.rad2deg(s)) for s in est.euler_sigma]
     cr, cp, cy = est.coarse_euler
     return {
         "method": est.method,
@@ -62,12 +76,12 @@ def estimate_dict(est) -> dict:
         },
         "accel_bias": {
             "value_ug": [None if a.value is None else _num(a.value / u.UG, 4) for a in est.accel_bias],
-            "sigma_ug": [_num(a.sigma / u.UG, 4) for a in est.accel_bias],
+            "sigma_ug": [_sigma(a.sigma / u.UG, 4) for a in est.accel_bias],
             "observable": [a.observable for a in est.accel_bias],
         },
         "gyro_bias": {
             "value_dph": [None if a.value is None else _num(a.value / u.DPH, 6) for a in est.gyro_bias],
-            "sigma_dph": [_num(a.sigma / u.DPH, 6) for a in est.gyro_bias],
+            "sigma_dph": [_sigma(a.sigma / u.DPH, 6) for a in est.gyro_bias],
             "observable": [a.observable for a in est.gyro_bias],
         },
         "unobservable_combinations": est.unobservable_dims,

@@ -133,3 +133,17 @@ def test_no_heading_goes_out_as_nan(rec):
     assert math.isnan(att.covariance[0]) and all(c == 0.0 for c in att.covariance[1:])
 
 
+
+
+def test_a_small_sigma_keeps_its_digits_in_the_document(rec):
+    # a reference-aided attitude's sigma is 1e-5 deg, a navigation gyro's bias sigma far
+    # below 1e-6 deg/h: the document keeps six significant digits of each, never a 0
+    from aligner import units as u
+    from aligner.observability import AxisReport
+
+    est = rec.estimate
+    tiny = replace(est, euler_sigma=np.deg2rad([1.44321e-5, 3.2e-8, 13.7123456789]),
+                   gyro_bias=tuple(AxisReport(a.value, 4.4e-8 * u.DPH, a.observable) for a in est.gyro_bias))
+    doc = result_document(replace(rec, estimate=tiny))
+    assert doc["attitude"]["sigma_deg"] == pytest.approx([1.44321e-5, 3.2e-8, 13.712346], rel=1e-6)
+    assert doc["gyro_bias"]["sigma_dph"] == pytest.approx([4.4e-8] * 3, rel=1e-6)
