@@ -505,6 +505,37 @@ def inflated(est: Estimate, factor: float, note: str | None = None) -> Estimate:
                    warnings=tuple(est.warnings) + ((note,) if note else ()))
 
 
+def without_heading(est: Estimate, w_ie_n, why: str) -> Estimate:
+    """``est`` with its gyrocompass heading withdrawn, as :func:`report` withdraws one too
+    wide to print (``why``, its warning): no yaw, heading source ``none``, the covariance
+    and the gyro biases those of a heading uniform on the circle (:func:`_unknown_heading`);
+    a gyro axis stays observable only where it was and the circle is not most of its
+    variance. For a heading that only the session's widening of every sigma made too wide."""
+    b_rep = np.asarray(est.raw.get("b_report", np.full(6, np.nan)), dtype=float)
+    if est.P is None or est.C_b_n is None or not np.all(np.isfinite(b_rep)):
+        return replace(est, euler=(est.euler[0], est.euler[1], None), heading_source="none",
+                       euler_sigma=np.concatenate([np.asarray(est.euler_sigma, float)[:2], [np.inf]]),
+                       attitude_observable=(*est.attitude_observable[:2], False),
+                       gyro_bias=tuple(AxisReport(None, a.sigma, False) for a in est.gyro_bias),
+                       warnings=tuple(est.warnings) + (why,))
+    P, c, share, circle = _unknown_heading(est.C_b_n, b_rep[3:], np.asarray(est.P, float), np.asarray(w_ie_n, float))
+    circle["share"] = share
+    # no sigma below the one given before the heading went (the circle takes the heading's
+    # ties out of the covariance, which the widening had scaled with everything else)
+    bsig = np.maximum(np.sqrt(np.maximum(np.diag(P)[em.REP_BG], 0.0)), [a.sigma for a in est.gyro_bias])
+    gyro = tuple(AxisReport(float(c[i]) if (a.observable and share[i] < 0.5) else None, float(bsig[i]),
+                            bool(a.observable and share[i] < 0.5)) for i, a in enumerate(est.gyro_bias))
+    J = euler_jacobian(est.C_b_n)
+    esig = np.sqrt(np.maximum(np.diag(J @ P[em.REP_EPS, em.REP_EPS] @ J.T), 0.0))
+    esig[:2] = np.maximum(esig[:2], np.asarray(est.euler_sigma, float)[:2])
+    esig[2] = np.inf
+    raw = {**est.raw, "gyro_bias_circle": circle}
+    raw.pop("heading_density", None)
+    return replace(est, euler=(est.euler[0], est.euler[1], None), euler_sigma=esig, heading_source="none",
+                   attitude_observable=(*est.attitude_observable[:2], False), gyro_bias=gyro, P=P, raw=raw,
+                   warnings=tuple(est.warnings) + (why,))
+
+
 _BIAS_NAMES = [f"accelerometer {a} bias" for a in "xyz"] + [f"gyro {a} bias" for a in "xyz"]
 
 

@@ -22,7 +22,9 @@ import numpy as np
 
 from ..errors import AlignerError, NumericalError
 from ..kalman import chi2_ppf
-from ..observability import inflated
+from ..coarse import MAX_HEADING_SIGMA
+from ..earth import omega_ie_n
+from ..observability import inflated, without_heading
 from ..record import Note
 
 #: significance of the consistency test: a filter whose noise model fits has its mean
@@ -86,7 +88,14 @@ def consistency(est, aligner):
             f"these data (noise larger or more correlated than the profile's), so every sigma is widened "
             f"{f:.3g} times (sqrt of the NIS)")
     note = Note("noise_model_misfit", text, {"nis": float(nis), "dof": int(dof), "interval": (lo, hi), "factor": f})
-    return inflated(est, f), False, note
+    wide = inflated(est, f)
+    if wide.heading_source == "gyrocompass" and not wide.euler_sigma[2] <= MAX_HEADING_SIGMA:
+        # the gyrocompass heading the report printed is, widened, one it would not print
+        wide = without_heading(wide, omega_ie_n(aligner.site.lat),
+                               f"heading not resolved: the gyrocompass heading the fine alignment gave, its sigma "
+                               f"widened {f:.3g} times with every other, is {np.rad2deg(wide.euler_sigma[2]):.0f} deg "
+                               f"wide (above {np.rad2deg(MAX_HEADING_SIGMA):.0f}): no heading is given")
+    return wide, False, note
 
 
 #: what to do when an aid's updates were the inconsistent ones

@@ -127,3 +127,29 @@ def test_an_unphysical_sigma_is_never_aligned(rest, monkeypatch):
     monkeypatch.setattr(Aligner, "finalize", wide)
     doc = result_document(_session(sc, r).finish())
     assert doc["status"] == "failed" and "roll sigma 19655 deg" in doc["message"] and doc["attitude"] is None
+
+
+def test_a_heading_the_widening_makes_too_wide_is_withdrawn(rest, monkeypatch):
+    # the core prints a gyrocompass heading (one orientation, tactical: about 14 deg); the
+    # session widens every sigma by sqrt(NIS) for a noise model 30 times too small, and a
+    # heading wider than 20 deg is one the report itself would not print
+    from aligner.coarse import MAX_HEADING_SIGMA
+
+    sc, r = rest
+    monkeypatch.setattr(Aligner, "INFORMATIVE_RATIO", 0.0)
+    sens = sc.sensor_model()
+    s = _session(sc, r, replace(sens, vrw=sens.vrw / 30, arw=sens.arw / 30))
+    doc = result_document(s.finish())
+    core = s.aligner.estimate()
+    f = np.sqrt(core.nis)
+    assert core.heading_source == "gyrocompass" and core.euler_sigma[2] <= MAX_HEADING_SIGMA < core.euler_sigma[2] * f
+    att = doc["attitude"]
+    assert att["yaw_deg"] is None and att["heading_source"] == "none" and att["sigma_deg"][2] is None
+    assert all(row[2] is None for row in att["correlation"])
+    assert any(w.startswith("heading not resolved: the gyrocompass heading the fine alignment gave") for w in doc["warnings"])
+    # nothing claimed tighter than the widened core: the level, and every gyro bias sigma
+    assert att["sigma_deg"][0] == pytest.approx(np.rad2deg(core.euler_sigma[0]) * f, rel=1e-4)
+    for a, g in zip(doc["gyro_bias"]["sigma_dph"], core.gyro_bias):
+        assert a >= g.sigma * f / (np.pi / 180 / 3600) * (1 - 1e-5)
+    # with the heading gone, the horizontal gyro biases are not printed
+    assert doc["gyro_bias"]["value_dph"][0] is None and doc["gyro_bias"]["value_dph"][1] is None
