@@ -4,8 +4,11 @@
 :class:`NoiseInput`, leaving out the samples from the first arming on and a BROAD trial's own
 movement flags; :func:`rest_mask` is the verdict of the alignment's rest detector
 (:class:`aligner.motion.RestDetector`, built from a sensor profile as
-:class:`aligner.fine.Aligner` builds it), fed :data:`CHUNK_S` at a time; :class:`Progress`
-is the rich progress bar of the long steps, shown only on a terminal.
+:class:`aligner.fine.Aligner` builds it), fed :data:`CHUNK_S` at a time. A long telemetry
+log is instead read a chunk at a time, its samples never all held: :func:`open_tlog`
+surveys it and :func:`measure_tlog` feeds the same samples to the lanes of
+:mod:`aligner.service.noise_lanes`, as a live link's are. :class:`Progress` is the rich
+progress bar of the long steps, shown only on a terminal.
 """
 
 from __future__ import annotations
