@@ -78,6 +78,12 @@ def decode_fields(msg):
             (msg.xmag * M, msg.ymag * M, msg.zmag * M))
 
 
+def stream_code(sysid, compid, instance) -> np.ndarray:
+    """One integer per sender and IMU instance (each below 256), vectorized: a stream's
+    key in one 1-D array (a row-wise unique of (N, 3) sorts far slower)."""
+    return (np.asarray(sysid, np.int64) << 16) | (np.asarray(compid, np.int64) << 8) | np.asarray(instance, np.int64)
+
+
 def decode_records(name: str, rec: np.ndarray):
     """:func:`decode_fields` vectorized over a structured array of one IMU message's
     payloads (``drivers.tlogscan.DTYPES``): ``(t, gyro, accel, mag, instance, use)``, SI

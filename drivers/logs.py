@@ -21,7 +21,7 @@ from aligner.errors import BadInputError, NoDataError
 from aligner.imu import ImuBatch
 
 from .component import AUTOPILOT_NAMES
-from .decode import IMU_MESSAGES, PREFERENCE, StreamKey, decode, quantization, screen, screen_note
+from .decode import IMU_MESSAGES, PREFERENCE, StreamKey, decode, quantization, screen, screen_note, stream_code
 
 
 @dataclass
@@ -121,7 +121,9 @@ def read_tlog(path, progress=None, mag: bool = True) -> LogData:
     return out
 
 
-def _heartbeat(out: LogData, mav_type: int, autopilot: int, base_mode: int, log_t: float, arm_log_t: list) -> None:
+def note_heartbeat(out: LogData, mav_type: int, autopilot: int, base_mode: int, log_t: float, arm_log_t: list) -> None:
+    """A logged HEARTBEAT: an autopilot's names the vehicle's autopilot in ``out`` and, armed,
+    adds ``log_t`` to ``arm_log_t`` (a ground station's and a peripheral's are ignored)."""
     if mav_type == 6 or autopilot == 8:  # a GCS, or MAV_AUTOPILOT_INVALID
         return
     out.autopilot = AUTOPILOT_NAMES.get(autopilot, f"autopilot {autopilot}")
@@ -160,16 +162,14 @@ def _tlog_fast(buf, out: LogData, progress=None, mag: bool = True):
             rec, _, _, log_t, _ = sc.unpack(i, HEARTBEAT_ID)
             for ty, ap, bm, lt in zip(rec["type"].tolist(), rec["autopilot"].tolist(), rec["base_mode"].tolist(),
                                       log_t.tolist()):
-                _heartbeat(out, ty, ap, bm, lt, arm_log_t)
+                note_heartbeat(out, ty, ap, bm, lt, arm_log_t)
         for mid, name in IMU_IDS.items():
             if mid not in st:
                 continue
             rec, sysid, compid, log_t, at = sc.unpack(i, mid)
             t, w, acc, m, inst, use = decode_records(name, rec)
             del rec
-            # one integer per sender and instance (each below 256): one 1-D pass, not a
-            # row-wise unique of an (N, 3) array (which sorted for 1.4 s of a 4.4-s read)
-            code = (np.asarray(sysid, np.int64) << 16) | (np.asarray(compid, np.int64) << 8) | np.asarray(inst, np.int64)
+            code = stream_code(sysid, compid, inst)
             if mid not in cols:
                 N = sc.counts[mid]
                 cols[mid] = {"t": np.empty(N), "w": np.empty((N, 3)), "acc": np.empty((N, 3)),
@@ -240,7 +240,7 @@ def _tlog_slow(p: Path, out: LogData):
             bad += 1
             continue
         if name == "HEARTBEAT":
-            _heartbeat(out, msg.type, msg.autopilot, msg.base_mode, getattr(msg, "_timestamp", 0.0), arm_log_t)
+            note_heartbeat(out, msg.type, msg.autopilot, msg.base_mode, getattr(msg, "_timestamp", 0.0), arm_log_t)
             continue
         if name == "ATTITUDE":
             continue

@@ -20,8 +20,7 @@ import numpy as np
 
 from aligner.errors import NoDataError
 
-from .component import AUTOPILOT_NAMES
-from .decode import PREFERENCE, StreamKey, decode_records, screen, screen_note
+from .decode import PREFERENCE, StreamKey, decode_records, screen, screen_note, stream_code
 
 
 @dataclass
@@ -104,7 +103,7 @@ class TlogStream:
                 if mid in st and (only is None or name == only):
                     rec, sysid, compid, log_t, at = sc.unpack(i, mid)
                     t, w, acc, _, inst, use = decode_records(name, rec)
-                    code = (np.asarray(sysid, np.int64) << 16) | (np.asarray(compid, np.int64) << 8) | inst
+                    code = stream_code(sysid, compid, inst)
                     parts.append((name, code, t, w, acc, log_t, use, at))
             yield hb, parts
             freed = release_pages(self._buf, end, freed)
@@ -113,16 +112,15 @@ class TlogStream:
 
     def survey(self, done=None) -> None:
         """Pass 1: arming, the autopilot, and each stream's count and clock."""
+        from .logs import LogData, note_heartbeat
+
+        seen = LogData(self.source)
         for hb, parts in self._imu_chunks(done):
             if hb is not None:
                 rec, _, _, log_t, _ = hb
                 for ty, ap, bm, lt in zip(rec["type"].tolist(), rec["autopilot"].tolist(), rec["base_mode"].tolist(),
                                           log_t.tolist()):
-                    if ty == 6 or ap == 8:  # a ground station, or MAV_AUTOPILOT_INVALID
-                        continue
-                    self.autopilot = AUTOPILOT_NAMES.get(ap, f"autopilot {ap}")
-                    if bm & 128:
-                        self.arm_log_t.append(lt)
+                    note_heartbeat(seen, ty, ap, bm, lt, self.arm_log_t)
             for name, code, t, _, _, _, use, at in parts:
                 every = bool(use.all())
                 cu, tu, au = (code, t, at) if every else (code[use], t[use], at[use])
@@ -135,6 +133,7 @@ class TlogStream:
                     if key not in self.clocks:
                         self.clocks[key] = _Clock(first_at=int(au[k][0]))
                     self.clocks[key].add(tu[k])
+        self.autopilot = seen.autopilot
 
     def pick(self, message: str | None = None, sysid: int | None = None) -> StreamKey:
         """:meth:`drivers.logs.LogData.pick`'s choice, from the survey."""
@@ -155,7 +154,7 @@ class TlogStream:
         key = key or self.key
         clock = self.clocks[key]
         lo, hi = clock.longest()
-        code = (key.sysid << 16) | (key.compid << 8) | key.instance
+        code = int(stream_code(key.sysid, key.compid, key.instance))
         where = f"{self.path.name} {key}"
         if clock.repeated:
             self.warnings.append(f"{where}: {clock.repeated} repeated timestamp(s) dropped")
